@@ -1,0 +1,201 @@
+"""One robot's controller as a node: the agent loop of cosim.md §3, over any transport.
+
+Per tick k: on its measurement it publishes its shared state (once, to its neighbours'
+exact keys), then waits for every neighbour's shared state of tick k (and the reference
+if pinned, the reference motion if its law needs it), picks for each source the newest
+message the link model lets it use (hold-last), runs the law and publishes the command.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from agents.contract import (
+    NeighbourState,
+    Observation,
+    ReferenceMotion,
+    ReferenceState,
+    RobotState,
+)
+from bus.impair import PERFECT, Link, newest_arrived
+from bus.messages import Command, Control, Measurement, Motion, Reference, Shared
+from bus.node import NodeBase
+from bus.transport import Transport
+from scenarios.loader import resolve_entry_point
+from scenarios.schema import Scenario
+
+
+def build_law(scenario: Scenario, robot_id: str) -> Any:
+    """The controller of one robot, as the scenario names it."""
+    cls = resolve_entry_point(scenario.robot(robot_id).controller.law)
+    return cls.build(scenario, robot_id)
+
+
+class AgentNode(NodeBase):
+    """The controller process of one robot (sans I/O: driven by its transport)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        robot_id: str,
+        run_id: str,
+        prefix: str,
+        links: dict[str, Link] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        super().__init__(run_id, prefix, "agent", robot_id)
+        self.scenario = scenario
+        self.robot_id = robot_id
+        self.law = build_law(scenario, robot_id)
+        self.neighbours = scenario.neighbours[robot_id]
+        self.pinned = scenario.is_pinned(robot_id)
+        self.needs_motion = scenario.reference is not None and bool(self.law.uses_reference_motion)
+        self.links = links or {}
+        self.k = 0
+        self.K = scenario.time.ticks
+        self.dt = scenario.time.dt_s
+        self._meas: Measurement | None = None
+        self._nb_buf: dict[str, dict[int, Shared]] = {j: {} for j in self.neighbours}
+        self._nb_latest: dict[str, int] = {j: -1 for j in self.neighbours}
+        self._ref_buf: dict[int, Reference] = {}
+        self._ref_latest = -1
+        self._motion_buf: dict[int, Motion] = {}
+        self._motion_latest = -1
+        self._law_state: Any = None
+        self._ready_sent = False
+        self._started = False
+        self._clock = clock
+        self._start_deadline = clock() + scenario.run.start_timeout_s
+
+    def _link(self, source: str) -> Link:
+        return self.links.get(source, PERFECT)
+
+    # --- lifecycle -----------------------------------------------------------------
+    def start(self, transport: Transport) -> None:
+        self.transport = transport
+        keys = self.keys
+        self.subscribe(keys.measurement(self.robot_id), Measurement.KIND, "plant", self._on_measurement)
+        for j in self.neighbours:
+            self.subscribe(keys.shared(j), Shared.KIND, j, self._on_shared)
+        if self.pinned:
+            self.subscribe(keys.reference_state, Reference.KIND, "reference", self._on_reference)
+        if self.needs_motion:
+            self.subscribe(keys.reference_motion, Motion.KIND, "reference", self._on_motion)
+        self.subscribe(keys.control, Control.KIND, "plant", self._on_control)
+        self._pub_shared = transport.publisher(keys.shared(self.robot_id))
+        self._pub_command = transport.publisher(keys.command(self.robot_id))
+        self.open_info()
+        self.declare_alive()
+        self.watch_tokens()
+
+    def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
+        if kind != "alive":
+            return
+        if not present:
+            if role == "plant" and not self.finished:
+                self.fail(f"the plant went away (tick {self.k})")
+            return
+        if self._ready_sent:
+            return
+        needed = {("plant", "plant")} | {("agent", j) for j in self.neighbours}
+        if needed <= self.alive:
+            self._ready_sent = True
+            self.send_info(final=False)
+            self.declare_ready()
+
+    def next_deadline(self) -> float | None:
+        return None if self._started else self._start_deadline
+
+    def on_deadline(self, now_s: float) -> None:
+        if not self._started and now_s >= self._start_deadline:
+            seen = ("plant", "plant") in self.alive
+            missing = [j for j in self.neighbours if ("agent", j) not in self.alive]
+            what = "no plant seen" if not seen else "the plant did not start"
+            if missing:
+                what += f"; neighbours not seen: {', '.join(missing)}"
+            self.fail(f"robot {self.robot_id}: the run did not start within {self.scenario.run.start_timeout_s:g} s ({what})")
+
+    # --- messages ------------------------------------------------------------------
+    def _on_measurement(self, msg: Measurement) -> None:
+        if msg.robot != self.robot_id or msg.tick != self.k or self._meas is not None:
+            self.reject(self.keys.measurement(self.robot_id), "unexpected", f"measurement for {msg.robot} tick {msg.tick} while at tick {self.k}")
+            return
+        self._started = True
+        own = RobotState.of(msg.state)
+        if msg.tick == 0:
+            self._law_state = self.law.init_state(own)
+        self._meas = msg
+        extra = self.law.shared(self._law_state, own)
+        self._pub_shared.put(self.send(Shared(self.robot_id, msg.tick, msg.state, extra)))
+        self._advance()
+
+    def _on_shared(self, msg: Shared) -> None:
+        j = msg.robot
+        if msg.tick <= self._nb_latest[j] or msg.tick > self.k + 1:
+            self.reject(self.keys.shared(j), "unexpected", f"shared of {j} tick {msg.tick} while at tick {self.k}")
+            return
+        self._nb_buf[j][msg.tick] = msg
+        self._nb_latest[j] = msg.tick
+        self._advance()
+
+    def _on_reference(self, msg: Reference) -> None:
+        if msg.tick <= self._ref_latest or msg.tick > self.k + 1:
+            self.reject(self.keys.reference_state, "unexpected", f"reference tick {msg.tick} while at tick {self.k}")
+            return
+        self._ref_buf[msg.tick] = msg
+        self._ref_latest = msg.tick
+        self._advance()
+
+    def _on_motion(self, msg: Motion) -> None:
+        if msg.tick <= self._motion_latest or msg.tick > self.k + 1:
+            self.reject(self.keys.reference_motion, "unexpected", f"motion tick {msg.tick} while at tick {self.k}")
+            return
+        self._motion_buf[msg.tick] = msg
+        self._motion_latest = msg.tick
+        self._advance()
+
+    def _on_control(self, msg: Control) -> None:
+        if msg.event == "end":
+            self.send_info(final=True)
+            self.finished = True
+        else:
+            self.fail(f"the plant aborted the run: {msg.reason}")
+
+    # --- the tick --------------------------------------------------------------------
+    def _advance(self) -> None:
+        k = self.k
+        m = self._meas
+        if m is None:
+            return
+        for j in self.neighbours:
+            if self._nb_latest[j] < k:
+                return
+        if self.pinned and self._ref_latest < k:
+            return
+        if self.needs_motion and self._motion_latest < k:
+            return
+        neighbours: dict[str, NeighbourState] = {}
+        for j in self.neighbours:
+            got = newest_arrived(self._nb_buf[j], self._link(j), k)
+            if got is not None:
+                s, sh = got
+                neighbours[j] = NeighbourState(RobotState.of(sh.state), s, sh.extra)
+        reference = None
+        if self.pinned:
+            got_r = newest_arrived(self._ref_buf, self._link("reference"), k)
+            if got_r is not None:
+                s, r = got_r
+                reference = ReferenceState(*r.state, stamp_tick=s)
+        motion = None
+        if self.needs_motion:
+            got_m = newest_arrived(self._motion_buf, self._link("reference"), k)
+            if got_m is not None:
+                s, mm = got_m
+                motion = ReferenceMotion(*mm.motion, stamp_tick=s)
+        obs = Observation(k, k * self.dt, RobotState.of(m.state), neighbours, reference, motion)
+        self._law_state, out = self.law.update(self._law_state, obs)
+        self._pub_command.put(self.send(Command(self.robot_id, k, out.command, out.telemetry)))
+        self._meas = None
+        self.k = k + 1

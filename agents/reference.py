@@ -1,0 +1,133 @@
+"""The virtual leader (ch. 3-5): a unicycle driven by velocity profiles, and its node.
+
+Its front point r0 = (x0, y0) follows (2.2) with d = reference.d_m; the profiles are
+evaluated inside the RK4 stages (the reference is exact, not held).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+from bus.messages import Clock, Control, Motion, Reference
+from bus.node import NodeBase
+from formation.integrate import integrate
+from scenarios.loader import resolve_entry_point
+from scenarios.schema import ReferenceSpec, Scenario
+
+
+class ReferenceGenerator:
+    """The reference state at each tick, integrated forward on demand."""
+
+    def __init__(self, spec: ReferenceSpec, dt_s: float, substeps: int) -> None:
+        self.spec = spec
+        self.dt_s = dt_s
+        self.substeps = substeps
+        self._k = 0
+        self._pose: tuple[float, ...] = tuple(float(x) for x in spec.initial)
+
+    def _f(self, t: float, s: tuple[float, ...]) -> tuple[float, float, float]:
+        v = self.spec.v.value(t)
+        w = self.spec.w.value(t)
+        c = math.cos(s[2])
+        sn = math.sin(s[2])
+        d = self.spec.d_m
+        return (v * c - d * w * sn, v * sn + d * w * c, w)
+
+    def state(self, k: int) -> tuple[float, float, float, float, float, float, float]:
+        """(x0, y0, theta0, v0, w0, dv0, dw0) at tick k (k must not go backwards)."""
+        if k < self._k:
+            raise ValueError(f"reference asked for tick {k} after tick {self._k}")
+        while self._k < k:
+            t0 = self._k * self.dt_s
+            self._pose = integrate(self._f, t0, self._pose, self.dt_s, self.substeps)
+            self._k += 1
+        t = k * self.dt_s
+        sp = self.spec
+        x, y, th = self._pose
+        return (x, y, th, sp.v.value(t), sp.w.value(t), sp.v.derivative(t), sp.w.derivative(t))
+
+
+def motion_subscribers(scenario: Scenario) -> tuple[str, ...]:
+    """Robots whose law needs the reference feed-forward (``ReferenceMotion``)."""
+    out = []
+    for r in scenario.robots:
+        cls = resolve_entry_point(r.controller.law)
+        if getattr(cls, "uses_reference_motion", False):
+            out.append(r.id)
+    return tuple(out)
+
+
+class ReferenceNode(NodeBase):
+    """Publishes the reference at every tick the plant starts (on ``clock``)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        run_id: str,
+        prefix: str,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        super().__init__(run_id, prefix, "reference", "reference")
+        if scenario.reference is None:
+            raise ValueError("this scenario has no [reference]")
+        self.scenario = scenario
+        self.generator = ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
+        self.pinned = scenario.graph.pinned
+        self.motion_to = motion_subscribers(scenario)
+        self._clock = clock
+        self._start_deadline = clock() + scenario.run.start_timeout_s
+        self._ready_sent = False
+        self._started = False
+
+    def start(self, transport: object) -> None:
+        self.transport = transport  # type: ignore[assignment]
+        keys = self.keys
+        self.subscribe(keys.clock, Clock.KIND, "plant", self._on_clock)
+        self.subscribe(keys.control, Control.KIND, "plant", self._on_control)
+        self._pub_state = self.transport.publisher(keys.reference_state)  # type: ignore[union-attr]
+        self._pub_motion = self.transport.publisher(keys.reference_motion) if self.motion_to else None  # type: ignore[union-attr]
+        self.open_info()
+        self.declare_alive()
+        self.watch_tokens()
+
+    def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
+        if not present and kind == "alive" and role == "plant" and not self.finished:
+            self.fail("the plant went away")
+            return
+        if self._ready_sent or not present:
+            return
+        needed = {("plant", "plant")} | {("agent", r) for r in (*self.pinned, *self.motion_to)}
+        if needed <= self.alive:
+            self._ready_sent = True
+            self.send_info(final=False)
+            self.declare_ready()
+
+    def _on_clock(self, msg: Clock) -> None:
+        self._started = True
+        s = self.generator.state(msg.tick)
+        self._pub_state.put(self.send(Reference(msg.tick, s)))
+        if self._pub_motion is not None:
+            self._pub_motion.put(self.send(Motion(msg.tick, (s[2], s[3], s[4], s[5], s[6]))))
+
+    def _on_control(self, msg: Control) -> None:
+        if msg.event == "end":
+            self.send_info(final=True)
+            self.finished = True
+        else:
+            self.fail(f"the plant aborted the run: {msg.reason}")
+
+    def next_deadline(self) -> float | None:
+        return None if self._started else self._start_deadline
+
+    def on_deadline(self, now_s: float) -> None:
+        if not self._started and now_s >= self._start_deadline:
+            missing = _missing_text(self)
+            self.fail(f"the run did not start within {self.scenario.run.start_timeout_s:g} s ({missing})")
+
+
+def _missing_text(node: NodeBase) -> str:
+    if ("plant", "plant") not in node.alive:
+        return "no plant seen"
+    return "the plant is waiting for other participants"

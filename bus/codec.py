@@ -1,0 +1,170 @@
+"""msgpack encoding of the wire types, with a schema version, validated on decode.
+
+Every payload is the msgpack array ``[schema, kind, run, sender, tick, body]``. ``decode``
+checks all of it (schema, kind, run, sender, tick, body shape, finite numbers) and raises
+``DecodeError`` naming what is wrong; receivers count such messages and ignore them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import msgpack
+
+from bus.messages import (
+    COMMAND_LEN,
+    MOTION_LEN,
+    REFERENCE_LEN,
+    SCHEMA_VERSION,
+    STATE_LEN,
+    Clock,
+    Command,
+    Control,
+    Info,
+    Measurement,
+    Message,
+    Motion,
+    Reference,
+    Shared,
+)
+from formation.errors import DecodeError
+
+MAX_PAYLOAD = 1 << 20
+MAX_TELEMETRY = 256
+
+_packer = msgpack.Packer(use_bin_type=True)
+
+
+def _floats(xs: tuple[float, ...]) -> list[float]:
+    return [float(x) for x in xs]
+
+
+def encode(msg: Message, run: str, sender: str) -> bytes:
+    """Encode a message of run ``run`` sent by ``sender``."""
+    body: Any
+    if isinstance(msg, Measurement):
+        body = [msg.robot, _floats(msg.state)]
+    elif isinstance(msg, Shared):
+        body = [_floats(msg.state), {k: float(v) for k, v in msg.extra.items()}]
+    elif isinstance(msg, Reference):
+        body = _floats(msg.state)
+    elif isinstance(msg, Motion):
+        body = _floats(msg.motion)
+    elif isinstance(msg, Command):
+        body = [_floats(msg.u), {k: float(v) for k, v in msg.telemetry.items()}]
+    elif isinstance(msg, Clock):
+        body = None
+    elif isinstance(msg, Control):
+        body = [msg.event, msg.reason]
+    elif isinstance(msg, Info):
+        body = [msg.role, msg.ident, dict(msg.data)]
+    else:  # pragma: no cover - guarded by the type
+        raise TypeError(f"not a message: {msg!r}")
+    return _packer.pack([SCHEMA_VERSION, msg.KIND, run, sender, getattr(msg, "tick", 0), body])
+
+
+def _vector(body: Any, n: int, what: str) -> tuple[float, ...]:
+    if not isinstance(body, list) or len(body) != n:
+        raise DecodeError(f"{what}: expected {n} numbers, got {_short(body)}")
+    out = []
+    for x in body:
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise DecodeError(f"{what}: not a number: {_short(x)}")
+        xf = float(x)
+        if not math.isfinite(xf):
+            raise DecodeError(f"{what}: non-finite number {xf!r}")
+        out.append(xf)
+    return tuple(out)
+
+
+def _named(body: Any, what: str) -> dict[str, float]:
+    if not isinstance(body, dict) or len(body) > MAX_TELEMETRY:
+        raise DecodeError(f"{what}: expected a map of at most {MAX_TELEMETRY} numbers")
+    out: dict[str, float] = {}
+    for k, v in body.items():
+        if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise DecodeError(f"{what}: bad entry {_short(k)}: {_short(v)}")
+        vf = float(v)
+        if not math.isfinite(vf):
+            raise DecodeError(f"{what}: {k} is non-finite ({vf!r})")
+        out[k] = vf
+    return out
+
+
+def _short(x: Any) -> str:
+    s = repr(x)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:
+    """Decode and validate one payload.
+
+    Args:
+        payload: the raw bytes.
+        kind: the message kind expected on this key (``Measurement.KIND``, ...).
+        run: the run id this receiver belongs to.
+        sender: the only sender allowed on this key, or None when any is allowed.
+
+    Raises:
+        DecodeError: malformed, another schema, kind or run, the wrong sender, a bad tick,
+            or non-finite numbers.
+    """
+    if len(payload) > MAX_PAYLOAD:
+        raise DecodeError(f"payload of {len(payload)} bytes is larger than {MAX_PAYLOAD}")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise DecodeError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+    if not isinstance(obj, list) or len(obj) != 6:
+        raise DecodeError(f"not a message envelope: {_short(obj)}")
+    schema, got_kind, got_run, got_sender, tick, body = obj
+    if schema != SCHEMA_VERSION:
+        raise DecodeError(f"schema {_short(schema)}, expected {SCHEMA_VERSION}", "wrong_schema")
+    if got_kind != kind:
+        raise DecodeError(f"kind {_short(got_kind)}, expected {kind!r}", "wrong_kind")
+    if got_run != run:
+        raise DecodeError(f"message of run {_short(got_run)}, this is run {run!r}", "wrong_run")
+    if not isinstance(got_sender, str) or (sender is not None and got_sender != sender):
+        raise DecodeError(f"sender {_short(got_sender)}, expected {sender!r}", "wrong_sender")
+    if isinstance(tick, bool) or not isinstance(tick, int) or tick < 0:
+        raise DecodeError(f"bad tick {_short(tick)}")
+    if kind == Measurement.KIND:
+        if not isinstance(body, list) or len(body) != 2 or not isinstance(body[0], str):
+            raise DecodeError(f"measurement body: {_short(body)}")
+        return Measurement(body[0], tick, _vector(body[1], STATE_LEN, "measurement state"))
+    if kind == Shared.KIND:
+        if not isinstance(body, list) or len(body) != 2:
+            raise DecodeError(f"shared body: {_short(body)}")
+        return Shared(got_sender, tick, _vector(body[0], STATE_LEN, "shared state"), _named(body[1], "shared extra"))
+    if kind == Reference.KIND:
+        return Reference(tick, _vector(body, REFERENCE_LEN, "reference state"))
+    if kind == Motion.KIND:
+        return Motion(tick, _vector(body, MOTION_LEN, "reference motion"))
+    if kind == Command.KIND:
+        if not isinstance(body, list) or len(body) != 2:
+            raise DecodeError(f"command body: {_short(body)}")
+        return Command(got_sender, tick, _vector(body[0], COMMAND_LEN, "command"), _named(body[1], "telemetry"))
+    if kind == Clock.KIND:
+        if body is not None:
+            raise DecodeError(f"clock body: {_short(body)}")
+        return Clock(tick)
+    if kind == Control.KIND:
+        if (
+            not isinstance(body, list)
+            or len(body) != 2
+            or body[0] not in ("end", "abort")
+            or not isinstance(body[1], str)
+        ):
+            raise DecodeError(f"control body: {_short(body)}")
+        return Control(tick, body[0], body[1])
+    if kind == Info.KIND:
+        if not isinstance(body, list) or len(body) != 3 or not all(isinstance(b, str) for b in body[:2]) or not isinstance(body[2], dict):
+            raise DecodeError(f"info body: {_short(body)}")
+        return Info(body[0], body[1], body[2])
+    raise DecodeError(f"unknown kind {kind!r}")
+
+
+def counters_summary(counts: Mapping[str, int]) -> str:
+    return ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()) if v)

@@ -1,0 +1,140 @@
+"""In-memory transport: every node of a run in one process, the real message path.
+
+Payloads are the same bytes the zenoh transport carries; they queue in FIFO order and are
+delivered by ``InMemoryBus.pump``. This is the in-process layout and the fast test path.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from bus.transport import PayloadHandler, TokenHandler, key_matches
+
+
+@dataclass
+class _Sub:
+    key: str
+    handler: PayloadHandler
+    owner: InMemoryTransport
+
+
+class InMemoryBus:
+    """The shared medium of a set of ``InMemoryTransport`` endpoints."""
+
+    def __init__(self) -> None:
+        self._queue: deque[Callable[[], None]] = deque()
+        self._subs: dict[str, list[_Sub]] = {}
+        self._pattern_subs: list[_Sub] = []
+        self._tokens: dict[str, InMemoryTransport] = {}
+        self._watchers: list[tuple[str, TokenHandler, InMemoryTransport]] = []
+        self.delivered = 0
+
+    def endpoint(self, name: str) -> InMemoryTransport:
+        return InMemoryTransport(self, name)
+
+    # called by endpoints
+    def _put(self, key: str, payload: bytes) -> None:
+        for sub in self._subs.get(key, ()):
+            if not sub.owner.closed:
+                self._queue.append(lambda s=sub: s.owner.closed or s.handler(key, payload))
+        for sub in self._pattern_subs:
+            if not sub.owner.closed and key_matches(sub.key, key):
+                self._queue.append(lambda s=sub: s.owner.closed or s.handler(key, payload))
+
+    def _token(self, key: str, alive: bool, owner: InMemoryTransport) -> None:
+        if alive:
+            self._tokens[key] = owner
+        else:
+            self._tokens.pop(key, None)
+        for pattern, handler, watcher in self._watchers:
+            if key_matches(pattern, key) and not watcher.closed:
+                self._queue.append(lambda h=handler, w=watcher: w.closed or h(key, alive))
+
+    def _watch(self, pattern: str, handler: TokenHandler, owner: InMemoryTransport) -> None:
+        self._watchers.append((pattern, handler, owner))
+        for key in list(self._tokens):
+            if key_matches(pattern, key):
+                self._queue.append(lambda k=key: owner.closed or handler(k, True))
+
+    def pump(self, max_events: int | None = None) -> int:
+        """Deliver queued events (and those they cause) in FIFO order; return how many."""
+        n = 0
+        q = self._queue
+        while q and (max_events is None or n < max_events):
+            q.popleft()()
+            n += 1
+        self.delivered += n
+        return n
+
+    @property
+    def idle(self) -> bool:
+        return not self._queue
+
+
+@dataclass
+class _MemPublisher:
+    bus: InMemoryBus
+    key: str
+    owner: InMemoryTransport
+
+    def put(self, payload: bytes) -> None:
+        if not self.owner.closed:
+            self.bus._put(self.key, payload)
+
+
+@dataclass
+class InMemoryTransport:
+    """One node's endpoint on an ``InMemoryBus``."""
+
+    bus: InMemoryBus
+    name: str
+    closed: bool = False
+    _subscriptions: list[str] = field(default_factory=list)
+    _publications: list[str] = field(default_factory=list)
+    _tokens: list[str] = field(default_factory=list)
+
+    def publisher(self, key: str) -> _MemPublisher:
+        self._publications.append(key)
+        return _MemPublisher(self.bus, key, self)
+
+    def subscribe(self, key: str, handler: PayloadHandler) -> None:
+        self._subscriptions.append(key)
+        sub = _Sub(key, handler, self)
+        if "*" in key:
+            self.bus._pattern_subs.append(sub)
+        else:
+            self.bus._subs.setdefault(key, []).append(sub)
+
+    def declare_token(self, key: str) -> None:
+        self._tokens.append(key)
+        self.bus._token(key, True, self)
+
+    def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
+        self._subscriptions.append(key_expr)
+        self.bus._watch(key_expr, handler, self)
+
+    def poll(self, timeout_s: float) -> bool:
+        return self.bus.pump() > 0
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        for key in self._tokens:
+            self.bus._token(key, False, self)
+        self.closed = True
+
+    @property
+    def subscriptions(self) -> list[str]:
+        return list(self._subscriptions)
+
+    @property
+    def publications(self) -> list[str]:
+        return list(self._publications)
+
+    def __enter__(self) -> InMemoryTransport:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

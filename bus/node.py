@@ -1,0 +1,127 @@
+"""What every node (plant, agent, reference) does the same way on the bus.
+
+- decode each payload with the codec; count, log and ignore what is malformed or unexpected;
+- track the liveliness tokens of the run (``alive``: subscriptions declared; ``ready``: the
+  node knows that everyone it publishes to is alive);
+- describe itself (role, id, pid, host, subscriptions, publications, counters) in ``Info``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+from bus.codec import decode, encode
+from bus.keys import Keys
+from bus.messages import Info, Message
+from bus.transport import Publisher, Transport
+from formation.errors import DecodeError
+
+log = logging.getLogger("formation.bus")
+
+MAX_EXAMPLES = 5
+
+
+class NodeBase:
+    """Shared plumbing of a node. Subclasses implement ``start`` and the protocol."""
+
+    def __init__(self, run_id: str, prefix: str, role: str, ident: str) -> None:
+        self.run_id = run_id
+        self.keys = Keys(prefix)
+        self.role = role
+        self.ident = ident
+        self.name = f"{role}/{ident}" if role != ident else role
+        self.transport: Transport | None = None
+        self.rejected: Counter[str] = Counter()
+        self.reject_examples: list[str] = []
+        self.alive: set[tuple[str, str]] = set()
+        self.ready: set[tuple[str, str]] = set()
+        self.finished = False
+        self.error: str | None = None
+        self._info_pub: Publisher | None = None
+
+    # --- receiving -----------------------------------------------------------------
+    def subscribe(
+        self, key: str, kind: str, sender: str | None, handler: Callable[[Any], None]
+    ) -> None:
+        assert self.transport is not None
+
+        def on_payload(k: str, payload: bytes) -> None:
+            try:
+                msg = decode(payload, kind, self.run_id, sender)
+            except DecodeError as exc:
+                self.reject(k, exc.category, str(exc))
+                return
+            handler(msg)
+
+        self.transport.subscribe(key, on_payload)
+
+    def reject(self, key: str, category: str, why: str) -> None:
+        """Count and log a message that is not used."""
+        self.rejected[category] += 1
+        if len(self.reject_examples) < MAX_EXAMPLES:
+            self.reject_examples.append(f"{key}: {why}")
+        log.warning("%s ignored a message on %s (%s): %s", self.name, key, category, why)
+
+    # --- tokens --------------------------------------------------------------------
+    def watch_tokens(self) -> None:
+        assert self.transport is not None
+        self.transport.watch_tokens(self.keys.tokens_all, self._on_token)
+
+    def _on_token(self, key: str, present: bool) -> None:
+        parsed = self.keys.parse_token(key)
+        if parsed is None:
+            return
+        kind, role, ident = parsed
+        bucket = self.alive if kind == "alive" else self.ready
+        if present:
+            bucket.add((role, ident))
+        else:
+            bucket.discard((role, ident))
+        self.on_token(kind, role, ident, present)
+
+    def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
+        """Hook: a token of this run appeared or went away."""
+
+    def declare_alive(self) -> None:
+        assert self.transport is not None
+        self.transport.declare_token(self.keys.alive(self.role, self.ident))
+
+    def declare_ready(self) -> None:
+        assert self.transport is not None
+        self.transport.declare_token(self.keys.ready(self.role, self.ident))
+
+    # --- describing ----------------------------------------------------------------
+    def open_info(self) -> None:
+        assert self.transport is not None
+        self._info_pub = self.transport.publisher(self.keys.info(self.role, self.ident))
+
+    def info(self, final: bool) -> dict[str, Any]:
+        t = self.transport
+        return {
+            "role": self.role,
+            "id": self.ident,
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "subscriptions": t.subscriptions if t is not None else [],
+            "publications": t.publications if t is not None else [],
+            "rejected": dict(self.rejected),
+            "reject_examples": list(self.reject_examples),
+            "final": final,
+            "error": self.error,
+        }
+
+    def send_info(self, final: bool) -> None:
+        if self._info_pub is not None:
+            self._info_pub.put(self.send(Info(self.role, self.ident, self.info(final))))
+
+    def send(self, msg: Message) -> bytes:
+        return encode(msg, self.run_id, self.ident)
+
+    def fail(self, reason: str) -> None:
+        self.error = reason
+        self.finished = True

@@ -1,0 +1,87 @@
+"""The error hierarchy of formation-cosim, in one place.
+
+::
+
+    CosimError
+    ├── ScenarioError(CosimError, ValueError)   bad scenario file, unknown key, bad range, bad --set
+    ├── BusError(CosimError)                    transport and protocol failures
+    │   ├── BusTimeout(BusError, TimeoutError)  a participant missing at start, a tick deadline missed
+    │   └── DecodeError(BusError, ValueError)   a malformed or unexpected message (counted, ignored)
+    ├── PlantError(CosimError)                  the plant could not step a robot
+    │   └── FmuCallError(PlantError)            an FMI call failed: .function, .status
+    ├── TraceError(CosimError, ValueError)      a trace or run directory that cannot be read
+    └── RunError(CosimError)                    a run stopped: who failed, at which tick, why
+
+Messages name the file and key, robot, tick or process, and end with a hint when one is known.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class CosimError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class ScenarioError(CosimError, ValueError):
+    """A scenario (file, overrides or resolved values) is invalid.
+
+    Attributes:
+        problems: every problem found, one human-readable line each.
+        source: the file (or other origin) the problems refer to.
+    """
+
+    def __init__(self, problems: Iterable[str], source: str = "scenario") -> None:
+        self.problems: tuple[str, ...] = tuple(problems)
+        self.source = source
+        lines = "\n".join(f"  - {p}" for p in self.problems)
+        n = len(self.problems)
+        super().__init__(f"{source}: {n} problem{'s' if n != 1 else ''}:\n{lines}")
+
+
+class BusError(CosimError):
+    """The message bus failed (session, key, protocol)."""
+
+
+class BusTimeout(BusError, TimeoutError):
+    """A participant did not appear, or did not answer a tick, within its deadline."""
+
+
+class DecodeError(BusError, ValueError):
+    """A payload on the bus is malformed, of another run, or from the wrong sender.
+
+    Attributes:
+        category: ``malformed``, ``wrong_schema``, ``wrong_kind``, ``wrong_run``,
+            ``wrong_sender`` or ``unexpected`` (well-formed, but not due now).
+    """
+
+    def __init__(self, message: str, category: str = "malformed") -> None:
+        super().__init__(message)
+        self.category = category
+
+
+class PlantError(CosimError):
+    """The plant could not step a robot."""
+
+
+class FmuCallError(PlantError):
+    """An FMI function returned an error status.
+
+    Attributes:
+        function: the FMI function name, for example ``fmi2DoStep``.
+        status: the status it returned, as text.
+    """
+
+    def __init__(self, message: str, function: str, status: str) -> None:
+        super().__init__(message)
+        self.function = function
+        self.status = status
+
+
+class TraceError(CosimError, ValueError):
+    """A trace or run directory cannot be read."""
+
+
+class RunError(CosimError):
+    """A run stopped before its end: the message names who failed, at which tick and why."""

@@ -1,0 +1,193 @@
+"""Layouts of a run. ``run_inprocess``: every node in this process over the in-memory bus.
+
+Every layout writes the same run directory::
+
+    RUN_DIR/trace.msgpack    the trace (plant.trace)
+    RUN_DIR/manifest.json    resolved scenario, seed, versions, processes, timings, counters
+    RUN_DIR/summary.json     metrics (formation.metrics), written by ``formation report``
+    RUN_DIR/figures/*.png    the figures (formation.report)
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import uuid
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from agents.node import AgentNode
+from agents.reference import ReferenceNode
+from bus.keys import run_prefix
+from bus.memory import InMemoryBus
+from formation.errors import RunError
+from plant.native import make_backend
+from plant.node import PlantNode, ProgressFn
+from plant.trace import STATE_FIELDS, TRACE_FILE, TraceWriter
+from scenarios.schema import Scenario
+
+MANIFEST_FILE = "manifest.json"
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    status: str
+    error: str | None
+    manifest: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def new_run_id() -> str:
+    return uuid.uuid4().hex[:12]
+
+
+def default_run_dir(scenario: Scenario, run_id: str) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path(scenario.output.dir) / f"{scenario.name}-{stamp}-{run_id[:4]}"
+
+
+def trace_header(scenario: Scenario) -> dict[str, Any]:
+    """The header of a trace: what the run is, never how or where it ran."""
+    return {
+        "scenario": scenario.to_dict(),
+        "seed": scenario.seed,
+        "robots": list(scenario.ids),
+        "state_fields": list(STATE_FIELDS),
+        "command_fields": {r.id: _command_fields(r.model) for r in scenario.robots},
+    }
+
+
+def _command_fields(model: str) -> list[str]:
+    return ["v", "w"] if model == "kinematic" else ["tau_r", "tau_l"]
+
+
+def make_plant(
+    scenario: Scenario, run_id: str, prefix: str, run_dir: Path, progress: ProgressFn | None
+) -> PlantNode:
+    """The plant node with its backends and trace writer."""
+    backends = {r.id: make_backend(r, scenario.time.substeps) for r in scenario.robots}
+    writer = TraceWriter(run_dir / TRACE_FILE, trace_header(scenario))
+    return PlantNode(scenario, run_id, prefix, backends, writer, progress=progress)
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for dist in ("formation-cosim", "numpy", "scipy", "msgpack", "eclipse-zenoh", "fmpy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        if rev.returncode == 0:
+            out["git"] = rev.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return out
+
+
+def write_manifest(run_dir: Path, data: dict[str, Any]) -> Path:
+    """Write (atomically) the manifest of a run."""
+    path = run_dir / MANIFEST_FILE
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=False, default=str) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def read_manifest(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / MANIFEST_FILE
+    if not path.exists():
+        return {}
+    data: dict[str, Any] = json.loads(path.read_text())
+    return data
+
+
+def plant_manifest(plant: PlantNode, scenario: Scenario, layout: str, run_id: str, prefix: str) -> dict[str, Any]:
+    """What the plant knows of a run, for the manifest."""
+    participants = dict(plant.infos)
+    participants["plant"] = plant.info(final=True)
+    rejected: dict[str, int] = {}
+    for info in participants.values():
+        for cat, n in (info.get("rejected") or {}).items():
+            rejected[cat] = rejected.get(cat, 0) + int(n)
+    return {
+        "run_id": run_id,
+        "key_prefix": prefix,
+        "layout": layout,
+        "status": plant.status,
+        "error": plant.error,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "scenario_source": scenario.source,
+        "seed": scenario.seed,
+        "deterministic": True,
+        "versions": versions(),
+        "timings": plant.timings(),
+        "rejected_messages": rejected,
+        "participants": participants,
+        "scenario": scenario.to_dict(),
+    }
+
+
+def run_inprocess(
+    scenario: Scenario,
+    run_dir: Path | None = None,
+    progress: ProgressFn | None = None,
+    run_id: str | None = None,
+) -> RunResult:
+    """Run every node in this process through the in-memory transport (same messages)."""
+    run_id = run_id or new_run_id()
+    prefix = run_prefix(run_id)
+    run_dir = run_dir or default_run_dir(scenario, run_id)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    bus = InMemoryBus()
+    plant = make_plant(scenario, run_id, prefix, run_dir, progress)
+    nodes: list[Any] = [AgentNode(scenario, r, run_id, prefix) for r in scenario.ids]
+    if scenario.reference is not None:
+        nodes.append(ReferenceNode(scenario, run_id, prefix))
+    nodes.append(plant)
+    endpoints = []
+    try:
+        for node in nodes:
+            ep = bus.endpoint(node.name)
+            endpoints.append(ep)
+            node.start(ep)
+        while not plant.finished:
+            if bus.pump() == 0:
+                break
+        if not plant.finished:
+            failed = [f"{n.name}: {n.error}" for n in nodes if n.error]
+            waiting = f"tick {plant.k}" if plant.phase == "running" else plant.phase
+            plant.abort("the run stalled at " + waiting + (" (" + "; ".join(failed) + ")" if failed else ""))
+        elif plant.status == "ok":
+            failed = [f"{n.name}: {n.error}" for n in nodes if n.error]
+            if failed:
+                plant.status = "aborted"
+                plant.error = "; ".join(failed)
+    finally:
+        for ep in endpoints:
+            ep.close()
+        plant.writer.close()
+    manifest = plant_manifest(plant, scenario, "inprocess", run_id, prefix)
+    write_manifest(run_dir, manifest)
+    return RunResult(run_dir, plant.status, plant.error, manifest)
+
+
+def raise_for_status(result: RunResult) -> None:
+    if not result.ok:
+        raise RunError(result.error or "the run did not finish")

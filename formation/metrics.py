@@ -1,0 +1,130 @@
+"""Metrics of a run, computed from its trace only (never from process memory).
+
+Definitions (controllers.md §3.4; front points h_i, pattern offsets p_i, reference r0):
+- pattern error   e_p(t) = max_i || h_i - p_i - r0 ||
+- centroid error  e_c(t) = || mean_i h_i - r0 ||
+- heading error   e_th(t) = max_i |wrap(theta_i - theta0)|
+- turn-rate error e_w(t) = max_i |w_i - w0|
+- settling time of e below a threshold: the first time after which e stays below it.
+- decay rate: minus the slope of log e_p(t), least squares over a window (default 2-15 s).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from plant.trace import Trace
+from scenarios import graph as graphs
+
+FloatArray = NDArray[np.float64]
+
+THRESHOLDS = {"pattern_m": 0.02, "centroid_m": 0.01, "heading_rad": 0.01, "turn_rate_radps": 0.01}
+
+
+def wrap(a: FloatArray) -> FloatArray:
+    """Wrap angles to (-pi, pi] elementwise."""
+    w = np.mod(a + np.pi, 2 * np.pi)
+    w = np.where(w <= 0.0, w + 2 * np.pi, w)
+    return np.asarray(w - np.pi, dtype=np.float64)
+
+
+def offsets(trace: Trace) -> FloatArray | None:
+    robots = {r["id"]: r for r in trace.scenario.get("robots", [])}
+    out = []
+    for rid in trace.robots:
+        off = robots.get(rid, {}).get("offset")
+        if off is None:
+            return None
+        out.append(off)
+    return np.asarray(out, dtype=np.float64)
+
+
+def settling_time(t: FloatArray, e: FloatArray, threshold: float) -> float:
+    """First time after which ``e`` stays below ``threshold``; NaN if it never does."""
+    above = np.nonzero(~(e < threshold))[0]
+    if len(above) == 0:
+        return float(t[0]) if len(t) else math.nan
+    i = above[-1] + 1
+    return float(t[i]) if i < len(t) else math.nan
+
+
+def decay_rate(t: FloatArray, e: FloatArray, t0: float = 2.0, t1: float = 15.0) -> float:
+    m = (t >= t0) & (t <= t1) & (e > 0)
+    if m.sum() < 2:
+        return math.nan
+    slope = np.polyfit(t[m], np.log(e[m]), 1)[0]
+    return float(-slope)
+
+
+def consensus_errors(trace: Trace) -> dict[str, FloatArray]:
+    """The error signals of a run with a reference and a pattern (ch. 3-5)."""
+    p = offsets(trace)
+    ref = trace.reference
+    if p is None or ref is None:
+        raise ValueError("this run has no reference or no formation pattern")
+    h = trace.state[:, :, :2]
+    r0 = ref[:, None, :2]
+    pattern = np.linalg.norm(h - p[None] - r0, axis=2)
+    centroid = np.linalg.norm(h.mean(axis=1) - ref[:, :2], axis=1)
+    dth = wrap(trace.state[:, :, 2] - ref[:, None, 2])
+    dw = trace.state[:, :, 4] - ref[:, None, 4]
+    return {
+        "pattern_m": pattern.max(axis=1),
+        "pattern_each_m": pattern,
+        "centroid_m": centroid,
+        "centroid_xy_m": h.mean(axis=1) - ref[:, :2],
+        "heading_rad": np.abs(dth).max(axis=1),
+        "heading_each_rad": dth,
+        "turn_rate_radps": np.abs(dw).max(axis=1),
+        "turn_rate_each_radps": dw,
+    }
+
+
+def lambda_min_h(scenario: Mapping[str, Any]) -> float:
+    ids = [r["id"] for r in scenario.get("robots", [])]
+    edges = [tuple(e) for e in scenario.get("graph", {}).get("edges", [])]
+    pinned = scenario.get("graph", {}).get("pinned", [])
+    if not pinned:
+        return math.nan
+    return graphs.spectra(ids, edges, pinned).lambda_min_h  # type: ignore[arg-type]
+
+
+def summarize(trace: Trace) -> dict[str, Any]:
+    """The summary of a run: errors, settling times, decay rate, peak velocities."""
+    t = trace.t
+    out: dict[str, Any] = {
+        "scenario": trace.scenario.get("name"),
+        "complete": trace.complete,
+        "ticks": int(len(t)),
+        "duration_s": float(t[-1]) if len(t) else 0.0,
+        "peak_abs_v_mps": float(np.abs(trace.state[:, :, 3]).max()) if len(t) else math.nan,
+        "peak_abs_w_radps": float(np.abs(trace.state[:, :, 4]).max()) if len(t) else math.nan,
+        "peak_abs_command": [float(x) for x in np.abs(trace.command).max(axis=(0, 1))] if len(t) else [],
+    }
+    if trace.note:
+        out["trace_note"] = trace.note
+    if trace.end is not None and trace.end.get("status") != "ok":
+        out["aborted"] = trace.end.get("reason")
+    try:
+        errs = consensus_errors(trace)
+    except ValueError:
+        return out
+    out["initial"] = {k: float(errs[k][0]) for k in THRESHOLDS}
+    out["final"] = {k: float(errs[k][-1]) for k in THRESHOLDS}
+    late = t >= 0.75 * t[-1]
+    out["max_last_quarter"] = {k: float(errs[k][late].max()) for k in THRESHOLDS}
+    out["settling_s"] = {
+        f"{k}<{v:g}": settling_time(t, errs[k], v) for k, v in THRESHOLDS.items()
+    }
+    lam = lambda_min_h(trace.scenario)
+    out["lambda_min_h"] = lam
+    out["decay_rate_2_15s"] = decay_rate(t, errs["pattern_m"])
+    ctrl = trace.scenario.get("robots", [{}])[0].get("controller", {})
+    if "alpha" in ctrl and math.isfinite(lam):
+        out["alpha_lambda_min_h"] = float(ctrl["alpha"]) * lam
+    return out

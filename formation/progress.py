@@ -1,0 +1,34 @@
+"""A progress line for runs: sim time and ticks/s, on stderr."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+
+class Progress:
+    """Redraws one line on a terminal; prints a line every few seconds elsewhere."""
+
+    def __init__(self, dt_s: float, label: str = "", stream: TextIO | None = None, enabled: bool = True) -> None:
+        self.dt_s = dt_s
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._last_line = 0.0
+
+    def __call__(self, k: int, last: int, rate: float) -> None:
+        if not self.enabled:
+            return
+        pct = 100.0 * k / max(last, 1)
+        text = f"{self.label}tick {k}/{last} ({pct:5.1f} %)  t = {k * self.dt_s:8.2f} s  {rate:8.0f} ticks/s"
+        if self.tty:
+            self.stream.write("\r" + text + ("\n" if k >= last else ""))
+            self.stream.flush()
+        else:
+            now = time.monotonic()
+            if now - self._last_line >= 5.0 or k >= last:
+                self._last_line = now
+                self.stream.write(text + "\n")
+                self.stream.flush()

@@ -1,0 +1,61 @@
+"""Native (Python) robot backends: one object per robot, integrated over each tick."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from formation.integrate import integrate
+from plant import dynamics
+from scenarios.schema import RobotSpec
+
+
+class RobotBackend(Protocol):
+    """One robot's dynamics, stepped by the plant.
+
+    Implementers provide ``measure`` (x, y, theta, v, w of the front point) and ``step``,
+    which integrates over [t0, t0 + h] with ``u`` held; ``close`` releases resources.
+    """
+
+    robot_id: str
+
+    def measure(self) -> tuple[float, float, float, float, float]: ...
+
+    def step(self, u: tuple[float, float], t0: float, h: float) -> None: ...
+
+    def displace(self, dx: float, dy: float, dtheta: float) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class KinematicRobot:
+    """(2.2) with (v, w) as input; the measured velocity is the one applied last."""
+
+    def __init__(self, spec: RobotSpec, substeps: int) -> None:
+        self.robot_id = spec.id
+        self.d_m = spec.params["d_m"]
+        self.substeps = substeps
+        self.pose: tuple[float, ...] = tuple(float(x) for x in spec.initial)
+        self.velocity: tuple[float, float] = (float(spec.initial_velocity[0]), float(spec.initial_velocity[1]))
+
+    def measure(self) -> tuple[float, float, float, float, float]:
+        x, y, th = self.pose
+        return (x, y, th, self.velocity[0], self.velocity[1])
+
+    def step(self, u: tuple[float, float], t0: float, h: float) -> None:
+        v, w = u
+        self.pose = integrate(dynamics.kinematic(self.d_m, v, w), t0, self.pose, h, self.substeps)
+        self.velocity = (v, w)
+
+    def displace(self, dx: float, dy: float, dtheta: float) -> None:
+        x, y, th = self.pose
+        self.pose = (x + dx, y + dy, th + dtheta)
+
+    def close(self) -> None:
+        pass
+
+
+def make_backend(spec: RobotSpec, substeps: int) -> RobotBackend:
+    """The backend a robot spec asks for."""
+    if spec.backend == "native" and spec.model == "kinematic":
+        return KinematicRobot(spec, substeps)
+    raise ValueError(f"robot {spec.id}: no backend for model {spec.model!r} on {spec.backend!r}")

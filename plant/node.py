@@ -1,0 +1,252 @@
+"""The plant as a node: owns the clock, the barrier, every robot's dynamics and the trace.
+
+Per tick k (cosim.md §3): publish the clock and each robot's measurement at t_k; wait until
+the command of every robot for tick k (and the reference state) is in; record the tick;
+integrate every robot over [t_k, t_k+1) with its command held; go on with k + 1. After the
+last tick it announces the end and waits briefly for every participant's final report.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from bus.codec import decode
+from bus.messages import Clock, Command, Control, Info, Measurement, Reference
+from bus.node import NodeBase
+from bus.transport import Publisher, Transport
+from formation.errors import DecodeError
+from plant.native import RobotBackend
+from plant.trace import TraceWriter
+from scenarios.schema import Scenario
+
+ProgressFn = Callable[[int, int, float], None]
+"""Called with (tick, last tick, ticks per second) about twice a second."""
+
+BYE_TIMEOUT_S = 3.0
+
+
+class PlantNode(NodeBase):
+    """The plant process's state machine."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        run_id: str,
+        prefix: str,
+        backends: Mapping[str, RobotBackend],
+        writer: TraceWriter,
+        progress: ProgressFn | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        super().__init__(run_id, prefix, "plant", "plant")
+        self.scenario = scenario
+        self.ids = scenario.ids
+        self.backends = backends
+        self.writer = writer
+        self.progress = progress
+        self._clock = clock
+        self.K = scenario.time.ticks
+        self.dt = scenario.time.dt_s
+        self.has_reference = scenario.reference is not None
+        self.expected: set[tuple[str, str]] = {("agent", r) for r in self.ids}
+        if self.has_reference:
+            self.expected.add(("reference", "reference"))
+        self.k = -1
+        self.phase = "waiting"  # waiting -> running -> ending -> done
+        self._cmds: dict[str, Command] = {}
+        self._ref: Reference | None = None
+        self.infos: dict[str, dict[str, Any]] = {}
+        self._deadline: float | None = clock() + scenario.run.start_timeout_s
+        self._tick_started = 0.0
+        self.barrier_s: list[float] = []
+        self.t_created = clock()
+        self.t_start: float | None = None
+        self.t_end: float | None = None
+        self._last_progress = 0.0
+        self.status = "running"
+        self.ticks_done = 0
+
+    # --- lifecycle -----------------------------------------------------------------
+    def start(self, transport: Transport) -> None:
+        self.transport = transport
+        keys = self.keys
+        for r in self.ids:
+            self.subscribe(keys.command(r), Command.KIND, r, self._on_command)
+        if self.has_reference:
+            self.subscribe(keys.reference_state, Reference.KIND, "reference", self._on_reference)
+        transport.subscribe(keys.info_all, self._on_info_payload)
+        self._pub_meas: dict[str, Publisher] = {r: transport.publisher(keys.measurement(r)) for r in self.ids}
+        self._pub_clock = transport.publisher(keys.clock) if self.has_reference else None
+        self._pub_control = transport.publisher(keys.control)
+        self.declare_alive()
+        self.watch_tokens()
+
+    def _on_info_payload(self, key: str, payload: bytes) -> None:
+        parsed = self.keys.parse_info(key)
+        if parsed is None:
+            self.reject(key, "unexpected", "info on a key of no participant")
+            return
+        role, ident = parsed
+        try:
+            msg = decode(payload, Info.KIND, self.run_id, ident)
+        except DecodeError as exc:
+            self.reject(key, exc.category, str(exc))
+            return
+        assert isinstance(msg, Info)
+        if (role, ident) not in self.expected or msg.role != role or msg.ident != ident:
+            self.reject(key, "wrong_sender", f"info from {role}/{ident}, not a participant")
+            return
+        self.infos[f"{role}/{ident}"] = dict(msg.data)
+        if self.phase == "ending" and self._all_final():
+            self._done()
+
+    def _all_final(self) -> bool:
+        return all(
+            self.infos.get(f"{role}/{ident}", {}).get("final")
+            for role, ident in self.expected
+            if (role, ident) in self.alive or f"{role}/{ident}" in self.infos
+        )
+
+    def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
+        if (role, ident) not in self.expected:
+            return
+        if self.phase == "waiting" and present and self.expected <= self.ready:
+            self._begin()
+            return
+        if not present and kind == "alive" and self.phase == "running":
+            who = f"robot {ident}" if role == "agent" else role
+            self.abort(f"{who} went away at tick {self.k} (its process ended or lost its session)")
+        elif not present and kind == "alive" and self.phase == "ending" and self._all_final():
+            self._done()
+
+    def _begin(self) -> None:
+        self.phase = "running"
+        self.t_start = self._clock()
+        self._begin_tick(0)
+
+    def _begin_tick(self, k: int) -> None:
+        self.k = k
+        self._cmds = {}
+        self._ref = None
+        now = self._clock()
+        self._tick_started = now
+        self._deadline = now + self.scenario.run.tick_timeout_s
+        if self._pub_clock is not None:
+            self._pub_clock.put(self.send(Clock(k)))
+        for r in self.ids:
+            self._pub_meas[r].put(self.send(Measurement(r, k, self.backends[r].measure())))
+
+    # --- the barrier -----------------------------------------------------------------
+    def _on_command(self, msg: Command) -> None:
+        if self.phase != "running" or msg.tick != self.k or msg.robot in self._cmds:
+            self.reject(self.keys.command(msg.robot), "unexpected", f"command of {msg.robot} for tick {msg.tick} while at tick {self.k}")
+            return
+        self._cmds[msg.robot] = msg
+        self._try_close()
+
+    def _on_reference(self, msg: Reference) -> None:
+        if self.phase != "running" or msg.tick != self.k or self._ref is not None:
+            self.reject(self.keys.reference_state, "unexpected", f"reference for tick {msg.tick} while at tick {self.k}")
+            return
+        self._ref = msg
+        self._try_close()
+
+    def _try_close(self) -> None:
+        if len(self._cmds) < len(self.ids) or (self.has_reference and self._ref is None):
+            return
+        k = self.k
+        now = self._clock()
+        self.barrier_s.append(now - self._tick_started)
+        t = k * self.dt
+        states = [self.backends[r].measure() for r in self.ids]
+        cmds = [self._cmds[r] for r in self.ids]
+        self.writer.tick(
+            k, t, states, [c.u for c in cmds], [c.telemetry for c in cmds],
+            None if self._ref is None else self._ref.state,
+        )
+        self.ticks_done = k + 1
+        if self.progress is not None and (now - self._last_progress >= 0.5 or k == self.K):
+            self._last_progress = now
+            self.progress(k, self.K, self.rate())
+        if k == self.K:
+            self._finish()
+            return
+        for r, c in zip(self.ids, cmds):
+            self.backends[r].step((c.u[0], c.u[1]), t, self.dt)
+        self._begin_tick(k + 1)
+
+    def rate(self) -> float:
+        if self.t_start is None or self.ticks_done == 0:
+            return 0.0
+        return self.ticks_done / max(self._clock() - self.t_start, 1e-9)
+
+    def _finish(self) -> None:
+        self.t_end = self._clock()
+        self.status = "ok"
+        self.writer.end(self.k, "ok")
+        self.phase = "ending"
+        self._deadline = self._clock() + BYE_TIMEOUT_S
+        self._pub_control.put(self.send(Control(self.k, "end")))
+        if self._all_final():
+            self._done()
+
+    def _done(self) -> None:
+        self.phase = "done"
+        self._deadline = None
+        self.finished = True
+
+    def abort(self, reason: str) -> None:
+        """Stop the run: record why, tell everyone, finish with an error."""
+        if self.phase in ("done",):
+            return
+        self.t_end = self._clock()
+        self.status = "aborted"
+        self.writer.end(max(self.k, 0), "aborted", reason)
+        if self.transport is not None:
+            self._pub_control.put(self.send(Control(max(self.k, 0), "abort", reason)))
+        self.phase = "done"
+        self._deadline = None
+        self.fail(reason)
+
+    # --- deadlines -------------------------------------------------------------------
+    def next_deadline(self) -> float | None:
+        return self._deadline
+
+    def on_deadline(self, now_s: float) -> None:
+        if self._deadline is None or now_s < self._deadline:
+            return
+        if self.phase == "waiting":
+            missing = sorted(self.expected - self.ready)
+            names = ", ".join(f"robot {i}" if r == "agent" else r for r, i in missing)
+            alive_not_ready = [f"{r}/{i}" for r, i in missing if (r, i) in self.alive]
+            hint = f" ({', '.join(alive_not_ready)} present but still waiting for their peers)" if alive_not_ready else ""
+            self.abort(f"start timeout after {self.scenario.run.start_timeout_s:g} s: missing {names}{hint}")
+        elif self.phase == "running":
+            late = [r for r in self.ids if r not in self._cmds]
+            parts = [f"robot {r} ({'late' if ('agent', r) in self.alive else 'gone'})" for r in late]
+            if self.has_reference and self._ref is None:
+                parts.append("reference (" + ("late" if ("reference", "reference") in self.alive else "gone") + ")")
+            self.abort(f"tick {self.k} missed its deadline of {self.scenario.run.tick_timeout_s:g} s: no command from {', '.join(parts)}")
+        elif self.phase == "ending":
+            self._done()
+
+    # --- what the manifest says --------------------------------------------------------
+    def timings(self) -> dict[str, Any]:
+        import numpy as np
+
+        wall = (self.t_end or self._clock()) - (self.t_start or self.t_created)
+        b = np.array(self.barrier_s) if self.barrier_s else np.zeros(1)
+        return {
+            "ticks": self.ticks_done,
+            "wall_s": wall,
+            "start_wait_s": (self.t_start or self._clock()) - self.t_created,
+            "ticks_per_s": self.ticks_done / wall if wall > 0 else 0.0,
+            "barrier_ms": {
+                "p50": float(np.percentile(b, 50) * 1e3),
+                "p90": float(np.percentile(b, 90) * 1e3),
+                "p99": float(np.percentile(b, 99) * 1e3),
+                "max": float(b.max() * 1e3),
+            },
+        }

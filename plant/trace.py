@@ -1,0 +1,260 @@
+"""The trace: a msgpack stream written by the plant as the run goes, and its reader.
+
+File ``trace.msgpack`` in the run directory is a sequence of msgpack maps:
+
+- ``header``: format name and version, the resolved scenario, robot ids, field names;
+- ``tick``: one per tick k: time, every robot's measured state (x, y, theta, v, w) at t_k,
+  the command held over [t_k, t_k+1), telemetry, and the reference state at t_k;
+- ``event``: a scheduled event applied by the plant (tick, robot, what);
+- ``link``: a message-level network effect (link, sending tick, delivery tick or dropped);
+- ``end``: how the run ended (``ok`` or ``aborted`` with the reason).
+
+The writer flushes after every tick, so a killed process loses at most the tick being
+written; the reader returns every complete record before a truncated tail and says so.
+Read it with ``Trace.load(run_dir)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import msgpack
+import numpy as np
+from numpy.typing import NDArray
+
+from formation.errors import TraceError
+
+FORMAT = "formation-trace"
+VERSION = 1
+TRACE_FILE = "trace.msgpack"
+STATE_FIELDS = ("x", "y", "theta", "v", "w")
+REFERENCE_FIELDS = ("x", "y", "theta", "v", "w", "dv", "dw")
+
+FloatArray = NDArray[np.float64]
+
+
+class TraceWriter:
+    """Append-only writer; every record is flushed to the OS when written."""
+
+    def __init__(self, path: Path, header: Mapping[str, Any], flush_every: int = 1) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._f: IO[bytes] | None = open(path, "wb")
+        self._packer = msgpack.Packer(use_bin_type=True)
+        self._since_flush = 0
+        self._flush_every = flush_every
+        self._write({"type": "header", "format": FORMAT, "version": VERSION, **header}, flush=True)
+
+    def _write(self, record: Mapping[str, Any], flush: bool) -> None:
+        if self._f is None:
+            raise TraceError(f"{self.path}: trace already closed")
+        self._f.write(self._packer.pack(record))
+        self._since_flush += 1
+        if flush or self._since_flush >= self._flush_every:
+            self._f.flush()
+            self._since_flush = 0
+
+    def tick(
+        self,
+        k: int,
+        t: float,
+        states: Sequence[Sequence[float]],
+        commands: Sequence[Sequence[float]],
+        telemetry: Sequence[Mapping[str, float]],
+        reference: Sequence[float] | None,
+    ) -> None:
+        self._write(
+            {
+                "type": "tick",
+                "k": k,
+                "t": t,
+                "x": [list(s) for s in states],
+                "u": [list(u) for u in commands],
+                "tel": [dict(m) for m in telemetry],
+                "ref": None if reference is None else list(reference),
+            },
+            flush=False,
+        )
+
+    def event(self, k: int, robot: str, kind: str, data: Mapping[str, Any]) -> None:
+        self._write({"type": "event", "k": k, "robot": robot, "kind": kind, **data}, flush=True)
+
+    def link(self, records: Sequence[Sequence[Any]]) -> None:
+        """Network effects: rows of (receiver, sender, kind, sent tick, delivered tick or -1)."""
+        if records:
+            self._write({"type": "link", "rows": [list(r) for r in records]}, flush=False)
+
+    def end(self, k: int, status: str, reason: str = "") -> None:
+        self._write({"type": "end", "k": k, "status": status, "reason": reason}, flush=True)
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.flush()
+            self._f.close()
+            self._f = None
+
+
+def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
+    """Every complete record of a trace file, and a note if the tail was truncated/corrupt."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise TraceError(f"{path}: cannot read the trace: {exc.strerror or exc}") from None
+    unpacker = msgpack.Unpacker(raw=False, strict_map_key=False)
+    unpacker.feed(data)
+    records: list[dict[str, Any]] = []
+    note: str | None = None
+    consumed = 0
+    try:
+        for rec in unpacker:
+            if not isinstance(rec, dict) or "type" not in rec:
+                note = f"record {len(records)} is not a trace record; ignored from there"
+                break
+            records.append(rec)
+            consumed = unpacker.tell()
+    except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError) as exc:
+        note = f"corrupt data after byte {consumed}: {type(exc).__name__}; read up to there"
+    else:
+        if note is None and unpacker.tell() < len(data):
+            note = f"truncated: {len(data) - unpacker.tell()} bytes after the last complete record"
+    if not records or records[0].get("type") != "header" or records[0].get("format") != FORMAT:
+        raise TraceError(f"{path}: not a formation trace (no header record)")
+    if records[0].get("version") != VERSION:
+        raise TraceError(f"{path}: trace version {records[0].get('version')!r}, this reader reads {VERSION}")
+    return records, note
+
+
+@dataclass
+class Trace:
+    """A run's trace as arrays. Index order: [tick, robot, field].
+
+    Attributes:
+        header: the header record (``scenario`` is the resolved scenario as data).
+        robots: robot ids, in column order.
+        tick: int array (K+1,); t: times in s.
+        state: (K+1, N, 5): x_m, y_m, theta_rad (continuous, not wrapped), v_mps, w_radps.
+        command: (K+1, N, 2): the command held from each tick.
+        reference: (K+1, 7) or None: x0, y0, theta0, v0, w0, dv0, dw0.
+        telemetry: name -> (K+1, N), NaN where a robot did not report it.
+        events, links: event records; link rows (receiver, sender, kind, sent, delivered|-1).
+        end: the end record, or None when the run did not finish (crash, kill).
+        note: a message when the file was truncated or corrupt (every complete tick is kept).
+    """
+
+    header: dict[str, Any]
+    robots: list[str]
+    tick: NDArray[np.int64]
+    t: FloatArray
+    state: FloatArray
+    command: FloatArray
+    reference: FloatArray | None
+    telemetry: dict[str, FloatArray]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    links: list[list[Any]] = field(default_factory=list)
+    end: dict[str, Any] | None = None
+    note: str | None = None
+
+    @property
+    def scenario(self) -> dict[str, Any]:
+        return dict(self.header.get("scenario", {}))
+
+    @property
+    def complete(self) -> bool:
+        return self.end is not None and self.end.get("status") == "ok"
+
+    def column(self, robot: str) -> int:
+        return self.robots.index(robot)
+
+    @classmethod
+    def load(cls, run_dir_or_file: str | Path) -> Trace:
+        """Read a trace from a run directory (or the trace file itself).
+
+        Raises:
+            TraceError: no readable header; a truncated or corrupt tail is reported in
+                ``note`` and every complete tick before it is returned.
+        """
+        p = Path(run_dir_or_file)
+        path = p / TRACE_FILE if p.is_dir() else p
+        if not path.exists():
+            raise TraceError(f"{path}: no trace here (is {p} a run directory?)")
+        records, note = read_records(path)
+        header = records[0]
+        robots = list(header.get("robots", []))
+        n = len(robots)
+        ticks = [r for r in records if r.get("type") == "tick"]
+        try:
+            k = np.array([r["k"] for r in ticks], dtype=np.int64)
+            t = np.array([r["t"] for r in ticks], dtype=np.float64)
+            state = np.array([r["x"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 5)
+            command = np.array([r["u"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 2)
+            has_ref = bool(ticks) and ticks[0].get("ref") is not None
+            reference = (
+                np.array([r["ref"] for r in ticks], dtype=np.float64).reshape(len(ticks), 7)
+                if has_ref
+                else None
+            )
+            names: list[str] = []
+            for r in ticks[:1]:
+                for m in r["tel"]:
+                    for key in m:
+                        if key not in names:
+                            names.append(key)
+            telemetry = {name: np.full((len(ticks), n), math.nan) for name in names}
+            for i, r in enumerate(ticks):
+                for j, m in enumerate(r["tel"]):
+                    for key, val in m.items():
+                        arr = telemetry.get(key)
+                        if arr is None:
+                            arr = telemetry[key] = np.full((len(ticks), n), math.nan)
+                        arr[i, j] = val
+        except (KeyError, TypeError, ValueError) as exc:
+            raise TraceError(f"{path}: malformed tick record: {exc}") from None
+        if not ticks:
+            state = np.zeros((0, n, 5))
+            command = np.zeros((0, n, 2))
+        events = [r for r in records if r.get("type") == "event"]
+        links = [row for r in records if r.get("type") == "link" for row in r.get("rows", [])]
+        end = next((r for r in records if r.get("type") == "end"), None)
+        return cls(header, robots, k, t, state, command, reference, telemetry, events, links, end, note)
+
+    def rows(self) -> Iterator[dict[str, Any]]:
+        """One dict per tick and robot (then the reference), for tables."""
+        for i in range(len(self.tick)):
+            for j, rid in enumerate(self.robots):
+                x = self.state[i, j]
+                u = self.command[i, j]
+                row: dict[str, Any] = {
+                    "tick": int(self.tick[i]),
+                    "t": float(self.t[i]),
+                    "robot": rid,
+                    "x": x[0], "y": x[1], "theta": x[2], "v": x[3], "w": x[4],
+                    "u1": u[0], "u2": u[1],
+                }
+                for name, arr in self.telemetry.items():
+                    row[name] = arr[i, j]
+                yield row
+            if self.reference is not None:
+                r = self.reference[i]
+                yield {
+                    "tick": int(self.tick[i]), "t": float(self.t[i]), "robot": "reference",
+                    "x": r[0], "y": r[1], "theta": r[2], "v": r[3], "w": r[4],
+                    "u1": math.nan, "u2": math.nan,
+                    **{name: math.nan for name in self.telemetry},
+                }
+
+    def to_columns(self) -> dict[str, list[Any]]:
+        cols: dict[str, list[Any]] = {}
+        for row in self.rows():
+            for key, val in row.items():
+                cols.setdefault(key, []).append(val)
+        return cols
+
+    def to_pandas(self) -> Any:
+        """The long table (one row per tick and robot) as a pandas DataFrame."""
+        import pandas as pd  # optional; imported only when asked
+
+        return pd.DataFrame(self.to_columns())

@@ -1,0 +1,494 @@
+"""Load a scenario file (TOML), apply ``--set`` overrides, validate, resolve.
+
+Every problem is collected and reported at once, each with its file and dotted key::
+
+    scenarios/bad.toml: 2 problems:
+      - time.dt_s: must be > 0 (got -0.01)
+      - graph.edges[3]: unknown robot 'r9' (robots: r1, r2, ...)
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from formation.errors import ScenarioError
+from scenarios import graph as graphs
+from scenarios.profiles import PROFILE_PARAMS, STEP_PARAMS, Profile, Step
+from scenarios.schema import (
+    BACKENDS,
+    MODEL_PARAMS,
+    ON_MISSED_TICK,
+    RUN_DEFAULTS,
+    ControllerSpec,
+    GraphSpec,
+    OutputSpec,
+    ReferenceSpec,
+    RobotSpec,
+    RunSpec,
+    Scenario,
+    TimeSpec,
+)
+
+DEFAULT_SCENARIO = "ch3_consensus.toml"
+
+TOP_KEYS = {
+    "name", "description", "seed", "time", "robot", "controller", "reference", "graph",
+    "robots", "run", "output",
+}
+ROBOT_KEYS = {"id", "initial", "model", "backend", "controller", "offset", "initial_velocity"}
+
+
+def scenario_path(name: str | Path | None = None) -> Path:
+    """Path of a scenario: an existing file, or the name of one shipped in ``scenarios/``."""
+    if name is None:
+        name = DEFAULT_SCENARIO
+    p = Path(name)
+    if p.exists():
+        return p
+    shipped = resources.files("scenarios")
+    for candidate in (str(name), f"{name}.toml"):
+        f = shipped / candidate
+        if f.is_file():
+            return Path(str(f))
+    return p
+
+
+def shipped_scenarios() -> list[Path]:
+    """Every scenario file shipped with the package."""
+    return sorted(Path(str(f)) for f in resources.files("scenarios").iterdir() if f.name.endswith(".toml"))
+
+
+def resolve_entry_point(entry: str) -> Any:
+    """Import ``"module:attr"`` and return the attribute."""
+    module_name, _, attr = entry.partition(":")
+    if not module_name or not attr:
+        raise ValueError(f"entry point must look like 'module:Name' (got {entry!r})")
+    module = importlib.import_module(module_name)
+    obj: Any = module
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse ``dotted.key=value``; the value is read as TOML, else taken as a string."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ValueError(f"--set {text!r}: expected dotted.key=value")
+    value = value.strip()
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value
+    return key, parsed
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> list[str]:
+    """Apply ``--set`` overrides to the raw file data in place; return the problems."""
+    problems: list[str] = []
+    for text in overrides:
+        try:
+            key, value = parse_override(text)
+        except ValueError as exc:
+            problems.append(str(exc))
+            continue
+        parts = key.split(".")
+        node: Any = raw
+        ok = True
+        i = 0
+        while i < len(parts) - 1:
+            part = parts[i]
+            if isinstance(node, dict) and part == "robots" and isinstance(node.get("robots"), list):
+                rid = parts[i + 1]
+                match = [r for r in node["robots"] if isinstance(r, dict) and r.get("id") == rid]
+                if not match:
+                    ids = [r.get("id") for r in node["robots"] if isinstance(r, dict)]
+                    problems.append(f"--set {key}: no robot {rid!r} (robots: {', '.join(map(str, ids))})")
+                    ok = False
+                    break
+                node = match[0]
+                i += 2
+                continue
+            if not isinstance(node, dict):
+                problems.append(f"--set {key}: {'.'.join(parts[:i])} is not a table")
+                ok = False
+                break
+            node = node.setdefault(part, {})
+            i += 1
+        if not ok:
+            continue
+        if i != len(parts) - 1:
+            problems.append(f"--set {key}: names a robot, not one of its keys")
+            continue
+        if not isinstance(node, dict):
+            problems.append(f"--set {key}: {'.'.join(parts[:-1])} is not a table")
+            continue
+        node[parts[-1]] = value
+    return problems
+
+
+class _Checker:
+    """Collects problems while reading raw data."""
+
+    def __init__(self) -> None:
+        self.problems: list[str] = []
+
+    def add(self, path: str, message: str) -> None:
+        self.problems.append(f"{path}: {message}" if path else message)
+
+    def table(self, raw: Any, path: str, allowed: set[str] | None) -> dict[str, Any]:
+        if not isinstance(raw, dict):
+            self.add(path, f"must be a table (got {type(raw).__name__})")
+            return {}
+        if allowed is not None:
+            for k in raw:
+                if k not in allowed:
+                    self.add(_join(path, k), f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        return raw
+
+    def number(
+        self,
+        raw: Any,
+        path: str,
+        *,
+        positive: bool = False,
+        nonneg: bool = False,
+        default: float | None = None,
+    ) -> float:
+        if raw is None:
+            if default is None:
+                self.add(path, "is required")
+                return math.nan
+            return default
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+            self.add(path, f"must be a number (got {type(raw).__name__} {raw!r})")
+            return math.nan
+        x = float(raw)
+        if not math.isfinite(x):
+            self.add(path, f"must be finite (got {raw!r})")
+        elif positive and x <= 0:
+            self.add(path, f"must be > 0 (got {raw!r})")
+        elif nonneg and x < 0:
+            self.add(path, f"must be >= 0 (got {raw!r})")
+        return x
+
+    def integer(self, raw: Any, path: str, *, minimum: int | None = None, default: int | None = None) -> int:
+        if raw is None:
+            if default is None:
+                self.add(path, "is required")
+                return 0
+            return default
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            self.add(path, f"must be an integer (got {type(raw).__name__} {raw!r})")
+            return 0
+        if minimum is not None and raw < minimum:
+            self.add(path, f"must be >= {minimum} (got {raw})")
+        return raw
+
+    def string(self, raw: Any, path: str, *, default: str | None = None, choices: Sequence[str] | None = None) -> str:
+        if raw is None:
+            if default is None:
+                self.add(path, "is required")
+                return ""
+            return default
+        if not isinstance(raw, str):
+            self.add(path, f"must be a string (got {type(raw).__name__} {raw!r})")
+            return ""
+        if choices is not None and raw not in choices:
+            self.add(path, f"must be one of {', '.join(choices)} (got {raw!r})")
+        return raw
+
+    def vector(self, raw: Any, path: str, n: int, *, default: tuple[float, ...] | None = None) -> tuple[float, ...]:
+        if raw is None:
+            if default is None:
+                self.add(path, f"is required (a list of {n} numbers)")
+                return (math.nan,) * n
+            return default
+        if not isinstance(raw, list) or len(raw) != n:
+            self.add(path, f"must be a list of {n} numbers (got {raw!r})")
+            return (math.nan,) * n
+        return tuple(self.number(x, f"{path}[{i}]") for i, x in enumerate(raw))
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _profile(c: _Checker, raw: Any, path: str) -> Profile:
+    if isinstance(raw, (int, float)) and not isinstance(raw, bool):
+        return Profile("constant", {"value": c.number(raw, path)})
+    t = c.table(raw, path, None)
+    kind = c.string(t.get("profile"), _join(path, "profile"), choices=tuple(PROFILE_PARAMS))
+    spec = PROFILE_PARAMS.get(kind)
+    if spec is None:
+        return Profile("constant", {"value": 0.0})
+    allowed = {"profile", *spec} | ({"steps"} if kind == "steps" else set())
+    c.table(t, path, allowed)
+    params = {
+        k: c.number(t.get(k), _join(path, k), default=d, positive=(k in ("tau_s",)))
+        for k, d in spec.items()
+    }
+    steps: list[Step] = []
+    if kind == "steps":
+        rs = t.get("steps", [])
+        if not isinstance(rs, list):
+            c.add(_join(path, "steps"), "must be a list of tables")
+            rs = []
+        for i, s in enumerate(rs):
+            sp = f"{path}.steps[{i}]"
+            st = c.table(s, sp, set(STEP_PARAMS))
+            vals = {
+                k: c.number(st.get(k), _join(sp, k), default=d, positive=(k == "width_s"))
+                for k, d in STEP_PARAMS.items()
+            }
+            steps.append(Step(vals["at_s"], vals["height"], vals["width_s"]))
+    return Profile(kind, params, tuple(steps))
+
+
+def _law_params(c: _Checker, raw: Mapping[str, Any], path: str) -> ControllerSpec:
+    law = c.string(raw.get("law"), _join(path, "law"))
+    params = {k: v for k, v in raw.items() if k != "law"}
+    if not law:
+        return ControllerSpec(law, params)
+    try:
+        cls = resolve_entry_point(law)
+    except (ImportError, AttributeError, ValueError) as exc:
+        c.add(_join(path, "law"), f"cannot load {law!r}: {exc}")
+        return ControllerSpec(law, params)
+    declared: Mapping[str, Any] | None = getattr(cls, "PARAMS", None)
+    if declared is None:
+        c.add(_join(path, "law"), f"{law!r} is not a controller law (it has no PARAMS)")
+        return ControllerSpec(law, params)
+    resolved: dict[str, Any] = {}
+    for k, v in params.items():
+        if k not in declared:
+            c.add(_join(path, k), f"unknown parameter of {law} (allowed: {', '.join(sorted(declared))})")
+    for k, default in declared.items():
+        v = params.get(k)
+        if v is None and default is None:
+            c.add(_join(path, k), f"is required by {law}")
+            continue
+        if v is None:
+            resolved[k] = default
+            continue
+        if isinstance(default, str) or (default is None and isinstance(v, str)):
+            resolved[k] = c.string(v, _join(path, k))
+        elif isinstance(default, bool):
+            if not isinstance(v, bool):
+                c.add(_join(path, k), f"must be true or false (got {v!r})")
+            resolved[k] = bool(v)
+        elif isinstance(default, int) and not isinstance(default, bool) and isinstance(v, int):
+            resolved[k] = c.integer(v, _join(path, k))
+        else:
+            resolved[k] = c.number(v, _join(path, k))
+    return ControllerSpec(law, resolved)
+
+
+def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
+    """Validate raw scenario data (as read from TOML) and return the resolved ``Scenario``."""
+    c = _Checker()
+    top = c.table(raw, "", TOP_KEYS)
+    name = c.string(top.get("name"), "name", default=Path(source).stem)
+    description = c.string(top.get("description"), "description", default="")
+    seed = c.integer(top.get("seed"), "seed", minimum=0, default=0)
+
+    tt = c.table(top.get("time", {}), "time", {"dt_s", "duration_s", "substeps"})
+    dt = c.number(tt.get("dt_s"), "time.dt_s", positive=True)
+    duration = c.number(tt.get("duration_s"), "time.duration_s", positive=True)
+    substeps = c.integer(tt.get("substeps"), "time.substeps", minimum=1, default=1)
+    if dt > 0 and duration > 0 and math.isfinite(dt) and math.isfinite(duration):
+        k = duration / dt
+        if abs(k - round(k)) > 1e-6 * max(1.0, k):
+            c.add("time.duration_s", f"must be a whole number of ticks of dt_s (got {k:.6g} ticks)")
+    time = TimeSpec(dt, duration, substeps)
+
+    robot_defaults = c.table(top.get("robot", {}), "robot", (ROBOT_KEYS - {"id", "initial", "offset"}) | _all_model_params())
+    ctrl_default = c.table(top.get("controller", {}), "controller", None)
+
+    raw_robots = top.get("robots")
+    robots: list[RobotSpec] = []
+    if not isinstance(raw_robots, list) or not raw_robots:
+        c.add("robots", "at least one robot is required ([[robots]] tables)")
+        raw_robots = []
+    seen: set[str] = set()
+    for i, rr in enumerate(raw_robots):
+        path = f"robots[{i}]"
+        r = c.table(rr, path, ROBOT_KEYS | _all_model_params())
+        rid = c.string(r.get("id"), f"{path}.id")
+        if rid:
+            path = f"robots.{rid}"
+            if rid in seen:
+                c.add(path, "duplicate robot id")
+            if rid in ("reference", "plant") or "/" in rid or "*" in rid or " " in rid:
+                c.add(f"{path}.id", "must not be 'reference' or 'plant' nor contain '/', '*' or spaces")
+            seen.add(rid)
+        merged = {**robot_defaults, **r}
+        model = c.string(merged.get("model"), f"{path}.model", default="kinematic", choices=tuple(MODEL_PARAMS))
+        backend = c.string(merged.get("backend"), f"{path}.backend", default="native", choices=BACKENDS)
+        spec = MODEL_PARAMS.get(model, {})
+        for k in _all_model_params() - set(spec):
+            if k in merged:
+                c.add(_join(path, k), f"is not a parameter of model {model!r}")
+        params = {
+            k: c.number(merged.get(k), _join(path, k), default=d, positive=True) for k, d in spec.items()
+        }
+        initial = c.vector(r.get("initial"), f"{path}.initial", 3)
+        offset_raw = r.get("offset")
+        offset = None if offset_raw is None else c.vector(offset_raw, f"{path}.offset", 2)
+        iv = c.vector(merged.get("initial_velocity"), f"{path}.initial_velocity", 2, default=(0.0, 0.0))
+        ctrl_raw = merged.get("controller", {})
+        ctrl_raw = c.table(ctrl_raw, f"{path}.controller", None)
+        ctrl = _law_params(c, {**ctrl_default, **ctrl_raw}, f"{path}.controller")
+        robots.append(
+            RobotSpec(rid, initial, model, backend, params, ctrl, offset, (iv[0], iv[1]))  # type: ignore[arg-type]
+        )
+    ids = [r.id for r in robots]
+
+    gt = c.table(top.get("graph", {}), "graph", {"edges", "pinned"})
+    edges: list[tuple[str, str]] = []
+    raw_edges = gt.get("edges", [])
+    if not isinstance(raw_edges, list):
+        c.add("graph.edges", "must be a list of [id, id] pairs")
+        raw_edges = []
+    for i, e in enumerate(raw_edges):
+        if not (isinstance(e, list) and len(e) == 2 and all(isinstance(x, str) for x in e)):
+            c.add(f"graph.edges[{i}]", f"must be a pair of robot ids (got {e!r})")
+            continue
+        u, v = e
+        bad = [x for x in (u, v) if x not in ids]
+        for x in bad:
+            c.add(f"graph.edges[{i}]", f"unknown robot {x!r} (robots: {', '.join(ids)})")
+        if u == v:
+            c.add(f"graph.edges[{i}]", f"self-loop on {u!r}")
+        if not bad and u != v:
+            if (u, v) in edges or (v, u) in edges:
+                c.add(f"graph.edges[{i}]", f"duplicate edge {u}-{v}")
+            else:
+                edges.append((u, v))
+    pinned_raw = gt.get("pinned", [])
+    pinned: list[str] = []
+    if not isinstance(pinned_raw, list) or not all(isinstance(x, str) for x in pinned_raw):
+        c.add("graph.pinned", f"must be a list of robot ids (got {pinned_raw!r})")
+    else:
+        for x in pinned_raw:
+            if x not in ids:
+                c.add("graph.pinned", f"unknown robot {x!r} (robots: {', '.join(ids)})")
+            elif x not in pinned:
+                pinned.append(x)
+
+    reference: ReferenceSpec | None = None
+    if "reference" in top:
+        rt = c.table(top["reference"], "reference", {"initial", "v", "w", "d_m"})
+        ref_d_default = robots[0].params.get("d_m", 0.2) if robots else 0.2
+        reference = ReferenceSpec(
+            initial=c.vector(rt.get("initial"), "reference.initial", 3, default=(0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+            v=_profile(c, rt.get("v"), "reference.v") if "v" in rt else _missing(c, "reference.v"),
+            w=_profile(c, rt.get("w"), "reference.w") if "w" in rt else Profile("constant", {"value": 0.0}),
+            d_m=c.number(rt.get("d_m"), "reference.d_m", positive=True, default=ref_d_default),
+        )
+
+    if len(ids) > 1 and not c.problems or (len(ids) > 1 and len(set(ids)) == len(ids) and all(ids)):
+        a = graphs.adjacency(ids, edges)
+        if not graphs.is_connected(a):
+            comps = graphs.components(ids, a)
+            c.add("graph.edges", "graph is not connected; components: " + "; ".join("{" + ", ".join(x) + "}" for x in comps))
+    if reference is not None:
+        if not pinned:
+            c.add("graph.pinned", "no robot is pinned to the reference: at least one robot must measure it (lambda_min(L+B) > 0)")
+        elif len(set(ids)) == len(ids) and all(ids):
+            sp = graphs.spectra(ids, edges, pinned)
+            if sp.lambda_min_h <= 1e-12:
+                c.add("graph", f"lambda_min(L+B) = {sp.lambda_min_h:.3g}: some connected component sees no pinned robot")
+    elif pinned:
+        c.add("graph.pinned", "robots are pinned but the scenario has no [reference]")
+
+    rt_run = c.table(top.get("run", {}), "run", set(RUN_DEFAULTS))
+    run = RunSpec(
+        start_timeout_s=c.number(rt_run.get("start_timeout_s"), "run.start_timeout_s", positive=True, default=RUN_DEFAULTS["start_timeout_s"]),
+        tick_timeout_s=c.number(rt_run.get("tick_timeout_s"), "run.tick_timeout_s", positive=True, default=RUN_DEFAULTS["tick_timeout_s"]),
+        on_missed_tick=c.string(rt_run.get("on_missed_tick"), "run.on_missed_tick", default=RUN_DEFAULTS["on_missed_tick"], choices=ON_MISSED_TICK),
+    )
+    ot = c.table(top.get("output", {}), "output", {"dir"})
+    output = OutputSpec(dir=c.string(ot.get("dir"), "output.dir", default="runs"))
+
+    scenario = Scenario(
+        name=name,
+        description=description,
+        seed=seed,
+        time=time,
+        robots=tuple(robots),
+        graph=GraphSpec(tuple(edges), tuple(pinned)),
+        reference=reference,
+        run=run,
+        output=output,
+        source=source,
+        raw=raw,
+    )
+    if not c.problems:
+        _check_laws(c, scenario)
+    if c.problems:
+        raise ScenarioError(c.problems, source)
+    return scenario
+
+
+def _missing(c: _Checker, path: str) -> Profile:
+    c.add(path, "is required (a number or a profile table)")
+    return Profile("constant", {"value": 0.0})
+
+
+def _all_model_params() -> set[str]:
+    return {k for spec in MODEL_PARAMS.values() for k in spec}
+
+
+def _check_laws(c: _Checker, scenario: Scenario) -> None:
+    """Let each law check its resolved parameters against the whole scenario."""
+    for r in scenario.robots:
+        cls = resolve_entry_point(r.controller.law)
+        check: Callable[[Scenario, str], list[str]] | None = getattr(cls, "check", None)
+        if check is not None:
+            for p in check(scenario, r.id):
+                c.add(f"robots.{r.id}.controller", p)
+
+
+def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Scenario:
+    """Read, override, validate and resolve a scenario file.
+
+    Args:
+        path: a file, or the name of a scenario shipped in ``scenarios/``; None for the default.
+        overrides: ``dotted.key=value`` strings, applied before validation.
+
+    Raises:
+        ScenarioError: listing every problem found, with the file and dotted key of each.
+    """
+    p = scenario_path(path)
+    source = str(path) if path is not None else str(p)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError([f"cannot read the file: {exc.strerror or exc}"], source) from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([f"not valid TOML: {exc}"], source) from None
+    problems = apply_overrides(raw, overrides)
+    try:
+        scenario = build_scenario(raw, source)
+    except ScenarioError as exc:
+        raise ScenarioError([*problems, *exc.problems], source) from None
+    if problems:
+        raise ScenarioError(problems, source)
+    return scenario
+
+
+def scenario_from_dict(data: Mapping[str, Any], source: str = "<resolved>") -> Scenario:
+    """Rebuild a scenario from ``Scenario.to_dict()`` output (as stored in a trace header)."""
+    import copy
+
+    return build_scenario(copy.deepcopy(dict(data)), source)

@@ -1,0 +1,85 @@
+"""Named time profiles for reference and leader velocities: value and time derivative.
+
+``s(tau) = (1 + tanh(tau / width)) / 2`` is the smooth step of the spec (controllers.md §2.9).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+# name -> {parameter: default or None when required}
+PROFILE_PARAMS: Mapping[str, Mapping[str, float | None]] = {
+    "constant": {"value": None},
+    "sinusoid": {"offset": 0.0, "amplitude": None, "omega_radps": None, "phase_rad": 0.0},
+    "steps": {"base": 0.0},
+    "exp_rise": {"final": None, "tau_s": None},
+}
+STEP_PARAMS: Mapping[str, float | None] = {"at_s": None, "height": None, "width_s": 1.0}
+
+
+@dataclass(frozen=True, slots=True)
+class Step:
+    """A smooth step of ``height`` centred at ``at_s`` with half-width ``width_s``."""
+
+    at_s: float
+    height: float
+    width_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Profile:
+    """A scalar function of time f(t), with its derivative."""
+
+    kind: str
+    params: Mapping[str, float]
+    steps: tuple[Step, ...] = ()
+
+    def value(self, t: float) -> float:
+        p = self.params
+        if self.kind == "constant":
+            return p["value"]
+        if self.kind == "sinusoid":
+            return p["offset"] + p["amplitude"] * math.sin(p["omega_radps"] * t + p["phase_rad"])
+        if self.kind == "exp_rise":
+            return p["final"] * (1.0 - math.exp(-t / p["tau_s"]))
+        total = p["base"]
+        for s in self.steps:
+            total += s.height * 0.5 * (1.0 + math.tanh((t - s.at_s) / s.width_s))
+        return total
+
+    def derivative(self, t: float) -> float:
+        p = self.params
+        if self.kind == "constant":
+            return 0.0
+        if self.kind == "sinusoid":
+            w = p["omega_radps"]
+            return p["amplitude"] * w * math.cos(w * t + p["phase_rad"])
+        if self.kind == "exp_rise":
+            return p["final"] / p["tau_s"] * math.exp(-t / p["tau_s"])
+        total = 0.0
+        for s in self.steps:
+            c = math.cosh((t - s.at_s) / s.width_s)
+            total += s.height * 0.5 / (s.width_s * c * c)
+        return total
+
+    def bound(self) -> float:
+        """An upper bound of |f(t)| over t >= 0."""
+        p = self.params
+        if self.kind == "constant":
+            return abs(p["value"])
+        if self.kind == "sinusoid":
+            return abs(p["offset"]) + abs(p["amplitude"])
+        if self.kind == "exp_rise":
+            return abs(p["final"])
+        return abs(p["base"]) + sum(abs(s.height) for s in self.steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"profile": self.kind, **self.params}
+        if self.kind == "steps":
+            out["steps"] = [
+                {"at_s": s.at_s, "height": s.height, "width_s": s.width_s} for s in self.steps
+            ]
+        return out

@@ -1,0 +1,179 @@
+"""The resolved, validated form of a scenario: frozen dataclasses, SI units.
+
+Files are TOML (see ``scenarios/*.toml``); ``scenarios.loader.load_scenario`` turns one into a
+``Scenario`` or raises a ``ScenarioError`` that lists every problem. A default is defined here
+and nowhere else.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from scenarios.graph import neighbours as graph_neighbours
+from scenarios.profiles import Profile
+
+# Robot models and their physical parameters, with defaults (None: required).
+MODEL_PARAMS: Mapping[str, Mapping[str, float | None]] = {
+    # (2.2): front point at d_m ahead of the axle midpoint; input (v, w).
+    "kinematic": {"d_m": 0.2},
+}
+BACKENDS = ("native",)
+
+RUN_DEFAULTS: Mapping[str, Any] = {
+    "start_timeout_s": 30.0,
+    "tick_timeout_s": 5.0,
+    "on_missed_tick": "stop",
+}
+ON_MISSED_TICK = ("stop",)
+
+
+@dataclass(frozen=True, slots=True)
+class TimeSpec:
+    """Integer ticks of period ``dt_s``; ``ticks`` is K, so ticks 0..K run."""
+
+    dt_s: float
+    duration_s: float
+    substeps: int = 1
+
+    @property
+    def ticks(self) -> int:
+        return int(round(self.duration_s / self.dt_s))
+
+    def t(self, tick: int) -> float:
+        """Time of a tick, from the integer (never accumulated)."""
+        return tick * self.dt_s
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerSpec:
+    """A law by entry point (``"module:Class"``) and its parameters."""
+
+    law: str
+    params: Mapping[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class RobotSpec:
+    """One robot: initial front-point pose, model and parameters, controller, pattern slot."""
+
+    id: str
+    initial: tuple[float, float, float]
+    model: str
+    backend: str
+    params: Mapping[str, float]
+    controller: ControllerSpec
+    offset: tuple[float, float] | None = None
+    initial_velocity: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceSpec:
+    """The virtual leader (ch. 3-5): a unicycle whose front point is r0 = (x0, y0)."""
+
+    initial: tuple[float, float, float]
+    v: Profile
+    w: Profile
+    d_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class GraphSpec:
+    """Undirected communication graph and the robots that measure the reference."""
+
+    edges: tuple[tuple[str, str], ...]
+    pinned: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class RunSpec:
+    """Wall-clock policies of a distributed run (they never change the trace)."""
+
+    start_timeout_s: float = RUN_DEFAULTS["start_timeout_s"]
+    tick_timeout_s: float = RUN_DEFAULTS["tick_timeout_s"]
+    on_missed_tick: str = RUN_DEFAULTS["on_missed_tick"]
+
+
+@dataclass(frozen=True, slots=True)
+class OutputSpec:
+    dir: str = "runs"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete, validated scenario."""
+
+    name: str
+    description: str
+    seed: int
+    time: TimeSpec
+    robots: tuple[RobotSpec, ...]
+    graph: GraphSpec
+    reference: ReferenceSpec | None
+    run: RunSpec = field(default_factory=RunSpec)
+    output: OutputSpec = field(default_factory=OutputSpec)
+    source: str = "<memory>"
+    raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        return tuple(r.id for r in self.robots)
+
+    def robot(self, robot_id: str) -> RobotSpec:
+        for r in self.robots:
+            if r.id == robot_id:
+                return r
+        raise KeyError(robot_id)
+
+    @property
+    def neighbours(self) -> Mapping[str, tuple[str, ...]]:
+        return graph_neighbours(self.ids, self.graph.edges)
+
+    def is_pinned(self, robot_id: str) -> bool:
+        return robot_id in self.graph.pinned
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scenario as plain data (TOML/JSON/msgpack friendly)."""
+        out: dict[str, Any] = {
+            "name": self.name,
+            "description": self.description,
+            "seed": self.seed,
+            "time": {
+                "dt_s": self.time.dt_s,
+                "duration_s": self.time.duration_s,
+                "substeps": self.time.substeps,
+            },
+            "graph": {
+                "edges": [list(e) for e in self.graph.edges],
+                "pinned": list(self.graph.pinned),
+            },
+            "run": {
+                "start_timeout_s": self.run.start_timeout_s,
+                "tick_timeout_s": self.run.tick_timeout_s,
+                "on_missed_tick": self.run.on_missed_tick,
+            },
+            "output": {"dir": self.output.dir},
+            "robots": [],
+        }
+        for r in self.robots:
+            rd: dict[str, Any] = {
+                "id": r.id,
+                "initial": list(r.initial),
+                "model": r.model,
+                "backend": r.backend,
+                **dict(r.params),
+                "controller": {"law": r.controller.law, **dict(r.controller.params)},
+                "initial_velocity": list(r.initial_velocity),
+            }
+            if r.offset is not None:
+                rd["offset"] = list(r.offset)
+            out["robots"].append(rd)
+        if self.reference is not None:
+            out["reference"] = {
+                "initial": list(self.reference.initial),
+                "d_m": self.reference.d_m,
+                "v": self.reference.v.to_dict(),
+                "w": self.reference.w.to_dict(),
+            }
+        return out

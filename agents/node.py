@@ -64,6 +64,8 @@ class AgentNode(NodeBase):
         self._motion_buf: dict[int, Motion] = {}
         self._motion_latest = -1
         self._law_state: Any = None
+        self._inputs = len(self.neighbours) + int(self.pinned) + int(self.needs_motion) + 1
+        self._have = 0  # inputs of tick self.k received so far (measurement included)
         self._ready_sent = False
         self._started = False
         self._clock = clock
@@ -129,7 +131,7 @@ class AgentNode(NodeBase):
         self._meas = msg
         extra = self.law.shared(self._law_state, own)
         self._pub_shared.put(self.send(Shared(self.robot_id, msg.tick, msg.state, extra)))
-        self._advance()
+        self._arrived(msg.tick)
 
     def _on_shared(self, msg: Shared) -> None:
         j = msg.robot
@@ -138,7 +140,7 @@ class AgentNode(NodeBase):
             return
         self._nb_buf[j][msg.tick] = msg
         self._nb_latest[j] = msg.tick
-        self._advance()
+        self._arrived(msg.tick)
 
     def _on_reference(self, msg: Reference) -> None:
         if msg.tick <= self._ref_latest or msg.tick > self.k + 1:
@@ -146,7 +148,7 @@ class AgentNode(NodeBase):
             return
         self._ref_buf[msg.tick] = msg
         self._ref_latest = msg.tick
-        self._advance()
+        self._arrived(msg.tick)
 
     def _on_motion(self, msg: Motion) -> None:
         if msg.tick <= self._motion_latest or msg.tick > self.k + 1:
@@ -154,7 +156,7 @@ class AgentNode(NodeBase):
             return
         self._motion_buf[msg.tick] = msg
         self._motion_latest = msg.tick
-        self._advance()
+        self._arrived(msg.tick)
 
     def _on_control(self, msg: Control) -> None:
         if msg.event == "end":
@@ -164,6 +166,13 @@ class AgentNode(NodeBase):
             self.fail(f"the plant aborted the run: {msg.reason}")
 
     # --- the tick --------------------------------------------------------------------
+    def _arrived(self, tick: int) -> None:
+        """One input of ``tick`` is in; inputs of the next tick are counted when it starts."""
+        if tick == self.k:
+            self._have += 1
+            if self._have >= self._inputs:
+                self._advance()
+
     def _advance(self) -> None:
         k = self.k
         m = self._meas
@@ -199,3 +208,10 @@ class AgentNode(NodeBase):
         self._pub_command.put(self.send(Command(self.robot_id, k, out.command, out.telemetry)))
         self._meas = None
         self.k = k + 1
+        # inputs of the new tick that came early (a neighbour one tick ahead)
+        nxt = self.k
+        self._have = (
+            sum(1 for j in self.neighbours if self._nb_latest[j] >= nxt)
+            + int(self.pinned and self._ref_latest >= nxt)
+            + int(self.needs_motion and self._motion_latest >= nxt)
+        )

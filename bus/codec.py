@@ -65,32 +65,39 @@ def encode(msg: Message, run: str, sender: str) -> bytes:
     return _packer.pack([SCHEMA_VERSION, msg.KIND, run, sender, getattr(msg, "tick", 0), body])
 
 
+_NUMBER_TYPES = frozenset((float, int))
+_isfinite = math.isfinite
+
+
 def _vector(body: Any, n: int, what: str) -> tuple[float, ...]:
-    if not isinstance(body, list) or len(body) != n:
+    if type(body) is not list or len(body) != n:
         raise DecodeError(f"{what}: expected {n} numbers, got {_short(body)}")
-    out = []
-    for x in body:
-        if isinstance(x, bool) or not isinstance(x, (int, float)):
-            raise DecodeError(f"{what}: not a number: {_short(x)}")
-        xf = float(x)
-        if not math.isfinite(xf):
-            raise DecodeError(f"{what}: non-finite number {xf!r}")
-        out.append(xf)
-    return tuple(out)
+    types = set(map(type, body))
+    if not types <= _NUMBER_TYPES:  # bool is its own type, so it is rejected too
+        bad = next(x for x in body if type(x) not in _NUMBER_TYPES)
+        raise DecodeError(f"{what}: not a number: {_short(bad)}")
+    out = tuple(map(float, body)) if int in types else tuple(body)
+    if not all(map(_isfinite, out)):
+        raise DecodeError(f"{what}: non-finite number in {_short(out)}")
+    return out
 
 
 def _named(body: Any, what: str) -> dict[str, float]:
-    if not isinstance(body, dict) or len(body) > MAX_TELEMETRY:
+    if type(body) is not dict or len(body) > MAX_TELEMETRY:
         raise DecodeError(f"{what}: expected a map of at most {MAX_TELEMETRY} numbers")
-    out: dict[str, float] = {}
-    for k, v in body.items():
-        if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise DecodeError(f"{what}: bad entry {_short(k)}: {_short(v)}")
-        vf = float(v)
-        if not math.isfinite(vf):
-            raise DecodeError(f"{what}: {k} is non-finite ({vf!r})")
-        out[k] = vf
-    return out
+    if not body:
+        return body
+    values = body.values()
+    types = set(map(type, values))
+    if not types <= _NUMBER_TYPES or not set(map(type, body)) <= {str}:
+        bad = next(k for k, v in body.items() if type(k) is not str or type(v) not in _NUMBER_TYPES)
+        raise DecodeError(f"{what}: bad entry {_short(bad)}: {_short(body[bad])}")
+    if int in types:
+        body = {k: float(v) for k, v in body.items()}
+    if not all(map(_isfinite, body.values())):
+        bad = next(k for k, v in body.items() if not _isfinite(v))
+        raise DecodeError(f"{what}: {bad} is non-finite ({body[bad]!r})")
+    return body
 
 
 def _short(x: Any) -> str:
@@ -117,18 +124,18 @@ def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise DecodeError(f"not msgpack: {type(exc).__name__}: {exc}") from None
-    if not isinstance(obj, list) or len(obj) != 6:
+    if type(obj) is not list or len(obj) != 6:
         raise DecodeError(f"not a message envelope: {_short(obj)}")
     schema, got_kind, got_run, got_sender, tick, body = obj
-    if schema != SCHEMA_VERSION:
+    if schema != SCHEMA_VERSION or type(schema) is not int:
         raise DecodeError(f"schema {_short(schema)}, expected {SCHEMA_VERSION}", "wrong_schema")
     if got_kind != kind:
         raise DecodeError(f"kind {_short(got_kind)}, expected {kind!r}", "wrong_kind")
     if got_run != run:
         raise DecodeError(f"message of run {_short(got_run)}, this is run {run!r}", "wrong_run")
-    if not isinstance(got_sender, str) or (sender is not None and got_sender != sender):
+    if type(got_sender) is not str or (sender is not None and got_sender != sender):
         raise DecodeError(f"sender {_short(got_sender)}, expected {sender!r}", "wrong_sender")
-    if isinstance(tick, bool) or not isinstance(tick, int) or tick < 0:
+    if type(tick) is not int or tick < 0:
         raise DecodeError(f"bad tick {_short(tick)}")
     if kind == Measurement.KIND:
         if not isinstance(body, list) or len(body) != 2 or not isinstance(body[0], str):

@@ -38,6 +38,11 @@ def newest_arrived(buffer: dict[int, T], link: Link, tick: int) -> tuple[int, T]
     """
     if not buffer:
         return None
+    if link is PERFECT and tick in buffer:
+        if len(buffer) > 1:
+            for s in [s for s in buffer if s < tick]:
+                del buffer[s]
+        return tick, buffer[tick]
     best: int | None = None
     for s in sorted(buffer, reverse=True):
         if s > tick:

@@ -27,6 +27,7 @@ class InMemoryBus:
         self._queue: deque[Callable[[], None]] = deque()
         self._subs: dict[str, list[_Sub]] = {}
         self._pattern_subs: list[_Sub] = []
+        self._pattern_cache: dict[str, list[_Sub]] = {}
         self._tokens: dict[str, InMemoryTransport] = {}
         self._watchers: list[tuple[str, TokenHandler, InMemoryTransport]] = []
         self.delivered = 0
@@ -39,8 +40,11 @@ class InMemoryBus:
         for sub in self._subs.get(key, ()):
             if not sub.owner.closed:
                 self._queue.append(lambda s=sub: s.owner.closed or s.handler(key, payload))
-        for sub in self._pattern_subs:
-            if not sub.owner.closed and key_matches(sub.key, key):
+        matching = self._pattern_cache.get(key)
+        if matching is None:
+            matching = self._pattern_cache[key] = [s for s in self._pattern_subs if key_matches(s.key, key)]
+        for sub in matching:
+            if not sub.owner.closed:
                 self._queue.append(lambda s=sub: s.owner.closed or s.handler(key, payload))
 
     def _token(self, key: str, alive: bool, owner: InMemoryTransport) -> None:
@@ -104,6 +108,7 @@ class InMemoryTransport:
         sub = _Sub(key, handler, self)
         if "*" in key:
             self.bus._pattern_subs.append(sub)
+            self.bus._pattern_cache.clear()
         else:
             self.bus._subs.setdefault(key, []).append(sub)
 

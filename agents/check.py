@@ -1,0 +1,71 @@
+"""Conformance checker for controller laws (in the manner of Gymnasium's ``check_env``).
+
+``check_controller(law, obs)`` raises ``AssertionError``-free ``ControllerCheckError`` with
+every failed property: the output is a pair of finite floats; the law does not mutate its
+inputs; it tolerates no neighbours and no reference; it is deterministic for equal inputs.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import replace
+from typing import Any
+
+from agents.contract import Observation, Output
+from formation.errors import CosimError
+
+
+class ControllerCheckError(CosimError):
+    def __init__(self, problems: list[str]) -> None:
+        self.problems = problems
+        super().__init__("controller check failed:\n" + "\n".join(f"  - {p}" for p in problems))
+
+
+def _output_problems(out: Any, what: str) -> list[str]:
+    if not isinstance(out, Output):
+        return [f"{what}: update must return (state, Output), got {type(out).__name__}"]
+    problems = []
+    if len(out.command) != 2 or not all(isinstance(x, float) and math.isfinite(x) for x in out.command):
+        problems.append(f"{what}: command must be two finite floats, got {out.command!r}")
+    for k, v in out.telemetry.items():
+        if not isinstance(k, str) or not isinstance(v, float) or not math.isfinite(v):
+            problems.append(f"{what}: telemetry {k!r} = {v!r} is not a finite float")
+    return problems
+
+
+def check_controller(law: Any, obs: Observation) -> None:
+    """Check one law on one observation; raise ``ControllerCheckError`` listing every failure."""
+    problems: list[str] = []
+    for attr in ("PARAMS", "uses_reference_motion", "init_state", "shared", "update"):
+        if not hasattr(law, attr):
+            problems.append(f"missing {attr}")
+    if problems:
+        raise ControllerCheckError(problems)
+    state = law.init_state(obs.own)
+    state_copy = copy.deepcopy(state)
+    obs_copy = copy.deepcopy(obs)
+    shared = law.shared(state, obs.own)
+    if not all(isinstance(k, str) and isinstance(v, float) and math.isfinite(v) for k, v in dict(shared).items()):
+        problems.append(f"shared() must map names to finite floats, got {shared!r}")
+    s1, out1 = law.update(state, obs)
+    problems += _output_problems(out1, "update")
+    if obs != obs_copy:
+        problems.append("update mutated its observation")
+    try:
+        state_unchanged = state == state_copy
+    except Exception:  # noqa: BLE001 - numpy arrays compare elementwise
+        state_unchanged = True
+    if not state_unchanged:
+        problems.append("update mutated its input state (return a new state instead)")
+    _, out2 = law.update(copy.deepcopy(state_copy), obs_copy)
+    if isinstance(out1, Output) and isinstance(out2, Output) and (out1.command != out2.command or dict(out1.telemetry) != dict(out2.telemetry)):
+        problems.append("update is not deterministic for equal inputs")
+    alone = replace(obs, neighbours={}, reference=None, motion=None)
+    try:
+        _, out3 = law.update(law.init_state(obs.own), alone)
+        problems += _output_problems(out3, "update with no neighbours and no reference")
+    except Exception as exc:  # noqa: BLE001 - any crash is a finding
+        problems.append(f"update with no neighbours and no reference raised {type(exc).__name__}: {exc}")
+    if problems:
+        raise ControllerCheckError(problems)

@@ -1,0 +1,162 @@
+"""The ``formation`` command.
+
+    formation run [SCENARIO] [--layout processes|inprocess] [--out RUN_DIR] [--set key=value ...]
+    formation check SCENARIO [--set key=value ...]
+    formation report RUN_DIR [RUN_DIR ...] [--out DIR]
+    formation export RUN_DIR [--csv FILE] [--parquet FILE]
+
+Exit status: 0 on success, 1 when a run fails, 2 on bad input (scenario, flags, run dir).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from formation.errors import CosimError, ScenarioError, TraceError
+
+log = logging.getLogger("formation")
+
+
+def _add_scenario(p: argparse.ArgumentParser, optional: bool = False) -> None:
+    if optional:
+        p.add_argument("scenario", nargs="?", default=None, help="scenario file or shipped name (default: ch3_consensus)")
+    else:
+        p.add_argument("scenario", help="scenario file, or the name of one shipped in scenarios/")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value, e.g. --set controller.alpha=2 (repeatable)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="formation", description="Co-simulation of distributed formation control of wheeled robots.")
+    parser.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run a scenario and write its run directory")
+    _add_scenario(p, optional=True)
+    p.add_argument("--layout", choices=["processes", "inprocess"], default="inprocess",
+                   help="processes: one OS process per robot over zenoh (default); inprocess: one process, in-memory bus")
+    p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
+    p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+    p = sub.add_parser("check", help="validate a scenario; print it resolved with the graph spectra")
+    _add_scenario(p)
+
+    p = sub.add_parser("report", help="write figures and summary of one or more runs")
+    p.add_argument("run_dirs", nargs="+", type=Path)
+    p.add_argument("--out", type=Path, default=None, help="write here instead of into each run directory")
+
+    p = sub.add_parser("export", help="export a trace as CSV and/or Parquet")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--csv", type=Path, default=None)
+    p.add_argument("--parquet", type=Path, default=None)
+    return parser
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from scenarios import graph as graphs
+    from scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    print(json.dumps(scenario.to_dict(), indent=2))
+    sp = graphs.spectra(scenario.ids, scenario.graph.edges, scenario.graph.pinned)
+    print("eigenvalues of L:     " + " ".join(f"{x:.4f}" for x in sp.laplacian))
+    if scenario.graph.pinned:
+        print("eigenvalues of L + B: " + " ".join(f"{x:.4f}" for x in sp.h))
+        print(f"lambda_min(L + B) = {sp.lambda_min_h:.4f}")
+    print(f"{scenario.source}: OK ({len(scenario.robots)} robots, {scenario.time.ticks} ticks of {scenario.time.dt_s:g} s)")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from formation.launch import default_run_dir, new_run_id, run_inprocess
+    from formation.progress import Progress
+    from scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    run_id = new_run_id()
+    run_dir = args.out or default_run_dir(scenario, run_id)
+    progress = Progress(scenario.time.dt_s, enabled=not args.quiet)
+    print(f"running {scenario.name} ({len(scenario.robots)} robots, {scenario.time.ticks} ticks), layout {args.layout}, into {run_dir}", file=sys.stderr)
+    if args.layout == "inprocess":
+        result = run_inprocess(scenario, run_dir, progress=progress, run_id=run_id)
+    else:
+        from formation.processes import run_processes
+
+        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, overrides=args.overrides)
+    if not args.no_report:
+        try:
+            _report([run_dir], None, show=True)
+        except TraceError as exc:
+            print(f"no report: {exc}", file=sys.stderr)
+    if not result.ok:
+        print(f"formation run: FAILED: {result.error}", file=sys.stderr)
+        return 1
+    print(f"run directory: {run_dir}")
+    return 0
+
+
+def _report(run_dirs: Sequence[Path], out: Path | None, show: bool) -> None:
+    from formation.report import report, summary_table
+
+    summaries, written = report(run_dirs, out)
+    if show:
+        for s in summaries:
+            print(summary_table(s))
+        print(f"wrote {len(written)} figures and {len(summaries)} summary.json")
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    _report(args.run_dirs, args.out, show=True)
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from formation.export import export_csv, export_parquet
+    from plant.trace import Trace
+
+    if args.csv is None and args.parquet is None:
+        print("formation export: give --csv FILE and/or --parquet FILE", file=sys.stderr)
+        return 2
+    trace = Trace.load(args.run_dir)
+    if trace.note:
+        print(f"warning: {trace.note}", file=sys.stderr)
+    if args.csv is not None:
+        n = export_csv(trace, args.csv)
+        print(f"wrote {n} rows to {args.csv}")
+    if args.parquet is not None:
+        n = export_parquet(trace, args.parquet)
+        print(f"wrote {n} rows to {args.parquet}")
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "check": cmd_check, "report": cmd_report, "export": cmd_export}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return COMMANDS[args.command](args)
+    except ScenarioError as exc:
+        print(f"formation {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except TraceError as exc:
+        print(f"formation {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except CosimError as exc:
+        print(f"formation {args.command}: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"formation {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,174 @@
+"""Figures and summary of a run, from its trace (``formation report RUN_DIR``).
+
+Chapter-3-style runs (a reference and a pattern) get:
+- fig3_4_trajectories.png: robot paths with formation snapshots, the reference path (black)
+  and the followers' centroid path (blue);
+- fig3_5_x.png, fig3_6_y.png: x0 (y0) against the centroid, and the error;
+- fig3_7_headings.png: w_i - w0 and theta_i - theta0;
+- errors.png: pattern, centroid, heading errors on a log scale.
+Every run gets velocities.png (v and w of every robot).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from formation.metrics import consensus_errors, offsets, summarize
+from plant.trace import Trace
+
+SUMMARY_FILE = "summary.json"
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _snapshot_ticks(n: int, count: int = 5) -> list[int]:
+    if n <= 1:
+        return [0]
+    return sorted({int(round(i * (n - 1) / (count - 1))) for i in range(count)})
+
+
+def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
+    plt = _plt()
+    errs = consensus_errors(trace)
+    t = trace.t
+    h = trace.state[:, :, :2]
+    ref = trace.reference
+    assert ref is not None
+    written: list[Path] = []
+    edges = [tuple(e) for e in trace.scenario.get("graph", {}).get("edges", [])]
+    idx = {rid: j for j, rid in enumerate(trace.robots)}
+
+    fig, ax = plt.subplots(figsize=(9, 6))
+    for j, rid in enumerate(trace.robots):
+        ax.plot(h[:, j, 0], h[:, j, 1], lw=0.8, label=rid)
+    ax.plot(ref[:, 0], ref[:, 1], "k-", lw=1.6, label="reference r0")
+    c = h.mean(axis=1)
+    ax.plot(c[:, 0], c[:, 1], "b--", lw=1.2, label="centroid")
+    for i in _snapshot_ticks(len(t)):
+        for u, v in edges:
+            a, b = h[i, idx[u]], h[i, idx[v]]
+            ax.plot([a[0], b[0]], [a[1], b[1]], color="0.6", lw=0.6)
+        ax.plot(h[i, :, 0], h[i, :, 1], "o", ms=4, color="C3")
+        ax.plot(ref[i, 0], ref[i, 1], "k*", ms=8)
+        ax.annotate(f"{t[i]:.0f} s", (ref[i, 0], ref[i, 1]), textcoords="offset points", xytext=(4, 6), fontsize=8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{label}trajectories, formation snapshots, reference and centroid (Fig. 3.4)")
+    ax.legend(fontsize=7, ncol=2)
+    written.append(_save(fig, out / "fig3_4_trajectories.png"))
+
+    for axis, name, fig_no in ((0, "x", "3.5"), (1, "y", "3.6")):
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        a1.plot(t, ref[:, axis], "k-", label=f"{name}0 (reference)")
+        a1.plot(t, c[:, axis], "b--", label=f"centroid {name}")
+        a1.set_ylabel(f"{name} [m]")
+        a1.legend(fontsize=8)
+        a1.set_title(f"{label}{name}0 against the followers' centroid (Fig. {fig_no})")
+        a2.plot(t, errs["centroid_xy_m"][:, axis], "r-")
+        a2.set_ylabel(f"centroid {name} - {name}0 [m]")
+        a2.set_xlabel("t [s]")
+        a2.axhline(0, color="0.5", lw=0.5)
+        written.append(_save(fig, out / f"fig{fig_no.replace('.', '_')}_{name}.png"))
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for j, rid in enumerate(trace.robots):
+        a1.plot(t, errs["turn_rate_each_radps"][:, j], lw=0.8, label=rid)
+        a2.plot(t, errs["heading_each_rad"][:, j], lw=0.8, label=rid)
+    a1.set_ylabel("w_i - w0 [rad/s]")
+    lim = np.nanpercentile(np.abs(errs["turn_rate_each_radps"]), 99) * 1.2 or 1.0
+    a1.set_ylim(-lim, lim)
+    a2.set_ylabel("theta_i - theta0 [rad]")
+    a2.set_xlabel("t [s]")
+    a1.legend(fontsize=7, ncol=3)
+    a1.set_title(f"{label}turn-rate and heading errors (Fig. 3.7)")
+    written.append(_save(fig, out / "fig3_7_headings.png"))
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for key, style in (("pattern_m", "C0"), ("centroid_m", "C1"), ("heading_rad", "C2")):
+        ax.semilogy(t, np.maximum(errs[key], 1e-12), color=style, label=key)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("error")
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"{label}formation errors")
+    written.append(_save(fig, out / "errors.png"))
+    return written
+
+
+def figure_velocities(trace: Trace, out: Path, label: str = "") -> Path:
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for j, rid in enumerate(trace.robots):
+        a1.plot(trace.t, trace.state[:, j, 3], lw=0.8, label=rid)
+        a2.plot(trace.t, trace.state[:, j, 4], lw=0.8, label=rid)
+    a1.set_ylabel("v [m/s]")
+    a2.set_ylabel("w [rad/s]")
+    a2.set_xlabel("t [s]")
+    a1.legend(fontsize=7, ncol=3)
+    a1.set_title(f"{label}linear and angular velocities")
+    return _save(fig, out / "velocities.png")
+
+
+def _save(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return path
+
+
+def summary_table(summary: dict[str, Any]) -> str:
+    """A short plain-text table of the summary."""
+    lines = [f"run of {summary.get('scenario')}: {summary.get('ticks')} ticks, {summary.get('duration_s'):g} s"
+             + ("" if summary.get("complete") else "  (INCOMPLETE)")]
+    if "settling_s" in summary:
+        lines.append(f"  {'error':<18}{'initial':>12}{'final':>12}{'settling':>12}")
+        for (key, thr), (_, ts) in zip(
+            (("pattern_m", "2 cm"), ("centroid_m", "1 cm"), ("heading_rad", "0.01 rad"), ("turn_rate_radps", "0.01 rad/s")),
+            summary["settling_s"].items(),
+        ):
+            tsx = "never" if not math.isfinite(ts) else f"{ts:.2f} s"
+            lines.append(f"  {key:<18}{summary['initial'][key]:>12.4g}{summary['final'][key]:>12.3g}{tsx:>12}  (< {thr})")
+        rate = summary.get("decay_rate_2_15s", math.nan)
+        lam = summary.get("alpha_lambda_min_h")
+        extra = f" (alpha*lambda_min(L+B) = {lam:.4f})" if lam is not None else ""
+        lines.append(f"  decay rate of the pattern error, 2-15 s: {rate:.4f} 1/s{extra}")
+    lines.append(f"  peak |v| = {summary.get('peak_abs_v_mps', math.nan):.3g} m/s, peak |w| = {summary.get('peak_abs_w_radps', math.nan):.3g} rad/s")
+    if summary.get("trace_note"):
+        lines.append(f"  note: {summary['trace_note']}")
+    if summary.get("aborted"):
+        lines.append(f"  aborted: {summary['aborted']}")
+    return "\n".join(lines)
+
+
+def report(run_dirs: Sequence[Path], out: Path | None = None) -> tuple[list[dict[str, Any]], list[Path]]:
+    """Write summary.json and figures for each run (into its own directory, or ``out``)."""
+    summaries = []
+    written: list[Path] = []
+    for run_dir in run_dirs:
+        trace = Trace.load(run_dir)
+        summary = summarize(trace)
+        target = out / run_dir.name if (out is not None and len(run_dirs) > 1) else (out or run_dir)
+        target.mkdir(parents=True, exist_ok=True)
+        (target / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+        figs = target / "figures"
+        if len(trace.t) > 0:
+            if trace.reference is not None and offsets(trace) is not None:
+                written += figures_consensus(trace, figs)
+            written.append(figure_velocities(trace, figs))
+        summaries.append(summary)
+    return summaries, written

@@ -1,0 +1,90 @@
+"""Codec round trips (hypothesis) and rejection of everything malformed."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bus.codec import decode, encode
+from bus.messages import Clock, Command, Control, Measurement, Motion, Reference, Shared
+from formation.errors import DecodeError
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+ticks = st.integers(0, 2**40)
+ident = st.text(st.characters(whitelist_categories=("Ll", "Nd")), min_size=1, max_size=8)
+names = st.dictionaries(st.text(min_size=1, max_size=10), finite, max_size=8)
+
+
+@settings(max_examples=300)
+@given(ident, ticks, st.tuples(*[finite] * 5))
+def test_measurement_round_trip(robot: str, k: int, s: tuple[float, ...]) -> None:
+    msg = Measurement(robot, k, s)
+    out = decode(encode(msg, "run1", "plant"), Measurement.KIND, "run1", "plant")
+    assert out == msg
+    assert all(math.copysign(1, a) == math.copysign(1, b) for a, b in zip(out.state, s))  # -0.0 kept
+
+
+@settings(max_examples=300)
+@given(ident, ticks, st.tuples(*[finite] * 5), names)
+def test_shared_round_trip(robot: str, k: int, s: tuple[float, ...], extra: dict[str, float]) -> None:
+    msg = Shared(robot, k, s, extra)
+    assert decode(encode(msg, "r", robot), Shared.KIND, "r", robot) == msg
+
+
+@settings(max_examples=300)
+@given(ident, ticks, st.tuples(finite, finite), names)
+def test_command_round_trip(robot: str, k: int, u: tuple[float, ...], tel: dict[str, float]) -> None:
+    msg = Command(robot, k, u, tel)
+    assert decode(encode(msg, "r", robot), Command.KIND, "r", robot) == msg
+
+
+@given(ticks, st.tuples(*[finite] * 7), st.tuples(*[finite] * 5))
+def test_reference_and_motion_round_trip(k: int, s: tuple[float, ...], m: tuple[float, ...]) -> None:
+    assert decode(encode(Reference(k, s), "r", "reference"), Reference.KIND, "r", "reference") == Reference(k, s)
+    assert decode(encode(Motion(k, m), "r", "reference"), Motion.KIND, "r", "reference") == Motion(k, m)
+    assert decode(encode(Clock(k), "r", "plant"), Clock.KIND, "r", "plant") == Clock(k)
+    c = Control(k, "abort", "why")
+    assert decode(encode(c, "r", "plant"), Control.KIND, "r", "plant") == c
+
+
+def good() -> bytes:
+    return encode(Command("r1", 3, (1.0, 2.0), {"e": 0.5}), "run", "r1")
+
+
+@pytest.mark.parametrize(
+    ("payload", "category"),
+    [
+        (b"\xc1garbage", "malformed"),
+        (msgpack.packb([1, "cmd", "run", "r1", 3]), "malformed"),
+        (msgpack.packb([2, "cmd", "run", "r1", 3, [[1.0, 2.0], {}]]), "wrong_schema"),
+        (msgpack.packb([1, "meas", "run", "r1", 3, [[1.0, 2.0], {}]]), "wrong_kind"),
+        (msgpack.packb([1, "cmd", "other", "r1", 3, [[1.0, 2.0], {}]]), "wrong_run"),
+        (msgpack.packb([1, "cmd", "run", "r2", 3, [[1.0, 2.0], {}]]), "wrong_sender"),
+        (msgpack.packb([1, "cmd", "run", "r1", -1, [[1.0, 2.0], {}]]), "malformed"),
+        (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0, float("nan")], {}]]), "malformed"),
+        (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0, float("inf")], {}]]), "malformed"),
+        (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0], {}]]), "malformed"),
+        (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0, "x"], {}]]), "malformed"),
+        (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0, 2.0], {"e": float("nan")}]]), "malformed"),
+        (msgpack.packb([1, "cmd", "run", "r1", True, [[1.0, 2.0], {}]]), "malformed"),
+    ],
+)
+def test_bad_payloads_are_rejected_with_a_category(payload: bytes, category: str) -> None:
+    assert decode(good(), Command.KIND, "run", "r1").tick == 3
+    with pytest.raises(DecodeError) as info:
+        decode(payload, Command.KIND, "run", "r1")
+    assert info.value.category == category
+
+
+@settings(max_examples=1000)
+@given(st.binary(max_size=200))
+def test_random_bytes_never_crash(data: bytes) -> None:
+    for kind in ("meas", "shared", "cmd", "ref", "motion", "clock", "control", "info"):
+        try:
+            decode(data, kind, "run", None)
+        except DecodeError:
+            pass

@@ -1,0 +1,55 @@
+"""Dependency rules: the numeric cores import no I/O; agents and plant never import each other;
+only bus/zenoh_transport.py imports zenoh."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+CORE_MODULES = ("formation.errors", "formation.geometry", "formation.integrate")
+
+
+def imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+    return out
+
+
+def files(pkg: str) -> list[Path]:
+    return sorted((ROOT / pkg).rglob("*.py"))
+
+
+def test_agents_and_plant_never_import_each_other() -> None:
+    for f in files("agents"):
+        assert not any(m == "plant" or m.startswith("plant.") for m in imports(f)), f
+    for f in files("plant"):
+        assert not any(m == "agents" or m.startswith("agents.") for m in imports(f)), f
+
+
+def test_runtime_packages_use_only_the_core_of_formation() -> None:
+    for pkg in ("agents", "plant", "bus", "scenarios"):
+        for f in files(pkg):
+            for m in imports(f):
+                if m == "formation" or m.startswith("formation."):
+                    assert m in CORE_MODULES, (f, m)
+
+
+def test_numeric_cores_import_no_io() -> None:
+    banned = {"zenoh", "fmpy", "matplotlib", "argparse", "msgpack", "socket", "subprocess"}
+    for name in ("agents/laws.py", "agents/contract.py", "plant/dynamics.py", "formation/geometry.py", "formation/integrate.py"):
+        mods = {m.split(".")[0] for m in imports(ROOT / name)}
+        assert not mods & banned, (name, mods & banned)
+
+
+def test_only_the_transport_imports_zenoh() -> None:
+    for pkg in ("agents", "plant", "bus", "scenarios", "formation"):
+        for f in files(pkg):
+            if f.name == "zenoh_transport.py":
+                continue
+            assert "zenoh" not in {m.split(".")[0] for m in imports(f)}, f

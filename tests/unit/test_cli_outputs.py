@@ -1,0 +1,52 @@
+"""formation run / report / export: the run directory and its tables."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "formation.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_run_report_export(tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    p = run("run", "ch3_consensus", "--layout", "inprocess", "--out", str(out), "--set", "time.duration_s=3")
+    assert p.returncode == 0, p.stderr
+    assert "pattern_m" in p.stdout and "decay rate" in p.stdout
+    assert "ticks/s" in p.stderr  # progress
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "ok" and manifest["seed"] == 3
+    assert manifest["versions"]["eclipse-zenoh"] == "1.10.2"
+    assert manifest["timings"]["ticks"] == 301
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ticks"] == 301
+    for fig in ("fig3_4_trajectories", "fig3_5_x", "fig3_6_y", "fig3_7_headings", "velocities"):
+        assert (out / "figures" / f"{fig}.png").stat().st_size > 10_000
+    p = run("export", str(out), "--csv", str(tmp_path / "t.csv"), "--parquet", str(tmp_path / "t.parquet"))
+    assert p.returncode == 0, p.stderr
+    with open(tmp_path / "t.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert rows[0].keys() >= {"tick", "t", "robot", "x", "y", "theta", "v", "w"}
+    assert len(rows) == 301 * 7
+    assert {r["robot"] for r in rows} == {"r1", "r2", "r3", "r4", "r5", "r6", "reference"}
+    assert float(rows[-1]["t"]) == 3.0
+    table = pq.read_table(tmp_path / "t.parquet")
+    assert table.num_rows == len(rows)
+
+
+def test_bad_input_exit_codes(tmp_path: Path) -> None:
+    p = run("run", "ch3_consensus", "--layout", "inprocess", "--set", "time.dt_s=0")
+    assert p.returncode == 2 and "time.dt_s: must be > 0" in p.stderr
+    p = run("report", str(tmp_path / "nothing"))
+    assert p.returncode == 2 and "no trace here" in p.stderr
+    p = run("export", str(tmp_path))
+    assert p.returncode == 2
+    p = run("run", "--layout", "sideways")
+    assert p.returncode == 2 and "invalid choice" in p.stderr

@@ -1,0 +1,33 @@
+"""Graph utilities against the thesis's Example 1.5 and Lemma 1.6."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenarios import graph as graphs
+
+IDS = ["1", "2", "3", "4", "5", "6"]
+EDGES = [("1", "2"), ("1", "4"), ("1", "6"), ("2", "3"), ("2", "5"), ("3", "4"), ("3", "5"), ("4", "5"), ("5", "6")]
+
+
+def test_laplacian_of_example_1_5() -> None:
+    lap = graphs.laplacian(graphs.adjacency(IDS, EDGES))
+    assert np.allclose(lap.sum(axis=1), 0.0)
+    assert list(np.diag(lap)) == [3, 3, 3, 3, 4, 2]
+    assert list(lap[2]) == [0, -1, 3, -1, -1, 0]  # the corrected row 3 of the thesis
+
+
+def test_spectrum_of_h_matches_spec() -> None:
+    sp = graphs.spectra(IDS, EDGES, ["1", "4"])
+    assert np.allclose(sp.h, [0.268, 1.864, 3.338, 3.732, 4.662, 6.136], atol=1e-3)
+    assert abs(sp.laplacian[0]) < 1e-12 and sp.laplacian[1] > 0  # simple zero: connected
+
+
+def test_disconnected_has_repeated_zero() -> None:
+    edges = [("1", "2"), ("3", "4"), ("4", "5"), ("5", "6")]
+    a = graphs.adjacency(IDS, edges)
+    assert not graphs.is_connected(a)
+    sp = graphs.spectra(IDS, edges, ["1"])
+    assert sum(abs(x) < 1e-12 for x in sp.laplacian) == 2
+    assert sp.lambda_min_h < 1e-12  # the {3,4,5,6} component sees no pinned robot
+    assert graphs.components(IDS, a) == [["1", "2"], ["3", "4", "5", "6"]]

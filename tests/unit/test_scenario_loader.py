@@ -1,0 +1,155 @@
+"""The loader rejects bad scenarios with one error listing every problem."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from formation.errors import ScenarioError
+from scenarios import load_scenario, shipped_scenarios
+from scenarios.loader import scenario_from_dict
+
+BASE = Path(__file__).resolve().parents[2] / "scenarios" / "ch3_consensus.toml"
+
+
+def write_variant(tmp_path: Path, old: str, new: str) -> Path:
+    text = BASE.read_text()
+    assert old in text, old
+    p = tmp_path / "variant.toml"
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+def problems_of(path: Path | str, overrides: tuple[str, ...] = ()) -> tuple[str, ...]:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, overrides)
+    return info.value.problems
+
+
+def test_every_shipped_scenario_loads() -> None:
+    names = [p.name for p in shipped_scenarios()]
+    assert "ch3_consensus.toml" in names
+    for p in shipped_scenarios():
+        s = load_scenario(p)
+        assert s.time.ticks > 0 and s.robots
+
+
+def test_default_scenario_is_chapter_3() -> None:
+    s = load_scenario()
+    assert s.name == "ch3_consensus"
+    assert len(s.robots) == 6 and s.graph.pinned == ("r1", "r4")
+
+
+def test_unknown_key_is_named(tmp_path: Path) -> None:
+    p = write_variant(tmp_path, "substeps = 1", "substeps = 1\nsubstep = 2")
+    probs = problems_of(p)
+    assert any(x.startswith("time.substep: unknown key") for x in probs), probs
+
+
+def test_nonpositive_dt(tmp_path: Path) -> None:
+    p = write_variant(tmp_path, "dt_s = 0.01", "dt_s = -0.01")
+    assert any(x.startswith("time.dt_s: must be > 0") for x in problems_of(p))
+    p = write_variant(tmp_path, "dt_s = 0.01", "dt_s = 0")
+    assert any(x.startswith("time.dt_s: must be > 0") for x in problems_of(p))
+
+
+def test_edge_to_missing_robot(tmp_path: Path) -> None:
+    p = write_variant(tmp_path, '["r5", "r6"],', '["r5", "r6"], ["r6", "r9"],')
+    probs = problems_of(p)
+    assert any("graph.edges[9]: unknown robot 'r9'" in x for x in probs), probs
+
+
+def test_disconnected_graph(tmp_path: Path) -> None:
+    p = write_variant(tmp_path, '["r1", "r6"], ', "")
+    p2 = tmp_path / "v2.toml"
+    p2.write_text(p.read_text().replace('["r5", "r6"],', ""))
+    probs = problems_of(p2)
+    assert any("graph is not connected" in x and "{r6}" in x for x in probs), probs
+
+
+def test_no_pinned_robot(tmp_path: Path) -> None:
+    p = write_variant(tmp_path, 'pinned = ["r1", "r4"]', "pinned = []")
+    probs = problems_of(p)
+    assert any(x.startswith("graph.pinned: no robot is pinned") for x in probs), probs
+
+
+def test_wrong_type(tmp_path: Path) -> None:
+    p = write_variant(tmp_path, "duration_s = 60.0", 'duration_s = "long"')
+    probs = problems_of(p)
+    assert any(x.startswith("time.duration_s: must be a number (got str") for x in probs), probs
+
+
+def test_every_problem_at_once(tmp_path: Path) -> None:
+    text = BASE.read_text()
+    text = text.replace("dt_s = 0.01", "dt_s = -1").replace("alpha = 1.0", "alpha = 1.0\ngamma = 3")
+    text = text.replace('pinned = ["r1", "r4"]', 'pinned = ["r1", "r77"]')
+    p = tmp_path / "many.toml"
+    p.write_text(text)
+    probs = problems_of(p)
+    joined = "\n".join(probs)
+    assert "time.dt_s: must be > 0" in joined
+    assert "controller.gamma: unknown parameter" in joined
+    assert "graph.pinned: unknown robot 'r77'" in joined
+    assert len(probs) >= 3 + 5  # gamma is reported for every robot that inherits it
+
+
+def test_message_names_the_file(tmp_path: Path) -> None:
+    p = write_variant(tmp_path, "dt_s = 0.01", "dt_s = -1")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    assert str(p) in str(info.value)
+
+
+def test_not_toml(tmp_path: Path) -> None:
+    p = tmp_path / "x.toml"
+    p.write_text("this is = = not toml")
+    assert any("not valid TOML" in x for x in problems_of(p))
+
+
+def test_missing_file() -> None:
+    assert any("cannot read the file" in x for x in problems_of("/nonexistent/nope.toml"))
+
+
+def test_set_override_applies() -> None:
+    s = load_scenario("ch3_consensus", ["controller.alpha=2", "time.duration_s=5", "robots.r2.initial=[0.0, 0.0, 0.5]"])
+    assert all(r.controller.params["alpha"] == 2.0 for r in s.robots)
+    assert s.time.ticks == 500
+    assert s.robot("r2").initial == (0.0, 0.0, 0.5)
+
+
+def test_bad_set_overrides_are_all_reported() -> None:
+    probs = problems_of("ch3_consensus", ("time.dt_s=-3", "nokey", "robots.r42.initial=[0,0,0]", "controller.alpha=fast"))
+    joined = "\n".join(probs)
+    assert "time.dt_s: must be > 0" in joined
+    assert "--set 'nokey': expected dotted.key=value" in joined
+    assert "--set robots.r42.initial: no robot 'r42'" in joined
+    assert "controller.alpha: must be a number (got str 'fast')" in joined
+
+
+def test_set_unknown_key_is_rejected() -> None:
+    probs = problems_of("ch3_consensus", ("time.dtt=0.1",))
+    assert any(x.startswith("time.dtt: unknown key") for x in probs)
+
+
+def test_unknown_law() -> None:
+    probs = problems_of("ch3_consensus", ("controller.law=agents.laws:Nope",))
+    assert any("cannot load 'agents.laws:Nope'" in x for x in probs)
+
+
+def test_resolved_dict_round_trips() -> None:
+    s = load_scenario("ch3_consensus")
+    again = scenario_from_dict(s.to_dict())
+    assert again.to_dict() == s.to_dict()
+
+
+def test_check_command_prints_spectra_or_problems(tmp_path: Path) -> None:
+    ok = subprocess.run([sys.executable, "-m", "formation.cli", "check", "ch3_consensus"], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    assert "lambda_min(L + B) = 0.2679" in ok.stdout
+    p = write_variant(tmp_path, "dt_s = 0.01", "dt_s = 0")
+    bad = subprocess.run([sys.executable, "-m", "formation.cli", "check", str(p), "--set", "controller.alpha=x"], capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert "time.dt_s: must be > 0" in bad.stderr and "controller.alpha: must be a number" in bad.stderr

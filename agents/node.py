@@ -2,8 +2,14 @@
 
 Per tick k: on its measurement it publishes its shared state (once, to its neighbours'
 exact keys), then waits for every neighbour's shared state of tick k (and the reference
-if pinned, the reference motion if its law needs it), picks for each source the newest
-message the link model lets it use (hold-last), runs the law and publishes the command.
+if pinned), picks for each source the newest message the link model lets it use
+(hold-last), runs the law and publishes the command.
+
+The reference's planned motion (heading, v0, w0 and their derivatives: the feed-forward of
+law 3.A) is mission data every robot holds from the scenario, as v0 and w0 are "known to
+all" in the thesis; the agent computes it with the reference's own generator, bit for bit
+what the reference process computes. Only the measured position r0 travels, and only to the
+pinned robots.
 """
 
 from __future__ import annotations
@@ -20,7 +26,8 @@ from agents.contract import (
     RobotState,
 )
 from bus.impair import PERFECT, Link, newest_arrived
-from bus.messages import Command, Control, Measurement, Motion, Reference, Shared
+from agents.reference import ReferenceGenerator
+from bus.messages import Command, Control, Measurement, Reference, Shared
 from bus.node import NodeBase
 from bus.transport import Transport
 from scenarios.loader import resolve_entry_point
@@ -51,20 +58,20 @@ class AgentNode(NodeBase):
         self.law = build_law(scenario, robot_id)
         self.neighbours = scenario.neighbours[robot_id]
         self.pinned = scenario.is_pinned(robot_id)
-        self.needs_motion = scenario.reference is not None and bool(self.law.uses_reference_motion)
+        self.plan: ReferenceGenerator | None = None
+        if scenario.reference is not None and self.law.uses_reference_motion:
+            self.plan = ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
         self.links = links or {}
         self.k = 0
         self.K = scenario.time.ticks
         self.dt = scenario.time.dt_s
         self._meas: Measurement | None = None
-        self._nb_buf: dict[str, dict[int, Shared]] = {j: {} for j in self.neighbours}
+        self._nb_buf: dict[str, dict[int, NeighbourState]] = {j: {} for j in self.neighbours}
         self._nb_latest: dict[str, int] = {j: -1 for j in self.neighbours}
         self._ref_buf: dict[int, Reference] = {}
         self._ref_latest = -1
-        self._motion_buf: dict[int, Motion] = {}
-        self._motion_latest = -1
         self._law_state: Any = None
-        self._inputs = len(self.neighbours) + int(self.pinned) + int(self.needs_motion) + 1
+        self._inputs = len(self.neighbours) + int(self.pinned) + 1
         self._have = 0  # inputs of tick self.k received so far (measurement included)
         self._ready_sent = False
         self._started = False
@@ -83,8 +90,6 @@ class AgentNode(NodeBase):
             self.subscribe(keys.shared(j), Shared.KIND, j, self._on_shared)
         if self.pinned:
             self.subscribe(keys.reference_state, Reference.KIND, "reference", self._on_reference)
-        if self.needs_motion:
-            self.subscribe(keys.reference_motion, Motion.KIND, "reference", self._on_motion)
         self.subscribe(keys.control, Control.KIND, "plant", self._on_control)
         self._pub_shared = transport.publisher(keys.shared(self.robot_id))
         self._pub_command = transport.publisher(keys.command(self.robot_id))
@@ -138,7 +143,7 @@ class AgentNode(NodeBase):
         if msg.tick <= self._nb_latest[j] or msg.tick > self.k + 1:
             self.reject(self.keys.shared(j), "unexpected", f"shared of {j} tick {msg.tick} while at tick {self.k}")
             return
-        self._nb_buf[j][msg.tick] = msg
+        self._nb_buf[j][msg.tick] = NeighbourState(RobotState(*msg.state), msg.tick, msg.extra)
         self._nb_latest[j] = msg.tick
         self._arrived(msg.tick)
 
@@ -148,14 +153,6 @@ class AgentNode(NodeBase):
             return
         self._ref_buf[msg.tick] = msg
         self._ref_latest = msg.tick
-        self._arrived(msg.tick)
-
-    def _on_motion(self, msg: Motion) -> None:
-        if msg.tick <= self._motion_latest or msg.tick > self.k + 1:
-            self.reject(self.keys.reference_motion, "unexpected", f"motion tick {msg.tick} while at tick {self.k}")
-            return
-        self._motion_buf[msg.tick] = msg
-        self._motion_latest = msg.tick
         self._arrived(msg.tick)
 
     def _on_control(self, msg: Control) -> None:
@@ -183,14 +180,11 @@ class AgentNode(NodeBase):
                 return
         if self.pinned and self._ref_latest < k:
             return
-        if self.needs_motion and self._motion_latest < k:
-            return
         neighbours: dict[str, NeighbourState] = {}
         for j in self.neighbours:
             got = newest_arrived(self._nb_buf[j], self._link(j), k)
             if got is not None:
-                s, sh = got
-                neighbours[j] = NeighbourState(RobotState.of(sh.state), s, sh.extra)
+                neighbours[j] = got[1]
         reference = None
         if self.pinned:
             got_r = newest_arrived(self._ref_buf, self._link("reference"), k)
@@ -198,12 +192,10 @@ class AgentNode(NodeBase):
                 s, r = got_r
                 reference = ReferenceState(*r.state, stamp_tick=s)
         motion = None
-        if self.needs_motion:
-            got_m = newest_arrived(self._motion_buf, self._link("reference"), k)
-            if got_m is not None:
-                s, mm = got_m
-                motion = ReferenceMotion(*mm.motion, stamp_tick=s)
-        obs = Observation(k, k * self.dt, RobotState.of(m.state), neighbours, reference, motion)
+        if self.plan is not None:
+            p = self.plan.state(k)
+            motion = ReferenceMotion(p[2], p[3], p[4], p[5], p[6], stamp_tick=k)
+        obs = Observation(k, k * self.dt, RobotState(*m.state), neighbours, reference, motion)
         self._law_state, out = self.law.update(self._law_state, obs)
         self._pub_command.put(self.send(Command(self.robot_id, k, out.command, out.telemetry)))
         self._meas = None
@@ -213,5 +205,4 @@ class AgentNode(NodeBase):
         self._have = (
             sum(1 for j in self.neighbours if self._nb_latest[j] >= nxt)
             + int(self.pinned and self._ref_latest >= nxt)
-            + int(self.needs_motion and self._motion_latest >= nxt)
         )

@@ -6,14 +6,12 @@ evaluated inside the RK4 stages (the reference is exact, not held).
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 
-from bus.messages import Clock, Control, Motion, Reference
+from bus.messages import Clock, Control, Reference
 from bus.node import NodeBase
-from formation.integrate import integrate
-from scenarios.loader import resolve_entry_point
+from formation.integrate import rk4_unicycle
 from scenarios.schema import ReferenceSpec, Scenario
 
 
@@ -27,36 +25,18 @@ class ReferenceGenerator:
         self._k = 0
         self._pose: tuple[float, ...] = tuple(float(x) for x in spec.initial)
 
-    def _f(self, t: float, s: tuple[float, ...]) -> tuple[float, float, float]:
-        v = self.spec.v.value(t)
-        w = self.spec.w.value(t)
-        c = math.cos(s[2])
-        sn = math.sin(s[2])
-        d = self.spec.d_m
-        return (v * c - d * w * sn, v * sn + d * w * c, w)
-
     def state(self, k: int) -> tuple[float, float, float, float, float, float, float]:
         """(x0, y0, theta0, v0, w0, dv0, dw0) at tick k (k must not go backwards)."""
         if k < self._k:
             raise ValueError(f"reference asked for tick {k} after tick {self._k}")
+        sp = self.spec
         while self._k < k:
-            t0 = self._k * self.dt_s
-            self._pose = integrate(self._f, t0, self._pose, self.dt_s, self.substeps)
+            x, y, th = self._pose
+            self._pose = rk4_unicycle(x, y, th, sp.d_m, self._k * self.dt_s, self.dt_s, self.substeps, sp.v.value, sp.w.value)
             self._k += 1
         t = k * self.dt_s
-        sp = self.spec
         x, y, th = self._pose
         return (x, y, th, sp.v.value(t), sp.w.value(t), sp.v.derivative(t), sp.w.derivative(t))
-
-
-def motion_subscribers(scenario: Scenario) -> tuple[str, ...]:
-    """Robots whose law needs the reference feed-forward (``ReferenceMotion``)."""
-    out = []
-    for r in scenario.robots:
-        cls = resolve_entry_point(r.controller.law)
-        if getattr(cls, "uses_reference_motion", False):
-            out.append(r.id)
-    return tuple(out)
 
 
 class ReferenceNode(NodeBase):
@@ -75,7 +55,6 @@ class ReferenceNode(NodeBase):
         self.scenario = scenario
         self.generator = ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
         self.pinned = scenario.graph.pinned
-        self.motion_to = motion_subscribers(scenario)
         self._clock = clock
         self._start_deadline = clock() + scenario.run.start_timeout_s
         self._ready_sent = False
@@ -87,7 +66,6 @@ class ReferenceNode(NodeBase):
         self.subscribe(keys.clock, Clock.KIND, "plant", self._on_clock)
         self.subscribe(keys.control, Control.KIND, "plant", self._on_control)
         self._pub_state = self.transport.publisher(keys.reference_state)  # type: ignore[union-attr]
-        self._pub_motion = self.transport.publisher(keys.reference_motion) if self.motion_to else None  # type: ignore[union-attr]
         self.open_info()
         self.declare_alive()
         self.watch_tokens()
@@ -98,7 +76,7 @@ class ReferenceNode(NodeBase):
             return
         if self._ready_sent or not present:
             return
-        needed = {("plant", "plant")} | {("agent", r) for r in (*self.pinned, *self.motion_to)}
+        needed = {("plant", "plant")} | {("agent", r) for r in self.pinned}
         if needed <= self.alive:
             self._ready_sent = True
             self.send_info(final=False)
@@ -108,8 +86,6 @@ class ReferenceNode(NodeBase):
         self._started = True
         s = self.generator.state(msg.tick)
         self._pub_state.put(self.send(Reference(msg.tick, s)))
-        if self._pub_motion is not None:
-            self._pub_motion.put(self.send(Motion(msg.tick, (s[2], s[3], s[4], s[5], s[6]))))
 
     def _on_control(self, msg: Control) -> None:
         if msg.event == "end":

@@ -15,7 +15,6 @@ import msgpack
 
 from bus.messages import (
     COMMAND_LEN,
-    MOTION_LEN,
     REFERENCE_LEN,
     SCHEMA_VERSION,
     STATE_LEN,
@@ -25,7 +24,6 @@ from bus.messages import (
     Info,
     Measurement,
     Message,
-    Motion,
     Reference,
     Shared,
 )
@@ -50,8 +48,6 @@ def encode(msg: Message, run: str, sender: str) -> bytes:
         body = [_floats(msg.state), {k: float(v) for k, v in msg.extra.items()}]
     elif isinstance(msg, Reference):
         body = _floats(msg.state)
-    elif isinstance(msg, Motion):
-        body = _floats(msg.motion)
     elif isinstance(msg, Command):
         body = [_floats(msg.u), {k: float(v) for k, v in msg.telemetry.items()}]
     elif isinstance(msg, Clock):
@@ -147,8 +143,6 @@ def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:
         return Shared(got_sender, tick, _vector(body[0], STATE_LEN, "shared state"), _named(body[1], "shared extra"))
     if kind == Reference.KIND:
         return Reference(tick, _vector(body, REFERENCE_LEN, "reference state"))
-    if kind == Motion.KIND:
-        return Motion(tick, _vector(body, MOTION_LEN, "reference motion"))
     if kind == Command.KIND:
         if not isinstance(body, list) or len(body) != 2:
             raise DecodeError(f"command body: {_short(body)}")

@@ -7,7 +7,6 @@ network never see each other (cosim.md §8)::
     <prefix>/robot/<id>/shared         agent <id> -> its graph neighbours
     <prefix>/robot/<id>/command        agent <id> -> plant
     <prefix>/reference/state           reference -> pinned agents (and the plant, for the trace)
-    <prefix>/reference/motion          reference -> agents whose law needs the feed-forward
     <prefix>/clock                     plant -> reference
     <prefix>/control                   plant -> everyone: end or abort
     <prefix>/info/<role>/<id>          every process -> plant: what it is, its counters
@@ -45,10 +44,6 @@ class Keys:
     @property
     def reference_state(self) -> str:
         return f"{self.prefix}/reference/state"
-
-    @property
-    def reference_motion(self) -> str:
-        return f"{self.prefix}/reference/motion"
 
     @property
     def clock(self) -> str:

@@ -6,6 +6,7 @@ delivered by ``InMemoryBus.pump``. This is the in-process layout and the fast te
 
 from __future__ import annotations
 
+import contextlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -122,6 +123,9 @@ class InMemoryTransport:
 
     def poll(self, timeout_s: float) -> bool:
         return self.bus.pump() > 0
+
+    def locked(self) -> contextlib.nullcontext[None]:
+        return contextlib.nullcontext()
 
     def close(self) -> None:
         if self.closed:

@@ -15,7 +15,6 @@ SCHEMA_VERSION = 1
 # Lengths of the float vectors carried by each kind.
 STATE_LEN = 5  # x, y, theta, v, w
 REFERENCE_LEN = 7  # x0, y0, theta0, v0, w0, dv0/dt, dw0/dt
-MOTION_LEN = 5  # theta0, v0, w0, dv0/dt, dw0/dt
 COMMAND_LEN = 2
 
 
@@ -47,15 +46,6 @@ class Reference:
     tick: int
     state: tuple[float, ...]
     KIND = "ref"
-
-
-@dataclass(frozen=True, slots=True)
-class Motion:
-    """reference -> agents needing feed-forward: heading, velocities and their derivatives."""
-
-    tick: int
-    motion: tuple[float, ...]
-    KIND = "motion"
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,4 +87,4 @@ class Info:
     KIND = "info"
 
 
-Message = Measurement | Shared | Reference | Motion | Command | Clock | Control | Info
+Message = Measurement | Shared | Reference | Command | Clock | Control | Info

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import time
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -112,6 +113,7 @@ class NodeBase:
             "rejected": dict(self.rejected),
             "reject_examples": list(self.reject_examples),
             "final": final,
+            "cpu_s": time.process_time(),
             "error": self.error,
         }
 

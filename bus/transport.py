@@ -1,8 +1,9 @@
 """The transport contract, shared by the in-memory bus and zenoh.
 
 A transport delivers raw payloads by exact key and liveliness tokens by key prefix. Handlers
-are only ever called from inside ``poll`` (on the caller's thread), so the nodes that use a
-transport are single-threaded state machines and never need locks.
+never run concurrently: the in-memory bus calls them from ``pump``/``poll``; zenoh calls them
+on its receiving thread under the transport's lock, which ``locked()`` lets the caller take
+for its own work on the node (deadlines, signals). Nodes are single-threaded state machines.
 
 Implementations: ``bus.memory.InMemoryTransport`` (one process, no sockets, used by the
 in-process layout and the fast tests) and ``bus.zenoh_transport.ZenohTransport``.
@@ -11,6 +12,7 @@ in-process layout and the fast tests) and ``bus.zenoh_transport.ZenohTransport``
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from typing import Protocol
 
 PayloadHandler = Callable[[str, bytes], None]
@@ -45,6 +47,10 @@ class Transport(Protocol):
         ...
 
     def close(self) -> None: ...
+
+    def locked(self) -> AbstractContextManager[None]:
+        """A context in which no handler runs."""
+        ...
 
     @property
     def subscriptions(self) -> list[str]: ...

@@ -17,6 +17,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from bus.cli import add_bus_arguments, bus_config_from_args
 from formation.errors import CosimError, ScenarioError, TraceError
 
 log = logging.getLogger("formation")
@@ -38,11 +39,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run a scenario and write its run directory")
     _add_scenario(p, optional=True)
-    p.add_argument("--layout", choices=["processes", "inprocess"], default="inprocess",
+    p.add_argument("--layout", choices=["processes", "inprocess"], default="processes",
                    help="processes: one OS process per robot over zenoh (default); inprocess: one process, in-memory bus")
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
     p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+
+    for role, helptext in (
+        ("plant", "run the plant process (dynamics, clock, barrier, trace) of a distributed run"),
+        ("agent", "run one robot's controller process"),
+        ("reference", "run the virtual-leader process"),
+    ):
+        p = sub.add_parser(role, help=helptext)
+        _add_scenario(p)
+        p.add_argument("--run-id", default=None, help="the run's id; every process of a run uses the same (default: the scenario name)")
+        if role == "agent":
+            p.add_argument("--robot", required=True, help="the robot this process controls")
+        if role == "plant":
+            p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
+            p.add_argument("--quiet", action="store_true", help="no progress line")
+            p.add_argument("--start-timeout", type=float, default=None, help="seconds to wait for every participant")
+        add_bus_arguments(p)
 
     p = sub.add_parser("check", help="validate a scenario; print it resolved with the graph spectra")
     _add_scenario(p)
@@ -88,7 +105,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         from formation.processes import run_processes
 
-        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, overrides=args.overrides)
+        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, quiet=args.quiet)
     if not args.no_report:
         try:
             _report([run_dir], None, show=True)
@@ -135,7 +152,52 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"run": cmd_run, "check": cmd_check, "report": cmd_report, "export": cmd_export}
+def _role_setup(args: argparse.Namespace) -> tuple[object, str, object]:
+    from scenarios import load_scenario
+
+    overrides = list(args.overrides)
+    if getattr(args, "start_timeout", None) is not None:
+        overrides.append(f"run.start_timeout_s={args.start_timeout}")
+    scenario = load_scenario(args.scenario, overrides)
+    try:
+        bus = bus_config_from_args(args)
+    except ValueError as exc:
+        raise ScenarioError([str(exc)], "bus flags") from None
+    return scenario, args.run_id or scenario.name, bus
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    from formation.launch import default_run_dir
+    from formation.processes import plant_main
+    from formation.progress import Progress
+
+    scenario, run_id, bus = _role_setup(args)
+    run_dir = args.out or default_run_dir(scenario, run_id)  # type: ignore[arg-type]
+    progress = Progress(scenario.time.dt_s, enabled=not args.quiet)  # type: ignore[attr-defined]
+    if not args.quiet:
+        print(f"plant of {scenario.name} (run {run_id}) writing {run_dir}; waiting for {len(scenario.robots)} agents", file=sys.stderr)  # type: ignore[attr-defined]
+    return plant_main(scenario, run_dir, run_id, bus, progress)  # type: ignore[arg-type]
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from formation.processes import agent_main
+
+    scenario, run_id, bus = _role_setup(args)
+    if args.robot not in scenario.ids:  # type: ignore[attr-defined]
+        raise ScenarioError([f"--robot {args.robot!r}: no such robot (robots: {', '.join(scenario.ids)})"], str(args.scenario))  # type: ignore[attr-defined]
+    return agent_main(scenario, args.robot, run_id, bus)  # type: ignore[arg-type]
+
+
+def cmd_reference(args: argparse.Namespace) -> int:
+    from formation.processes import reference_main
+
+    scenario, run_id, bus = _role_setup(args)
+    if scenario.reference is None:  # type: ignore[attr-defined]
+        raise ScenarioError(["this scenario has no [reference]: there is no reference process to run"], str(args.scenario))
+    return reference_main(scenario, run_id, bus)  # type: ignore[arg-type]
+
+
+COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "check": cmd_check, "report": cmd_report, "export": cmd_export}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -6,6 +6,7 @@ constant (zero-order hold); the same function serves both.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 State = tuple[float, ...]
@@ -37,3 +38,46 @@ def integrate(f: Derivative, t0: float, x: State, h: float, substeps: int) -> St
     for i in range(substeps):
         x = rk4_step(f, t0 + i * step, x, step)
     return x
+
+
+def rk4_unicycle(
+    x: float,
+    y: float,
+    th: float,
+    d: float,
+    t0: float,
+    h: float,
+    substeps: int,
+    v_of_t: Callable[[float], float],
+    w_of_t: Callable[[float], float],
+) -> tuple[float, float, float]:
+    """RK4 of the front-point unicycle (2.2) over [t0, t0 + h], inputs as functions of time.
+
+    The same arithmetic as ``integrate`` on ``(x, y, theta)``, written out for speed: the plant
+    (inputs held: constant functions) and the reference (its profiles) both step with it.
+    """
+    step = h / substeps
+    half = 0.5 * step
+    sixth = step / 6.0
+    cos = math.cos
+    sin = math.sin
+    for i in range(substeps):
+        t = t0 + i * step
+        v1, w1 = v_of_t(t), w_of_t(t)
+        c, s = cos(th), sin(th)
+        a1, b1, c1 = v1 * c - d * w1 * s, v1 * s + d * w1 * c, w1
+        v2, w2 = v_of_t(t + half), w_of_t(t + half)
+        th2 = th + half * c1
+        c, s = cos(th2), sin(th2)
+        a2, b2, c2 = v2 * c - d * w2 * s, v2 * s + d * w2 * c, w2
+        th3 = th + half * c2
+        c, s = cos(th3), sin(th3)
+        a3, b3, c3 = v2 * c - d * w2 * s, v2 * s + d * w2 * c, w2
+        v4, w4 = v_of_t(t + step), w_of_t(t + step)
+        th4 = th + step * c3
+        c, s = cos(th4), sin(th4)
+        a4, b4, c4 = v4 * c - d * w4 * s, v4 * s + d * w4 * c, w4
+        x = x + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        y = y + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        th = th + sixth * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+    return x, y, th

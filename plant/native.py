@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from formation.integrate import integrate
-from plant import dynamics
+from formation.integrate import rk4_unicycle
 from scenarios.schema import RobotSpec
 
 
@@ -43,7 +42,8 @@ class KinematicRobot:
 
     def step(self, u: tuple[float, float], t0: float, h: float) -> None:
         v, w = u
-        self.pose = integrate(dynamics.kinematic(self.d_m, v, w), t0, self.pose, h, self.substeps)
+        x, y, th = self.pose
+        self.pose = rk4_unicycle(x, y, th, self.d_m, t0, h, self.substeps, lambda t: v, lambda t: w)
         self.velocity = (v, w)
 
     def displace(self, dx: float, dy: float, dtheta: float) -> None:

@@ -9,8 +9,8 @@ File ``trace.msgpack`` in the run directory is a sequence of msgpack maps:
 - ``link``: a message-level network effect (link, sending tick, delivery tick or dropped);
 - ``end``: how the run ended (``ok`` or ``aborted`` with the reason).
 
-The writer flushes after every tick, so a killed process loses at most the tick being
-written; the reader returns every complete record before a truncated tail and says so.
+The writer flushes every ``flush_every`` ticks (10) and on every other record, so a killed
+process loses at most the last few ticks; the reader returns every complete record before a truncated tail and says so.
 Read it with ``Trace.load(run_dir)``.
 """
 
@@ -40,7 +40,7 @@ FloatArray = NDArray[np.float64]
 class TraceWriter:
     """Append-only writer; every record is flushed to the OS when written."""
 
-    def __init__(self, path: Path, header: Mapping[str, Any], flush_every: int = 1) -> None:
+    def __init__(self, path: Path, header: Mapping[str, Any], flush_every: int = 10) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._f: IO[bytes] | None = open(path, "wb")

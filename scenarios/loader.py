@@ -473,10 +473,18 @@ def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ())
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError([f"cannot read the file: {exc.strerror or exc}"], source) from None
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError([f"not valid TOML: {exc}"], source) from None
+    if p.suffix == ".json":  # a resolved scenario, as a launcher writes it into a run directory
+        import json
+
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ScenarioError([f"not valid JSON: {exc}"], source) from None
+    else:
+        try:
+            raw = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError([f"not valid TOML: {exc}"], source) from None
     problems = apply_overrides(raw, overrides)
     try:
         scenario = build_scenario(raw, source)

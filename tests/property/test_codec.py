@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bus.codec import decode, encode
-from bus.messages import Clock, Command, Control, Measurement, Motion, Reference, Shared
+from bus.messages import Clock, Command, Control, Measurement, Reference, Shared
 from formation.errors import DecodeError
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
@@ -42,10 +42,9 @@ def test_command_round_trip(robot: str, k: int, u: tuple[float, ...], tel: dict[
     assert decode(encode(msg, "r", robot), Command.KIND, "r", robot) == msg
 
 
-@given(ticks, st.tuples(*[finite] * 7), st.tuples(*[finite] * 5))
-def test_reference_and_motion_round_trip(k: int, s: tuple[float, ...], m: tuple[float, ...]) -> None:
+@given(ticks, st.tuples(*[finite] * 7))
+def test_reference_clock_control_round_trip(k: int, s: tuple[float, ...]) -> None:
     assert decode(encode(Reference(k, s), "r", "reference"), Reference.KIND, "r", "reference") == Reference(k, s)
-    assert decode(encode(Motion(k, m), "r", "reference"), Motion.KIND, "r", "reference") == Motion(k, m)
     assert decode(encode(Clock(k), "r", "plant"), Clock.KIND, "r", "plant") == Clock(k)
     c = Control(k, "abort", "why")
     assert decode(encode(c, "r", "plant"), Control.KIND, "r", "plant") == c
@@ -83,7 +82,7 @@ def test_bad_payloads_are_rejected_with_a_category(payload: bytes, category: str
 @settings(max_examples=1000)
 @given(st.binary(max_size=200))
 def test_random_bytes_never_crash(data: bytes) -> None:
-    for kind in ("meas", "shared", "cmd", "ref", "motion", "clock", "control", "info"):
+    for kind in ("meas", "shared", "cmd", "ref", "clock", "control", "info"):
         try:
             decode(data, kind, "run", None)
         except DecodeError:

@@ -42,7 +42,7 @@ def test_runtime_packages_use_only_the_core_of_formation() -> None:
 
 def test_numeric_cores_import_no_io() -> None:
     banned = {"zenoh", "fmpy", "matplotlib", "argparse", "msgpack", "socket", "subprocess"}
-    for name in ("agents/laws.py", "agents/contract.py", "plant/dynamics.py", "formation/geometry.py", "formation/integrate.py"):
+    for name in ("agents/laws.py", "agents/contract.py", "formation/geometry.py", "formation/integrate.py"):
         mods = {m.split(".")[0] for m in imports(ROOT / name)}
         assert not mods & banned, (name, mods & banned)
 

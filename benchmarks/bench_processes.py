@@ -1,0 +1,105 @@
+"""Processes layout over zenoh against a bare-zenoh floor with the same messages per tick.
+
+For the chapter-3 scenario and generated rings of N = 6, 12, 24, 48 robots: ticks/s and
+barrier latency p50/p99 of ``formation run --layout processes`` (from the manifest), and
+ticks/s of the floor (benchmarks/zenoh_floor.py: bare zenoh processes, the same links and
+the same plant->robot, robot->neighbours, robot->plant messages, no codec/law/trace).
+
+    python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 500]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+from formation.generate import ring_scenario
+from formation.processes import bus_plan, run_processes
+from scenarios import load_scenario
+from scenarios.loader import build_scenario
+from scenarios.schema import Scenario
+
+HERE = Path(__file__).resolve().parent
+
+
+def floor(scenario: Scenario, ticks: int) -> float:
+    """Ticks/s of the bare zenoh floor for this scenario's graph and reference."""
+    plan = bus_plan(scenario)
+    prefix = f"floor/{uuid.uuid4().hex[:8]}"
+    ids = list(scenario.ids)
+    index = {r: i for i, r in enumerate(ids)}
+    procs = []
+    for r in ids:
+        bc = plan[f"agent-{r}"]
+        nb = [index[j] for j in scenario.neighbours[r]]
+        pinned = scenario.is_pinned(r)
+        procs.append(subprocess.Popen([
+            sys.executable, str(HERE / "zenoh_floor.py"), "robot", str(index[r]), bc.listen[0], json.dumps(list(bc.connect)),
+            json.dumps(nb), prefix, str(len(nb) + 1), "1" if pinned else "0",
+        ], stderr=subprocess.DEVNULL))
+    bc = plan["reference"]
+    procs.append(subprocess.Popen([
+        sys.executable, str(HERE / "zenoh_floor.py"), "reference", bc.listen[0], json.dumps(list(bc.connect)), prefix,
+        str(len(scenario.graph.pinned) + 1),
+    ]))
+    bc = plan["plant"]
+    out = subprocess.run(
+        [sys.executable, str(HERE / "zenoh_floor.py"), "plant", str(len(ids)), str(ticks), bc.listen[0], json.dumps(list(bc.connect)), prefix],
+        capture_output=True, text=True, timeout=900,
+    )
+    for p in procs:
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr)
+    return float(json.loads(out.stdout.strip().splitlines()[-1])["ticks_per_s"])
+
+
+def ours(scenario: Scenario) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        r = run_processes(scenario, Path(tmp) / "run", quiet=True)
+    if not r.ok:
+        raise RuntimeError(r.error)
+    t = r.manifest["timings"]
+    return {"ticks_per_s": t["ticks_per_s"], "p50_ms": t["barrier_ms"]["p50"], "p99_ms": t["barrier_ms"]["p99"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--sizes", type=int, nargs="*", default=[6, 12, 24, 48])
+    ap.add_argument("--ticks", type=int, default=500)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each; the median is shown")
+    args = ap.parse_args()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; median of {args.repeat}")
+    cases: list[tuple[str, Scenario]] = [("ch3_consensus (6)", load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]))]
+    for n in args.sizes:
+        cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))
+    print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}")
+    for name, sc in cases:
+        n = len(sc.robots)
+        msgs = 3 * n + 2  # measurement, shared and command per robot; clock and reference state
+        runs = []
+        floors = []
+        for _ in range(args.repeat):  # interleaved, so drifting machine load hits both alike
+            runs.append(ours(sc))
+            floors.append(floor(sc, sc.time.ticks))
+        runs.sort(key=lambda r: r["ticks_per_s"])
+        o = runs[len(runs) // 2]
+        f = sorted(floors)[len(floors) // 2]
+        per_msg = 1e6 / (o["ticks_per_s"] * msgs)
+        print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{f:>11.0f}{o['ticks_per_s'] / f:>8.0%}{per_msg:>9.0f}", flush=True)
+        time.sleep(0.5)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,198 @@
+"""The floor of the processes layout: bare zenoh processes, the same messages per tick.
+
+The plant puts the clock (to the reference) and a measurement to each robot; the reference,
+on the clock, puts its state (to the plant and the pinned robots); each robot, on its
+measurement, puts its shared state once (its neighbours subscribe); each robot, with its
+measurement, every neighbour's shared state (and the reference state if pinned), puts a
+command; the plant waits for every command and the reference state and starts the next
+tick. Payloads are bytes of the size ours have; no codec, controller or trace.
+Handlers run in zenoh's callback thread under a lock (the fastest pattern measured here).
+
+    python benchmarks/zenoh_floor.py plant N TICKS LISTEN CONNECT_JSON PREFIX
+    python benchmarks/zenoh_floor.py reference LISTEN CONNECT_JSON PREFIX N_PINNED
+    python benchmarks/zenoh_floor.py robot I LISTEN CONNECT_JSON NEIGHBOURS_JSON PREFIX N_PARTNERS PINNED
+(started by bench_processes.py)
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+
+import zenoh
+
+MEAS = b"m" * 80
+SHARED = b"s" * 90
+CMD = b"c" * 70
+REF = b"r" * 100
+CLOCK = b"k" * 40
+
+
+def session(listen: str, connect: list[str]) -> zenoh.Session:
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps([listen]))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    return zenoh.open(c)
+
+
+def pub(s: zenoh.Session, key: str) -> zenoh.Publisher:
+    return s.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+
+
+def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> None:
+    s = session(listen, connect)
+    lock = threading.Lock()
+    got = [0]
+    done = threading.Event()
+    meas = [pub(s, f"{prefix}/r{i}/meas") for i in range(n)]
+    clock = pub(s, f"{prefix}/clock")
+    k = [0]
+    t0 = [0.0]
+    expected = n + 1  # every command and the reference state
+
+    def start_tick() -> None:
+        clock.put(CLOCK)
+        for p in meas:
+            p.put(MEAS)
+
+    def on_cmd(sample: zenoh.Sample) -> None:
+        with lock:
+            got[0] += 1
+            if got[0] == expected:
+                got[0] = 0
+                k[0] += 1
+                if k[0] >= ticks:
+                    done.set()
+                    return
+                start_tick()
+
+    subs = [s.declare_subscriber(f"{prefix}/r{i}/cmd", zenoh.handlers.Callback(on_cmd, indirect=False)) for i in range(n)]
+    subs.append(s.declare_subscriber(f"{prefix}/ref", zenoh.handlers.Callback(on_cmd, indirect=False)))
+    alive = set()
+    ready = threading.Event()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            alive.add(str(sample.key_expr))
+            if len(alive) == n + 1:
+                ready.set()
+
+    lsub = s.liveliness().declare_subscriber(f"{prefix}/ready/*", zenoh.handlers.Callback(on_token, indirect=False), history=True)
+    tok = s.liveliness().declare_token(f"{prefix}/alive/plant")
+    ready.wait(60)
+    time.sleep(0.2)
+    t0[0] = time.perf_counter()
+    with lock:
+        start_tick()
+    done.wait(600)
+    wall = time.perf_counter() - t0[0]
+    print(json.dumps({"ticks": ticks, "wall_s": wall, "ticks_per_s": ticks / wall, "cpu_s": time.process_time()}), flush=True)
+    for x in (*subs, lsub, tok):
+        x.undeclare()
+    s.close()
+
+
+def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix: str, partners_alive: int, pinned: bool) -> None:
+    s = session(listen, connect)
+    lock = threading.Lock()
+    shared = pub(s, f"{prefix}/r{i}/shared")
+    cmd = pub(s, f"{prefix}/r{i}/cmd")
+    have = {"meas": 0, "nb": 0}
+    early = [0]
+    need = len(neighbours) + int(pinned)
+    stop = threading.Event()
+
+    def maybe_cmd() -> None:
+        if have["meas"] and have["nb"] >= need:
+            have["meas"] = 0
+            have["nb"] = early[0]
+            early[0] = 0
+            cmd.put(CMD)
+
+    def on_meas(sample: zenoh.Sample) -> None:
+        with lock:
+            have["meas"] = 1
+            shared.put(SHARED)
+            maybe_cmd()
+
+    def on_shared(sample: zenoh.Sample) -> None:
+        with lock:
+            if have["nb"] >= need:  # a neighbour already in the next tick
+                early[0] += 1
+            else:
+                have["nb"] += 1
+            maybe_cmd()
+
+    subs = [s.declare_subscriber(f"{prefix}/r{i}/meas", zenoh.handlers.Callback(on_meas, indirect=False))]
+    subs += [s.declare_subscriber(f"{prefix}/r{j}/shared", zenoh.handlers.Callback(on_shared, indirect=False)) for j in neighbours]
+    if pinned:
+        subs.append(s.declare_subscriber(f"{prefix}/ref", zenoh.handlers.Callback(on_shared, indirect=False)))
+    seen = set()
+    ok = threading.Event()
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            seen.add(str(sample.key_expr))
+            if len(seen) >= partners_alive:
+                ok.set()
+        elif "plant" in str(sample.key_expr):
+            stop.set()
+
+    tok = s.liveliness().declare_token(f"{prefix}/alive/r{i}")
+    lsub = s.liveliness().declare_subscriber(f"{prefix}/alive/*", zenoh.handlers.Callback(on_alive, indirect=False), history=True)
+    ok.wait(60)
+    rtok = s.liveliness().declare_token(f"{prefix}/ready/r{i}")
+    stop.wait(600)
+    print(json.dumps({"robot": i, "cpu_s": time.process_time()}), file=sys.stderr, flush=True)
+    for x in (*subs, lsub, tok, rtok):
+        x.undeclare()
+    s.close()
+
+
+def reference(listen: str, connect: list[str], prefix: str, partners_alive: int) -> None:
+    s = session(listen, connect)
+    ref = pub(s, f"{prefix}/ref")
+    stop = threading.Event()
+
+    def on_clock(sample: zenoh.Sample) -> None:
+        ref.put(REF)
+
+    sub = s.declare_subscriber(f"{prefix}/clock", zenoh.handlers.Callback(on_clock, indirect=False))
+    seen = set()
+    ok = threading.Event()
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            seen.add(str(sample.key_expr))
+            if len(seen) >= partners_alive:
+                ok.set()
+        elif "plant" in str(sample.key_expr):
+            stop.set()
+
+    tok = s.liveliness().declare_token(f"{prefix}/alive/reference")
+    lsub = s.liveliness().declare_subscriber(f"{prefix}/alive/*", zenoh.handlers.Callback(on_alive, indirect=False), history=True)
+    ok.wait(60)
+    rtok = s.liveliness().declare_token(f"{prefix}/ready/reference")
+    stop.wait(600)
+    for x in (sub, lsub, tok, rtok):
+        x.undeclare()
+    s.close()
+
+
+if __name__ == "__main__":
+    role = sys.argv[1]
+    if role == "plant":
+        n, ticks = int(sys.argv[2]), int(sys.argv[3])
+        listen, connect, prefix = sys.argv[4], json.loads(sys.argv[5]), sys.argv[6]
+        plant(n, ticks, listen, connect, prefix)
+    elif role == "reference":
+        reference(sys.argv[2], json.loads(sys.argv[3]), sys.argv[4], int(sys.argv[5]))
+    else:
+        i = int(sys.argv[2])
+        listen, connect, nb, prefix, partners = sys.argv[3], json.loads(sys.argv[4]), json.loads(sys.argv[5]), sys.argv[6], int(sys.argv[7])
+        robot(i, listen, connect, nb, prefix, partners, sys.argv[8] == "1")

@@ -1,0 +1,99 @@
+"""The one place that maps command-line flags to a bus configuration.
+
+``add_bus_arguments(parser)`` adds ``--mode --connect --listen --zenoh-config --lease-ms
+--gossip/--no-gossip``; ``bus_config_from_args(args)`` returns a ``BusConfig``. The transport
+turns a ``BusConfig`` into a ``zenoh.Config`` (``bus.zenoh_transport.zenoh_config``).
+Multicast scouting is always off unless a zenoh config file turns it on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+MODES = ("peer", "client", "router")
+
+
+@dataclass(frozen=True, slots=True)
+class BusConfig:
+    """How one process joins the bus.
+
+    Attributes:
+        mode: zenoh mode: ``peer`` (default, no router), ``client`` (to a router), ``router``.
+        connect: endpoints to connect to, e.g. ``tcp/127.0.0.1:7447``.
+        listen: endpoints to listen on.
+        config_file: a zenoh JSON5 config file applied first (flags override it).
+        lease_ms: transport lease; a hung peer is declared gone after about this long.
+        gossip: peer discovery through connected peers (a full mesh); off for explicit links.
+        user, password: zenoh usrpwd authentication, when the router or peers require it.
+    """
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: Path | None = None
+    lease_ms: int | None = None
+    gossip: bool = True
+    user: str | None = None
+    password: str | None = None
+
+    def to_args(self) -> list[str]:
+        """The flags that reproduce this configuration (for launching child processes)."""
+        out = ["--mode", self.mode]
+        for e in self.connect:
+            out += ["--connect", e]
+        for e in self.listen:
+            out += ["--listen", e]
+        if self.config_file is not None:
+            out += ["--zenoh-config", str(self.config_file)]
+        if self.lease_ms is not None:
+            out += ["--lease-ms", str(self.lease_ms)]
+        out.append("--gossip" if self.gossip else "--no-gossip")
+        return out
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("bus (zenoh)")
+    g.add_argument("--mode", choices=MODES, default=os.environ.get("FORMATION_ZENOH_MODE", "peer"),
+                   help="zenoh mode (default: peer; client to use a router)")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/192.168.1.5:7447 (repeatable)")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("--zenoh-config", type=Path, default=os.environ.get("ZENOH_CONFIG"),
+                   help="zenoh JSON5 config file (default: $ZENOH_CONFIG); flags override it")
+    g.add_argument("--lease-ms", type=int, default=None, help="transport lease in ms (default: zenoh's, 10 s)")
+    g.add_argument("--gossip", dest="gossip", action="store_true", default=True,
+                   help="discover the other peers through the connected ones (default)")
+    g.add_argument("--no-gossip", dest="gossip", action="store_false",
+                   help="only the links given by --connect/--listen")
+    g.add_argument("--user", default=os.environ.get("FORMATION_ZENOH_USER"), help="zenoh user (usrpwd auth)")
+    g.add_argument("--password", default=os.environ.get("FORMATION_ZENOH_PASSWORD"), help="zenoh password (usrpwd auth)")
+
+
+def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
+    """A ``BusConfig`` from parsed flags; raises ``ValueError`` naming a bad flag."""
+    problems = []
+    for e in [*args.connect, *args.listen]:
+        if "/" not in e:
+            problems.append(f"endpoint {e!r} must look like tcp/HOST:PORT")
+    if args.lease_ms is not None and args.lease_ms <= 0:
+        problems.append(f"--lease-ms must be > 0 (got {args.lease_ms})")
+    if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
+        problems.append(f"--zenoh-config {args.zenoh_config}: no such file")
+    if (args.user is None) != (args.password is None):
+        problems.append("--user and --password go together")
+    if problems:
+        raise ValueError("; ".join(problems))
+    return BusConfig(
+        mode=args.mode,
+        connect=tuple(args.connect),
+        listen=tuple(args.listen),
+        config_file=Path(args.zenoh_config) if args.zenoh_config else None,
+        lease_ms=args.lease_ms,
+        gossip=args.gossip,
+        user=args.user,
+        password=args.password,
+    )

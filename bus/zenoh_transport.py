@@ -1,0 +1,180 @@
+"""The zenoh transport: the only module of the project that imports zenoh.
+
+Publishers are reliable with congestion control BLOCK (lockstep traffic is never dropped
+silently) and express (no batching delay). Subscriber and liveliness callbacks run on
+zenoh's receiving thread (``indirect=False``) and call the node's handler there, under the
+transport's one lock; ``poll`` only waits (for deadlines and signals, which the caller
+handles under the same lock). So a node is never entered by two threads at once, and a
+message costs no thread hand-off.
+
+Zenoh's receive and transmit runtimes run one worker thread each unless ``ZENOH_RUNTIME`` says
+otherwise: the handlers are serialised by the lock and the GIL anyway, and a second receive
+thread only added GIL hand-offs (measured: +15 % ticks/s for the six-robot run with one).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import zenoh
+
+from bus.cli import BusConfig
+from bus.transport import PayloadHandler, TokenHandler
+from formation.errors import BusError
+
+
+def zenoh_config(bc: BusConfig) -> zenoh.Config:
+    """Build the session config: file first, then the flags, multicast scouting off."""
+    try:
+        conf = zenoh.Config.from_file(str(bc.config_file)) if bc.config_file else zenoh.Config()
+    except Exception as exc:  # zenoh raises ZError; anything here is a bad file
+        raise BusError(f"zenoh config {bc.config_file}: {exc}") from None
+    def put(key: str, value: Any) -> None:
+        try:
+            conf.insert_json5(key, json.dumps(value))
+        except Exception as exc:  # noqa: BLE001 - ZError for a bad key or value
+            raise BusError(f"zenoh config {key} = {value!r}: {exc}") from None
+
+    put("mode", bc.mode)
+    if bc.config_file is None:
+        put("scouting/multicast/enabled", False)
+    put("scouting/gossip/enabled", bc.gossip)
+    if bc.connect:
+        put("connect/endpoints", list(bc.connect))
+    if bc.listen:
+        put("listen/endpoints", list(bc.listen))
+    if bc.lease_ms is not None:
+        put("transport/link/tx/lease", bc.lease_ms)
+    if bc.user is not None:
+        put("transport/auth/usrpwd/user", bc.user)
+        put("transport/auth/usrpwd/password", bc.password)
+    return conf
+
+
+DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1))"
+
+
+class _Publisher:
+    __slots__ = ("_pub",)
+
+    def __init__(self, pub: Any) -> None:
+        self._pub = pub
+
+    def put(self, payload: bytes) -> None:
+        self._pub.put(payload)
+
+
+class ZenohTransport:
+    """A zenoh session behind the ``Transport`` contract. Use as a context manager."""
+
+    def __init__(self, config: BusConfig) -> None:
+        os.environ.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
+        try:
+            self._session = zenoh.open(zenoh_config(config))
+        except BusError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - ZError from open (bad endpoint, port in use)
+            raise BusError(f"cannot open a zenoh session ({config.mode}, listen {list(config.listen)}, connect {list(config.connect)}): {exc}") from None
+        self._lock = threading.RLock()
+        self._activity = threading.Event()
+        self._entities: list[Any] = []
+        self._subscriptions: list[str] = []
+        self._publications: list[str] = []
+        self.closed = False
+
+    @property
+    def zid(self) -> str:
+        return str(self._session.zid())
+
+    def publisher(self, key: str) -> _Publisher:
+        pub = self._session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+            express=True,
+        )
+        self._entities.append(pub)
+        self._publications.append(key)
+        return _Publisher(pub)
+
+    @contextmanager
+    def locked(self) -> Iterator[None]:
+        """Hold the lock the handlers run under (for work outside a handler)."""
+        with self._lock:
+            yield
+
+    def subscribe(self, key: str, handler: PayloadHandler) -> None:
+        lock = self._lock
+        exact = "*" not in key  # then every sample's key is this one: skip converting it
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            data = sample.payload.to_bytes()
+            with lock:
+                if not self.closed:
+                    handler(key if exact else str(sample.key_expr), data)
+
+        sub = self._session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+        self._entities.append(sub)
+        self._subscriptions.append(key)
+
+    def declare_token(self, key: str) -> None:
+        self._entities.append(self._session.liveliness().declare_token(key))
+
+    def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
+        lock = self._lock
+        activity = self._activity
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with lock:
+                if not self.closed:
+                    handler(str(sample.key_expr), alive)
+            activity.set()
+
+        sub = self._session.liveliness().declare_subscriber(
+            key_expr, zenoh.handlers.Callback(on_sample, indirect=False), history=True
+        )
+        self._entities.append(sub)
+        self._subscriptions.append(f"liveliness:{key_expr}")
+
+    def poll(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` (or until a liveliness change); True if one came.
+
+        Data handlers do not wake the caller (a wake-up per message costs a context switch);
+        the caller re-checks its node at least every ``timeout_s``.
+        """
+        happened = self._activity.wait(timeout_s) if timeout_s > 0 else self._activity.is_set()
+        self._activity.clear()
+        return happened
+
+    def close(self) -> None:
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        self._entities.clear()
+        self._session.close()
+
+    @property
+    def subscriptions(self) -> list[str]:
+        return list(self._subscriptions)
+
+    @property
+    def publications(self) -> list[str]:
+        return list(self._publications)
+
+    def __enter__(self) -> ZenohTransport:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,342 @@
+"""The processes layout: each role in its own OS process over zenoh.
+
+Entry points (``formation plant|agent|reference``) each open one zenoh session, run their
+node until it finishes and exit 0 for a good run. ``run_processes`` is the launcher of
+``formation run --layout processes``: it writes the resolved scenario into the run
+directory, picks a port per process, wires the zenoh links the graph needs (plant <-> every
+agent and the reference; reference <-> the pinned agents; agent <-> its neighbours), starts
+every process (spawned: fork + exec, no session is open in the launcher), shows the plant's
+progress, collects exit codes and completes the manifest.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from bus.cli import BusConfig
+from bus.keys import run_prefix
+from bus.transport import Node, Transport
+from formation.launch import (
+    RunResult,
+    new_run_id,
+    plant_manifest,
+    read_manifest,
+    write_manifest,
+)
+from scenarios.schema import Scenario
+
+SCENARIO_FILE = "scenario.json"
+LINGER_S = 3.0
+POLL_S = 0.05
+
+
+class StopFlag:
+    """Set by SIGTERM/SIGINT; the loop turns it into a clean stop."""
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+
+    def install(self) -> StopFlag:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.signal = signal.Signals(signum).name
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+
+def quiet_gc() -> None:
+    """Collect less during a run: every message allocates small short-lived objects, and each
+    collection also walked everything imported (numpy, zenoh); profiling showed a quarter of an
+    agent's samples in the collector. Freeze what exists, and collect the young less often."""
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(20_000, 50, 100)
+
+
+def serve(node: Node, transport: Transport, stop: StopFlag, on_stop: Callable[[str], None]) -> None:
+    """Run a node until it finishes: dispatch events, fire deadlines, honour signals."""
+    quiet_gc()
+    with transport.locked():
+        node.start(transport)
+    while True:
+        with transport.locked():
+            if node.finished:
+                return
+            if stop:
+                on_stop(f"stopped by {stop.signal}")
+                return
+            deadline = node.next_deadline()
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                node.on_deadline(now)
+                continue
+        timeout = POLL_S if deadline is None else min(POLL_S, max(deadline - now, 0.0))
+        transport.poll(timeout)
+
+
+def linger(transport: Transport, until: Callable[[], bool], timeout_s: float = LINGER_S) -> None:
+    """Keep dispatching until ``until()`` or the timeout (lets last messages leave)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        with transport.locked():
+            if until():
+                return
+        transport.poll(POLL_S)
+
+
+def open_transport(bus: BusConfig) -> Transport:
+    from bus.zenoh_transport import ZenohTransport
+
+    return ZenohTransport(bus)
+
+
+def plant_main(scenario: Scenario, run_dir: Path, run_id: str, bus: BusConfig, progress: Any = None, layout: str = "processes") -> int:
+    """The plant process: returns its exit status (0 for a good run)."""
+    from formation.launch import make_plant
+
+    prefix = run_prefix(run_id)
+    stop = StopFlag().install()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    plant = make_plant(scenario, run_id, prefix, run_dir, progress)
+    try:
+        with open_transport(bus) as transport:  # type: ignore[attr-defined]
+            serve(plant, transport, stop, plant.abort)
+    finally:
+        plant.writer.close()
+        manifest = plant_manifest(plant, scenario, layout, run_id, prefix)
+        manifest["bus"] = {"mode": bus.mode, "connect": list(bus.connect), "listen": list(bus.listen), "gossip": bus.gossip}
+        write_manifest(run_dir, manifest)
+    if plant.error:
+        print(f"formation plant: run failed: {plant.error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _peer_main(node: Any, bus: BusConfig, label: str) -> int:
+    stop = StopFlag().install()
+    with open_transport(bus) as transport:  # type: ignore[attr-defined]
+        serve(node, transport, stop, node.fail)
+        if node.error is None:
+            linger(transport, lambda: ("plant", "plant") not in node.alive)
+    if node.error:
+        print(f"formation {label}: {node.error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def agent_main(scenario: Scenario, robot_id: str, run_id: str, bus: BusConfig) -> int:
+    from agents.node import AgentNode
+
+    node = AgentNode(scenario, robot_id, run_id, run_prefix(run_id))
+    return _peer_main(node, bus, f"agent {robot_id}")
+
+
+def reference_main(scenario: Scenario, run_id: str, bus: BusConfig) -> int:
+    from agents.reference import ReferenceNode
+
+    node = ReferenceNode(scenario, run_id, run_prefix(run_id))
+    return _peer_main(node, bus, "reference")
+
+
+# --- the launcher ---------------------------------------------------------------------
+
+
+def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    """n distinct free TCP ports on ``host`` (bound, read, released)."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.bind((host, 0))
+            socks.append(s)
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+@dataclass
+class ProcessSpec:
+    """One process of the layout: its name, role and arguments."""
+
+    name: str
+    role: str
+    args: list[str]
+    log: Path | None = None
+    delay_s: float = 0.0
+    extra_env: dict[str, str] = field(default_factory=dict)
+
+
+def link_plan(scenario: Scenario) -> dict[str, set[str]]:
+    """Which processes need a direct zenoh link: process name -> partners."""
+    names = ["plant"] + (["reference"] if scenario.reference is not None else []) + [f"agent-{r}" for r in scenario.ids]
+    links: dict[str, set[str]] = {n: set() for n in names}
+
+    def link(a: str, b: str) -> None:
+        links[a].add(b)
+        links[b].add(a)
+
+    for r in scenario.ids:
+        link("plant", f"agent-{r}")
+    if scenario.reference is not None:
+        link("plant", "reference")
+        for r in scenario.graph.pinned:
+            link("reference", f"agent-{r}")
+    for u, v in scenario.graph.edges:
+        link(f"agent-{u}", f"agent-{v}")
+    return links
+
+
+def bus_plan(scenario: Scenario, host: str = "127.0.0.1", lease_ms: int | None = None) -> dict[str, BusConfig]:
+    """Per process: listen on its own port, connect to the partners listed before it."""
+    links = link_plan(scenario)
+    order = list(links)
+    ports = dict(zip(order, free_ports(len(order), host)))
+    plan = {}
+    for i, name in enumerate(order):
+        earlier = [p for p in order[:i] if p in links[name]]
+        plan[name] = BusConfig(
+            mode="peer",
+            listen=(f"tcp/{host}:{ports[name]}",),
+            connect=tuple(f"tcp/{host}:{ports[p]}" for p in earlier),
+            gossip=False,
+            lease_ms=lease_ms,
+        )
+    return plan
+
+
+def process_specs(
+    scenario_file: Path, scenario: Scenario, run_dir: Path, run_id: str, plan: dict[str, BusConfig], quiet: bool
+) -> list[ProcessSpec]:
+    common = [str(scenario_file), "--run-id", run_id]
+    specs = [ProcessSpec("plant", "plant", ["plant", *common, "--out", str(run_dir), *(["--quiet"] if quiet else []), *plan["plant"].to_args()])]
+    if scenario.reference is not None:
+        specs.append(ProcessSpec("reference", "reference", ["reference", *common, *plan["reference"].to_args()]))
+    for r in scenario.ids:
+        specs.append(ProcessSpec(f"agent-{r}", "agent", ["agent", *common, "--robot", r, *plan[f"agent-{r}"].to_args()]))
+    logs = run_dir / "logs"
+    for sp in specs:
+        sp.log = logs / f"{sp.name}.log"
+    return specs
+
+
+def launch(specs: Sequence[ProcessSpec], plant_stderr: Any = None) -> dict[str, subprocess.Popen[bytes]]:
+    """Start the processes (in order, honouring each one's delay)."""
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    start = time.monotonic()
+    for sp in sorted(specs, key=lambda s: s.delay_s):
+        wait = start + sp.delay_s - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        assert sp.log is not None
+        sp.log.parent.mkdir(parents=True, exist_ok=True)
+        log = open(sp.log, "wb")
+        stderr = plant_stderr if (sp.role == "plant" and plant_stderr is not None) else log
+        procs[sp.name] = subprocess.Popen(
+            [sys.executable, "-m", "formation.cli", *sp.args],
+            stdout=log,
+            stderr=stderr,
+            stdin=subprocess.DEVNULL,
+            env={**env, **sp.extra_env},
+        )
+        log.close()
+    return procs
+
+
+def wait_all(procs: dict[str, subprocess.Popen[bytes]], stop: StopFlag, grace_s: float = 8.0) -> dict[str, int]:
+    """Wait for the plant, then the others; forward a stop signal; kill what hangs."""
+    forwarded = False
+    plant = procs["plant"]
+    while plant.poll() is None:
+        if stop and not forwarded:
+            for p in procs.values():
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+            forwarded = True
+        time.sleep(0.05)
+    end = time.monotonic() + grace_s
+    for p in procs.values():
+        while p.poll() is None and time.monotonic() < end:
+            time.sleep(0.05)
+    codes = {}
+    for name, p in procs.items():
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(timeout=2)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            codes[name] = -9
+        else:
+            codes[name] = int(p.returncode)
+    return codes
+
+
+def run_processes(
+    scenario: Scenario,
+    run_dir: Path,
+    progress: Any = None,
+    run_id: str | None = None,
+    quiet: bool = False,
+    lease_ms: int | None = None,
+    delays: dict[str, float] | None = None,
+) -> RunResult:
+    """One OS process per role on this machine, over zenoh; the same run directory."""
+    run_id = run_id or new_run_id()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    scenario_file = run_dir / SCENARIO_FILE
+    scenario_file.write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
+    plan = bus_plan(scenario, lease_ms=lease_ms)
+    specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
+    for sp in specs:
+        sp.delay_s = (delays or {}).get(sp.name, 0.0)
+    stop = StopFlag().install()
+    t0 = time.monotonic()
+    procs = launch(specs, plant_stderr=None if quiet else sys.stderr)
+    codes = wait_all(procs, stop)
+    manifest = read_manifest(run_dir)
+    if not manifest:
+        manifest = {"status": "aborted", "error": "the plant wrote no manifest (it crashed before the end; see logs/plant.log)"}
+    failed = {n: c for n, c in codes.items() if c != 0}
+    manifest["launcher"] = {
+        "wall_s": time.monotonic() - t0,
+        "processes": [
+            {"name": sp.name, "role": sp.role, "pid": procs[sp.name].pid, "exit_code": codes[sp.name],
+             "command": ["formation", *sp.args], "log": str(sp.log)}
+            for sp in specs
+        ],
+    }
+    status = manifest.get("status", "aborted")
+    error = manifest.get("error")
+    if status == "ok" and failed:
+        status = "aborted"
+        error = "processes exited with errors: " + ", ".join(f"{n} ({c})" for n, c in failed.items())
+    elif failed:
+        error = (error or "run failed") + " [exit codes: " + ", ".join(f"{n} {c}" for n, c in failed.items()) + "]"
+    if stop:
+        error = (error or "") + f" (interrupted by {stop.signal})"
+    manifest["status"] = status
+    manifest["error"] = error
+    write_manifest(run_dir, manifest)
+    return RunResult(run_dir, status, error, manifest)

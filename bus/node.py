@@ -38,6 +38,7 @@ class NodeBase:
         self.name = f"{role}/{ident}" if role != ident else role
         self.transport: Transport | None = None
         self.rejected: Counter[str] = Counter()
+        self.received: Counter[str] = Counter()
         self.reject_examples: list[str] = []
         self.alive: set[tuple[str, str]] = set()
         self.ready: set[tuple[str, str]] = set()
@@ -51,7 +52,10 @@ class NodeBase:
     ) -> None:
         assert self.transport is not None
 
+        received = self.received
+
         def on_payload(k: str, payload: bytes) -> None:
+            received[k] += 1
             try:
                 msg = decode(payload, kind, self.run_id, sender)
             except DecodeError as exc:
@@ -110,6 +114,7 @@ class NodeBase:
             "host": socket.gethostname(),
             "subscriptions": t.subscriptions if t is not None else [],
             "publications": t.publications if t is not None else [],
+            "received": dict(self.received),
             "rejected": dict(self.rejected),
             "reject_examples": list(self.reject_examples),
             "final": final,

@@ -84,6 +84,7 @@ class PlantNode(NodeBase):
         self.watch_tokens()
 
     def _on_info_payload(self, key: str, payload: bytes) -> None:
+        self.received[key] += 1
         parsed = self.keys.parse_info(key)
         if parsed is None:
             self.reject(key, "unexpected", "info on a key of no participant")
@@ -218,11 +219,17 @@ class PlantNode(NodeBase):
         if self._deadline is None or now_s < self._deadline:
             return
         if self.phase == "waiting":
-            missing = sorted(self.expected - self.ready)
-            names = ", ".join(f"robot {i}" if r == "agent" else r for r, i in missing)
-            alive_not_ready = [f"{r}/{i}" for r, i in missing if (r, i) in self.alive]
-            hint = f" ({', '.join(alive_not_ready)} present but still waiting for their peers)" if alive_not_ready else ""
-            self.abort(f"start timeout after {self.scenario.run.start_timeout_s:g} s: missing {names}{hint}")
+            def name(r: str, i: str) -> str:
+                return f"robot {i}" if r == "agent" else r
+
+            absent = sorted(self.expected - self.alive)
+            waiting = sorted((self.expected & self.alive) - self.ready)
+            parts = []
+            if absent:
+                parts.append("never appeared: " + ", ".join(name(r, i) for r, i in absent))
+            if waiting:
+                parts.append("present but waiting for their peers: " + ", ".join(name(r, i) for r, i in waiting))
+            self.abort(f"start timeout after {self.scenario.run.start_timeout_s:g} s: " + "; ".join(parts))
         elif self.phase == "running":
             late = [r for r in self.ids if r not in self._cmds]
             parts = [f"robot {r} ({'late' if ('agent', r) in self.alive else 'gone'})" for r in late]

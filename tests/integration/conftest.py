@@ -1,0 +1,36 @@
+"""Real processes over real zenoh on 127.0.0.1: ports per test, multicast off, spawned children."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from harness import Layout
+
+from formation.launch import new_run_id
+from formation.processes import SCENARIO_FILE, bus_plan, launch, process_specs
+from scenarios.schema import Scenario
+
+
+@pytest.fixture
+def start_layout(tmp_path: Path):  # type: ignore[no-untyped-def]
+    started: list[Layout] = []
+
+    def start(scenario: Scenario, delays: dict[str, float] | None = None, skip: tuple[str, ...] = (), lease_ms: int | None = 1000) -> Layout:
+        run_id = new_run_id()
+        run_dir = tmp_path / f"run-{run_id}"
+        run_dir.mkdir()
+        sf = run_dir / SCENARIO_FILE
+        sf.write_text(json.dumps(scenario.to_dict()))
+        plan = bus_plan(scenario, lease_ms=lease_ms)
+        specs = [s for s in process_specs(sf, scenario, run_dir, run_id, plan, quiet=True) if s.name not in skip]
+        for s in specs:
+            s.delay_s = (delays or {}).get(s.name, 0.0)
+        layout = Layout(run_dir, run_id, launch(specs), plan)
+        started.append(layout)
+        return layout
+
+    yield start
+    for layout in started:
+        layout.stop_all()

@@ -1,0 +1,176 @@
+"""One process per robot over real zenoh (peers on 127.0.0.1, multicast scouting off).
+
+Layout of the chapter-3 run: plant, reference and six agents, each its own OS process, wired
+with the zenoh links the graph needs (plant <-> every agent and the reference; reference <->
+the pinned r1, r4; agent <-> its neighbours)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bus.cli import BusConfig
+from bus.codec import encode
+from bus.keys import Keys, run_prefix
+from bus.messages import Command
+from bus.zenoh_transport import ZenohTransport
+from formation.launch import run_inprocess
+from formation.processes import run_processes
+from plant.trace import Trace
+from scenarios import load_scenario
+
+from harness import wait_until
+
+pytestmark = pytest.mark.integration
+
+
+def same_trace(a: Trace, b: Trace) -> bool:
+    return (
+        a.state.tobytes() == b.state.tobytes()
+        and a.command.tobytes() == b.command.tobytes()
+        and a.reference is not None
+        and b.reference is not None
+        and a.reference.tobytes() == b.reference.tobytes()
+        and all(a.telemetry[k].tobytes() == b.telemetry[k].tobytes() for k in a.telemetry)
+    )
+
+
+def test_processes_layout_gives_the_inprocess_trace_bit_for_bit(tmp_path: Path) -> None:
+    s = load_scenario("ch3_consensus", ["time.duration_s=6"])
+    p = run_processes(s, tmp_path / "p", quiet=True)
+    assert p.ok, p.error
+    i = run_inprocess(s, tmp_path / "i")
+    assert i.ok
+    assert same_trace(Trace.load(tmp_path / "p"), Trace.load(tmp_path / "i"))
+    assert (tmp_path / "p" / "trace.msgpack").read_bytes() == (tmp_path / "i" / "trace.msgpack").read_bytes()
+    m = p.manifest
+    assert m["layout"] == "processes" and m["status"] == "ok"
+    assert all(proc["exit_code"] == 0 for proc in m["launcher"]["processes"])
+    assert len({proc["pid"] for proc in m["launcher"]["processes"]}) == 8  # really 8 processes
+    assert m["rejected_messages"] == {}
+
+
+def test_agents_receive_only_from_their_neighbours(tmp_path: Path) -> None:
+    s = load_scenario("ch3_consensus", ["time.duration_s=2"])
+    r = run_processes(s, tmp_path / "p", quiet=True)
+    assert r.ok, r.error
+    keys = Keys(r.manifest["key_prefix"])
+    for rid in s.ids:
+        info = r.manifest["participants"][f"agent/{rid}"]
+        allowed = {keys.measurement(rid), keys.control} | {keys.shared(j) for j in s.neighbours[rid]}
+        if s.is_pinned(rid):
+            allowed.add(keys.reference_state)
+        assert set(info["received"]) <= allowed, (rid, set(info["received"]) - allowed)
+        assert set(k for k in info["subscriptions"] if not k.startswith("liveliness:")) == allowed
+        for j in s.neighbours[rid]:
+            assert info["received"][keys.shared(j)] == s.time.ticks + 1
+        assert not any("*" in k for k in info["subscriptions"] if not k.startswith("liveliness:"))
+        assert set(info["publications"]) == {keys.shared(rid), keys.command(rid), keys.info("agent", rid)}
+
+
+def test_sigkill_of_an_agent_stops_the_plant_within_a_second(start_layout) -> None:  # type: ignore[no-untyped-def]
+    s = load_scenario("ch3_consensus", ["time.duration_s=600"])
+    lay = start_layout(s)
+    wait_until(lambda: lay.ticks_written() > 50_000, 60, "the run to get going")
+    t_kill = time.monotonic()
+    lay.procs["agent-r3"].send_signal(signal.SIGKILL)
+    code = lay.wait("plant", timeout_s=30)
+    t_stop = time.monotonic() - t_kill
+    assert code == 1
+    tr = Trace.load(lay.run_dir)
+    assert tr.end is not None and tr.end["status"] == "aborted"
+    reason = tr.end["reason"]
+    assert "robot r3 went away at tick" in reason, reason
+    k = int(reason.split("at tick ")[1].split()[0])
+    assert len(tr.t) in (k, k + 1) and (tr.tick == range(len(tr.t))).all()  # readable up to that tick
+    assert lay.manifest()["status"] == "aborted" and "robot r3" in lay.manifest()["error"]
+    print(f"plant exited {t_stop:.3f} s after the SIGKILL")
+    assert t_stop < 1.0, t_stop  # seen through the token in ms; the plant has written and exited
+    assert Trace.load(lay.run_dir).end["k"] == k  # the end record names the tick
+    for name, p in lay.procs.items():
+        if name != "agent-r3":
+            assert p.wait(timeout=10) in (0, 1)
+
+
+def test_a_late_agent_is_waited_for(tmp_path: Path) -> None:
+    s = load_scenario("ch3_consensus", ["time.duration_s=1"])
+    r = run_processes(s, tmp_path / "late", quiet=True, delays={"agent-r5": 3.0})
+    assert r.ok, r.error
+    assert r.manifest["timings"]["start_wait_s"] >= 2.5
+    assert same_trace(Trace.load(tmp_path / "late"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir))
+
+
+def test_a_missing_agent_is_named_after_the_start_timeout(start_layout) -> None:  # type: ignore[no-untyped-def]
+    s = load_scenario("ch3_consensus", ["time.duration_s=1", "run.start_timeout_s=12"])
+    lay = start_layout(s, skip=("agent-r2",))
+    assert lay.wait("plant", timeout_s=60) == 1
+    err = lay.manifest()["error"]
+    assert "start timeout after 12 s: never appeared: robot r2;" in err, err
+    # its neighbours r1, r3 and r5 are up but cannot be ready without it
+    waiting = err.split("present but waiting for their peers: ")[1]
+    assert {"robot r1", "robot r3", "robot r5"} <= set(waiting.split(", ")), err
+    assert "robot r4" not in waiting and "robot r6" not in waiting
+    for name in ("agent-r1", "agent-r4", "reference"):
+        assert lay.wait(name, timeout_s=30) == 1  # told by the plant's abort, or by its going away
+    assert "aborted the run" in lay.log("agent-r4") or "went away" in lay.log("agent-r4")
+
+
+def test_foreign_session_messages_are_ignored_and_counted(start_layout, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    s = load_scenario("ch3_consensus", ["time.duration_s=5"])
+    lay = start_layout(s)
+    keys = Keys(run_prefix(lay.run_id))
+    plant_ep = lay.plan["plant"].listen[0]
+    r1_ep = lay.plan["agent-r1"].listen[0]
+    rogue = ZenohTransport(BusConfig(mode="peer", connect=(plant_ep, r1_ep), gossip=False))
+    try:
+        seen: set[str] = set()
+        rogue.watch_tokens(keys.tokens_all, lambda k, alive: seen.add(k) if alive else None)
+        wait_until(lambda: keys.alive("plant", "plant") in seen and keys.alive("agent", "r1") in seen, 30, "the rogue to see the run")
+        cmd_key = keys.command("r1")
+        to_plant = rogue.publisher(cmd_key)
+        to_r1 = rogue.publisher(keys.measurement("r1"))
+        time.sleep(0.3)  # let the rogue's publishers be known (its messages are the ones under test)
+        for k in range(20):
+            to_plant.put(b"\x93garbage")
+            to_plant.put(encode(Command("r1", k, (1.0, 0.0)), "another-run", "r1"))
+            to_plant.put(encode(Command("r2", k, (9.0, 9.0)), lay.run_id, "r2"))  # r2 posing on r1's key
+            to_r1.put(encode(Command("r1", k, (1.0, 0.0)), lay.run_id, "plant"))  # a command kind on a measurement key
+            time.sleep(0.02)
+        assert lay.wait("plant", timeout_s=120) == 0
+    finally:
+        rogue.close()
+    for name, p in lay.procs.items():
+        assert p.wait(timeout=20) == 0, (name, lay.log(name))
+    m = lay.manifest()
+    rej = m["rejected_messages"]
+    assert rej.get("malformed", 0) >= 20 and rej.get("wrong_run", 0) >= 20 and rej.get("wrong_sender", 0) >= 20, rej
+    assert m["participants"]["agent/r1"]["rejected"].get("wrong_kind", 0) >= 20
+    ref = run_inprocess(s, tmp_path / "clean")
+    assert same_trace(Trace.load(lay.run_dir), Trace.load(ref.run_dir))
+
+
+def test_sigint_to_formation_run_stops_every_process_and_leaves_a_readable_trace(tmp_path: Path) -> None:
+    out = tmp_path / "int"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "formation.cli", "run", "ch3_consensus", "--out", str(out), "--quiet", "--no-report",
+         "--set", "time.duration_s=600"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+    )
+    wait_until(lambda: (out / "trace.msgpack").exists() and (out / "trace.msgpack").stat().st_size > 30_000, 60, "ticks")
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C does: the whole foreground group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["status"] == "aborted" and "SIGINT" in (m["error"] or ""), m["error"]
+    for p in m["launcher"]["processes"]:
+        with pytest.raises(ProcessLookupError):
+            os.kill(p["pid"], 0)
+    tr = Trace.load(out)
+    assert len(tr.t) > 10 and tr.end is not None and tr.end["status"] == "aborted"

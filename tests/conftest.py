@@ -1,8 +1,7 @@
-"""Shared fixtures: scenario runs over the in-memory bus, run directories, free ports."""
+"""Shared fixtures: scenario runs over the in-memory bus into per-test run directories."""
 
 from __future__ import annotations
 
-import socket
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -26,9 +25,3 @@ def run_scenario(tmp_path: Path) -> Callable[..., tuple[RunResult, Trace]]:
         return result, Trace.load(out)
 
     return run
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])

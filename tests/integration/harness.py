@@ -51,3 +51,12 @@ class Layout:
         return json.loads((self.run_dir / "manifest.json").read_text())
 
 
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

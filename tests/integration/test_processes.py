@@ -174,3 +174,31 @@ def test_sigint_to_formation_run_stops_every_process_and_leaves_a_readable_trace
             os.kill(p["pid"], 0)
     tr = Trace.load(out)
     assert len(tr.t) > 10 and tr.end is not None and tr.end["status"] == "aborted"
+
+
+def test_processes_launched_by_hand_find_each_other_through_the_plant(tmp_path: Path) -> None:
+    """The README's by-hand recipe: the plant listens, every other process connects to it
+    (zenoh gossip makes the rest of the mesh)."""
+    from harness import free_port
+
+    port = free_port()
+    common = ["ch3_consensus", "--set", "time.duration_s=2", "--run-id", f"hand{port}"]
+    cli = [sys.executable, "-m", "formation.cli"]
+    plant = subprocess.Popen([*cli, "plant", *common, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "h"), "--quiet"],
+                             stderr=subprocess.PIPE)
+    others = [subprocess.Popen([*cli, "agent", *common, "--robot", r, "--connect", f"tcp/127.0.0.1:{port}"], stderr=subprocess.PIPE)
+              for r in ("r1", "r2", "r3", "r4", "r5", "r6")]
+    others.append(subprocess.Popen([*cli, "reference", *common, "--connect", f"tcp/127.0.0.1:{port}"], stderr=subprocess.PIPE))
+    try:
+        _, err = plant.communicate(timeout=120)
+        assert plant.returncode == 0, err
+        for p in others:
+            _, err = p.communicate(timeout=30)
+            assert p.returncode == 0, err
+    finally:
+        for p in (plant, *others):
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    ref = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=2"]), tmp_path / "i")
+    assert same_trace(Trace.load(tmp_path / "h"), Trace.load(ref.run_dir))

@@ -43,7 +43,13 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
     put("mode", bc.mode)
     if bc.config_file is None:
         put("scouting/multicast/enabled", False)
-    put("scouting/gossip/enabled", bc.gossip)
+    # Gossip stays on either way: zenoh 1.10 peers need it to de-duplicate declarations that
+    # reach them by several paths (without it, tokens and subscribers were dropped in our
+    # meshed layouts, and zenoh warns "cannot de-duplicate data traversing region gateways").
+    # With explicit links only, gossip must not dial the peers it learns of.
+    put("scouting/gossip/enabled", True)
+    if not bc.gossip:
+        put("scouting/gossip/autoconnect", {"router": [], "peer": []})
     if bc.connect:
         put("connect/endpoints", list(bc.connect))
     if bc.listen:
@@ -74,6 +80,7 @@ class ZenohTransport:
 
     def __init__(self, config: BusConfig) -> None:
         os.environ.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
+        zenoh.try_init_log_from_env()  # RUST_LOG=zenoh=debug shows zenoh's own log on stderr
         try:
             self._session = zenoh.open(zenoh_config(config))
         except BusError:

@@ -17,7 +17,7 @@ from scenarios.schema import Scenario
 def start_layout(tmp_path: Path):  # type: ignore[no-untyped-def]
     started: list[Layout] = []
 
-    def start(scenario: Scenario, delays: dict[str, float] | None = None, skip: tuple[str, ...] = (), lease_ms: int | None = 1000) -> Layout:
+    def start(scenario: Scenario, delays: dict[str, float] | None = None, skip: tuple[str, ...] = (), lease_ms: int | None = None) -> Layout:
         run_id = new_run_id()
         run_dir = tmp_path / f"run-{run_id}"
         run_dir.mkdir()

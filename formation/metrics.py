@@ -7,6 +7,8 @@ Definitions (controllers.md §3.4; front points h_i, pattern offsets p_i, refere
 - turn-rate error e_w(t) = max_i |w_i - w0|
 - settling time of e below a threshold: the first time after which e stays below it.
 - decay rate: minus the slope of log e_p(t), least squares over a window (default 2-15 s).
+
+Leader-follower runs (ch. 2) use each follower's telemetry ``e_norm`` = ||p^d_j - p_j||.
 """
 
 from __future__ import annotations
@@ -94,6 +96,32 @@ def lambda_min_h(scenario: Mapping[str, Any]) -> float:
     return graphs.spectra(ids, edges, pinned).lambda_min_h  # type: ignore[arg-type]
 
 
+def follower_summary(trace: Trace, threshold_m: float = 0.02) -> dict[str, Any]:
+    """Per follower: settling of ||p^d - p|| below ``threshold_m``, final and late errors."""
+    t = trace.t
+    e = trace.telemetry["e_norm"]
+    late = t >= 0.75 * t[-1]
+    events = sorted({float(ev["k"]) * (t[1] - t[0]) for ev in trace.events}) if len(t) > 1 else []
+    first_event = events[0] if events else math.inf
+    out = {}
+    for j, rid in enumerate(trace.robots):
+        col = e[:, j]
+        if np.all(np.isnan(col)):
+            continue
+        before = t < first_event
+        out[rid] = {
+            f"settling_s<{threshold_m:g}": settling_time(t[before], col[before], threshold_m),
+            "final_m": float(col[-1]),
+            "max_last_quarter_m": float(np.nanmax(col[late])),
+            "initial_command": [float(x) for x in trace.command[0, j]],
+            "peak_abs_w_radps": float(np.abs(trace.command[:, j, 1]).max()),
+        }
+        if math.isfinite(first_event):
+            after = t >= first_event
+            out[rid][f"recovery_s<{threshold_m:g}"] = settling_time(t[after], col[after], threshold_m) - first_event
+    return out
+
+
 def summarize(trace: Trace) -> dict[str, Any]:
     """The summary of a run: errors, settling times, decay rate, peak velocities."""
     t = trace.t
@@ -110,6 +138,8 @@ def summarize(trace: Trace) -> dict[str, Any]:
         out["trace_note"] = trace.note
     if trace.end is not None and trace.end.get("status") != "ok":
         out["aborted"] = trace.end.get("reason")
+    if "e_norm" in trace.telemetry:
+        out["followers"] = follower_summary(trace)
     try:
         errs = consensus_errors(trace)
     except ValueError:

@@ -6,7 +6,13 @@ Chapter-3-style runs (a reference and a pattern) get:
 - fig3_5_x.png, fig3_6_y.png: x0 (y0) against the centroid, and the error;
 - fig3_7_headings.png: w_i - w0 and theta_i - theta0;
 - errors.png: pattern, centroid, heading errors on a log scale.
-Every run gets velocities.png (v and w of every robot).
+Chapter-2-style runs (leader-follower telemetry) get:
+- fig2_3_7_trajectories.png: the paths, the leader's thick, with formation snapshots (Figs. 2.3, 2.7);
+- fig2_4_11_tracking_errors.png: e_x, e_y, e_theta and ||p^d - p|| of each follower (Figs. 2.4, 2.11);
+- fig2_5_10_velocities.png: v and w of every robot (Figs. 2.5, 2.10);
+- fig2_6_9_reference_turn_rate.png: w^d_j against the leader's w, and w^d_j - w_L (Figs. 2.6, 2.9).
+Every run gets velocities.png (v and w of every robot). With several runs, ``compare_*.png``
+put them side by side (one column per run).
 """
 
 from __future__ import annotations
@@ -109,6 +115,132 @@ def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
     return written
 
 
+def _followers(trace: Trace) -> list[int]:
+    e = trace.telemetry.get("e_norm")
+    if e is None:
+        return []
+    return [j for j in range(len(trace.robots)) if not np.all(np.isnan(e[:, j]))]
+
+
+def _leader_column(trace: Trace) -> int:
+    robots = {r["id"]: r for r in trace.scenario.get("robots", [])}
+    for j, rid in enumerate(trace.robots):
+        if "leader" not in robots.get(rid, {}).get("controller", {}):
+            return j
+    return 0
+
+
+def _leaders(trace: Trace) -> dict[int, int]:
+    robots = {r["id"]: r for r in trace.scenario.get("robots", [])}
+    out = {}
+    for j, rid in enumerate(trace.robots):
+        ld = robots.get(rid, {}).get("controller", {}).get("leader")
+        if ld in trace.robots:
+            out[j] = trace.robots.index(ld)
+    return out
+
+
+def _draw_tracking_errors(axes: Any, trace: Trace, label: str) -> None:
+    t = trace.t
+    for j in _followers(trace):
+        rid = trace.robots[j]
+        axes[0].plot(t, trace.telemetry["e_x"][:, j], lw=0.8, label=rid)
+        axes[1].plot(t, trace.telemetry["e_y"][:, j], lw=0.8, label=rid)
+        axes[2].plot(t, trace.telemetry["e_theta"][:, j], lw=0.8, label=rid)
+        axes[3].semilogy(t, np.maximum(trace.telemetry["e_norm"][:, j], 1e-9), lw=0.8, label=rid)
+    for ax, name in zip(axes, ("x_je [m]", "y_je [m]", "theta_je [rad]", "||p^d - p|| [m]")):
+        ax.set_ylabel(name)
+        ax.grid(True, lw=0.3)
+    axes[0].set_title(f"{label}tracking errors")
+    axes[0].legend(fontsize=7, ncol=4)
+    axes[-1].set_xlabel("t [s]")
+
+
+def _draw_velocities(axes: Any, trace: Trace, label: str) -> None:
+    for j, rid in enumerate(trace.robots):
+        axes[0].plot(trace.t, trace.command[:, j, 0], lw=0.8, label=rid)
+        axes[1].plot(trace.t, trace.command[:, j, 1], lw=0.8, label=rid)
+    axes[0].set_ylabel("v [m/s]")
+    axes[1].set_ylabel("w [rad/s]")
+    axes[1].set_xlabel("t [s]")
+    axes[0].set_title(f"{label}commanded velocities")
+    axes[0].legend(fontsize=7, ncol=3)
+
+
+def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Path]:
+    plt = _plt()
+    written = []
+    t = trace.t
+    lead = _leader_column(trace)
+    fol = _followers(trace)
+    links = _leaders(trace)
+
+    fig, ax = plt.subplots(figsize=(9, 6))
+    for j, rid in enumerate(trace.robots):
+        ax.plot(trace.state[:, j, 0], trace.state[:, j, 1], lw=2.0 if j == lead else 0.9, label=rid)
+    for i in _snapshot_ticks(len(t), 6):
+        for j, i_lead in links.items():
+            a, b = trace.state[i, i_lead], trace.state[i, j]
+            ax.plot([a[0], b[0]], [a[1], b[1]], color="0.55", lw=0.7)
+        ax.plot(trace.state[i, :, 0], trace.state[i, :, 1], "o", ms=3.5, color="C3")
+        ax.annotate(f"{t[i]:.0f} s", trace.state[i, lead, :2], textcoords="offset points", xytext=(4, 6), fontsize=8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{label}trajectories and formation snapshots (Figs. 2.3, 2.7)")
+    written.append(_save(fig, out / "fig2_3_7_trajectories.png"))
+
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    _draw_tracking_errors(axes, trace, label)
+    written.append(_save(fig, out / "fig2_4_11_tracking_errors.png"))
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    _draw_velocities(axes, trace, label)
+    written.append(_save(fig, out / "fig2_5_10_velocities.png"))
+
+    if "w_d" in trace.telemetry:
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        wl = trace.state[:, lead, 4]
+        a1.plot(t, wl, "k-", lw=1.6, label=f"w of leader {trace.robots[lead]}")
+        for j in fol:
+            a1.plot(t, trace.telemetry["w_d"][:, j], lw=0.8, label=f"w^d {trace.robots[j]}")
+            a2.plot(t, trace.telemetry["w_d"][:, j] - wl, lw=0.8, label=trace.robots[j])
+        a1.set_ylabel("rad/s")
+        a2.set_ylabel("w^d_j - w_L [rad/s]")
+        a2.set_xlabel("t [s]")
+        a1.legend(fontsize=7, ncol=3)
+        a1.set_title(f"{label}reference turn rates of the followers (Figs. 2.6, 2.9)")
+        written.append(_save(fig, out / "fig2_6_9_reference_turn_rate.png"))
+    return written
+
+
+def compare_figures(traces: Sequence[Trace], labels: Sequence[str], out: Path) -> list[Path]:
+    """Side-by-side figures of several runs (one column each)."""
+    plt = _plt()
+    written = []
+    n = len(traces)
+    if all(_followers(tr) for tr in traces):
+        fig, axes = plt.subplots(4, n, figsize=(5 * n, 9), sharex=True, squeeze=False)
+        for c, (tr, lab) in enumerate(zip(traces, labels)):
+            _draw_tracking_errors(axes[:, c], tr, f"{lab}: ")
+        written.append(_save(fig, out / "compare_tracking_errors.png"))
+    fig, axes = plt.subplots(2, n, figsize=(5 * n, 6), sharex=True, squeeze=False)
+    for c, (tr, lab) in enumerate(zip(traces, labels)):
+        _draw_velocities(axes[:, c], tr, f"{lab}: ")
+    written.append(_save(fig, out / "compare_velocities.png"))
+    if all(tr.reference is not None and offsets(tr) is not None for tr in traces):
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        for tr, lab in zip(traces, labels):
+            ax.semilogy(tr.t, np.maximum(consensus_errors(tr)["pattern_m"], 1e-12), label=lab)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("pattern error [m]")
+        ax.grid(True, which="both", lw=0.3)
+        ax.legend(fontsize=8)
+        written.append(_save(fig, out / "compare_pattern_error.png"))
+    return written
+
+
 def figure_velocities(trace: Trace, out: Path, label: str = "") -> Path:
     plt = _plt()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
@@ -147,6 +279,13 @@ def summary_table(summary: dict[str, Any]) -> str:
         lam = summary.get("alpha_lambda_min_h")
         extra = f" (alpha*lambda_min(L+B) = {lam:.4f})" if lam is not None else ""
         lines.append(f"  decay rate of the pattern error, 2-15 s: {rate:.4f} 1/s{extra}")
+    for rid, f in summary.get("followers", {}).items():
+        settle = next(v for k, v in f.items() if k.startswith("settling_s"))
+        rec = next((v for k, v in f.items() if k.startswith("recovery_s")), None)
+        tx = "never" if not math.isfinite(settle) else f"{settle:.2f} s"
+        rx = "" if rec is None else ("  recovery never" if not math.isfinite(rec) else f"  recovery {rec:.2f} s")
+        u0 = ", ".join(f"{x:.2f}" for x in f["initial_command"])
+        lines.append(f"  follower {rid:<4} ||p^d - p|| < 2 cm at {tx:>8}{rx}; final {f['final_m']:.2g} m; initial (v, w) = ({u0}); peak |w| {f['peak_abs_w_radps']:.2f}")
     lines.append(f"  peak |v| = {summary.get('peak_abs_v_mps', math.nan):.3g} m/s, peak |w| = {summary.get('peak_abs_w_radps', math.nan):.3g} rad/s")
     if summary.get("trace_note"):
         lines.append(f"  note: {summary['trace_note']}")
@@ -159,6 +298,7 @@ def report(run_dirs: Sequence[Path], out: Path | None = None) -> tuple[list[dict
     """Write summary.json and figures for each run (into its own directory, or ``out``)."""
     summaries = []
     written: list[Path] = []
+    traces: list[Trace] = []
     for run_dir in run_dirs:
         trace = Trace.load(run_dir)
         summary = summarize(trace)
@@ -169,6 +309,12 @@ def report(run_dirs: Sequence[Path], out: Path | None = None) -> tuple[list[dict
         if len(trace.t) > 0:
             if trace.reference is not None and offsets(trace) is not None:
                 written += figures_consensus(trace, figs)
+            if _followers(trace):
+                written += figures_leader_follower(trace, figs)
             written.append(figure_velocities(trace, figs))
         summaries.append(summary)
+        traces.append(trace)
+    if len(run_dirs) > 1:
+        target = out or run_dirs[0].parent / ("compare-" + "-".join(d.name for d in run_dirs))[:120]
+        written += compare_figures(traces, [d.name for d in run_dirs], target)
     return summaries, written

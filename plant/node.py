@@ -67,6 +67,9 @@ class PlantNode(NodeBase):
         self._last_progress = 0.0
         self.status = "running"
         self.ticks_done = 0
+        self._events: dict[int, list[Any]] = {}
+        for ev in scenario.events:
+            self._events.setdefault(ev.tick(self.dt), []).append(ev)
 
     # --- lifecycle -----------------------------------------------------------------
     def start(self, transport: Transport) -> None:
@@ -127,7 +130,15 @@ class PlantNode(NodeBase):
         self.t_start = self._clock()
         self._begin_tick(0)
 
+    def _apply_events(self, k: int) -> None:
+        for ev in self._events.get(k, ()):
+            if ev.kind == "displace":
+                p = ev.params
+                self.backends[ev.robot].displace(p["dx_m"], p["dy_m"], p["dtheta_rad"])
+            self.writer.event(k, ev.robot, ev.kind, dict(ev.params))
+
     def _begin_tick(self, k: int) -> None:
+        self._apply_events(k)
         self.k = k
         self._cmds = {}
         self._ref = None

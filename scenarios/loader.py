@@ -19,13 +19,14 @@ from typing import Any
 
 from formation.errors import ScenarioError
 from scenarios import graph as graphs
-from scenarios.profiles import PROFILE_PARAMS, STEP_PARAMS, Profile, Step
+from scenarios.profiles import PROFILE, PROFILE_PARAMS, STEP_PARAMS, Profile, Step
 from scenarios.schema import (
     BACKENDS,
     MODEL_PARAMS,
     ON_MISSED_TICK,
     RUN_DEFAULTS,
     ControllerSpec,
+    EventSpec,
     GraphSpec,
     OutputSpec,
     ReferenceSpec,
@@ -39,7 +40,11 @@ DEFAULT_SCENARIO = "ch3_consensus.toml"
 
 TOP_KEYS = {
     "name", "description", "seed", "time", "robot", "controller", "reference", "graph",
-    "robots", "run", "output",
+    "robots", "run", "output", "events",
+}
+EVENT_KINDS: Mapping[str, Mapping[str, float | None]] = {
+    # kind -> its parameters (None: required)
+    "displace": {"dx_m": 0.0, "dy_m": 0.0, "dtheta_rad": 0.0},
 }
 ROBOT_KEYS = {"id", "initial", "model", "backend", "controller", "offset", "initial_velocity"}
 
@@ -272,6 +277,12 @@ def _law_params(c: _Checker, raw: Mapping[str, Any], path: str) -> ControllerSpe
             c.add(_join(path, k), f"unknown parameter of {law} (allowed: {', '.join(sorted(declared))})")
     for k, default in declared.items():
         v = params.get(k)
+        if default is PROFILE:
+            if v is None:
+                c.add(_join(path, k), f"is required by {law} (a number or a profile table)")
+            else:
+                resolved[k] = v if isinstance(v, Profile) else _profile(c, v, _join(path, k))
+            continue
         if v is None and default is None:
             c.add(_join(path, k), f"is required by {law}")
             continue
@@ -415,6 +426,29 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         tick_timeout_s=c.number(rt_run.get("tick_timeout_s"), "run.tick_timeout_s", positive=True, default=RUN_DEFAULTS["tick_timeout_s"]),
         on_missed_tick=c.string(rt_run.get("on_missed_tick"), "run.on_missed_tick", default=RUN_DEFAULTS["on_missed_tick"], choices=ON_MISSED_TICK),
     )
+    events: list[EventSpec] = []
+    raw_events = top.get("events", [])
+    if not isinstance(raw_events, list):
+        c.add("events", "must be a list of [[events]] tables")
+        raw_events = []
+    for i, ev in enumerate(raw_events):
+        path = f"events[{i}]"
+        et = c.table(ev, path, None)
+        kind = c.string(et.get("kind"), f"{path}.kind", choices=tuple(EVENT_KINDS))
+        spec_e = EVENT_KINDS.get(kind, {})
+        c.table(et, path, {"kind", "at_s", "robot", *spec_e})
+        at = c.number(et.get("at_s"), f"{path}.at_s", nonneg=True)
+        robot = c.string(et.get("robot"), f"{path}.robot")
+        if robot and robot not in ids:
+            c.add(f"{path}.robot", f"unknown robot {robot!r} (robots: {', '.join(ids)})")
+        if math.isfinite(at) and math.isfinite(duration) and math.isfinite(dt) and dt > 0:
+            if at > duration:
+                c.add(f"{path}.at_s", f"is after the end of the run ({at:g} s > {duration:g} s)")
+            elif abs(at / dt - round(at / dt)) > 1e-6 * max(1.0, at / dt):
+                c.add(f"{path}.at_s", f"must fall on a tick of dt_s = {dt:g} s (got {at:g})")
+        params_e = {k: c.number(et.get(k), _join(path, k), default=d) for k, d in spec_e.items()}
+        events.append(EventSpec(kind, at, robot, params_e))
+
     ot = c.table(top.get("output", {}), "output", {"dir"})
     output = OutputSpec(dir=c.string(ot.get("dir"), "output.dir", default="runs"))
 
@@ -428,6 +462,7 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         reference=reference,
         run=run,
         output=output,
+        events=tuple(sorted(events, key=lambda e: e.at_s)),
         source=source,
         raw=raw,
     )

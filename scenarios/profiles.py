@@ -20,6 +20,16 @@ PROFILE_PARAMS: Mapping[str, Mapping[str, float | None]] = {
 STEP_PARAMS: Mapping[str, float | None] = {"at_s": None, "height": None, "width_s": 1.0}
 
 
+class _ProfileParam:
+    """Marks a law parameter that is a profile (a number or a profile table) and required."""
+
+    def __repr__(self) -> str:
+        return "PROFILE"
+
+
+PROFILE = _ProfileParam()
+
+
 @dataclass(frozen=True, slots=True)
 class Step:
     """A smooth step of ``height`` centred at ``at_s`` with half-width ``width_s``."""

@@ -29,6 +29,11 @@ RUN_DEFAULTS: Mapping[str, Any] = {
 ON_MISSED_TICK = ("stop",)
 
 
+def _plain(value: Any) -> Any:
+    """A parameter value as plain data (profiles become their tables)."""
+    return value.to_dict() if isinstance(value, Profile) else value
+
+
 @dataclass(frozen=True, slots=True)
 class TimeSpec:
     """Integer ticks of period ``dt_s``; ``ticks`` is K, so ticks 0..K run."""
@@ -87,6 +92,19 @@ class GraphSpec:
 
 
 @dataclass(frozen=True, slots=True)
+class EventSpec:
+    """Something the plant does at a tick: ``displace`` moves a robot (a sudden error)."""
+
+    kind: str
+    at_s: float
+    robot: str
+    params: Mapping[str, float]
+
+    def tick(self, dt_s: float) -> int:
+        return int(round(self.at_s / dt_s))
+
+
+@dataclass(frozen=True, slots=True)
 class RunSpec:
     """Wall-clock policies of a distributed run (they never change the trace)."""
 
@@ -113,6 +131,7 @@ class Scenario:
     reference: ReferenceSpec | None
     run: RunSpec = field(default_factory=RunSpec)
     output: OutputSpec = field(default_factory=OutputSpec)
+    events: tuple[EventSpec, ...] = ()
     source: str = "<memory>"
     raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -163,12 +182,14 @@ class Scenario:
                 "model": r.model,
                 "backend": r.backend,
                 **dict(r.params),
-                "controller": {"law": r.controller.law, **dict(r.controller.params)},
+                "controller": {"law": r.controller.law, **{k: _plain(v) for k, v in r.controller.params.items()}},
                 "initial_velocity": list(r.initial_velocity),
             }
             if r.offset is not None:
                 rd["offset"] = list(r.offset)
             out["robots"].append(rd)
+        if self.events:
+            out["events"] = [{"kind": e.kind, "at_s": e.at_s, "robot": e.robot, **e.params} for e in self.events]
         if self.reference is not None:
             out["reference"] = {
                 "initial": list(self.reference.initial),

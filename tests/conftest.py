@@ -1,4 +1,4 @@
-"""Shared fixtures: scenario runs over the in-memory bus into per-test run directories."""
+"""Shared fixtures: scenario runs over the in-memory bus, each run once per test session."""
 
 from __future__ import annotations
 
@@ -11,17 +11,31 @@ from formation.launch import RunResult, run_inprocess
 from plant.trace import Trace
 from scenarios import load_scenario
 
+RunFn = Callable[..., tuple[RunResult, Trace]]
 
-@pytest.fixture
-def run_scenario(tmp_path: Path) -> Callable[..., tuple[RunResult, Trace]]:
-    """Run a shipped scenario in process with overrides; return the result and its trace."""
-    counter = iter(range(1000))
 
-    def run(name: str, overrides: Sequence[str] = ()) -> tuple[RunResult, Trace]:
-        scenario = load_scenario(name, overrides)
-        out = tmp_path / f"run{next(counter)}"
-        result = run_inprocess(scenario, out)
-        assert result.ok, result.error
-        return result, Trace.load(out)
+@pytest.fixture(scope="session")
+def _run_cache(tmp_path_factory: pytest.TempPathFactory) -> RunFn:
+    cache: dict[tuple[str, tuple[str, ...]], tuple[RunResult, Trace]] = {}
+
+    def run(name: str, overrides: Sequence[str] = (), fresh: bool = False) -> tuple[RunResult, Trace]:
+        key = (name, tuple(overrides))
+        if fresh or key not in cache:
+            out = tmp_path_factory.mktemp("run")
+            result = run_inprocess(load_scenario(name, overrides), out)
+            assert result.ok, result.error
+            cache[key] = (result, Trace.load(out))
+            if fresh:
+                return cache.pop(key)
+        return cache[key]
 
     return run
+
+
+@pytest.fixture
+def run_scenario(_run_cache: RunFn) -> RunFn:
+    """Run a shipped scenario in process with overrides; return the result and its trace.
+
+    Runs are cached for the session (a trace is read-only data); ``fresh=True`` runs again.
+    """
+    return _run_cache

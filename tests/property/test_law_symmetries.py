@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from agents.contract import NeighbourState, Observation, ReferenceMotion, ReferenceState, RobotState
-from agents.laws import SignConsensus, SmoothConsensus, _ConsensusGeometry
+from agents.laws import SignConsensus, SmoothConsensus, _ConsensusGeometry, consensus_error
 
 coord = st.floats(-10, 10, allow_nan=False)
 angle = st.floats(-math.pi, math.pi, allow_nan=False)
@@ -92,6 +92,10 @@ def test_sign_consensus_commutes_with_quarter_turns(data: st.DataObject, k: floa
     # sgn is componentwise, so only rotations by multiples of pi/2 are symmetries of 3.B
     phi = math.pi / 2 * round(2 * k / math.pi)
     geo, obs = world(data)
+    # sgn is discontinuous at 0, and a rotation in floating point turns an exact 0 into
+    # 1e-16: the symmetry holds away from that measure-zero set only
+    sx, sy = consensus_error(geo, obs)
+    assume(min(abs(sx), abs(sy)) > 1e-6)
     law = SignConsensus(1.0, 1.5, 0.0, geo)
     a = law.update(None, obs)[1].command
     geo2, obs2 = moved(geo, obs, phi, 0.0, 0.0)

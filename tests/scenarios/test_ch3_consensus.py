@@ -82,8 +82,8 @@ def test_law_3b_pure_sign_reaches_the_pattern_in_seconds(run_scenario) -> None: 
 
 
 def test_same_seed_same_trace_bit_for_bit(run_scenario) -> None:  # type: ignore[no-untyped-def]
-    r1, a = run_scenario("ch3_consensus", ["time.duration_s=10"])
-    r2, b = run_scenario("ch3_consensus", ["time.duration_s=10"])
+    r1, a = run_scenario("ch3_consensus", ["time.duration_s=10"], fresh=True)
+    r2, b = run_scenario("ch3_consensus", ["time.duration_s=10"], fresh=True)
     assert a.state.tobytes() == b.state.tobytes()
     assert a.command.tobytes() == b.command.tobytes()
     assert a.reference is not None and b.reference is not None

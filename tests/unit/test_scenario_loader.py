@@ -153,3 +153,28 @@ def test_check_command_prints_spectra_or_problems(tmp_path: Path) -> None:
     bad = subprocess.run([sys.executable, "-m", "formation.cli", "check", str(p), "--set", "controller.alpha=x"], capture_output=True, text=True)
     assert bad.returncode == 2
     assert "time.dt_s: must be > 0" in bad.stderr and "controller.alpha: must be a number" in bad.stderr
+
+
+def test_events_are_validated_all_at_once() -> None:
+    probs = problems_of("ch2_five", (
+        "events=[{kind = 'displace', at_s = 30.005, robot = 'F1'}, {kind = 'teleport', at_s = 1.0, robot = 'F1'},"
+        " {kind = 'displace', at_s = 99.0, robot = 'F9', dz_m = 1.0}]",
+    ))
+    joined = "\n".join(probs)
+    assert "events[0].at_s: must fall on a tick of dt_s = 0.01 s (got 30.005)" in joined
+    assert "events[1].kind: must be one of displace (got 'teleport')" in joined
+    assert "events[2].robot: unknown robot 'F9'" in joined
+    assert "events[2].at_s: is after the end of the run" in joined
+    assert "events[2].dz_m: unknown key" in joined
+
+
+def test_follower_must_follow_a_neighbour() -> None:
+    probs = problems_of("ch2_five", ("robots.F3.controller.leader=F2", "robots.F4.controller.leader=F4"))
+    joined = "\n".join(probs)
+    assert "robots.F3.controller: leader 'F2' is not a graph neighbour of F3 (add the edge)" in joined
+    assert "robots.F4.controller: a robot cannot follow itself" in joined
+
+
+def test_profile_parameters_are_checked() -> None:
+    probs = problems_of("ch2_pair", ("robots.L.controller.v={profile = 'exp_rise', final = 1.0}",))
+    assert any("robots.L.controller.v.tau_s: is required" in p for p in probs), probs

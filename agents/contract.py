@@ -96,6 +96,16 @@ class Output:
     telemetry: Mapping[str, float] = field(default_factory=dict)
 
 
+class Stateless:
+    """Mixin for laws without memory and without extra shared variables."""
+
+    def init_state(self, own: RobotState) -> None:
+        return None
+
+    def shared(self, state: Any, own: RobotState) -> Mapping[str, float]:
+        return {}
+
+
 class Controller(Protocol):
     PARAMS: ClassVar[Mapping[str, Any]]
     uses_reference_motion: ClassVar[bool]

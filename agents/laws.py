@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from agents.contract import Observation, Output, RobotState
+from agents.contract import Observation, Output, Stateless
 from formation.geometry import front_point_velocity, velocities_for_front_point
 from scenarios.schema import Scenario
 
@@ -80,7 +80,7 @@ def consensus_error(geo: _ConsensusGeometry, obs: Observation) -> tuple[float, f
 
 
 @dataclass(frozen=True, slots=True)
-class SmoothConsensus:
+class SmoothConsensus(Stateless):
     """Law 3.A: u_i = dr0/dt - alpha s_i; exponential at rate alpha * lambda_min(L + B).
 
     Needs the reference velocity dr0/dt at every robot (``ReferenceMotion``); only pinned
@@ -105,12 +105,6 @@ class SmoothConsensus:
             problems.append("alpha must be > 0")
         return problems
 
-    def init_state(self, own: RobotState) -> None:
-        return None
-
-    def shared(self, state: None, own: RobotState) -> Mapping[str, float]:
-        return {}
-
     def update(self, state: None, obs: Observation) -> tuple[None, Output]:
         sx, sy = consensus_error(self.geo, obs)
         m = obs.motion
@@ -125,7 +119,7 @@ class SmoothConsensus:
 
 
 @dataclass(frozen=True, slots=True)
-class SignConsensus:
+class SignConsensus(Stateless):
     """Law 3.B: u_i = -alpha s_i - beta sgn(s_i), with the position-only leader.
 
     ``epsilon_m`` > 0 replaces sgn(s) by sat(s / epsilon) (boundary layer). Needs
@@ -159,12 +153,6 @@ class SignConsensus:
         if p["epsilon_m"] < 0:
             problems.append("epsilon_m must be >= 0 (0 is the pure sign)")
         return problems
-
-    def init_state(self, own: RobotState) -> None:
-        return None
-
-    def shared(self, state: None, own: RobotState) -> Mapping[str, float]:
-        return {}
 
     def _switch(self, s: float) -> float:
         if self.epsilon_m > 0.0:

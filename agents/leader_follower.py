@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from agents.contract import Observation, Output, RobotState
+from agents.contract import Observation, Output, RobotState, Stateless
 from agents.neuro import Shunting
 from formation.geometry import wrap_angle
 from scenarios.profiles import PROFILE, Profile
@@ -118,6 +118,11 @@ def _check_follower(scenario: Scenario, robot_id: str) -> list[str]:
 
 @dataclass(frozen=True, slots=True)
 class _Follower:
+    """What every follower law holds: its leader, the desired offset, d, gains and dt."""
+
+    PARAMS: ClassVar[Mapping[str, Any]] = FOLLOWER_PARAMS
+    uses_reference_motion: ClassVar[bool] = False
+
     leader: str
     L_d: float
     psi_d: float
@@ -135,6 +140,14 @@ class _Follower:
             "leader": p["leader"], "L_d": float(p["L_d_m"]), "psi_d": float(p["psi_d_rad"]), "d": float(r.params["d_m"]),
             "k1": float(p["k1"]), "k2": float(p["k2"]), "k3": float(p["k3"]), "dt": scenario.time.dt_s,
         }
+
+    @classmethod
+    def build(cls, scenario: Scenario, robot_id: str) -> Any:
+        return cls(**cls._args(scenario, robot_id))
+
+    @classmethod
+    def check(cls, scenario: Scenario, robot_id: str) -> list[str]:
+        return _check_follower(scenario, robot_id)
 
     def shared(self, state: Any, own: RobotState) -> Mapping[str, float]:
         return {}
@@ -154,14 +167,6 @@ def _telemetry(e: Errors, L_d: float, psi_d: float, **extra: float) -> dict[str,
 @dataclass(frozen=True, slots=True)
 class NaiveBackstepping(_Follower):
     """(2.16): theta^d_j = theta_i, so w^d_j = w_i (Kanayama form, exact feed-forward)."""
-
-    PARAMS: ClassVar[Mapping[str, Any]] = FOLLOWER_PARAMS
-    uses_reference_motion: ClassVar[bool] = False
-    check = classmethod(lambda cls, s, r: _check_follower(s, r))
-
-    @classmethod
-    def build(cls, scenario: Scenario, robot_id: str) -> NaiveBackstepping:
-        return cls(**cls._args(scenario, robot_id))
 
     def init_state(self, own: RobotState) -> None:
         return None
@@ -190,14 +195,6 @@ class AuxState:
 @dataclass(frozen=True, slots=True)
 class Backstepping(_Follower):
     """(2.25): Kanayama law on the feasible reference of the auxiliary angular-velocity law."""
-
-    PARAMS: ClassVar[Mapping[str, Any]] = FOLLOWER_PARAMS
-    uses_reference_motion: ClassVar[bool] = False
-    check = classmethod(lambda cls, s, r: _check_follower(s, r))
-
-    @classmethod
-    def build(cls, scenario: Scenario, robot_id: str) -> Backstepping:
-        return cls(**cls._args(scenario, robot_id))
 
     def init_state(self, own: RobotState) -> AuxState:
         return AuxState()
@@ -277,7 +274,7 @@ class Bio3Backstepping(BioBackstepping):
 
 
 @dataclass(frozen=True, slots=True)
-class VelocityProfile:
+class VelocityProfile(Stateless):
     """The open-loop leader: (v, w) = (v(t_k), w(t_k)), held over each tick."""
 
     PARAMS: ClassVar[Mapping[str, Any]] = {"v": PROFILE, "w": PROFILE}
@@ -296,12 +293,6 @@ class VelocityProfile:
         if scenario.robot(robot_id).model != "kinematic":
             return ["an open-loop velocity profile drives (v, w): model must be 'kinematic'"]
         return []
-
-    def init_state(self, own: RobotState) -> None:
-        return None
-
-    def shared(self, state: None, own: RobotState) -> Mapping[str, float]:
-        return {}
 
     def update(self, state: None, obs: Observation) -> tuple[None, Output]:
         return None, Output((self.v.value(obs.t_s), self.w.value(obs.t_s)), {})

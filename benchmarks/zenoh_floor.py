@@ -97,6 +97,27 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
     s.close()
 
 
+def announce_and_wait(s: zenoh.Session, prefix: str, name: str, partners_alive: int) -> tuple[list, threading.Event]:
+    """Declare alive, wait for the partners, declare ready; the event is set when the plant goes."""
+    seen: set[str] = set()
+    ok = threading.Event()
+    stop = threading.Event()
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            seen.add(str(sample.key_expr))
+            if len(seen) >= partners_alive:
+                ok.set()
+        elif "plant" in str(sample.key_expr):
+            stop.set()
+
+    tok = s.liveliness().declare_token(f"{prefix}/alive/{name}")
+    lsub = s.liveliness().declare_subscriber(f"{prefix}/alive/*", zenoh.handlers.Callback(on_alive, indirect=False), history=True)
+    ok.wait(60)
+    rtok = s.liveliness().declare_token(f"{prefix}/ready/{name}")
+    return [tok, lsub, rtok], stop
+
+
 def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix: str, partners_alive: int, pinned: bool) -> None:
     s = session(listen, connect)
     lock = threading.Lock()
@@ -105,7 +126,6 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
     have = {"meas": 0, "nb": 0}
     early = [0]
     need = len(neighbours) + int(pinned)
-    stop = threading.Event()
 
     def maybe_cmd() -> None:
         if have["meas"] and have["nb"] >= need:
@@ -132,24 +152,10 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
     subs += [s.declare_subscriber(f"{prefix}/r{j}/shared", zenoh.handlers.Callback(on_shared, indirect=False)) for j in neighbours]
     if pinned:
         subs.append(s.declare_subscriber(f"{prefix}/ref", zenoh.handlers.Callback(on_shared, indirect=False)))
-    seen = set()
-    ok = threading.Event()
-
-    def on_alive(sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            seen.add(str(sample.key_expr))
-            if len(seen) >= partners_alive:
-                ok.set()
-        elif "plant" in str(sample.key_expr):
-            stop.set()
-
-    tok = s.liveliness().declare_token(f"{prefix}/alive/r{i}")
-    lsub = s.liveliness().declare_subscriber(f"{prefix}/alive/*", zenoh.handlers.Callback(on_alive, indirect=False), history=True)
-    ok.wait(60)
-    rtok = s.liveliness().declare_token(f"{prefix}/ready/r{i}")
+    entities, stop = announce_and_wait(s, prefix, f"r{i}", partners_alive)
     stop.wait(600)
     print(json.dumps({"robot": i, "cpu_s": time.process_time()}), file=sys.stderr, flush=True)
-    for x in (*subs, lsub, tok, rtok):
+    for x in (*subs, *entities):
         x.undeclare()
     s.close()
 
@@ -157,29 +163,14 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
 def reference(listen: str, connect: list[str], prefix: str, partners_alive: int) -> None:
     s = session(listen, connect)
     ref = pub(s, f"{prefix}/ref")
-    stop = threading.Event()
 
     def on_clock(sample: zenoh.Sample) -> None:
         ref.put(REF)
 
     sub = s.declare_subscriber(f"{prefix}/clock", zenoh.handlers.Callback(on_clock, indirect=False))
-    seen = set()
-    ok = threading.Event()
-
-    def on_alive(sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            seen.add(str(sample.key_expr))
-            if len(seen) >= partners_alive:
-                ok.set()
-        elif "plant" in str(sample.key_expr):
-            stop.set()
-
-    tok = s.liveliness().declare_token(f"{prefix}/alive/reference")
-    lsub = s.liveliness().declare_subscriber(f"{prefix}/alive/*", zenoh.handlers.Callback(on_alive, indirect=False), history=True)
-    ok.wait(60)
-    rtok = s.liveliness().declare_token(f"{prefix}/ready/reference")
+    entities, stop = announce_and_wait(s, prefix, "reference", partners_alive)
     stop.wait(600)
-    for x in (sub, lsub, tok, rtok):
+    for x in (sub, *entities):
         x.undeclare()
     s.close()
 

@@ -11,7 +11,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from bus.transport import PayloadHandler, TokenHandler, key_matches
+from bus.transport import PayloadHandler, TokenHandler, TransportBase, key_matches
 
 
 @dataclass
@@ -90,7 +90,7 @@ class _MemPublisher:
 
 
 @dataclass
-class InMemoryTransport:
+class InMemoryTransport(TransportBase):
     """One node's endpoint on an ``InMemoryBus``."""
 
     bus: InMemoryBus
@@ -133,17 +133,3 @@ class InMemoryTransport:
         for key in self._tokens:
             self.bus._token(key, False, self)
         self.closed = True
-
-    @property
-    def subscriptions(self) -> list[str]:
-        return list(self._subscriptions)
-
-    @property
-    def publications(self) -> list[str]:
-        return list(self._publications)
-
-    def __enter__(self) -> InMemoryTransport:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

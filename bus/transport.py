@@ -76,6 +76,30 @@ class Node(Protocol):
     def on_deadline(self, now_s: float) -> None: ...
 
 
+class TransportBase:
+    """What every transport records of itself (for the manifest) and its context manager."""
+
+    _subscriptions: list[str]
+    _publications: list[str]
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def subscriptions(self) -> list[str]:
+        return list(self._subscriptions)
+
+    @property
+    def publications(self) -> list[str]:
+        return list(self._publications)
+
+    def __enter__(self) -> TransportBase:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def key_matches(pattern: str, key: str) -> bool:
     """Zenoh-style match of ``key`` against a pattern with ``*`` (one chunk) and ``**``."""
     p = pattern.split("/")

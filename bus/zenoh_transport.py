@@ -24,7 +24,7 @@ from typing import Any
 import zenoh
 
 from bus.cli import BusConfig
-from bus.transport import PayloadHandler, TokenHandler
+from bus.transport import PayloadHandler, TokenHandler, TransportBase
 from formation.errors import BusError
 
 
@@ -75,7 +75,7 @@ class _Publisher:
         self._pub.put(payload)
 
 
-class ZenohTransport:
+class ZenohTransport(TransportBase):
     """A zenoh session behind the ``Transport`` contract. Use as a context manager."""
 
     def __init__(self, config: BusConfig) -> None:
@@ -171,17 +171,3 @@ class ZenohTransport:
                 pass
         self._entities.clear()
         self._session.close()
-
-    @property
-    def subscriptions(self) -> list[str]:
-        return list(self._subscriptions)
-
-    @property
-    def publications(self) -> list[str]:
-        return list(self._publications)
-
-    def __enter__(self) -> ZenohTransport:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

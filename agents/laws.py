@@ -40,9 +40,10 @@ class _ConsensusGeometry:
 def _consensus_geometry(scenario: Scenario, robot_id: str) -> _ConsensusGeometry:
     me = scenario.robot(robot_id)
     offsets = {r.id: r.offset or (0.0, 0.0) for r in scenario.robots}
-    ref_d = scenario.reference.d_m if scenario.reference is not None else me.params["d_m"]
+    d = me.params.get("d_m", 0.0)
+    ref_d = scenario.reference.d_m if scenario.reference is not None else d
     return _ConsensusGeometry(
-        d_m=me.params["d_m"],
+        d_m=d,
         offset=offsets[robot_id],
         neighbour_offsets={j: offsets[j] for j in scenario.neighbours[robot_id]},
         pinned=scenario.is_pinned(robot_id),
@@ -165,3 +166,34 @@ class SignConsensus(Stateless):
         uy = -self.alpha * sy - self.beta * self._switch(sy)
         v, w = velocities_for_front_point(obs.own.theta_rad, ux, uy, self.geo.d_m)
         return None, Output((v, w), {"s_x": sx, "s_y": sy})
+
+
+@dataclass(frozen=True, slots=True)
+class LinearConsensus(Stateless):
+    """Linear consensus of single integrators, for validation against theory:
+    u_i = -gain (sum_j (x_i - x_j) + b_i (x_i - r0)), with the pattern offsets p_i subtracted
+    when the scenario gives them. Under the ``drop`` policy a missing neighbour's term is dropped.
+    """
+
+    PARAMS: ClassVar[Mapping[str, Any]] = {"gain": 1.0}
+    uses_reference_motion: ClassVar[bool] = False
+
+    gain: float
+    geo: _ConsensusGeometry
+
+    @classmethod
+    def build(cls, scenario: Scenario, robot_id: str) -> LinearConsensus:
+        return cls(float(scenario.robot(robot_id).controller.params["gain"]), _consensus_geometry(scenario, robot_id))
+
+    @classmethod
+    def check(cls, scenario: Scenario, robot_id: str) -> list[str]:
+        problems = []
+        if scenario.robot(robot_id).model != "single_integrator":
+            problems.append("LinearConsensus drives single integrators: model must be 'single_integrator'")
+        if scenario.robot(robot_id).controller.params["gain"] <= 0:
+            problems.append("gain must be > 0")
+        return problems
+
+    def update(self, state: None, obs: Observation) -> tuple[None, Output]:
+        sx, sy = consensus_error(self.geo, obs)
+        return None, Output((-self.gain * sx, -self.gain * sy), {"s_x": sx, "s_y": sy})

@@ -25,7 +25,7 @@ from agents.contract import (
     ReferenceState,
     RobotState,
 )
-from bus.impair import PERFECT, Link, newest_arrived
+from bus.impair import PERFECT, Link, in_range, input_streams, links_for, newest_arrived
 from agents.reference import ReferenceGenerator
 from bus.messages import Command, Control, Measurement, Reference, Shared
 from bus.node import NodeBase
@@ -61,7 +61,14 @@ class AgentNode(NodeBase):
         self.plan: ReferenceGenerator | None = None
         if scenario.reference is not None and self.law.uses_reference_motion:
             self.plan = ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
-        self.links = links or {}
+        net = scenario.network
+        self.links = links if links is not None else links_for(
+            robot_id, input_streams(robot_id, self.neighbours, self.pinned, net), scenario.seed, net
+        )
+        self._exact = net.missing == "drop"
+        self._range = net.range_m
+        self._own_via_network = net.own_via_network
+        self._own_buf: dict[int, Measurement] = {}  # own measurements, for own-via-network and range
         self.k = 0
         self.K = scenario.time.ticks
         self.dt = scenario.time.dt_s
@@ -134,6 +141,11 @@ class AgentNode(NodeBase):
         if msg.tick == 0:
             self._law_state = self.law.init_state(own)
         self._meas = msg
+        if self._own_via_network or self._range is not None:
+            self._own_buf[msg.tick] = msg
+            keep = msg.tick - 10_000  # beyond any delay a run can use
+            for s in [s for s in self._own_buf if s < keep]:
+                del self._own_buf[s]
         extra = self.law.shared(self._law_state, own)
         self._pub_shared.put(self.send(Shared(self.robot_id, msg.tick, msg.state, extra)))
         self._arrived(msg.tick)
@@ -182,12 +194,17 @@ class AgentNode(NodeBase):
             return
         neighbours: dict[str, NeighbourState] = {}
         for j in self.neighbours:
-            got = newest_arrived(self._nb_buf[j], self._link(j), k)
+            buf = self._nb_buf[j]
+            if self._range is not None:  # out of range at the sending tick: never delivered
+                for s in [s for s, nb in buf.items() if s in self._own_buf and not in_range(
+                        self._range, self._own_buf[s].state, (nb.state.x_m, nb.state.y_m))]:
+                    del buf[s]
+            got = newest_arrived(buf, self._link(j), k, self._exact)
             if got is not None:
                 neighbours[j] = got[1]
         reference = None
         if self.pinned:
-            got_r = newest_arrived(self._ref_buf, self._link("reference"), k)
+            got_r = newest_arrived(self._ref_buf, self._link("reference"), k, self._exact)
             if got_r is not None:
                 s, r = got_r
                 reference = ReferenceState(*r.state, stamp_tick=s)
@@ -195,7 +212,12 @@ class AgentNode(NodeBase):
         if self.plan is not None:
             p = self.plan.state(k)
             motion = ReferenceMotion(p[2], p[3], p[4], p[5], p[6], stamp_tick=k)
-        obs = Observation(k, k * self.dt, RobotState(*m.state), neighbours, reference, motion)
+        own = m.state
+        if self._own_via_network:
+            got_o = newest_arrived(self._own_buf, self._link("measurement"), k, self._exact)
+            # before the first one arrives, the robot knows where it started (constant history)
+            own = got_o[1].state if got_o is not None else min(self._own_buf.items())[1].state
+        obs = Observation(k, k * self.dt, RobotState(*own), neighbours, reference, motion)
         self._law_state, out = self.law.update(self._law_state, obs)
         self._pub_command.put(self.send(Command(self.robot_id, k, out.command, out.telemetry)))
         self._meas = None

@@ -1,6 +1,8 @@
 """msgpack encoding of the wire types, with a schema version, validated on decode.
 
-Every payload is the msgpack array ``[schema, kind, run, sender, tick, body]``. ``decode``
+Every payload is the msgpack array ``[schema, kind, run, sender, tick, body, sent_ns]``;
+``sent_ns`` is the sender's ``time.monotonic_ns()`` (one clock for every process of a host,
+so receivers on the same host measure one-way latency; it never enters the trace). ``decode``
 checks all of it (schema, kind, run, sender, tick, body shape, finite numbers) and raises
 ``DecodeError`` naming what is wrong; receivers count such messages and ignore them.
 """
@@ -8,6 +10,7 @@ checks all of it (schema, kind, run, sender, tick, body shape, finite numbers) a
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -58,7 +61,7 @@ def encode(msg: Message, run: str, sender: str) -> bytes:
         body = [msg.role, msg.ident, dict(msg.data)]
     else:  # pragma: no cover - guarded by the type
         raise TypeError(f"not a message: {msg!r}")
-    return _packer.pack([SCHEMA_VERSION, msg.KIND, run, sender, getattr(msg, "tick", 0), body])
+    return _packer.pack([SCHEMA_VERSION, msg.KIND, run, sender, getattr(msg, "tick", 0), body, time.monotonic_ns()])
 
 
 _NUMBER_TYPES = frozenset((float, int))
@@ -102,6 +105,11 @@ def _short(x: Any) -> str:
 
 
 def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:
+    """Decode and validate one payload (see ``decode_timed``)."""
+    return decode_timed(payload, kind, run, sender)[0]
+
+
+def decode_timed(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Message, int]:
     """Decode and validate one payload.
 
     Args:
@@ -120,9 +128,9 @@ def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise DecodeError(f"not msgpack: {type(exc).__name__}: {exc}") from None
-    if type(obj) is not list or len(obj) != 6:
+    if type(obj) is not list or len(obj) != 7:
         raise DecodeError(f"not a message envelope: {_short(obj)}")
-    schema, got_kind, got_run, got_sender, tick, body = obj
+    schema, got_kind, got_run, got_sender, tick, body, sent_ns = obj
     if schema != SCHEMA_VERSION or type(schema) is not int:
         raise DecodeError(f"schema {_short(schema)}, expected {SCHEMA_VERSION}", "wrong_schema")
     if got_kind != kind:
@@ -133,6 +141,12 @@ def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:
         raise DecodeError(f"sender {_short(got_sender)}, expected {sender!r}", "wrong_sender")
     if type(tick) is not int or tick < 0:
         raise DecodeError(f"bad tick {_short(tick)}")
+    if type(sent_ns) is not int:
+        raise DecodeError(f"bad send time {_short(sent_ns)}")
+    return _body(kind, got_sender, tick, body), sent_ns
+
+
+def _body(kind: str, got_sender: str, tick: int, body: Any) -> Message:
     if kind == Measurement.KIND:
         if not isinstance(body, list) or len(body) != 2 or not isinstance(body[0], str):
             raise DecodeError(f"measurement body: {_short(body)}")
@@ -165,6 +179,18 @@ def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:
             raise DecodeError(f"info body: {_short(body)}")
         return Info(body[0], body[1], body[2])
     raise DecodeError(f"unknown kind {kind!r}")
+
+
+def latency_summary(samples_ns: Mapping[str, list[int]]) -> dict[str, dict[str, float]]:
+    """p50/p99/max one-way latency (ms) per message kind, from receive-minus-send samples."""
+    import numpy as np
+
+    out = {}
+    for kind, xs in samples_ns.items():
+        if xs:
+            a = np.asarray(xs, dtype=np.float64) / 1e6
+            out[kind] = {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+    return out
 
 
 def counters_summary(counts: Mapping[str, int]) -> str:

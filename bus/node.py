@@ -16,7 +16,7 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-from bus.codec import decode, encode
+from bus.codec import decode_timed, encode, latency_summary
 from bus.keys import Keys
 from bus.messages import Info, Message
 from bus.transport import Publisher, Transport
@@ -25,6 +25,7 @@ from formation.errors import DecodeError
 log = logging.getLogger("formation.bus")
 
 MAX_EXAMPLES = 5
+MAX_LATENCY_SAMPLES = 200_000
 
 
 class NodeBase:
@@ -39,6 +40,7 @@ class NodeBase:
         self.transport: Transport | None = None
         self.rejected: Counter[str] = Counter()
         self.received: Counter[str] = Counter()
+        self.latency_ns: dict[str, list[int]] = {}  # one-way, per message kind (bounded)
         self.reject_examples: list[str] = []
         self.alive: set[tuple[str, str]] = set()
         self.ready: set[tuple[str, str]] = set()
@@ -53,14 +55,18 @@ class NodeBase:
         assert self.transport is not None
 
         received = self.received
+        lat = self.latency_ns.setdefault(kind, [])
 
         def on_payload(k: str, payload: bytes) -> None:
+            now = time.monotonic_ns()
             received[k] += 1
             try:
-                msg = decode(payload, kind, self.run_id, sender)
+                msg, sent_ns = decode_timed(payload, kind, self.run_id, sender)
             except DecodeError as exc:
                 self.reject(k, exc.category, str(exc))
                 return
+            if len(lat) < MAX_LATENCY_SAMPLES:
+                lat.append(now - sent_ns)
             handler(msg)
 
         self.transport.subscribe(key, on_payload)
@@ -115,6 +121,7 @@ class NodeBase:
             "subscriptions": t.subscriptions if t is not None else [],
             "publications": t.publications if t is not None else [],
             "received": dict(self.received),
+            "latency_ms": latency_summary(self.latency_ns) if final else {},
             "rejected": dict(self.rejected),
             "reject_examples": list(self.reject_examples),
             "final": final,

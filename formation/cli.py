@@ -68,6 +68,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dirs", nargs="+", type=Path)
     p.add_argument("--out", type=Path, default=None, help="write here instead of into each run directory")
 
+    p = sub.add_parser("sweep", help="run a scenario over a grid of overrides and seeds; tables and plots")
+    _add_scenario(p)
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...", help="a swept key and its values (repeatable)")
+    p.add_argument("--seeds", type=int, default=None, help="run each grid point with seeds 0..N-1")
+    p.add_argument("--out", type=Path, default=None, help="sweep directory (default: runs/sweep-<scenario>-<time>)")
+    p.add_argument("--layout", choices=["inprocess", "processes"], default="inprocess")
+    p.add_argument("--workers", type=int, default=None, help="parallel runs (default: the number of cores)")
+
     p = sub.add_parser("export", help="export a trace as CSV and/or Parquet")
     p.add_argument("run_dir", type=Path)
     p.add_argument("--csv", type=Path, default=None)
@@ -131,6 +139,25 @@ def _report(run_dirs: Sequence[Path], out: Path | None, show: bool) -> None:
 def cmd_report(args: argparse.Namespace) -> int:
     _report(args.run_dirs, args.out, show=True)
     return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import datetime as dt
+
+    from formation.sweep import run_sweep
+    from scenarios import load_scenario
+
+    if not args.grid:
+        raise ScenarioError(["give at least one --grid key=v1,v2,..."], "sweep")
+    if args.seeds is not None and args.seeds < 1:
+        raise ScenarioError([f"--seeds must be >= 1 (got {args.seeds})"], "sweep")
+    base = load_scenario(args.scenario, args.overrides)
+    out = args.out or Path(base.output.dir) / f"sweep-{base.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
+    res = run_sweep(args.scenario, args.grid, args.seeds, out, args.overrides, args.layout, args.workers)
+    print((out / "summary.md").read_text())
+    failed = sum(r["status"] != "ok" for r in res["rows"])
+    print(f"{len(res['rows'])} runs ({failed} failed); tables and figures in {out}")
+    return 1 if failed else 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -197,7 +224,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
     return reference_main(scenario, run_id, bus)  # type: ignore[arg-type]
 
 
-COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "check": cmd_check, "report": cmd_report, "export": cmd_export}
+COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "sweep": cmd_sweep, "check": cmd_check, "report": cmd_report, "export": cmd_export}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

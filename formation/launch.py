@@ -123,9 +123,15 @@ def plant_manifest(plant: PlantNode, scenario: Scenario, layout: str, run_id: st
     participants = dict(plant.infos)
     participants["plant"] = plant.info(final=True)
     rejected: dict[str, int] = {}
+    latency: dict[str, dict[str, float]] = {}
     for info in participants.values():
         for cat, n in (info.get("rejected") or {}).items():
             rejected[cat] = rejected.get(cat, 0) + int(n)
+        for kind, st in (info.get("latency_ms") or {}).items():
+            worst = latency.setdefault(kind, {"n": 0, "p50": 0.0, "p99": 0.0, "max": 0.0})
+            worst["n"] += st["n"]
+            for q in ("p50", "p99", "max"):  # the worst receiver's figure
+                worst[q] = max(worst[q], st[q])
     return {
         "run_id": run_id,
         "key_prefix": prefix,
@@ -139,6 +145,9 @@ def plant_manifest(plant: PlantNode, scenario: Scenario, layout: str, run_id: st
         "versions": versions(),
         "timings": plant.timings(),
         "rejected_messages": rejected,
+        # real one-way latency of the bus (monotonic clock; meaningful on one host), per kind,
+        # beside the simulated network effects of the scenario (which never depend on it)
+        "bus_latency_ms": latency,
         "participants": participants,
         "scenario": scenario.to_dict(),
     }

@@ -96,6 +96,30 @@ def lambda_min_h(scenario: Mapping[str, Any]) -> float:
     return graphs.spectra(ids, edges, pinned).lambda_min_h  # type: ignore[arg-type]
 
 
+def disagreement(trace: Trace) -> FloatArray:
+    """max_i ||(h_i - p_i) - mean_j (h_j - p_j)||: zero at consensus (on the pattern if any)."""
+    p = offsets(trace)
+    xi = trace.state[:, :, :2] - (p[None] if p is not None else 0.0)
+    return np.asarray(np.linalg.norm(xi - xi.mean(axis=1, keepdims=True), axis=2).max(axis=1), dtype=np.float64)
+
+
+def sweep_metrics(summary: dict[str, Any]) -> dict[str, float]:
+    """The flat numbers a sweep tabulates for one run."""
+    out: dict[str, float] = {}
+    for section in ("final", "max_last_quarter"):
+        for k, v in summary.get(section, {}).items():
+            out[f"{k}_{section}"] = v
+    for k, v in summary.get("settling_s", {}).items():
+        out[f"settling_{k.split('<')[0]}_s"] = v
+    if "decay_rate_2_15s" in summary:
+        out["decay_rate"] = summary["decay_rate_2_15s"]
+    for k, v in summary.get("disagreement", {}).items():
+        out[f"disagreement_{k}"] = v
+    out["peak_abs_v_mps"] = summary.get("peak_abs_v_mps", math.nan)
+    out["peak_abs_w_radps"] = summary.get("peak_abs_w_radps", math.nan)
+    return out
+
+
 def follower_summary(trace: Trace, threshold_m: float = 0.02) -> dict[str, Any]:
     """Per follower: settling of ||p^d - p|| below ``threshold_m``, final and late errors."""
     t = trace.t
@@ -140,6 +164,13 @@ def summarize(trace: Trace) -> dict[str, Any]:
         out["aborted"] = trace.end.get("reason")
     if "e_norm" in trace.telemetry:
         out["followers"] = follower_summary(trace)
+    if trace.reference is None and len(t) > 1:
+        dis = disagreement(trace)
+        out["disagreement"] = {
+            "initial": float(dis[0]),
+            "final": float(dis[-1]),
+            "decay_rate": decay_rate(t, dis, 0.1 * t[-1], 0.9 * t[-1]),
+        }
     try:
         errs = consensus_errors(trace)
     except ValueError:

@@ -54,8 +54,34 @@ class KinematicRobot:
         pass
 
 
+class SingleIntegrator:
+    """A point with velocity input (u_x, u_y), exact under the hold; theta stays as given."""
+
+    def __init__(self, spec: RobotSpec, substeps: int) -> None:
+        self.robot_id = spec.id
+        self.pos = (float(spec.initial[0]), float(spec.initial[1]))
+        self.theta = float(spec.initial[2])
+        self.u: tuple[float, float] = (float(spec.initial_velocity[0]), float(spec.initial_velocity[1]))
+
+    def measure(self) -> tuple[float, float, float, float, float]:
+        return (self.pos[0], self.pos[1], self.theta, self.u[0], self.u[1])
+
+    def step(self, u: tuple[float, float], t0: float, h: float) -> None:
+        self.pos = (self.pos[0] + h * u[0], self.pos[1] + h * u[1])
+        self.u = u
+
+    def displace(self, dx: float, dy: float, dtheta: float) -> None:
+        self.pos = (self.pos[0] + dx, self.pos[1] + dy)
+        self.theta += dtheta
+
+    def close(self) -> None:
+        pass
+
+
 def make_backend(spec: RobotSpec, substeps: int) -> RobotBackend:
     """The backend a robot spec asks for."""
     if spec.backend == "native" and spec.model == "kinematic":
         return KinematicRobot(spec, substeps)
+    if spec.backend == "native" and spec.model == "single_integrator":
+        return SingleIntegrator(spec, substeps)
     raise ValueError(f"robot {spec.id}: no backend for model {spec.model!r} on {spec.backend!r}")

@@ -12,7 +12,8 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from bus.codec import decode
+from bus.codec import decode_timed
+from bus.impair import in_range, input_streams, links_for
 from bus.messages import Clock, Command, Control, Info, Measurement, Reference
 from bus.node import NodeBase
 from bus.transport import Publisher, Transport
@@ -67,6 +68,16 @@ class PlantNode(NodeBase):
         self._last_progress = 0.0
         self.status = "running"
         self.ticks_done = 0
+        net = scenario.network
+        self._record_links = not net.perfect
+        self._links: list[tuple[str, str, str, Any]] = []  # (receiver, stream, sender, link)
+        if self._record_links:
+            nbs = scenario.neighbours
+            for r in self.ids:
+                streams = input_streams(r, nbs[r], scenario.is_pinned(r), net)
+                for name, link in links_for(r, streams, scenario.seed, net).items():
+                    sender = dict(streams)[name]
+                    self._links.append((r, name, sender, link))
         self._events: dict[int, list[Any]] = {}
         for ev in scenario.events:
             self._events.setdefault(ev.tick(self.dt), []).append(ev)
@@ -87,14 +98,14 @@ class PlantNode(NodeBase):
         self.watch_tokens()
 
     def _on_info_payload(self, key: str, payload: bytes) -> None:
-        self.received[key] += 1
+        self.received[key] += 1  # (info is not timed: it is not lockstep traffic)
         parsed = self.keys.parse_info(key)
         if parsed is None:
             self.reject(key, "unexpected", "info on a key of no participant")
             return
         role, ident = parsed
         try:
-            msg = decode(payload, Info.KIND, self.run_id, ident)
+            msg = decode_timed(payload, Info.KIND, self.run_id, ident)[0]
         except DecodeError as exc:
             self.reject(key, exc.category, str(exc))
             return
@@ -178,6 +189,8 @@ class PlantNode(NodeBase):
             k, t, states, [c.u for c in cmds], [c.telemetry for c in cmds],
             None if self._ref is None else self._ref.state,
         )
+        if self._record_links:
+            self.writer.link(self._link_rows(k, dict(zip(self.ids, states))))
         self.ticks_done = k + 1
         if self.progress is not None and (now - self._last_progress >= 0.5 or k == self.K):
             self._last_progress = now
@@ -188,6 +201,17 @@ class PlantNode(NodeBase):
         for r, c in zip(self.ids, cmds):
             self.backends[r].step((c.u[0], c.u[1]), t, self.dt)
         self._begin_tick(k + 1)
+
+    def _link_rows(self, k: int, states: Mapping[str, tuple[float, ...]]) -> list[tuple[str, str, int, int]]:
+        """What the network does to each message sent at tick k: (receiver, stream, k, arrival or -1)."""
+        rng = self.scenario.network.range_m
+        rows = []
+        for receiver, name, sender, link in self._links:
+            a = link.arrival(k)
+            if a is not None and sender in states and not in_range(rng, states[sender], states[receiver]):
+                a = None
+            rows.append((receiver, name, k, -1 if a is None else a))
+        return rows
 
     def rate(self) -> float:
         if self.t_start is None or self.ticks_done == 0:

@@ -84,7 +84,8 @@ class TraceWriter:
         self._write({"type": "event", "k": k, "robot": robot, "kind": kind, **data}, flush=True)
 
     def link(self, records: Sequence[Sequence[Any]]) -> None:
-        """Network effects: rows of (receiver, sender, kind, sent tick, delivered tick or -1)."""
+        """Network effects: rows of (receiver, stream, sent tick, usable-from tick or -1 if lost);
+        the stream is a neighbour's id, ``reference`` or ``measurement`` (its own)."""
         if records:
             self._write({"type": "link", "rows": [list(r) for r in records]}, flush=False)
 
@@ -140,7 +141,7 @@ class Trace:
         command: (K+1, N, 2): the command held from each tick.
         reference: (K+1, 7) or None: x0, y0, theta0, v0, w0, dv0, dw0.
         telemetry: name -> (K+1, N), NaN where a robot did not report it.
-        events, links: event records; link rows (receiver, sender, kind, sent, delivered|-1).
+        events, links: event records; link rows (receiver, stream, sent tick, arrival tick or -1).
         end: the end record, or None when the run did not finish (crash, kill).
         note: a message when the file was truncated or corrupt (every complete tick is kept).
     """

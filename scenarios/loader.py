@@ -17,6 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from bus.impair import DelayModel, LinkSpec, NetworkSpec, parse_delay, parse_loss
 from formation.errors import ScenarioError
 from scenarios import graph as graphs
 from scenarios.profiles import PROFILE, PROFILE_PARAMS, STEP_PARAMS, Profile, Step
@@ -40,8 +41,10 @@ DEFAULT_SCENARIO = "ch3_consensus.toml"
 
 TOP_KEYS = {
     "name", "description", "seed", "time", "robot", "controller", "reference", "graph",
-    "robots", "run", "output", "events",
+    "robots", "run", "output", "events", "network",
 }
+NETWORK_KEYS = {"delay", "delay_s", "loss", "missing", "own_via_network", "range_m", "links"}
+LINK_KEYS = {"from", "to", "delay", "delay_s", "loss"}
 EVENT_KINDS: Mapping[str, Mapping[str, float | None]] = {
     # kind -> its parameters (None: required)
     "displace": {"dx_m": 0.0, "dy_m": 0.0, "dtheta_rad": 0.0},
@@ -449,6 +452,8 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         params_e = {k: c.number(et.get(k), _join(path, k), default=d) for k, d in spec_e.items()}
         events.append(EventSpec(kind, at, robot, params_e))
 
+    network = _network(c, top.get("network", {}), ids + ["reference", "plant"], dt)
+
     ot = c.table(top.get("output", {}), "output", {"dir"})
     output = OutputSpec(dir=c.string(ot.get("dir"), "output.dir", default="runs"))
 
@@ -463,6 +468,7 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         run=run,
         output=output,
         events=tuple(sorted(events, key=lambda e: e.at_s)),
+        network=network,
         source=source,
         raw=raw,
     )
@@ -471,6 +477,55 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
     if c.problems:
         raise ScenarioError(c.problems, source)
     return scenario
+
+
+def _link_spec(c: _Checker, raw: dict[str, Any], path: str, dt: float, base: LinkSpec) -> LinkSpec:
+    delay, loss = base.delay, base.loss
+    if "delay" in raw and "delay_s" in raw:
+        c.add(path, "give delay (ticks) or delay_s (seconds), not both")
+    if "delay_s" in raw:
+        secs = c.number(raw["delay_s"], _join(path, "delay_s"), nonneg=True)
+        if math.isfinite(secs) and dt > 0 and math.isfinite(dt):
+            n = secs / dt
+            if abs(n - round(n)) > 1e-6 * max(1.0, n):
+                c.add(_join(path, "delay_s"), f"must be a whole number of ticks of {dt:g} s (got {n:.4g} ticks)")
+            delay = DelayModel("constant", ticks=int(round(n)))
+    if "delay" in raw:
+        d, probs = parse_delay(raw["delay"])
+        for p in probs:
+            c.add(_join(path, "delay"), p)
+        delay = d or delay
+    if "loss" in raw:
+        m, probs = parse_loss(raw["loss"])
+        for p in probs:
+            c.add(_join(path, "loss"), p)
+        loss = m or loss
+    return LinkSpec(delay, loss)
+
+
+def _network(c: _Checker, raw: Any, names: list[str], dt: float) -> NetworkSpec:
+    t = c.table(raw, "network", NETWORK_KEYS)
+    default = _link_spec(c, t, "network", dt, LinkSpec())
+    missing = c.string(t.get("missing"), "network.missing", default="hold", choices=("hold", "drop"))
+    own = t.get("own_via_network", False)
+    if not isinstance(own, bool):
+        c.add("network.own_via_network", f"must be true or false (got {own!r})")
+        own = False
+    range_m = None if "range_m" not in t else c.number(t["range_m"], "network.range_m", positive=True)
+    links: dict[tuple[str, str], LinkSpec] = {}
+    raw_links = t.get("links", [])
+    if not isinstance(raw_links, list):
+        c.add("network.links", "must be a list of [[network.links]] tables")
+        raw_links = []
+    for i, rl in enumerate(raw_links):
+        path = f"network.links[{i}]"
+        lt = c.table(rl, path, LINK_KEYS)
+        src, dst = c.string(lt.get("from"), f"{path}.from"), c.string(lt.get("to"), f"{path}.to")
+        for key, v in (("from", src), ("to", dst)):
+            if v and v not in names:
+                c.add(f"{path}.{key}", f"unknown participant {v!r} (robots, reference, plant)")
+        links[(src, dst)] = _link_spec(c, lt, path, dt, default)
+    return NetworkSpec(default, links, missing, own, range_m)
 
 
 def _missing(c: _Checker, path: str) -> Profile:

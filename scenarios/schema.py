@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from bus.impair import NetworkSpec
 from scenarios.graph import neighbours as graph_neighbours
 from scenarios.profiles import Profile
 
@@ -18,6 +19,9 @@ from scenarios.profiles import Profile
 MODEL_PARAMS: Mapping[str, Mapping[str, float | None]] = {
     # (2.2): front point at d_m ahead of the axle midpoint; input (v, w).
     "kinematic": {"d_m": 0.2},
+    # a point moving with its input: state (x, y), input (u_x, u_y); for validation against
+    # consensus theory. Its trace columns v, w hold u_x, u_y.
+    "single_integrator": {},
 }
 BACKENDS = ("native",)
 
@@ -132,6 +136,7 @@ class Scenario:
     run: RunSpec = field(default_factory=RunSpec)
     output: OutputSpec = field(default_factory=OutputSpec)
     events: tuple[EventSpec, ...] = ()
+    network: NetworkSpec = field(default_factory=NetworkSpec)
     source: str = "<memory>"
     raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -188,6 +193,8 @@ class Scenario:
             if r.offset is not None:
                 rd["offset"] = list(r.offset)
             out["robots"].append(rd)
+        if not self.network.perfect or self.network.missing != "hold":
+            out["network"] = self.network.to_dict()
         if self.events:
             out["events"] = [{"kind": e.kind, "at_s": e.at_s, "robot": e.robot, **e.params} for e in self.events]
         if self.reference is not None:

@@ -215,3 +215,12 @@ def test_chapter_2_with_its_disturbance_is_the_same_in_both_layouts(tmp_path: Pa
     assert a.state.tobytes() == b.state.tobytes() and a.command.tobytes() == b.command.tobytes()
     assert all(a.telemetry[k].tobytes() == b.telemetry[k].tobytes() for k in a.telemetry)
     assert a.events == b.events and a.events[0]["k"] == 3000
+
+
+def test_network_effects_are_the_same_in_both_layouts(tmp_path: Path) -> None:
+    s = load_scenario("ch3_consensus", ["time.duration_s=3", "network.delay={model='uniform', max_ticks=3}",
+                                        "network.loss={model='gilbert_elliott', p_gb=0.1, p_bg=0.4}"])
+    p = run_processes(s, tmp_path / "p", quiet=True)
+    assert p.ok, p.error
+    a, b = Trace.load(tmp_path / "p"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir)
+    assert same_trace(a, b) and a.links == b.links and any(r[3] == -1 for r in a.links)

@@ -178,3 +178,17 @@ def test_follower_must_follow_a_neighbour() -> None:
 def test_profile_parameters_are_checked() -> None:
     probs = problems_of("ch2_pair", ("robots.L.controller.v={profile = 'exp_rise', final = 1.0}",))
     assert any("robots.L.controller.v.tau_s: is required" in p for p in probs), probs
+
+
+def test_network_section_problems_all_at_once() -> None:
+    probs = problems_of("ch3_consensus", (
+        "network.delay={model='uniform', max_ticks=-1}", "network.loss=1.5", "network.missing=skip",
+        "network.links=[{from='r1', to='r9', delay_s=0.015}]", "network.jitter=3",
+    ))
+    joined = "\n".join(probs)
+    assert "network.delay: max_ticks: must be a whole number of ticks >= 0 (got -1)" in joined
+    assert "network.loss: must be a probability in [0, 1] (got 1.5)" in joined
+    assert "network.missing: must be one of hold, drop (got 'skip')" in joined
+    assert "network.links[0].to: unknown participant 'r9'" in joined
+    assert "network.links[0].delay_s: must be a whole number of ticks of 0.01 s" in joined
+    assert "network.jitter: unknown key" in joined

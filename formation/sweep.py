@@ -1,0 +1,259 @@
+"""``formation sweep``: a scenario over a grid of overrides and seeds.
+
+    formation sweep ch3_consensus --grid network.delay=0,1,2,5,10 --grid network.loss=0,0.1,0.3 --seeds 3
+
+Each run is an ordinary run directory under OUT/runs/ (resumable: a run with a summary is not
+run again). OUT/results.csv has one row per run (grid values, seed, metrics); OUT/summary.csv
+and OUT/summary.md one row per grid point with the mean and standard deviation over seeds;
+OUT/figures/ heatmaps (two grid keys) or curves (one key) of the main metrics.
+Runs go in parallel over the cores (spawned worker processes), in-process layout by default.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import multiprocessing as mp
+import os
+import re
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from formation.errors import ScenarioError
+
+MAIN_METRICS = ("pattern_m_max_last_quarter", "centroid_m_max_last_quarter", "settling_pattern_m_s", "disagreement_final")
+
+
+def parse_grid(items: Sequence[str]) -> list[tuple[str, list[str]]]:
+    """``key=v1,v2,...`` (or ``key=v1;v2`` when values hold commas) -> (key, [raw values])."""
+    grid, problems = [], []
+    for item in items:
+        key, sep, values = item.partition("=")
+        if not sep or not key.strip() or not values.strip():
+            problems.append(f"--grid {item!r}: expected key=v1,v2,...")
+            continue
+        parts = values.split(";") if ";" in values else values.split(",")
+        grid.append((key.strip(), [v.strip() for v in parts if v.strip()]))
+    keys = [k for k, _ in grid]
+    for k in {k for k in keys if keys.count(k) > 1}:
+        problems.append(f"--grid {k}: given twice")
+    if problems:
+        raise ScenarioError(problems, "sweep")
+    return grid
+
+
+@dataclass(frozen=True)
+class Point:
+    values: tuple[tuple[str, str], ...]
+    seed: int | None
+
+    @property
+    def overrides(self) -> list[str]:
+        out = [f"{k}={v}" for k, v in self.values]
+        if self.seed is not None:
+            out.append(f"seed={self.seed}")
+        return out
+
+    @property
+    def slug(self) -> str:
+        s = "_".join(f"{k.split('.')[-1]}={v}" for k, v in self.values) or "base"
+        s = re.sub(r"[^A-Za-z0-9_.=+-]", "", s)
+        return s + (f"/seed-{self.seed}" if self.seed is not None else "")
+
+
+def points(grid: Sequence[tuple[str, list[str]]], seeds: int | None) -> list[Point]:
+    combos = itertools.product(*[[(k, v) for v in vs] for k, vs in grid]) if grid else [()]
+    seed_list: list[int | None] = list(range(seeds)) if seeds else [None]
+    return [Point(tuple(c), s) for c in combos for s in seed_list]
+
+
+def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
+    """Worker: one run (in its own process), its summary and metrics."""
+    scenario_arg, overrides, run_dir, layout = args
+    from formation.launch import run_inprocess
+    from formation.metrics import summarize, sweep_metrics
+    from formation.report import SUMMARY_FILE
+    from plant.trace import Trace
+    from scenarios import load_scenario
+
+    out = Path(run_dir)
+    summary_file = out / SUMMARY_FILE
+    if summary_file.exists():
+        summary = json.loads(summary_file.read_text())
+        if summary.get("complete"):
+            return {"run_dir": run_dir, "metrics": sweep_metrics(summary), "status": "ok", "cached": True}
+    scenario = load_scenario(scenario_arg, overrides)
+    if layout == "processes":
+        from formation.processes import run_processes
+
+        result = run_processes(scenario, out, quiet=True)
+    else:
+        result = run_inprocess(scenario, out)
+    summary = summarize(Trace.load(out))
+    summary_file.write_text(json.dumps(summary, indent=2) + "\n")
+    return {"run_dir": run_dir, "metrics": sweep_metrics(summary), "status": result.status, "error": result.error, "cached": False}
+
+
+def run_sweep(
+    scenario_arg: str,
+    grid_items: Sequence[str],
+    seeds: int | None,
+    out: Path,
+    base_overrides: Sequence[str] = (),
+    layout: str = "inprocess",
+    workers: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the sweep; returns {"rows": per-run rows, "summary": per-point rows}."""
+    from scenarios import load_scenario
+
+    grid = parse_grid(grid_items)
+    pts = points(grid, seeds)
+    problems = []
+    for p in pts[: max(1, len(pts) // max(1, seeds or 1))] if seeds else pts:  # validate each grid point once
+        try:
+            load_scenario(scenario_arg, [*base_overrides, *p.overrides])
+        except ScenarioError as exc:
+            problems += [f"grid point {p.slug.split('/')[0]}: {x}" for x in exc.problems]
+    if problems:
+        raise ScenarioError(sorted(set(problems)), str(scenario_arg))
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(str(scenario_arg), [*base_overrides, *p.overrides], str(out / "runs" / p.slug), layout) for p in pts]
+    workers = workers or (1 if layout == "processes" else max(1, os.cpu_count() or 1))
+    results: list[dict[str, Any]] = [{}] * len(jobs)
+    t0 = time.monotonic()
+    done = 0
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        for i, res in pool.imap_unordered(_indexed, list(enumerate(jobs))):
+            results[i] = res
+            done += 1
+            if progress:
+                el = time.monotonic() - t0
+                eta = el / done * (len(jobs) - done)
+                sys.stderr.write(f"\rsweep: {done}/{len(jobs)} runs ({100 * done / len(jobs):3.0f} %), {el:5.0f} s elapsed, about {eta:4.0f} s left ")
+                sys.stderr.flush()
+    if progress:
+        sys.stderr.write("\n")
+    rows = []
+    for p, res in zip(pts, results):
+        row: dict[str, Any] = {k: v for k, v in p.values}
+        row["seed"] = p.seed
+        row["status"] = res["status"]
+        row["run_dir"] = res["run_dir"]
+        row.update(res["metrics"])
+        rows.append(row)
+    summary = summarize_points(rows, [k for k, _ in grid])
+    write_tables(out, rows, summary, [k for k, _ in grid])
+    plot_sweep(out, summary, grid)
+    return {"rows": rows, "summary": summary}
+
+
+def _indexed(item: tuple[int, tuple[str, list[str], str, str]]) -> tuple[int, dict[str, Any]]:
+    i, job = item
+    return i, _run_one(job)
+
+
+def summarize_points(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
+    """Mean and standard deviation over seeds of every metric, per grid point."""
+    import numpy as np
+
+    groups: dict[tuple[str, ...], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(str(r[k]) for k in keys), []).append(r)
+    metrics = [k for k in rows[0] if k not in (*keys, "seed", "status", "run_dir")] if rows else []
+    out = []
+    for gk, rs in groups.items():
+        row: dict[str, Any] = dict(zip(keys, gk))
+        row["runs"] = len(rs)
+        row["failed"] = sum(r["status"] != "ok" for r in rs)
+        for m in metrics:
+            vals = np.array([float(r.get(m, math.nan)) for r in rs])
+            finite = vals[np.isfinite(vals)]
+            row[f"{m}_mean"] = float(finite.mean()) if len(finite) else math.nan
+            row[f"{m}_std"] = float(finite.std()) if len(finite) > 1 else 0.0 if len(finite) else math.nan
+            row[f"{m}_never"] = int(len(vals) - len(finite))
+        out.append(row)
+    return out
+
+
+def write_tables(out: Path, rows: Sequence[dict[str, Any]], summary: Sequence[dict[str, Any]], keys: Sequence[str]) -> None:
+    for name, data in (("results.csv", rows), ("summary.csv", summary)):
+        with open(out / name, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(data[0]))
+            w.writeheader()
+            w.writerows(data)
+    shown = [m for m in MAIN_METRICS if f"{m}_mean" in summary[0]]
+    lines = ["| " + " | ".join([*keys, "runs", *shown]) + " |", "|" + "---|" * (len(keys) + 1 + len(shown))]
+    for r in summary:
+        cells = [str(r[k]) for k in keys] + [str(r["runs"])]
+        for m in shown:
+            mean, std, never = r[f"{m}_mean"], r[f"{m}_std"], r[f"{m}_never"]
+            cell = "never" if not math.isfinite(mean) else f"{mean:.4g} ± {std:.2g}"
+            if never and math.isfinite(mean):
+                cell += f" ({never} never)"
+            cells.append(cell)
+        lines.append("| " + " | ".join(cells) + " |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+
+
+def plot_sweep(out: Path, summary: Sequence[dict[str, Any]], grid: Sequence[tuple[str, list[str]]]) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    figs = out / "figures"
+    figs.mkdir(exist_ok=True)
+    written = []
+    shown = [m for m in MAIN_METRICS if f"{m}_mean" in summary[0] and any(math.isfinite(r[f"{m}_mean"]) for r in summary)]
+    if len(grid) == 1:
+        (k, vs), = grid
+        x = np.arange(len(vs))
+        for m in shown:
+            fig, ax = plt.subplots(figsize=(7, 4))
+            mean = [next(r for r in summary if r[k] == v)[f"{m}_mean"] for v in vs]
+            std = [next(r for r in summary if r[k] == v)[f"{m}_std"] for v in vs]
+            ax.errorbar(x, mean, yerr=std, marker="o", capsize=3)
+            ax.set_xticks(x, vs)
+            ax.set_xlabel(k)
+            ax.set_ylabel(m)
+            if all(v > 0 for v in mean if math.isfinite(v)):
+                ax.set_yscale("log")
+            ax.grid(True, lw=0.3)
+            fig.tight_layout()
+            p = figs / f"curve_{m}.png"
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            written.append(p)
+    elif len(grid) >= 2:
+        (k1, v1), (k2, v2) = grid[0], grid[1]
+        for m in shown:
+            z = np.full((len(v2), len(v1)), np.nan)
+            for r in summary:
+                if r[k1] in v1 and r[k2] in v2:
+                    z[v2.index(r[k2]), v1.index(r[k1])] = r[f"{m}_mean"]
+            fig, ax = plt.subplots(figsize=(1.2 * len(v1) + 3, 0.8 * len(v2) + 2.5))
+            data = np.log10(np.where(z > 0, z, np.nan)) if np.nanmin(z) > 0 else z
+            im = ax.imshow(data, origin="lower", aspect="auto", cmap="viridis")
+            ax.set_xticks(range(len(v1)), v1)
+            ax.set_yticks(range(len(v2)), v2)
+            ax.set_xlabel(k1)
+            ax.set_ylabel(k2)
+            for (i, j), val in np.ndenumerate(z):
+                ax.text(j, i, "n/a" if not math.isfinite(val) else f"{val:.2g}", ha="center", va="center", color="w", fontsize=8)
+            fig.colorbar(im, ax=ax, label=("log10 " if data is not z else "") + m)
+            ax.set_title(f"{m} (mean over seeds)")
+            fig.tight_layout()
+            p = figs / f"heatmap_{m}.png"
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            written.append(p)
+    return written

@@ -53,6 +53,7 @@ class AgentNode(NodeBase):
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__(run_id, prefix, "agent", robot_id)
+        scenario = scenario.agent_view()  # no true mass, inertia, friction or disturbance
         self.scenario = scenario
         self.robot_id = robot_id
         self.law = build_law(scenario, robot_id)

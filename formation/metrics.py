@@ -96,6 +96,12 @@ def lambda_min_h(scenario: Mapping[str, Any]) -> float:
     return graphs.spectra(ids, edges, pinned).lambda_min_h  # type: ignore[arg-type]
 
 
+def velocity_error(trace: Trace) -> FloatArray:
+    """max over robots of ||u~||_inf = max(|u~_v|, |u~_w|), the velocity tracking error (ch. 4-5)."""
+    tel = trace.telemetry
+    return np.asarray(np.nanmax(np.maximum(np.abs(tel["ut_v"]), np.abs(tel["ut_w"])), axis=1), dtype=np.float64)
+
+
 def disagreement(trace: Trace) -> FloatArray:
     """max_i ||(h_i - p_i) - mean_j (h_j - p_j)||: zero at consensus (on the pattern if any)."""
     p = offsets(trace)
@@ -164,6 +170,16 @@ def summarize(trace: Trace) -> dict[str, Any]:
         out["aborted"] = trace.end.get("reason")
     if "e_norm" in trace.telemetry:
         out["followers"] = follower_summary(trace)
+    if "ut_v" in trace.telemetry and len(t) > 1:
+        ut = velocity_error(trace)
+        late = t >= 2.0 / 3.0 * t[-1]
+        out["velocity_error"] = {
+            "initial": float(ut[0]),
+            "settling_s<0.01": settling_time(t, ut, 0.01),
+            "max_abs_ut_v_last_third": float(np.nanmax(np.abs(trace.telemetry["ut_v"][late]))),
+            "max_abs_ut_w_last_third": float(np.nanmax(np.abs(trace.telemetry["ut_w"][late]))),
+            "peak_abs_torque_nm": float(np.abs(trace.command).max()),
+        }
     if trace.reference is None and len(t) > 1:
         dis = disagreement(trace)
         out["disagreement"] = {

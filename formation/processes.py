@@ -39,6 +39,7 @@ from formation.launch import (
 from scenarios.schema import Scenario
 
 SCENARIO_FILE = "scenario.json"
+AGENT_SCENARIO_FILE = "scenario-agents.json"  # the same without what only the plant may know
 LINGER_S = 3.0
 POLL_S = 0.05
 
@@ -223,11 +224,22 @@ def bus_plan(scenario: Scenario, host: str = "127.0.0.1", lease_ms: int | None =
     return plan
 
 
+def write_scenario_files(scenario: Scenario, run_dir: Path) -> Path:
+    """The resolved scenario for the plant, and a copy without plant-only values for the others."""
+    path = run_dir / SCENARIO_FILE
+    path.write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
+    (run_dir / AGENT_SCENARIO_FILE).write_text(json.dumps(scenario.agent_view().to_dict(), indent=2) + "\n")
+    return path
+
+
 def process_specs(
     scenario_file: Path, scenario: Scenario, run_dir: Path, run_id: str, plan: dict[str, BusConfig], quiet: bool
 ) -> list[ProcessSpec]:
-    common = [str(scenario_file), "--run-id", run_id]
-    specs = [ProcessSpec("plant", "plant", ["plant", *common, "--out", str(run_dir), *(["--quiet"] if quiet else []), *plan["plant"].to_args()])]
+    agents_file = scenario_file.parent / AGENT_SCENARIO_FILE
+    if not agents_file.exists():
+        agents_file = scenario_file
+    specs = [ProcessSpec("plant", "plant", ["plant", str(scenario_file), "--run-id", run_id, "--out", str(run_dir), *(["--quiet"] if quiet else []), *plan["plant"].to_args()])]
+    common = [str(agents_file), "--run-id", run_id]
     if scenario.reference is not None:
         specs.append(ProcessSpec("reference", "reference", ["reference", *common, *plan["reference"].to_args()]))
     for r in scenario.ids:
@@ -305,8 +317,7 @@ def run_processes(
     """One OS process per role on this machine, over zenoh; the same run directory."""
     run_id = run_id or new_run_id()
     run_dir.mkdir(parents=True, exist_ok=True)
-    scenario_file = run_dir / SCENARIO_FILE
-    scenario_file.write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
+    scenario_file = write_scenario_files(scenario, run_dir)
     plan = bus_plan(scenario, lease_ms=lease_ms)
     specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
     for sp in specs:

@@ -241,6 +241,45 @@ def compare_figures(traces: Sequence[Trace], labels: Sequence[str], out: Path) -
     return written
 
 
+def figures_torque(trace: Trace, out: Path, label: str = "") -> list[Path]:
+    """Velocity errors (Figs. 4.4-4.5, 5.5-5.6, 5.11-5.12), torques and the estimates."""
+    plt = _plt()
+    t = trace.t
+    tel = trace.telemetry
+    written = []
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for j, rid in enumerate(trace.robots):
+        a1.plot(t, tel["ut_w"][:, j], lw=0.8, label=rid)
+        a2.plot(t, tel["ut_v"][:, j], lw=0.8, label=rid)
+    a1.set_ylabel("u~_w [rad/s]")
+    a2.set_ylabel("u~_v [m/s]")
+    a2.set_xlabel("t [s]")
+    a1.legend(fontsize=7, ncol=3)
+    a1.set_title(f"{label}velocity tracking errors (Figs. 4.4-4.5, 5.5-5.6, 5.11-5.12)")
+    written.append(_save(fig, out / "fig4_4_5_velocity_errors.png"))
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for j, rid in enumerate(trace.robots):
+        axes[0].plot(t, trace.command[:, j, 0], lw=0.8, label=rid)
+        axes[1].plot(t, trace.command[:, j, 1], lw=0.8, label=rid)
+    axes[0].set_ylabel("tau_R [N m]")
+    axes[1].set_ylabel("tau_L [N m]")
+    axes[1].set_xlabel("t [s]")
+    axes[0].legend(fontsize=7, ncol=3)
+    axes[0].set_title(f"{label}wheel torques")
+    written.append(_save(fig, out / "torques.png"))
+    names = [n for n in ("m_hat", "I0_hat", "md_hat", "fv_v_hat", "fv_w_hat", "fc_v_hat", "fc_w_hat", "W_norm") if n in tel]
+    if names:
+        fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.8 * len(names) + 1), sharex=True, squeeze=False)
+        for ax, n in zip(axes[:, 0], names):
+            for j in range(len(trace.robots)):
+                ax.plot(t, tel[n][:, j], lw=0.8)
+            ax.set_ylabel(n)
+        axes[-1, 0].set_xlabel("t [s]")
+        axes[0, 0].set_title(f"{label}parameter estimates / NN weight norm")
+        written.append(_save(fig, out / "estimates.png"))
+    return written
+
+
 def figure_velocities(trace: Trace, out: Path, label: str = "") -> Path:
     plt = _plt()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
@@ -286,6 +325,11 @@ def summary_table(summary: dict[str, Any]) -> str:
         rx = "" if rec is None else ("  recovery never" if not math.isfinite(rec) else f"  recovery {rec:.2f} s")
         u0 = ", ".join(f"{x:.2f}" for x in f["initial_command"])
         lines.append(f"  follower {rid:<4} ||p^d - p|| < 2 cm at {tx:>8}{rx}; final {f['final_m']:.2g} m; initial (v, w) = ({u0}); peak |w| {f['peak_abs_w_radps']:.2f}")
+    ve = summary.get("velocity_error")
+    if ve:
+        s = ve["settling_s<0.01"]
+        lines.append(f"  velocity error |u~|_inf: {ve['initial']:.3g} at t = 0, < 0.01 from {'never' if not math.isfinite(s) else f'{s:.2f} s'};"
+                     f" last third |u~_v| <= {ve['max_abs_ut_v_last_third']:.2g}, |u~_w| <= {ve['max_abs_ut_w_last_third']:.2g}; peak torque {ve['peak_abs_torque_nm']:.3g} N m")
     lines.append(f"  peak |v| = {summary.get('peak_abs_v_mps', math.nan):.3g} m/s, peak |w| = {summary.get('peak_abs_w_radps', math.nan):.3g} rad/s")
     if summary.get("trace_note"):
         lines.append(f"  note: {summary['trace_note']}")
@@ -311,6 +355,8 @@ def report(run_dirs: Sequence[Path], out: Path | None = None) -> tuple[list[dict
                 written += figures_consensus(trace, figs)
             if _followers(trace):
                 written += figures_leader_follower(trace, figs)
+            if "ut_v" in trace.telemetry:
+                written += figures_torque(trace, figs)
             written.append(figure_velocities(trace, figs))
         summaries.append(summary)
         traces.append(trace)

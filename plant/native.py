@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from formation.integrate import rk4_unicycle
+from formation.integrate import integrate, rk4_unicycle
+from plant.dynamics import DynamicParams, dynamic
 from scenarios.schema import RobotSpec
 
 
@@ -78,10 +79,36 @@ class SingleIntegrator:
         pass
 
 
+class DynamicRobot:
+    """§4.2 / §5.2 with wheel torques held over each tick (RK4, ``substeps`` per tick)."""
+
+    def __init__(self, spec: RobotSpec, substeps: int) -> None:
+        self.robot_id = spec.id
+        self.p = DynamicParams.of(spec.params)
+        self.substeps = substeps
+        self.state: tuple[float, ...] = (*map(float, spec.initial), float(spec.initial_velocity[0]), float(spec.initial_velocity[1]))
+
+    def measure(self) -> tuple[float, float, float, float, float]:
+        x, y, th, v, w = self.state
+        return (x, y, th, v, w)
+
+    def step(self, u: tuple[float, float], t0: float, h: float) -> None:
+        self.state = integrate(dynamic(self.p, u[0], u[1]), t0, self.state, h, self.substeps)
+
+    def displace(self, dx: float, dy: float, dtheta: float) -> None:
+        x, y, th, v, w = self.state
+        self.state = (x + dx, y + dy, th + dtheta, v, w)
+
+    def close(self) -> None:
+        pass
+
+
 def make_backend(spec: RobotSpec, substeps: int) -> RobotBackend:
     """The backend a robot spec asks for."""
     if spec.backend == "native" and spec.model == "kinematic":
         return KinematicRobot(spec, substeps)
     if spec.backend == "native" and spec.model == "single_integrator":
         return SingleIntegrator(spec, substeps)
+    if spec.backend == "native" and spec.model == "dynamic":
+        return DynamicRobot(spec, substeps)
     raise ValueError(f"robot {spec.id}: no backend for model {spec.model!r} on {spec.backend!r}")

@@ -351,7 +351,8 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
             if k in merged:
                 c.add(_join(path, k), f"is not a parameter of model {model!r}")
         params = {
-            k: c.number(merged.get(k), _join(path, k), default=d, positive=True) for k, d in spec.items()
+            k: c.number(merged.get(k), _join(path, k), default=d, positive=k not in _NONNEG, nonneg=k in _NONNEG)
+            for k, d in spec.items()
         }
         initial = c.vector(r.get("initial"), f"{path}.initial", 3)
         offset_raw = r.get("offset")
@@ -531,6 +532,12 @@ def _network(c: _Checker, raw: Any, names: list[str], dt: float) -> NetworkSpec:
 def _missing(c: _Checker, path: str) -> Profile:
     c.add(path, "is required (a number or a profile table)")
     return Profile("constant", {"value": 0.0})
+
+
+_NONNEG = {
+    "friction_viscous_v", "friction_viscous_w", "friction_coulomb_v", "friction_coulomb_w",
+    "disturbance_v_nm", "disturbance_v_omega_radps", "disturbance_w_nm", "disturbance_w_omega_radps",
+}
 
 
 def _all_model_params() -> set[str]:

@@ -22,7 +22,22 @@ MODEL_PARAMS: Mapping[str, Mapping[str, float | None]] = {
     # a point moving with its input: state (x, y), input (u_x, u_y); for validation against
     # consensus theory. Its trace columns v, w hold u_x, u_y.
     "single_integrator": {},
+    # §4.2 / §5.2: wheel torques as inputs; friction and a bounded disturbance (0 by default)
+    "dynamic": {
+        "d_m": 0.2, "wheel_radius_m": 0.05, "half_axle_m": 0.5,
+        "mass_kg": 10.0, "inertia_kgm2": 5.0,
+        "friction_viscous_v": 0.0, "friction_viscous_w": 0.0,
+        "friction_coulomb_v": 0.0, "friction_coulomb_w": 0.0,
+        "disturbance_v_nm": 0.0, "disturbance_v_omega_radps": 0.0,
+        "disturbance_w_nm": 0.0, "disturbance_w_omega_radps": 0.0,
+    },
 }
+# What only the plant knows (never given to a controller): the true dynamics.
+PLANT_ONLY_PARAMS = frozenset({
+    "mass_kg", "inertia_kgm2", "friction_viscous_v", "friction_viscous_w", "friction_coulomb_v",
+    "friction_coulomb_w", "disturbance_v_nm", "disturbance_v_omega_radps", "disturbance_w_nm",
+    "disturbance_w_omega_radps",
+})
 BACKENDS = ("native",)
 
 RUN_DEFAULTS: Mapping[str, Any] = {
@@ -156,6 +171,15 @@ class Scenario:
 
     def is_pinned(self, robot_id: str) -> bool:
         return robot_id in self.graph.pinned
+
+    def agent_view(self) -> Scenario:
+        """The scenario as controllers may see it: every plant-only parameter removed."""
+        from dataclasses import replace
+
+        robots = tuple(
+            replace(r, params={k: v for k, v in r.params.items() if k not in PLANT_ONLY_PARAMS}) for r in self.robots
+        )
+        return replace(self, robots=robots, raw={})
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved scenario as plain data (TOML/JSON/msgpack friendly)."""

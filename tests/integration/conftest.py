@@ -9,7 +9,7 @@ import pytest
 from harness import Layout
 
 from formation.launch import new_run_id
-from formation.processes import SCENARIO_FILE, bus_plan, launch, process_specs
+from formation.processes import bus_plan, launch, process_specs, write_scenario_files
 from scenarios.schema import Scenario
 
 
@@ -21,8 +21,7 @@ def start_layout(tmp_path: Path):  # type: ignore[no-untyped-def]
         run_id = new_run_id()
         run_dir = tmp_path / f"run-{run_id}"
         run_dir.mkdir()
-        sf = run_dir / SCENARIO_FILE
-        sf.write_text(json.dumps(scenario.to_dict()))
+        sf = write_scenario_files(scenario, run_dir)
         plan = bus_plan(scenario, lease_ms=lease_ms)
         specs = [s for s in process_specs(sf, scenario, run_dir, run_id, plan, quiet=True) if s.name not in skip]
         for s in specs:

@@ -224,3 +224,13 @@ def test_network_effects_are_the_same_in_both_layouts(tmp_path: Path) -> None:
     assert p.ok, p.error
     a, b = Trace.load(tmp_path / "p"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir)
     assert same_trace(a, b) and a.links == b.links and any(r[3] == -1 for r in a.links)
+
+
+def test_torque_control_is_the_same_in_both_layouts(tmp_path: Path) -> None:
+    s = load_scenario("ch5_nn", ["time.duration_s=0.5"])
+    p = run_processes(s, tmp_path / "p", quiet=True)
+    assert p.ok, p.error
+    a, b = Trace.load(tmp_path / "p"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir)
+    assert same_trace(a, b)
+    agents_file = json.loads((tmp_path / "p" / "scenario-agents.json").read_text())
+    assert all("mass_kg" not in r and "friction_viscous_v" not in r for r in agents_file["robots"])

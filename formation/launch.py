@@ -25,7 +25,7 @@ from agents.node import AgentNode
 from agents.reference import ReferenceNode
 from bus.keys import run_prefix
 from bus.memory import InMemoryBus
-from formation.errors import RunError
+from formation.errors import RunError, ScenarioError
 from plant.native import make_backend
 from plant.node import PlantNode, ProgressFn
 from plant.trace import STATE_FIELDS, TRACE_FILE, TraceWriter
@@ -73,7 +73,13 @@ def _command_fields(model: str) -> list[str]:
 def make_plant(
     scenario: Scenario, run_id: str, prefix: str, run_dir: Path, progress: ProgressFn | None
 ) -> PlantNode:
-    """The plant node with its backends and trace writer."""
+    """The plant node with its backends and trace writer (FMUs checked first, all at once)."""
+    if any(r.backend == "fmu" for r in scenario.robots):
+        from plant.fmu import validate_mapping
+
+        problems = validate_mapping({r.id: r for r in scenario.robots})
+        if problems:
+            raise ScenarioError(problems, scenario.source)
     backends = {r.id: make_backend(r, scenario.time.substeps) for r in scenario.robots}
     writer = TraceWriter(run_dir / TRACE_FILE, trace_header(scenario))
     return PlantNode(scenario, run_id, prefix, backends, writer, progress=progress)
@@ -191,7 +197,7 @@ def run_inprocess(
     finally:
         for ep in endpoints:
             ep.close()
-        plant.writer.close()
+        plant.close()
     manifest = plant_manifest(plant, scenario, "inprocess", run_id, prefix)
     write_manifest(run_dir, manifest)
     return RunResult(run_dir, plant.status, plant.error, manifest)

@@ -121,7 +121,7 @@ def plant_main(scenario: Scenario, run_dir: Path, run_id: str, bus: BusConfig, p
         with open_transport(bus) as transport:  # type: ignore[attr-defined]
             serve(plant, transport, stop, plant.abort)
     finally:
-        plant.writer.close()
+        plant.close()
         manifest = plant_manifest(plant, scenario, layout, run_id, prefix)
         manifest["bus"] = {"mode": bus.mode, "connect": list(bus.connect), "listen": list(bus.listen), "gossip": bus.gossip}
         write_manifest(run_dir, manifest)

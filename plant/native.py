@@ -111,4 +111,8 @@ def make_backend(spec: RobotSpec, substeps: int) -> RobotBackend:
         return SingleIntegrator(spec, substeps)
     if spec.backend == "native" and spec.model == "dynamic":
         return DynamicRobot(spec, substeps)
+    if spec.backend == "fmu":
+        from plant.fmu import FmuRobot
+
+        return FmuRobot(spec, substeps)
     raise ValueError(f"robot {spec.id}: no backend for model {spec.model!r} on {spec.backend!r}")

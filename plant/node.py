@@ -17,7 +17,7 @@ from bus.impair import in_range, input_streams, links_for
 from bus.messages import Clock, Command, Control, Info, Measurement, Reference
 from bus.node import NodeBase
 from bus.transport import Publisher, Transport
-from formation.errors import DecodeError
+from formation.errors import DecodeError, PlantError
 from plant.native import RobotBackend
 from plant.trace import TraceWriter
 from scenarios.schema import Scenario
@@ -148,6 +148,12 @@ class PlantNode(NodeBase):
                 self.backends[ev.robot].displace(p["dx_m"], p["dy_m"], p["dtheta_rad"])
             self.writer.event(k, ev.robot, ev.kind, dict(ev.params))
 
+    def close(self) -> None:
+        """Release the backends (FMU instances) and close the trace."""
+        for b in self.backends.values():
+            b.close()
+        self.writer.close()
+
     def _begin_tick(self, k: int) -> None:
         self._apply_events(k)
         self.k = k
@@ -198,9 +204,12 @@ class PlantNode(NodeBase):
         if k == self.K:
             self._finish()
             return
-        for r, c in zip(self.ids, cmds):
-            self.backends[r].step((c.u[0], c.u[1]), t, self.dt)
-        self._begin_tick(k + 1)
+        try:
+            for r, c in zip(self.ids, cmds):
+                self.backends[r].step((c.u[0], c.u[1]), t, self.dt)
+            self._begin_tick(k + 1)
+        except PlantError as exc:
+            self.abort(f"{exc} (the run stops at tick {k}; the trace up to it is kept)")
 
     def _link_rows(self, k: int, states: Mapping[str, tuple[float, ...]]) -> list[tuple[str, str, int, int]]:
         """What the network does to each message sent at tick k: (receiver, stream, k, arrival or -1)."""

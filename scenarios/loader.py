@@ -49,7 +49,7 @@ EVENT_KINDS: Mapping[str, Mapping[str, float | None]] = {
     # kind -> its parameters (None: required)
     "displace": {"dx_m": 0.0, "dy_m": 0.0, "dtheta_rad": 0.0},
 }
-ROBOT_KEYS = {"id", "initial", "model", "backend", "controller", "offset", "initial_velocity"}
+ROBOT_KEYS = {"id", "initial", "model", "backend", "controller", "offset", "initial_velocity", "fmu", "fmu_map"}
 
 
 def scenario_path(name: str | Path | None = None) -> Path:
@@ -361,8 +361,18 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         ctrl_raw = merged.get("controller", {})
         ctrl_raw = c.table(ctrl_raw, f"{path}.controller", None)
         ctrl = _law_params(c, {**ctrl_default, **ctrl_raw}, f"{path}.controller")
+        fmu = c.string(merged.get("fmu"), f"{path}.fmu", default=f"builtin:{model}")
+        fmu_map = merged.get("fmu_map")
+        if fmu_map is not None and not (
+            isinstance(fmu_map, dict) and all(isinstance(v, dict) and all(isinstance(n, str) for n in v.values()) for v in fmu_map.values())
+        ):
+            c.add(f"{path}.fmu_map", "must be a table of tables of FMU variable names")
+            fmu_map = None
+        if backend != "fmu" and ("fmu" in merged or "fmu_map" in merged) and "fmu" in r:
+            c.add(f"{path}.fmu", "is given but the backend is not 'fmu'")
         robots.append(
-            RobotSpec(rid, initial, model, backend, params, ctrl, offset, (iv[0], iv[1]))  # type: ignore[arg-type]
+            RobotSpec(rid, initial, model, backend, params, ctrl, offset, (iv[0], iv[1]),  # type: ignore[arg-type]
+                      fmu if backend == "fmu" else "", fmu_map if backend == "fmu" else None)
         )
     ids = [r.id for r in robots]
 

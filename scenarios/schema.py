@@ -38,7 +38,7 @@ PLANT_ONLY_PARAMS = frozenset({
     "friction_coulomb_w", "disturbance_v_nm", "disturbance_v_omega_radps", "disturbance_w_nm",
     "disturbance_w_omega_radps",
 })
-BACKENDS = ("native",)
+BACKENDS = ("native", "fmu")
 
 RUN_DEFAULTS: Mapping[str, Any] = {
     "start_timeout_s": 30.0,
@@ -90,6 +90,8 @@ class RobotSpec:
     controller: ControllerSpec
     offset: tuple[float, float] | None = None
     initial_velocity: tuple[float, float] = (0.0, 0.0)
+    fmu: str = ""  # backend "fmu": "builtin:<model>" or a path to an .fmu
+    fmu_map: Mapping[str, Mapping[str, str]] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,6 +218,10 @@ class Scenario:
             }
             if r.offset is not None:
                 rd["offset"] = list(r.offset)
+            if r.backend == "fmu":
+                rd["fmu"] = r.fmu
+                if r.fmu_map:
+                    rd["fmu_map"] = {k: dict(v) for k, v in r.fmu_map.items()}
             out["robots"].append(rd)
         if not self.network.perfect or self.network.missing != "hold":
             out["network"] = self.network.to_dict()

@@ -1,0 +1,54 @@
+"""FMU robots against native ones: ticks/s of the six-robot chapter-3 scenario (in-process
+layout, 60 s at dt = 0.01 s), and the cost of one set/doStep/get round through fmpy.
+
+    python benchmarks/bench_fmu.py [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+from formation.launch import run_inprocess
+from plant.fmu import FmuRobot
+from scenarios import load_scenario
+
+
+def run(backend: str) -> float:
+    s = load_scenario("ch3_consensus", [f'robot.backend="{backend}"'])
+    with tempfile.TemporaryDirectory() as tmp:
+        r = run_inprocess(s, Path(tmp) / "r")
+    assert r.ok, r.error
+    return float(r.manifest["timings"]["ticks_per_s"])
+
+
+def step_cost(n: int = 20000) -> float:
+    s = load_scenario("ch3_consensus", ['robot.backend="fmu"'])
+    robot = FmuRobot(s.robots[0], 1)
+    t0 = time.perf_counter()
+    for k in range(n):
+        robot.step((1.0, 0.1), k * 0.01, 0.01)
+        robot.measure()
+    dt = (time.perf_counter() - t0) / n
+    robot.close()
+    return dt
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    print(f"machine: {platform.machine()}; python {platform.python_version()}")
+    native = max(run("native") for _ in range(args.repeat))
+    fmu = max(run("fmu") for _ in range(args.repeat))
+    print(f"native robots: {native:8.0f} ticks/s ({1e6 / native:6.1f} us/tick)")
+    print(f"FMU robots:    {fmu:8.0f} ticks/s ({1e6 / fmu:6.1f} us/tick)")
+    print(f"FMU cost per tick: {100 * (native / fmu - 1):+.1f} % (target: at most +20 %)")
+    print(f"one setReal/doStep/getReal round through fmpy: {step_cost() * 1e6:.1f} us")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,169 @@
+"""The project's own robot FMUs (FMI 2.0 co-simulation), built from plant/fmu_src/robot.c.
+
+``builtin_fmu("kinematic" | "dynamic")`` returns the path of the FMU, building it with gcc on
+first use into a cache keyed by the hash of the source (``$FORMATION_FMU_CACHE``, default
+``~/.cache/formation-cosim/fmus``). Nothing binary is committed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from formation.errors import PlantError
+
+SRC = Path(__file__).resolve().parent / "fmu_src" / "robot.c"
+
+
+@dataclass(frozen=True)
+class Var:
+    name: str
+    vr: int
+    causality: str  # parameter | input | output
+    start: float | None = None
+    description: str = ""
+    unit: str | None = None
+
+
+COMMON = [
+    Var("d", 0, "parameter", 0.2, "front-point offset", "m"),
+    Var("x0", 1, "parameter", 0.0, "initial x of the front point", "m"),
+    Var("y0", 2, "parameter", 0.0, "initial y of the front point", "m"),
+    Var("theta0", 3, "parameter", 0.0, "initial heading", "rad"),
+    Var("v0", 4, "parameter", 0.0, "initial linear velocity", "m/s"),
+    Var("w0", 5, "parameter", 0.0, "initial angular velocity", "rad/s"),
+]
+OUTPUTS = [
+    Var("x", 8, "output", None, "front point x", "m"),
+    Var("y", 9, "output", None, "front point y", "m"),
+    Var("theta", 10, "output", None, "heading", "rad"),
+    Var("v", 11, "output", None, "linear velocity", "m/s"),
+    Var("w", 12, "output", None, "angular velocity", "rad/s"),
+]
+SUBSTEPS = Var("substeps", 13, "parameter", 1.0, "RK4 steps per communication step")
+MODELS: dict[str, list[Var]] = {
+    "kinematic": [
+        *COMMON,
+        Var("v_cmd", 6, "input", 0.0, "commanded linear velocity", "m/s"),
+        Var("w_cmd", 7, "input", 0.0, "commanded angular velocity", "rad/s"),
+        *OUTPUTS,
+        SUBSTEPS,
+    ],
+    "dynamic": [
+        *COMMON,
+        Var("tau_r", 6, "input", 0.0, "right wheel torque", "N.m"),
+        Var("tau_l", 7, "input", 0.0, "left wheel torque", "N.m"),
+        *OUTPUTS,
+        SUBSTEPS,
+        Var("m", 14, "parameter", 10.0, "mass", "kg"),
+        Var("I0", 15, "parameter", 5.0, "inertia about the front point", "kg.m2"),
+        Var("r", 16, "parameter", 0.05, "wheel radius", "m"),
+        Var("R", 17, "parameter", 0.5, "half axle length", "m"),
+        Var("fv_v", 18, "parameter", 0.0, "viscous friction, v"),
+        Var("fv_w", 19, "parameter", 0.0, "viscous friction, w"),
+        Var("fc_v", 20, "parameter", 0.0, "Coulomb friction, v"),
+        Var("fc_w", 21, "parameter", 0.0, "Coulomb friction, w"),
+        Var("dist_v", 22, "parameter", 0.0, "disturbance amplitude, v"),
+        Var("dist_v_omega", 23, "parameter", 0.0, "disturbance frequency, v", "rad/s"),
+        Var("dist_w", 24, "parameter", 0.0, "disturbance amplitude, w"),
+        Var("dist_w_omega", 25, "parameter", 0.0, "disturbance frequency, w", "rad/s"),
+    ],
+}
+
+# The mapping of a builtin FMU: plant role -> FMU variable.
+BUILTIN_MAP: dict[str, dict[str, dict[str, str]]] = {
+    "kinematic": {
+        "inputs": {"u1": "v_cmd", "u2": "w_cmd"},
+        "parameters": {"d_m": "d"},
+    },
+    "dynamic": {
+        "inputs": {"u1": "tau_r", "u2": "tau_l"},
+        "parameters": {
+            "d_m": "d", "mass_kg": "m", "inertia_kgm2": "I0", "wheel_radius_m": "r", "half_axle_m": "R",
+            "friction_viscous_v": "fv_v", "friction_viscous_w": "fv_w", "friction_coulomb_v": "fc_v",
+            "friction_coulomb_w": "fc_w", "disturbance_v_nm": "dist_v", "disturbance_v_omega_radps": "dist_v_omega",
+            "disturbance_w_nm": "dist_w", "disturbance_w_omega_radps": "dist_w_omega",
+        },
+    },
+}
+for _m in BUILTIN_MAP.values():
+    _m["outputs"] = {"x": "x", "y": "y", "theta": "theta", "v": "v", "w": "w"}
+    _m["initial"] = {"x": "x0", "y": "y0", "theta": "theta0", "v": "v0", "w": "w0"}
+    _m["substeps"] = {"substeps": "substeps"}
+
+
+def model_description(model: str, guid: str) -> str:
+    ident = f"formation_{model}"
+    units = sorted({v.unit for v in MODELS[model] if v.unit})
+    lines = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<fmiModelDescription fmiVersion="2.0" modelName="{ident}" guid="{{{guid}}}" '
+        f'description="formation-cosim {model} robot model" generationTool="formation-cosim" '
+        'variableNamingConvention="flat" numberOfEventIndicators="0">',
+        f'  <CoSimulation modelIdentifier="{ident}" canHandleVariableCommunicationStepSize="true" canBeInstantiatedOnlyOncePerProcess="false"/>',
+        "  <UnitDefinitions>",
+        *[f'    <Unit name="{u}"/>' for u in units],
+        "  </UnitDefinitions>",
+        "  <ModelVariables>",
+    ]
+    outputs = []
+    for i, v in enumerate(MODELS[model], start=1):
+        unit = f' unit="{v.unit}"' if v.unit else ""
+        if v.causality == "output":
+            outputs.append(i)
+            lines.append(f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="output" variability="continuous" initial="calculated" description="{v.description}"><Real{unit}/></ScalarVariable>')
+        elif v.causality == "input":
+            lines.append(f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="input" variability="continuous" description="{v.description}"><Real start="{v.start}"{unit}/></ScalarVariable>')
+        else:
+            lines.append(f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="parameter" variability="fixed" initial="exact" description="{v.description}"><Real start="{v.start}"{unit}/></ScalarVariable>')
+    lines += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>"]
+    lines += [f'      <Unknown index="{i}" dependencies=""/>' for i in outputs]
+    lines += ["    </Outputs>", "    <InitialUnknowns>"]
+    lines += [f'      <Unknown index="{i}" dependencies=""/>' for i in outputs]
+    lines += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
+    return "\n".join(lines)
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("FORMATION_FMU_CACHE", Path.home() / ".cache" / "formation-cosim" / "fmus"))
+
+
+def builtin_fmu(model: str) -> Path:
+    """The project's FMU of ``model``, built on first use (gcc) and cached."""
+    if model not in MODELS:
+        raise PlantError(f"no builtin FMU for model {model!r} (builtins: {', '.join(MODELS)})")
+    src = SRC.read_bytes()
+    digest = hashlib.sha256(src + model_description(model, "0").encode() + b"1").hexdigest()[:16]
+    out = cache_dir() / digest / f"formation_{model}.fmu"
+    if out.exists():
+        return out
+    import fmpy
+
+    headers = Path(fmpy.__file__).resolve().parent / "c-code"
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        raise PlantError("building the builtin FMUs needs gcc (apt-get install gcc)")
+    ident = f"formation_{model}"
+    with tempfile.TemporaryDirectory() as tmp:
+        so = Path(tmp) / f"{ident}.so"
+        macro = "-DMODEL_KINEMATIC" if model == "kinematic" else "-DMODEL_DYNAMIC"
+        cmd = [gcc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=default", macro,
+               f"-I{headers}", "-DFMI2_FUNCTION_PREFIX=", str(SRC), "-o", str(so), "-lm"]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode != 0:
+            raise PlantError(f"gcc failed building the {model} FMU:\n{res.stderr}")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp_fmu = out.with_suffix(f".{uuid.uuid4().hex[:6]}.tmp")
+        with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("modelDescription.xml", model_description(model, str(uuid.uuid5(uuid.NAMESPACE_URL, "formation/" + model + digest))))
+            z.write(so, f"binaries/linux64/{ident}.so")
+            z.write(SRC, "sources/robot.c")
+        os.replace(tmp_fmu, out)  # atomic: parallel first uses are safe
+    return out

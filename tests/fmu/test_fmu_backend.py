@@ -1,0 +1,115 @@
+"""Robots as FMUs (FMI 2.0 co-simulation through fmpy): the project's own FMUs, built from C
+source on first use, against the native plant; mixed fleets; bad FMUs."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from formation.errors import ScenarioError
+from formation.launch import run_inprocess
+from plant.fmus import builtin_fmu
+from plant.trace import Trace
+from scenarios import load_scenario
+
+pytestmark = pytest.mark.fmu
+
+
+def same(a: Trace, b: Trace) -> bool:
+    return a.state.tobytes() == b.state.tobytes() and a.command.tobytes() == b.command.tobytes()
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_builtin_fmus_are_valid(model: str) -> None:
+    from fmpy.validation import validate_fmu
+
+    path = builtin_fmu(model)
+    assert validate_fmu(str(path)) == []
+    fmutool = shutil.which("fmutool") or str(Path(__import__("sys").executable).parent / "fmutool")
+    out = subprocess.run([fmutool, "-input", str(path), "-check"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    text = out.stdout + out.stderr
+    assert "compliant with FMI-2.0" in text and "No semantic error" in text
+    with zipfile.ZipFile(path) as z:
+        assert "sources/robot.c" in z.namelist()  # reproducible from the shipped source
+
+
+@pytest.mark.parametrize(("scenario", "duration"), [("ch3_consensus", "10"), ("ch4_adaptive", "2"), ("ch5_robust", "1")])
+def test_fmu_robots_give_the_native_trace_bit_for_bit(tmp_path: Path, scenario: str, duration: str) -> None:
+    over = [f"time.duration_s={duration}"]
+    a = run_inprocess(load_scenario(scenario, over), tmp_path / "native")
+    b = run_inprocess(load_scenario(scenario, [*over, 'robot.backend="fmu"']), tmp_path / "fmu")
+    assert a.ok and b.ok, b.error
+    assert same(Trace.load(a.run_dir), Trace.load(b.run_dir))
+
+
+def test_mixed_fleet(tmp_path: Path) -> None:
+    over = ["time.duration_s=5", 'robots.r1.backend="fmu"', 'robots.r4.backend="fmu"']
+    b = run_inprocess(load_scenario("ch3_consensus", over), tmp_path / "mixed")
+    a = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=5"]), tmp_path / "native")
+    assert same(Trace.load(a.run_dir), Trace.load(b.run_dir))
+    assert [r["backend"] for r in Trace.load(b.run_dir).scenario["robots"]] == ["fmu", "native", "native", "fmu", "native", "native"]
+
+
+def test_fmu_robots_in_the_processes_layout(tmp_path: Path) -> None:
+    from formation.processes import run_processes
+
+    s = load_scenario("ch3_consensus", ["time.duration_s=2", 'robot.backend="fmu"'])
+    p = run_processes(s, tmp_path / "p", quiet=True)
+    assert p.ok, p.error
+    assert same(Trace.load(tmp_path / "p"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir))
+
+
+def model_exchange_only(tmp_path: Path) -> Path:
+    src = builtin_fmu("kinematic")
+    out = tmp_path / "me_only.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(out, "w") as zout:
+        for item in zin.namelist():
+            data = zin.read(item)
+            if item == "modelDescription.xml":
+                text = data.decode()
+                start = text.index("<CoSimulation")
+                end = text.index("/>", start) + 2
+                data = (text[:start] + '<ModelExchange modelIdentifier="formation_kinematic"/>' + text[end:]).encode()
+            zout.writestr(item, data)
+    return out
+
+
+def test_bad_fmus_are_reported_all_at_once(tmp_path: Path) -> None:
+    corrupt = tmp_path / "corrupt.fmu"
+    corrupt.write_bytes(b"this is not a zip file")
+    me = model_exchange_only(tmp_path)
+    s = load_scenario("ch3_consensus", [
+        "time.duration_s=1",
+        'robots.r1.backend="fmu"', f'robots.r1.fmu="{tmp_path / "missing.fmu"}"',
+        'robots.r2.backend="fmu"', f'robots.r2.fmu="{corrupt}"',
+        'robots.r3.backend="fmu"', f'robots.r3.fmu="{me}"',
+        'robots.r4.backend="fmu"', 'robots.r4.fmu_map={outputs = {x = "x_pos"}, inputs = {u1 = "theta"}}',
+    ])
+    with pytest.raises(ScenarioError) as info:
+        run_inprocess(s, tmp_path / "bad")
+    joined = "\n".join(info.value.problems)
+    assert "robots.r1.fmu: no such file" in joined
+    assert "robots.r2.fmu: corrupt.fmu is not a readable FMU" in joined
+    assert "robots.r3.fmu: me_only.fmu has no co-simulation interface" in joined
+    assert "robots.r4.fmu_map.outputs.x: formation_kinematic.fmu has no variable 'x_pos'" in joined
+    assert "robots.r4.fmu_map.inputs.u1: 'theta' has causality 'output', not input" in joined
+
+
+def test_a_failing_do_step_stops_the_run_naming_robot_and_tick(tmp_path: Path) -> None:
+    # a mass of 1e-300 kg gives r3 a velocity of order 1e298; its neighbours' torques follow,
+    # and the first state to overflow makes that FMU's doStep return fmi2Error
+    import re
+
+    s = load_scenario("ch4_adaptive", ["time.duration_s=1", 'robot.backend="fmu"', "robots.r3.mass_kg=1e-300"])
+    r = run_inprocess(s, tmp_path / "fail")
+    assert not r.ok
+    m = re.search(r"robot (r\d): FMU formation_dynamic\.fmu: fmi2DoStep returned status 3 at tick (\d+)", r.error or "")
+    assert m, r.error
+    k = int(m.group(2))
+    tr = Trace.load(tmp_path / "fail")
+    assert len(tr.t) == k + 1 and tr.end is not None and tr.end["status"] == "aborted"  # readable up to it

@@ -52,6 +52,9 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
         put("scouting/gossip/autoconnect", {"router": [], "peer": []})
     if bc.connect:
         put("connect/endpoints", list(bc.connect))
+        if bc.mode == "client":  # wait for the router to come up (processes start in any order)
+            put("connect/timeout_ms", 30_000)
+            put("connect/retry", {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2})
     if bc.listen:
         put("listen/endpoints", list(bc.listen))
     if bc.lease_ms is not None:
@@ -63,6 +66,29 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
 
 
 DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1))"
+
+
+def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
+    """A zenoh router (a session in router mode) until ``should_stop()`` is true.
+
+    Clients connect to it; it routes between them (no zenohd needed).
+    """
+    os.environ.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
+    zenoh.try_init_log_from_env()
+    from dataclasses import replace
+
+    conf = zenoh_config(replace(config, mode="router"))
+    try:
+        session = zenoh.open(conf)
+    except Exception as exc:  # noqa: BLE001 - ZError: port in use, bad endpoint
+        raise BusError(f"cannot start the zenoh router (listen {list(config.listen)}): {exc}") from None
+    try:
+        if ready is not None:
+            ready()
+        while not should_stop():
+            threading.Event().wait(0.1)
+    finally:
+        session.close()
 
 
 class _Publisher:

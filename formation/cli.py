@@ -11,6 +11,7 @@ Exit status: 0 on success, 1 when a run fails, 2 on bad input (scenario, flags, 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -43,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes: one OS process per robot over zenoh (default); inprocess: one process, in-memory bus")
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
     p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
+    p.add_argument("--router", action="store_true", help="processes layout through a zenoh router (clients), as across hosts")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
     for role, helptext in (
@@ -60,6 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--quiet", action="store_true", help="no progress line")
             p.add_argument("--start-timeout", type=float, default=None, help="seconds to wait for every participant")
         add_bus_arguments(p)
+
+    p = sub.add_parser("router", help="run a zenoh router (for containers and several hosts)")
+    add_bus_arguments(p)
+
+    p = sub.add_parser("compose", help="write the docker-compose file of a scenario")
+    _add_scenario(p)
+    p.add_argument("--out", type=Path, default=None, help="file to write (default: print)")
 
     p = sub.add_parser("check", help="validate a scenario; print it resolved with the graph spectra")
     _add_scenario(p)
@@ -113,7 +122,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         from formation.processes import run_processes
 
-        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, quiet=args.quiet)
+        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, quiet=args.quiet, router=args.router)
     if not args.no_report:
         try:
             _report([run_dir], None, show=True)
@@ -138,6 +147,32 @@ def _report(run_dirs: Sequence[Path], out: Path | None, show: bool) -> None:
 
 def cmd_report(args: argparse.Namespace) -> int:
     _report(args.run_dirs, args.out, show=True)
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from formation.processes import router_main
+
+    try:
+        bus = bus_config_from_args(args)
+    except ValueError as exc:
+        raise ScenarioError([str(exc)], "bus flags") from None
+    if not bus.listen:
+        bus = dataclasses.replace(bus, listen=("tcp/0.0.0.0:7447",))
+    return router_main(bus)
+
+
+def cmd_compose(args: argparse.Namespace) -> int:
+    from formation.compose import compose_file
+    from scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    text = compose_file(scenario, args.scenario, args.overrides)
+    if args.out is None:
+        sys.stdout.write(text)
+    else:
+        args.out.write_text(text)
+        print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
 
@@ -224,7 +259,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
     return reference_main(scenario, run_id, bus)  # type: ignore[arg-type]
 
 
-COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "sweep": cmd_sweep, "check": cmd_check, "report": cmd_report, "export": cmd_export}
+COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "router": cmd_router, "compose": cmd_compose, "sweep": cmd_sweep, "check": cmd_check, "report": cmd_report, "export": cmd_export}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

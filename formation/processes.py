@@ -184,6 +184,7 @@ class ProcessSpec:
     log: Path | None = None
     delay_s: float = 0.0
     extra_env: dict[str, str] = field(default_factory=dict)
+    prefix: list[str] = field(default_factory=list)  # e.g. ["ip", "netns", "exec", "host1"]
 
 
 def link_plan(scenario: Scenario) -> dict[str, set[str]]:
@@ -204,6 +205,24 @@ def link_plan(scenario: Scenario) -> dict[str, set[str]]:
     for u, v in scenario.graph.edges:
         link(f"agent-{u}", f"agent-{v}")
     return links
+
+
+def router_plan(scenario: Scenario, host: str = "127.0.0.1", lease_ms: int | None = None, port: int | None = None) -> dict[str, BusConfig]:
+    """Every process a client of one router at ``host`` (as across containers or hosts)."""
+    port = port or free_ports(1, host)[0]
+    names = ["router", "plant"] + (["reference"] if scenario.reference is not None else []) + [f"agent-{r}" for r in scenario.ids]
+    plan = {n: BusConfig(mode="client", connect=(f"tcp/{host}:{port}",), lease_ms=lease_ms) for n in names}
+    plan["router"] = BusConfig(mode="router", listen=(f"tcp/{host}:{port}",), lease_ms=lease_ms)
+    return plan
+
+
+def router_main(bus: BusConfig) -> int:
+    from bus.zenoh_transport import run_router
+
+    stop = StopFlag().install()
+    print(f"formation router: listening on {', '.join(bus.listen)}", file=sys.stderr, flush=True)
+    run_router(bus, lambda: bool(stop))
+    return 0
 
 
 def bus_plan(scenario: Scenario, host: str = "127.0.0.1", lease_ms: int | None = None) -> dict[str, BusConfig]:
@@ -244,6 +263,8 @@ def process_specs(
         specs.append(ProcessSpec("reference", "reference", ["reference", *common, *plan["reference"].to_args()]))
     for r in scenario.ids:
         specs.append(ProcessSpec(f"agent-{r}", "agent", ["agent", *common, "--robot", r, *plan[f"agent-{r}"].to_args()]))
+    if "router" in plan:
+        specs.insert(0, ProcessSpec("router", "router", ["router", *plan["router"].to_args()]))
     logs = run_dir / "logs"
     for sp in specs:
         sp.log = logs / f"{sp.name}.log"
@@ -265,7 +286,7 @@ def launch(specs: Sequence[ProcessSpec], plant_stderr: Any = None) -> dict[str, 
         log = open(sp.log, "wb")
         stderr = plant_stderr if (sp.role == "plant" and plant_stderr is not None) else log
         procs[sp.name] = subprocess.Popen(
-            [sys.executable, "-m", "formation.cli", *sp.args],
+            [*sp.prefix, sys.executable, "-m", "formation.cli", *sp.args],
             stdout=log,
             stderr=stderr,
             stdin=subprocess.DEVNULL,
@@ -287,9 +308,17 @@ def wait_all(procs: dict[str, subprocess.Popen[bytes]], stop: StopFlag, grace_s:
             forwarded = True
         time.sleep(0.05)
     end = time.monotonic() + grace_s
-    for p in procs.values():
+    for name, p in procs.items():
+        if name == "router":
+            continue
         while p.poll() is None and time.monotonic() < end:
             time.sleep(0.05)
+    if "router" in procs and procs["router"].poll() is None:
+        procs["router"].send_signal(signal.SIGTERM)  # its clients are done
+        try:
+            procs["router"].wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            pass
     codes = {}
     for name, p in procs.items():
         if p.poll() is None:
@@ -313,12 +342,17 @@ def run_processes(
     quiet: bool = False,
     lease_ms: int | None = None,
     delays: dict[str, float] | None = None,
+    router: bool = False,
 ) -> RunResult:
-    """One OS process per role on this machine, over zenoh; the same run directory."""
+    """One OS process per role on this machine, over zenoh; the same run directory.
+
+    With ``router``, a zenoh router process starts first and every other process is its client
+    (the topology of containers or several hosts); else peers wired along the graph.
+    """
     run_id = run_id or new_run_id()
     run_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = write_scenario_files(scenario, run_dir)
-    plan = bus_plan(scenario, lease_ms=lease_ms)
+    plan = router_plan(scenario, lease_ms=lease_ms) if router else bus_plan(scenario, lease_ms=lease_ms)
     specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
     for sp in specs:
         sp.delay_s = (delays or {}).get(sp.name, 0.0)

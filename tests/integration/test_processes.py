@@ -234,3 +234,13 @@ def test_torque_control_is_the_same_in_both_layouts(tmp_path: Path) -> None:
     assert same_trace(a, b)
     agents_file = json.loads((tmp_path / "p" / "scenario-agents.json").read_text())
     assert all("mass_kg" not in r and "friction_viscous_v" not in r for r in agents_file["robots"])
+
+
+def test_through_a_router_every_process_a_client(tmp_path: Path) -> None:
+    """The compose topology (one router, every process its client), as processes."""
+    s = load_scenario("ch3_consensus", ["time.duration_s=2"])
+    r = run_processes(s, tmp_path / "r", quiet=True, router=True)
+    assert r.ok, r.error
+    assert [p["name"] for p in r.manifest["launcher"]["processes"]][0] == "router"
+    assert all(p["exit_code"] == 0 for p in r.manifest["launcher"]["processes"])
+    assert (tmp_path / "r" / "trace.msgpack").read_bytes() == (run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack").read_bytes()

@@ -1,0 +1,79 @@
+"""Several hosts on one machine: router, plant, reference and every agent each in its own
+network namespace with its own address, linked by a bridge, connecting by address as
+containers do (through the router). Needs root and iproute2; CI runs as root.
+
+    [router 10.213.N.1]  [plant .2]  [reference .3]  [r1 .4] ... [r6 .9]
+            \\________________ bridge br-fcN ________________/
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from formation.launch import new_run_id, run_inprocess
+from formation.processes import launch, process_specs, router_plan, wait_all, write_scenario_files, StopFlag
+from plant.trace import Trace
+from scenarios import load_scenario
+
+pytestmark = pytest.mark.integration
+
+
+def ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True)
+
+
+@pytest.fixture
+def hosts() -> Iterator[tuple[str, list[str]]]:
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and iproute2 (ip netns) to make test hosts")
+    tag = f"fc{os.getpid() % 10000}"
+    subnet = f"10.213.{os.getpid() % 250}"
+    names = [f"{tag}-h{i}" for i in range(1, 10)]
+    try:
+        ip("link", "add", f"br-{tag}", "type", "bridge")
+        ip("link", "set", f"br-{tag}", "up")
+        for i, ns in enumerate(names, start=1):
+            ip("netns", "add", ns)
+            ip("link", "add", f"v{tag}{i}", "type", "veth", "peer", "name", "eth0", "netns", ns)
+            ip("link", "set", f"v{tag}{i}", "master", f"br-{tag}", "up")
+            ip("netns", "exec", ns, "ip", "addr", "add", f"{subnet}.{i}/24", "dev", "eth0")
+            ip("netns", "exec", ns, "ip", "link", "set", "eth0", "up")
+            ip("netns", "exec", ns, "ip", "link", "set", "lo", "up")
+    except subprocess.CalledProcessError as exc:
+        pytest.skip(f"cannot make network namespaces here: {exc.stderr.decode(errors='replace').strip()}")
+    try:
+        yield subnet, names
+    finally:
+        for ns in names:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        subprocess.run(["ip", "link", "del", f"br-{tag}"], capture_output=True)
+
+
+def test_hosts_in_namespaces_through_a_router_give_the_inprocess_trace(hosts, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    subnet, names = hosts
+    s = load_scenario("ch3_consensus", ["time.duration_s=2"])
+    run_dir = tmp_path / "multi"
+    run_dir.mkdir()
+    sf = write_scenario_files(s, run_dir)
+    plan = router_plan(s, host=f"{subnet}.1", port=7447)
+    plan["router"] = type(plan["router"])(mode="router", listen=(f"tcp/{subnet}.1:7447",))
+    specs = process_specs(sf, s, run_dir, new_run_id(), plan, quiet=True)
+    order = ["router", "plant", "reference", *[f"agent-{r}" for r in s.ids]]
+    host_of = dict(zip(order, names))
+    for sp in specs:
+        sp.prefix = ["ip", "netns", "exec", host_of[sp.name]]
+    procs = launch(specs)
+    codes = wait_all(procs, StopFlag())
+    logs = {sp.name: (run_dir / "logs" / f"{sp.name}.log").read_text(errors="replace") for sp in specs}
+    assert all(c == 0 for c in codes.values()), (codes, logs)
+    ref = run_inprocess(s, tmp_path / "i")
+    assert (run_dir / "trace.msgpack").read_bytes() == (ref.run_dir / "trace.msgpack").read_bytes()
+    m = json.loads((run_dir / "manifest.json").read_text())
+    assert m["status"] == "ok"

@@ -314,6 +314,31 @@ def parse_loss(raw: Any) -> tuple[LossModel | None, list[str]]:
     return (None if problems else LossModel(kind, **vals)), problems  # type: ignore[arg-type]
 
 
+@dataclass
+class CutLink:
+    """A link with windows of sending ticks in which every message is lost (a cut link)."""
+
+    inner: Link
+    windows: tuple[tuple[int, int | None], ...]
+
+    def arrival(self, sent_tick: int) -> int | None:
+        for a, b in self.windows:
+            if sent_tick >= a and (b is None or sent_tick < b):
+                return None
+        return self.inner.arrival(sent_tick)
+
+
+def with_cuts(links: dict[str, Link], receiver: str, cuts: Sequence[tuple[str, str, int, int | None]]) -> dict[str, Link]:
+    """Fold scheduled link cuts (sender, receiver, from tick, until tick) into the links."""
+    out = dict(links)
+    for name, link in links.items():
+        sender = name if name not in ("measurement",) else "plant"
+        windows = tuple((a, b) for s, r, a, b in cuts if r == receiver and s == sender)
+        if windows:
+            out[name] = CutLink(link, windows)
+    return out
+
+
 def input_streams(receiver: str, neighbours: Sequence[str], pinned: bool, network: NetworkSpec) -> list[tuple[str, str]]:
     """The streams into an agent that the network acts on: (stream name, sender)."""
     out = [(j, j) for j in neighbours]

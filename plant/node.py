@@ -13,7 +13,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from bus.codec import decode_timed
-from bus.impair import in_range, input_streams, links_for
+from bus.impair import in_range, input_streams, links_for, with_cuts
 from bus.messages import Clock, Command, Control, Info, Measurement, Reference
 from bus.node import NodeBase
 from bus.transport import Publisher, Transport
@@ -69,18 +69,22 @@ class PlantNode(NodeBase):
         self.status = "running"
         self.ticks_done = 0
         net = scenario.network
-        self._record_links = not net.perfect
+        self._record_links = not scenario.network_is_perfect
         self._links: list[tuple[str, str, str, Any]] = []  # (receiver, stream, sender, link)
         if self._record_links:
             nbs = scenario.neighbours
             for r in self.ids:
                 streams = input_streams(r, nbs[r], scenario.is_pinned(r), net)
-                for name, link in links_for(r, streams, scenario.seed, net).items():
+                for name, link in with_cuts(links_for(r, streams, scenario.seed, net), r, scenario.link_cuts()).items():
                     sender = dict(streams)[name]
                     self._links.append((r, name, sender, link))
         self._events: dict[int, list[Any]] = {}
+        self._sensor_faults: dict[str, list[Any]] = {}
+        self._frozen: dict[tuple[str, int], tuple[float, ...]] = {}
         for ev in scenario.events:
             self._events.setdefault(ev.tick(self.dt), []).append(ev)
+            if ev.kind in ("bias_sensor", "freeze_sensor"):
+                self._sensor_faults.setdefault(ev.robot, []).append(ev)
 
     # --- lifecycle -----------------------------------------------------------------
     def start(self, transport: Transport) -> None:
@@ -146,7 +150,20 @@ class PlantNode(NodeBase):
             if ev.kind == "displace":
                 p = ev.params
                 self.backends[ev.robot].displace(p["dx_m"], p["dy_m"], p["dtheta_rad"])
-            self.writer.event(k, ev.robot, ev.kind, dict(ev.params))
+            self.writer.event(k, ev.robot, ev.kind, {**dict(ev.params), **({"from": ev.peer} if ev.peer else {})})
+
+    def _sensed(self, r: str, k: int) -> tuple[float, ...]:
+        """What robot r's sensor reports at tick k: the truth, unless a sensor fault is active."""
+        x = self.backends[r].measure()
+        for ev in self._sensor_faults.get(r, ()):
+            a, b = ev.tick(self.dt), ev.until_tick(self.dt)
+            if k >= a and (b is None or k < b):
+                if ev.kind == "freeze_sensor":
+                    x = self._frozen.setdefault((r, a), x)
+                else:
+                    p = ev.params
+                    x = (x[0] + p["dx_m"], x[1] + p["dy_m"], x[2] + p["dtheta_rad"], x[3], x[4])
+        return x
 
     def close(self) -> None:
         """Release the backends (FMU instances) and close the trace."""
@@ -165,7 +182,7 @@ class PlantNode(NodeBase):
         if self._pub_clock is not None:
             self._pub_clock.put(self.send(Clock(k)))
         for r in self.ids:
-            self._pub_meas[r].put(self.send(Measurement(r, k, self.backends[r].measure())))
+            self._pub_meas[r].put(self.send(Measurement(r, k, self._sensed(r, k))))
 
     # --- the barrier -----------------------------------------------------------------
     def _on_command(self, msg: Command) -> None:

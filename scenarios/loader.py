@@ -48,6 +48,11 @@ LINK_KEYS = {"from", "to", "delay", "delay_s", "loss"}
 EVENT_KINDS: Mapping[str, Mapping[str, float | None]] = {
     # kind -> its parameters (None: required)
     "displace": {"dx_m": 0.0, "dy_m": 0.0, "dtheta_rad": 0.0},
+    # messages from `from` to `robot` are lost from at_s until until_s (-1: to the end)
+    "cut_link": {"until_s": -1.0},
+    # the robot's own measurement is offset / held from at_s until until_s
+    "bias_sensor": {"dx_m": 0.0, "dy_m": 0.0, "dtheta_rad": 0.0, "until_s": -1.0},
+    "freeze_sensor": {"until_s": -1.0},
 }
 ROBOT_KEYS = {"id", "initial", "model", "backend", "controller", "offset", "initial_velocity", "fmu", "fmu_map"}
 
@@ -450,7 +455,7 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         et = c.table(ev, path, None)
         kind = c.string(et.get("kind"), f"{path}.kind", choices=tuple(EVENT_KINDS))
         spec_e = EVENT_KINDS.get(kind, {})
-        c.table(et, path, {"kind", "at_s", "robot", *spec_e})
+        c.table(et, path, {"kind", "at_s", "robot", *spec_e, *(("from",) if kind == "cut_link" else ())})
         at = c.number(et.get("at_s"), f"{path}.at_s", nonneg=True)
         robot = c.string(et.get("robot"), f"{path}.robot")
         if robot and robot not in ids:
@@ -461,7 +466,15 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
             elif abs(at / dt - round(at / dt)) > 1e-6 * max(1.0, at / dt):
                 c.add(f"{path}.at_s", f"must fall on a tick of dt_s = {dt:g} s (got {at:g})")
         params_e = {k: c.number(et.get(k), _join(path, k), default=d) for k, d in spec_e.items()}
-        events.append(EventSpec(kind, at, robot, params_e))
+        peer = ""
+        if kind == "cut_link":
+            peer = c.string(et.get("from"), f"{path}.from")
+            if peer and peer not in ids and peer != "reference":
+                c.add(f"{path}.from", f"unknown sender {peer!r} (robots or reference)")
+        until = params_e.get("until_s", -1.0)
+        if until >= 0 and math.isfinite(at) and until < at:
+            c.add(f"{path}.until_s", f"is before at_s ({until:g} < {at:g})")
+        events.append(EventSpec(kind, at, robot, params_e, peer))
 
     network = _network(c, top.get("network", {}), ids + ["reference", "plant"], dt)
 

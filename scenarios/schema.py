@@ -120,9 +120,14 @@ class EventSpec:
     at_s: float
     robot: str
     params: Mapping[str, float]
+    peer: str = ""  # cut_link / restore_link: the sender whose messages to ``robot`` are cut
 
     def tick(self, dt_s: float) -> int:
         return int(round(self.at_s / dt_s))
+
+    def until_tick(self, dt_s: float) -> int | None:
+        u = self.params.get("until_s", -1.0)
+        return None if u < 0 else int(round(u / dt_s))
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,6 +178,15 @@ class Scenario:
 
     def is_pinned(self, robot_id: str) -> bool:
         return robot_id in self.graph.pinned
+
+    def link_cuts(self) -> list[tuple[str, str, int, int | None]]:
+        """Scheduled cuts: (sender, receiver, from tick, until tick or None)."""
+        dt = self.time.dt_s
+        return [(e.peer, e.robot, e.tick(dt), e.until_tick(dt)) for e in self.events if e.kind == "cut_link"]
+
+    @property
+    def network_is_perfect(self) -> bool:
+        return self.network.perfect and not self.link_cuts()
 
     def agent_view(self) -> Scenario:
         """The scenario as controllers may see it: every plant-only parameter removed."""
@@ -226,7 +240,10 @@ class Scenario:
         if not self.network.perfect or self.network.missing != "hold":
             out["network"] = self.network.to_dict()
         if self.events:
-            out["events"] = [{"kind": e.kind, "at_s": e.at_s, "robot": e.robot, **e.params} for e in self.events]
+            out["events"] = [
+                {"kind": e.kind, "at_s": e.at_s, "robot": e.robot, **({"from": e.peer} if e.peer else {}), **e.params}
+                for e in self.events
+            ]
         if self.reference is not None:
             out["reference"] = {
                 "initial": list(self.reference.initial),

@@ -244,3 +244,18 @@ def test_through_a_router_every_process_a_client(tmp_path: Path) -> None:
     assert [p["name"] for p in r.manifest["launcher"]["processes"]][0] == "router"
     assert all(p["exit_code"] == 0 for p in r.manifest["launcher"]["processes"])
     assert (tmp_path / "r" / "trace.msgpack").read_bytes() == (run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack").read_bytes()
+
+
+def test_sigkill_of_the_plant_leaves_a_readable_trace(start_layout) -> None:  # type: ignore[no-untyped-def]
+    s = load_scenario("ch3_consensus", ["time.duration_s=600"])
+    lay = start_layout(s)
+    wait_until(lambda: lay.ticks_written() > 50_000, 60, "the run to get going")
+    lay.procs["plant"].send_signal(signal.SIGKILL)
+    lay.wait("plant", timeout_s=10)
+    tr = Trace.load(lay.run_dir)
+    assert len(tr.t) > 50 and tr.end is None and not tr.complete  # every flushed tick is there
+    assert (tr.tick == range(len(tr.t))).all()
+    for name, p in lay.procs.items():  # the others see the plant's token go and stop
+        if name != "plant":
+            assert p.wait(timeout=20) == 1, name
+            assert "the plant went away" in lay.log(name)

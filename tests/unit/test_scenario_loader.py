@@ -162,7 +162,7 @@ def test_events_are_validated_all_at_once() -> None:
     ))
     joined = "\n".join(probs)
     assert "events[0].at_s: must fall on a tick of dt_s = 0.01 s (got 30.005)" in joined
-    assert "events[1].kind: must be one of displace (got 'teleport')" in joined
+    assert "events[1].kind: must be one of displace, cut_link, bias_sensor, freeze_sensor (got 'teleport')" in joined
     assert "events[2].robot: unknown robot 'F9'" in joined
     assert "events[2].at_s: is after the end of the run" in joined
     assert "events[2].dz_m: unknown key" in joined

@@ -166,6 +166,15 @@ class _Checker:
                     self.add(_join(path, k), f"unknown key (allowed: {', '.join(sorted(allowed))})")
         return raw
 
+    def tables(self, raw: Any, path: str) -> list[Any]:
+        """A list of tables (``[[path]]``); anything else is a problem and an empty list."""
+        if raw is None:
+            return []
+        if not isinstance(raw, list):
+            self.add(path, f"must be a list of [[{path}]] tables")
+            return []
+        return raw
+
     def number(
         self,
         raw: Any,
@@ -446,11 +455,7 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         on_missed_tick=c.string(rt_run.get("on_missed_tick"), "run.on_missed_tick", default=RUN_DEFAULTS["on_missed_tick"], choices=ON_MISSED_TICK),
     )
     events: list[EventSpec] = []
-    raw_events = top.get("events", [])
-    if not isinstance(raw_events, list):
-        c.add("events", "must be a list of [[events]] tables")
-        raw_events = []
-    for i, ev in enumerate(raw_events):
+    for i, ev in enumerate(c.tables(top.get("events"), "events")):
         path = f"events[{i}]"
         et = c.table(ev, path, None)
         kind = c.string(et.get("kind"), f"{path}.kind", choices=tuple(EVENT_KINDS))
@@ -537,11 +542,7 @@ def _network(c: _Checker, raw: Any, names: list[str], dt: float) -> NetworkSpec:
         own = False
     range_m = None if "range_m" not in t else c.number(t["range_m"], "network.range_m", positive=True)
     links: dict[tuple[str, str], LinkSpec] = {}
-    raw_links = t.get("links", [])
-    if not isinstance(raw_links, list):
-        c.add("network.links", "must be a list of [[network.links]] tables")
-        raw_links = []
-    for i, rl in enumerate(raw_links):
+    for i, rl in enumerate(c.tables(t.get("links"), "network.links")):
         path = f"network.links[{i}]"
         lt = c.table(rl, path, LINK_KEYS)
         src, dst = c.string(lt.get("from"), f"{path}.from"), c.string(lt.get("to"), f"{path}.to")

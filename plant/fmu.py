@@ -72,10 +72,11 @@ def check_fmu(spec: RobotSpec) -> list[str]:
         for role in roles:
             if role not in entries:
                 problems.append(f"{where}.fmu_map.{section}.{role}: not mapped")
-    wanted = {"inputs": ("input",), "outputs": ("output",), "initial": ("parameter", "input"), "parameters": ("parameter",), "substeps": ("parameter",)}
+    wanted = {"inputs": ("input",), "outputs": ("output",), "initial": ("parameter", "input"), "parameters": ("parameter",),
+              "substeps": ("parameter",), "displace": ("input",)}
     for section, entries in mapping.items():
         if section not in wanted:
-            problems.append(f"{where}.fmu_map.{section}: unknown section (inputs, outputs, initial, parameters, substeps)")
+            problems.append(f"{where}.fmu_map.{section}: unknown section (inputs, outputs, initial, parameters, substeps, displace)")
             continue
         for role, name in entries.items():
             v = variables.get(name)
@@ -107,6 +108,9 @@ class FmuRobot:
         m = resolve_mapping(spec)
         self.vr_in = [vr[m["inputs"][r]] for r in ROLES["inputs"]]
         self.vr_out = [vr[m["outputs"][r]] for r in ROLES["outputs"]]
+        disp = m.get("displace", {})
+        self.vr_displace = [vr[disp[r]] for r in ("dx", "dy", "dtheta")] if all(r in disp for r in ("dx", "dy", "dtheta")) else None
+        self._pending: tuple[float, float, float] | None = None
         self.tick = 0
         self.fmu: Any = None
         cs = self.md.coSimulation
@@ -163,12 +167,21 @@ class FmuRobot:
 
     def step(self, u: tuple[float, float], t0: float, h: float) -> None:
         self._set(self.vr_in, [u[0], u[1]])
+        if self._pending is not None and self.vr_displace is not None:
+            self._set(self.vr_displace, list(self._pending))
+            self._pending = None
         self._call("doStep", currentCommunicationPoint=t0, communicationStepSize=h)
         self.tick += 1
         self._last = tuple(self._get(self.vr_out))
 
     def displace(self, dx: float, dy: float, dtheta: float) -> None:
-        raise PlantError(f"robot {self.robot_id}: an FMU robot cannot be displaced (its state is the FMU's)")
+        """Move the robot: the FMU adds it to its pose at the start of its next step (the plant
+        measures the displaced pose now, as it does for native robots)."""
+        if self.vr_displace is None:
+            raise PlantError(f"robot {self.robot_id}: its FMU {self.path.name} has no displacement inputs (map fmu_map.displace dx, dy, dtheta)")
+        x, y, th, v, w = self._last
+        self._last = (x + dx, y + dy, th + dtheta, v, w)
+        self._pending = (dx, dy, dtheta)
 
     def close(self) -> None:
         if self.fmu is not None:

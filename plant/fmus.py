@@ -48,6 +48,11 @@ OUTPUTS = [
     Var("w", 12, "output", None, "angular velocity", "rad/s"),
 ]
 SUBSTEPS = Var("substeps", 13, "parameter", 1.0, "RK4 steps per communication step")
+DISPLACE = [
+    Var("dx", 26, "input", 0.0, "displacement of x applied at the next step", "m"),
+    Var("dy", 27, "input", 0.0, "displacement of y applied at the next step", "m"),
+    Var("dtheta", 28, "input", 0.0, "displacement of theta applied at the next step", "rad"),
+]
 MODELS: dict[str, list[Var]] = {
     "kinematic": [
         *COMMON,
@@ -55,6 +60,15 @@ MODELS: dict[str, list[Var]] = {
         Var("w_cmd", 7, "input", 0.0, "commanded angular velocity", "rad/s"),
         *OUTPUTS,
         SUBSTEPS,
+        *DISPLACE,
+    ],
+    "single_integrator": [
+        *COMMON,
+        Var("ux", 6, "input", 0.0, "velocity input, x", "m/s"),
+        Var("uy", 7, "input", 0.0, "velocity input, y", "m/s"),
+        *OUTPUTS,
+        SUBSTEPS,
+        *DISPLACE,
     ],
     "dynamic": [
         *COMMON,
@@ -74,11 +88,13 @@ MODELS: dict[str, list[Var]] = {
         Var("dist_v_omega", 23, "parameter", 0.0, "disturbance frequency, v", "rad/s"),
         Var("dist_w", 24, "parameter", 0.0, "disturbance amplitude, w"),
         Var("dist_w_omega", 25, "parameter", 0.0, "disturbance frequency, w", "rad/s"),
+        *DISPLACE,
     ],
 }
 
 # The mapping of a builtin FMU: plant role -> FMU variable.
 BUILTIN_MAP: dict[str, dict[str, dict[str, str]]] = {
+    "single_integrator": {"inputs": {"u1": "ux", "u2": "uy"}, "parameters": {}},
     "kinematic": {
         "inputs": {"u1": "v_cmd", "u2": "w_cmd"},
         "parameters": {"d_m": "d"},
@@ -97,6 +113,7 @@ for _m in BUILTIN_MAP.values():
     _m["outputs"] = {"x": "x", "y": "y", "theta": "theta", "v": "v", "w": "w"}
     _m["initial"] = {"x": "x0", "y": "y0", "theta": "theta0", "v": "v0", "w": "w0"}
     _m["substeps"] = {"substeps": "substeps"}
+    _m["displace"] = {"dx": "dx", "dy": "dy", "dtheta": "dtheta"}
 
 
 def model_description(model: str, guid: str) -> str:
@@ -153,7 +170,7 @@ def builtin_fmu(model: str) -> Path:
     ident = f"formation_{model}"
     with tempfile.TemporaryDirectory() as tmp:
         so = Path(tmp) / f"{ident}.so"
-        macro = "-DMODEL_KINEMATIC" if model == "kinematic" else "-DMODEL_DYNAMIC"
+        macro = {"kinematic": "-DMODEL_KINEMATIC", "single_integrator": "-DMODEL_SINGLE"}.get(model, "-DMODEL_DYNAMIC")
         cmd = [gcc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=default", macro,
                f"-I{headers}", "-DFMI2_FUNCTION_PREFIX=", str(SRC), "-o", str(so), "-lm"]
         res = subprocess.run(cmd, capture_output=True, text=True)

@@ -1,7 +1,8 @@
 /* The robot models of formation-cosim as FMI 2.0 co-simulation FMUs.
  *
- * Built by plant/fmus.py with gcc, one binary per model: -DMODEL_KINEMATIC ((2.2), inputs v, w)
- * or -DMODEL_DYNAMIC (controllers.md §4.2 / §5.2, inputs tau_r, tau_l). doStep integrates over
+ * Built by plant/fmus.py with gcc, one binary per model: -DMODEL_KINEMATIC ((2.2), inputs v, w),
+ * -DMODEL_SINGLE (a point, inputs u_x, u_y) or -DMODEL_DYNAMIC (controllers.md §4.2 / §5.2,
+ * inputs tau_r, tau_l). doStep integrates over
  * the step with the inputs held, by RK4 with `substeps` steps, written in the same operation
  * order as the plant's native integrator (plant/native.py, formation/integrate.py), so the two
  * give the same numbers bit for bit (compiled with -ffp-contract=off).
@@ -11,11 +12,14 @@
 #include <string.h>
 #include "fmi2Functions.h"
 
-#ifdef MODEL_KINEMATIC
-enum { VR_D = 0, VR_X0, VR_Y0, VR_TH0, VR_V0, VR_W0, VR_U1, VR_U2, VR_X, VR_Y, VR_TH, VR_V, VR_W, VR_SUB, NVR };
+/* dx, dy, dtheta: a displacement (a scheduled disturbance of the plant) added to the pose at the
+ * start of the next doStep, then cleared. */
+#if defined(MODEL_KINEMATIC) || defined(MODEL_SINGLE)
+enum { VR_D = 0, VR_X0, VR_Y0, VR_TH0, VR_V0, VR_W0, VR_U1, VR_U2, VR_X, VR_Y, VR_TH, VR_V, VR_W, VR_SUB,
+       VR_DX = 26, VR_DY, VR_DTH, NVR };
 #else
 enum { VR_D = 0, VR_X0, VR_Y0, VR_TH0, VR_V0, VR_W0, VR_U1, VR_U2, VR_X, VR_Y, VR_TH, VR_V, VR_W, VR_SUB,
-       VR_M, VR_I0, VR_RW, VR_RA, VR_FVV, VR_FVW, VR_FCV, VR_FCW, VR_DV, VR_DVO, VR_DW, VR_DWO, NVR };
+       VR_M, VR_I0, VR_RW, VR_RA, VR_FVV, VR_FVW, VR_FCV, VR_FCW, VR_DV, VR_DVO, VR_DW, VR_DWO, VR_DX, VR_DY, VR_DTH, NVR };
 #endif
 
 typedef struct {
@@ -30,7 +34,14 @@ static void logerr(Model *m, const char *msg) {
     if (m && m->cb && m->cb->logger) m->cb->logger(m->cb->componentEnvironment, m->name, fmi2Error, "error", "%s", msg);
 }
 
-#ifdef MODEL_KINEMATIC
+#ifdef MODEL_SINGLE
+/* plant/native.py SingleIntegrator: exact under the hold */
+static void step_model(Model *m, double t0, double h) {
+    m->r[VR_X] = m->r[VR_X] + h * m->r[VR_U1];
+    m->r[VR_Y] = m->r[VR_Y] + h * m->r[VR_U2];
+    m->r[VR_V] = m->r[VR_U1]; m->r[VR_W] = m->r[VR_U2];
+}
+#elif defined(MODEL_KINEMATIC)
 /* formation/integrate.py rk4_unicycle with constant inputs */
 static void step_model(Model *m, double t0, double h) {
     int sub = (int)m->r[VR_SUB];
@@ -105,7 +116,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     strncpy(m->name, name ? name : "robot", sizeof(m->name) - 1);
     m->r[VR_D] = 0.2;
     m->r[VR_SUB] = 1;
-#ifndef MODEL_KINEMATIC
+#ifdef MODEL_DYNAMIC
     m->r[VR_M] = 10.0; m->r[VR_I0] = 5.0; m->r[VR_RW] = 0.05; m->r[VR_RA] = 0.5;
 #endif
     return m;
@@ -121,7 +132,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     Model *m = (Model *)c;
     m->r[VR_X] = m->r[VR_X0]; m->r[VR_Y] = m->r[VR_Y0]; m->r[VR_TH] = m->r[VR_TH0];
     m->r[VR_V] = m->r[VR_V0]; m->r[VR_W] = m->r[VR_W0];
-#ifdef MODEL_KINEMATIC
+#ifndef MODEL_DYNAMIC
     m->r[VR_U1] = m->r[VR_V0]; m->r[VR_U2] = m->r[VR_W0];
 #endif
     m->initialized = 1;
@@ -166,6 +177,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     Model *m = (Model *)c;
     if (!m->initialized) { logerr(m, "doStep before initialization"); return fmi2Error; }
     if (!(h > 0.0)) { logerr(m, "communication step size must be > 0"); return fmi2Error; }
+    if (m->r[VR_DX] != 0.0 || m->r[VR_DY] != 0.0 || m->r[VR_DTH] != 0.0) {
+        m->r[VR_X] += m->r[VR_DX]; m->r[VR_Y] += m->r[VR_DY]; m->r[VR_TH] += m->r[VR_DTH];
+        m->r[VR_DX] = m->r[VR_DY] = m->r[VR_DTH] = 0.0;
+    }
     step_model(m, t, h);
     for (int j = VR_X; j <= VR_W; j++) {
         if (!isfinite(m->r[j])) { logerr(m, "state is no longer finite"); return fmi2Error; }

@@ -113,3 +113,37 @@ def test_a_failing_do_step_stops_the_run_naming_robot_and_tick(tmp_path: Path) -
     k = int(m.group(2))
     tr = Trace.load(tmp_path / "fail")
     assert len(tr.t) == k + 1 and tr.end is not None and tr.end["status"] == "aborted"  # readable up to it
+
+
+@pytest.mark.parametrize("name", [p.stem for p in __import__("scenarios").shipped_scenarios()])
+def test_every_shipped_scenario_runs_with_fmu_robots(tmp_path: Path, name: str) -> None:
+    s = load_scenario(name)
+    short = [f"time.duration_s={min(s.time.duration_s, 300 * s.time.dt_s, 32.0):.6g}"]
+    if any(e.at_s > 0 for e in s.events):  # reach the scheduled events too
+        short = [f"time.duration_s={max(e.at_s for e in s.events) + 10 * s.time.dt_s:.6g}"]
+    a = run_inprocess(load_scenario(name, short), tmp_path / "native")
+    b = run_inprocess(load_scenario(name, [*short, 'robot.backend="fmu"']), tmp_path / "fmu")
+    assert a.ok and b.ok, b.error
+    assert same(Trace.load(a.run_dir), Trace.load(b.run_dir))
+
+
+def test_fmu_without_displacement_inputs_is_named(tmp_path: Path) -> None:
+    # a user FMU like the builtin one, but without the dx, dy, dtheta inputs
+    src = builtin_fmu("kinematic")
+    no_disp = tmp_path / "no_displace.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(no_disp, "w") as zout:
+        for item in zin.namelist():
+            data = zin.read(item)
+            if item == "modelDescription.xml":
+                text = data.decode()
+                for n in ("dx", "dy", "dtheta"):
+                    a = text.index(f'<ScalarVariable name="{n}"')
+                    b = text.index("</ScalarVariable>", a) + len("</ScalarVariable>")
+                    text = text[:a] + text[b:]
+                data = text.encode()
+            zout.writestr(item, data)
+    s = load_scenario("ch2_five", ["time.duration_s=30.02", 'robots.F1.backend="fmu"', f'robots.F1.fmu="{no_disp}"',
+                                   'robots.F1.fmu_map={inputs = {u1 = "v_cmd", u2 = "w_cmd"}, outputs = {x = "x", y = "y", theta = "theta", v = "v", w = "w"}, initial = {x = "x0", y = "y0", theta = "theta0", v = "v0", w = "w0"}, parameters = {d_m = "d"}}'])
+    r = run_inprocess(s, tmp_path / "r")
+    assert not r.ok and "robot F1: its FMU no_displace.fmu has no displacement inputs" in (r.error or "")
+    assert len(Trace.load(tmp_path / "r").t) == 3000  # stopped at the event's tick, trace kept

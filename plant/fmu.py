@@ -39,7 +39,8 @@ def resolve_mapping(spec: RobotSpec) -> dict[str, dict[str, str]]:
 
     base: dict[str, dict[str, str]] = {}
     if spec.fmu.startswith("builtin:"):
-        base = {k: dict(v) for k, v in BUILTIN_MAP.get(spec.fmu.split(":", 1)[1], {}).items()}
+        model = spec.fmu.split(":", 1)[1].removesuffix("-fmi3")
+        base = {k: dict(v) for k, v in BUILTIN_MAP.get(model, {}).items()}
     for section, entries in (spec.fmu_map or {}).items():
         base.setdefault(section, {}).update(entries)
     return base
@@ -82,8 +83,8 @@ def check_fmu(spec: RobotSpec) -> list[str]:
             v = variables.get(name)
             if v is None:
                 problems.append(f"{where}.fmu_map.{section}.{role}: {path.name} has no variable {name!r}")
-            elif v.type != "Real":
-                problems.append(f"{where}.fmu_map.{section}.{role}: {name!r} is {v.type}, not Real")
+            elif v.type not in ("Real", "Float64"):
+                problems.append(f"{where}.fmu_map.{section}.{role}: {name!r} is {v.type}, not Real (Float64)")
             elif v.causality not in wanted[section]:
                 problems.append(f"{where}.fmu_map.{section}.{role}: {name!r} has causality {v.causality!r}, not {' or '.join(wanted[section])}")
             if section == "parameters" and role not in spec.params:

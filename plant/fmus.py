@@ -154,6 +154,8 @@ def cache_dir() -> Path:
 
 def builtin_fmu(model: str) -> Path:
     """The project's FMU of ``model``, built on first use (gcc) and cached."""
+    if model == "kinematic-fmi3":
+        return builtin_fmu3_kinematic()
     if model not in MODELS:
         raise PlantError(f"no builtin FMU for model {model!r} (builtins: {', '.join(MODELS)})")
     src = SRC.read_bytes()
@@ -183,4 +185,104 @@ def builtin_fmu(model: str) -> Path:
             z.write(so, f"binaries/linux64/{ident}.so")
             z.write(SRC, "sources/robot.c")
         os.replace(tmp_fmu, out)  # atomic: parallel first uses are safe
+    return out
+
+
+_FMI3_INIT = """fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
+    Model* m = (Model*)instance;
+    m->x = m->x0; m->y = m->y0; m->theta = m->theta0; m->v = m->v0; m->w = m->w0;
+    m->v_cmd = m->v0; m->w_cmd = m->w0;
+    return fmi3OK;
+}"""
+
+# formation/integrate.py rk4_unicycle, operation for operation (as in robot.c)
+_FMI3_STEP = """    Model* m = (Model*)instance;
+    if (!(communicationStepSize > 0.0)) return fmi3Error;
+    if (m->dx != 0.0 || m->dy != 0.0 || m->dtheta != 0.0) {
+        m->x += m->dx; m->y += m->dy; m->theta += m->dtheta; m->dx = m->dy = m->dtheta = 0.0;
+    }
+    int sub = (int)m->substeps; if (sub < 1) sub = 1;
+    double step = communicationStepSize / sub, half = 0.5 * step, sixth = step / 6.0, d = m->d;
+    double x = m->x, y = m->y, th = m->theta, v = m->v_cmd, w = m->w_cmd;
+    for (int i = 0; i < sub; i++) {
+        double c = cos(th), s = sin(th);
+        double a1 = v * c - d * w * s, b1 = v * s + d * w * c, c1 = w;
+        double th2 = th + half * c1; c = cos(th2); s = sin(th2);
+        double a2 = v * c - d * w * s, b2 = v * s + d * w * c, c2 = w;
+        double th3 = th + half * c2; c = cos(th3); s = sin(th3);
+        double a3 = v * c - d * w * s, b3 = v * s + d * w * c, c3 = w;
+        double th4 = th + step * c3; c = cos(th4); s = sin(th4);
+        double a4 = v * c - d * w * s, b4 = v * s + d * w * c, c4 = w;
+        x = x + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+        y = y + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
+        th = th + sixth * (c1 + 2.0 * c2 + 2.0 * c3 + c4);
+    }
+    m->x = x; m->y = y; m->theta = th; m->v = v; m->w = w;
+    *eventHandlingNeeded = fmi3False; *terminateSimulation = fmi3False; *earlyReturn = fmi3False;
+    *lastSuccessfulTime = currentCommunicationPoint + communicationStepSize;
+    return fmi3OK;
+}"""
+
+
+def builtin_fmu3_kinematic() -> Path:
+    """The kinematic robot as an FMI 3.0 co-simulation FMU (fmpy's C template, our integrator)."""
+    import fmpy
+    import jinja2
+    from fmpy.model_description import CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown
+
+    src_key = (_FMI3_INIT + _FMI3_STEP + repr([(v.name, v.causality, v.start) for v in MODELS["kinematic"]])).encode()
+    digest = hashlib.sha256(src_key + fmpy.__version__.encode()).hexdigest()[:16]
+    out = cache_dir() / digest / "formation_kinematic3.fmu"
+    if out.exists():
+        return out
+    ident = "formation_kinematic3"
+    md = ModelDescription()
+    md.fmiVersion = "3.0"
+    md.modelName = ident
+    md.description = "formation-cosim kinematic robot model (FMI 3.0)"
+    md.generationTool = "formation-cosim"
+    md.generationDateAndTime = "2026-01-01T00:00:00Z"
+    md.instantiationToken = str(uuid.uuid5(uuid.NAMESPACE_URL, "formation/kinematic3/" + digest))
+    md.coSimulation = CoSimulation(modelIdentifier=ident)
+    md.defaultExperiment = DefaultExperiment(startTime="0.0", stopTime="1.0", stepSize="0.01")
+    variables = [ModelVariable(name="time", valueReference=0, type="Float64", causality="independent", variability="continuous", description="time")]
+    for i, v in enumerate(MODELS["kinematic"], start=1):
+        mv = ModelVariable(name=v.name, valueReference=i, type="Float64", causality=v.causality,
+                           variability="fixed" if v.causality == "parameter" else "continuous",
+                           description=v.description, start=None if v.causality == "output" else str(v.start))
+        variables.append(mv)
+        if v.causality == "output":
+            md.outputs.append(Unknown(variable=mv))
+            md.initialUnknowns.append(Unknown(variable=mv))
+    md.modelVariables = variables
+    templates = Path(fmpy.__file__).resolve().parent / "templates"
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates)), trim_blocks=True)
+    xml = env.get_template("modelDescription.xml").render(modelDescription=md)
+    c = env.get_template("model.c").render(modelDescription=md, fmpyVersion=fmpy.__version__)
+    c = c.replace('#include <string.h>', '#include <string.h>\n#include <math.h>', 1)
+    init_old = "fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {\n    UNUSED(instance);\n    return fmi3OK;\n}"
+    if init_old not in c:
+        raise PlantError("fmpy's FMI 3.0 template changed: cannot build the FMI 3.0 robot FMU")
+    c = c.replace(init_old, _FMI3_INIT)
+    start = c.index("fmi3Status fmi3DoStep(")
+    body = c.index("{", start) + 1
+    end = c.index("return fmi3OK;\n}", body) + len("return fmi3OK;\n}")
+    c = c[:body] + "\n" + _FMI3_STEP + c[end:]
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        raise PlantError("building the builtin FMUs needs gcc (apt-get install gcc)")
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "model.c").write_text(c)
+        so = Path(tmp) / f"{ident}.so"
+        res = subprocess.run([gcc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", f"-I{Path(fmpy.__file__).resolve().parent / 'c-code'}",
+                              str(Path(tmp) / "model.c"), "-o", str(so), "-lm"], capture_output=True, text=True)
+        if res.returncode != 0:
+            raise PlantError(f"gcc failed building the FMI 3.0 FMU:\n{res.stderr}")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp_fmu = out.with_suffix(f".{uuid.uuid4().hex[:6]}.tmp")
+        with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("modelDescription.xml", xml)
+            z.write(so, f"binaries/x86_64-linux/{ident}.so")
+            z.writestr("sources/model.c", c)
+        os.replace(tmp_fmu, out)
     return out

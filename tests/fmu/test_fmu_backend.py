@@ -55,10 +55,11 @@ def test_mixed_fleet(tmp_path: Path) -> None:
     assert [r["backend"] for r in Trace.load(b.run_dir).scenario["robots"]] == ["fmu", "native", "native", "fmu", "native", "native"]
 
 
-def test_fmu_robots_in_the_processes_layout(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("name", "duration"), [("ch3_consensus", "2"), ("ch2_five", "30.1"), ("ch4_adaptive", "0.5")])
+def test_fmu_robots_in_the_processes_layout(tmp_path: Path, name: str, duration: str) -> None:
     from formation.processes import run_processes
 
-    s = load_scenario("ch3_consensus", ["time.duration_s=2", 'robot.backend="fmu"'])
+    s = load_scenario(name, [f"time.duration_s={duration}", 'robot.backend="fmu"'])
     p = run_processes(s, tmp_path / "p", quiet=True)
     assert p.ok, p.error
     assert same(Trace.load(tmp_path / "p"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir))
@@ -147,3 +148,46 @@ def test_fmu_without_displacement_inputs_is_named(tmp_path: Path) -> None:
     r = run_inprocess(s, tmp_path / "r")
     assert not r.ok and "robot F1: its FMU no_displace.fmu has no displacement inputs" in (r.error or "")
     assert len(Trace.load(tmp_path / "r").t) == 3000  # stopped at the event's tick, trace kept
+
+
+def test_the_project_fmu_runs_inside_fmucontainer(tmp_path: Path) -> None:
+    """Wrapped by an independent importer (fmu-manipulation-toolbox's fmucontainer), the robot
+    FMU is a user FMU mapped by name; the run gives the native trace."""
+    import sys
+
+    shutil.copy(builtin_fmu("kinematic"), tmp_path / "formation_kinematic.fmu")
+    rows = ["rule;from_fmu;from_port;to_fmu;to_port", "FMU;formation_kinematic.fmu;;;"]
+    rows += [f"INPUT;;{p};formation_kinematic.fmu;{p}" for p in ("v_cmd", "w_cmd")]
+    rows += [f"OUTPUT;formation_kinematic.fmu;{p};;{p}" for p in ("x", "y", "theta")]
+    (tmp_path / "robot.csv").write_text("\n".join(rows) + "\n")
+    exe = shutil.which("fmucontainer") or str(Path(sys.executable).parent / "fmucontainer")
+    out = subprocess.run([exe, "-container", "robot.csv:0.01", "-fmu-directory", str(tmp_path), "-auto-parameter"],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    container = tmp_path / "robot.fmu"
+    assert out.returncode == 0 and container.exists(), out.stdout + out.stderr
+    inner = "formation_kinematic"
+    fmu_map = (
+        '{inputs = {u1 = "v_cmd", u2 = "w_cmd"}, outputs = {x = "x", y = "y", theta = "theta", v = "v", w = "w"}, '
+        f'initial = {{x = "{inner}.x0", y = "{inner}.y0", theta = "{inner}.theta0", v = "{inner}.v0", w = "{inner}.w0"}}, '
+        f'parameters = {{d_m = "{inner}.d"}}, substeps = {{substeps = "{inner}.substeps"}}, displace = {{dx = "dx", dy = "dy", dtheta = "dtheta"}}}}'
+    )
+    over = ["time.duration_s=3", 'robots.r1.backend="fmu"', f'robots.r1.fmu="{container}"', f"robots.r1.fmu_map={fmu_map}"]
+    b = run_inprocess(load_scenario("ch3_consensus", over), tmp_path / "container")
+    a = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=3"]), tmp_path / "native")
+    assert b.ok, b.error
+    assert same(Trace.load(a.run_dir), Trace.load(b.run_dir))
+
+
+def test_fmi_3_co_simulation(tmp_path: Path) -> None:
+    """FMI 3.0 through fmpy's FMU3Slave: the kinematic robot built from fmpy's FMI 3.0 C template."""
+    from fmpy.model_description import read_model_description
+    from fmpy.validation import validate_fmu
+
+    path = builtin_fmu("kinematic-fmi3")
+    assert read_model_description(str(path)).fmiVersion == "3.0"
+    assert validate_fmu(str(path)) == []
+    over = ["time.duration_s=5", 'robot.backend="fmu"', 'robot.fmu="builtin:kinematic-fmi3"']
+    b = run_inprocess(load_scenario("ch3_consensus", over), tmp_path / "fmi3")
+    a = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=5"]), tmp_path / "native")
+    assert b.ok, b.error
+    assert same(Trace.load(a.run_dir), Trace.load(b.run_dir))

@@ -38,6 +38,7 @@ class BusConfig:
     gossip: bool = True
     user: str | None = None
     password: str | None = None
+    auth_file: Path | None = None  # router: "user:password" lines it accepts
 
     def to_args(self) -> list[str]:
         """The flags that reproduce this configuration (for launching child processes)."""
@@ -51,6 +52,10 @@ class BusConfig:
         if self.lease_ms is not None:
             out += ["--lease-ms", str(self.lease_ms)]
         out.append("--gossip" if self.gossip else "--no-gossip")
+        if self.user is not None and self.password is not None:
+            out += ["--user", self.user, "--password", self.password]
+        if self.auth_file is not None:
+            out += ["--auth-file", str(self.auth_file)]
         return out
 
 
@@ -71,6 +76,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                    help="only the links given by --connect/--listen")
     g.add_argument("--user", default=os.environ.get("FORMATION_ZENOH_USER"), help="zenoh user (usrpwd auth)")
     g.add_argument("--password", default=os.environ.get("FORMATION_ZENOH_PASSWORD"), help="zenoh password (usrpwd auth)")
+    g.add_argument("--auth-file", type=Path, default=None, help="router: a file of user:password lines it accepts (usrpwd auth)")
 
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
@@ -85,6 +91,8 @@ def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
         problems.append(f"--zenoh-config {args.zenoh_config}: no such file")
     if (args.user is None) != (args.password is None):
         problems.append("--user and --password go together")
+    if args.auth_file is not None and not Path(args.auth_file).is_file():
+        problems.append(f"--auth-file {args.auth_file}: no such file")
     if problems:
         raise ValueError("; ".join(problems))
     return BusConfig(
@@ -96,4 +104,5 @@ def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
         gossip=args.gossip,
         user=args.user,
         password=args.password,
+        auth_file=Path(args.auth_file) if args.auth_file else None,
     )

@@ -62,6 +62,8 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
     if bc.user is not None:
         put("transport/auth/usrpwd/user", bc.user)
         put("transport/auth/usrpwd/password", bc.password)
+    if bc.auth_file is not None:
+        put("transport/auth/usrpwd/dictionary_file", str(bc.auth_file))
     return conf
 
 

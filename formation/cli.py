@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
     p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
     p.add_argument("--router", action="store_true", help="processes layout through a zenoh router (clients), as across hosts")
+    p.add_argument("--auth", action="store_true", help="with --router: the router admits only per-process usrpwd credentials")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
     for role, helptext in (
@@ -122,7 +123,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         from formation.processes import run_processes
 
-        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, quiet=args.quiet, router=args.router)
+        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, quiet=args.quiet, router=args.router or args.auth, auth=args.auth)
     if not args.no_report:
         try:
             _report([run_dir], None, show=True)

@@ -207,12 +207,30 @@ def link_plan(scenario: Scenario) -> dict[str, set[str]]:
     return links
 
 
-def router_plan(scenario: Scenario, host: str = "127.0.0.1", lease_ms: int | None = None, port: int | None = None) -> dict[str, BusConfig]:
-    """Every process a client of one router at ``host`` (as across containers or hosts)."""
+def router_plan(
+    scenario: Scenario, host: str = "127.0.0.1", lease_ms: int | None = None, port: int | None = None, auth_dir: Path | None = None
+) -> dict[str, BusConfig]:
+    """Every process a client of one router at ``host`` (as across containers or hosts).
+
+    With ``auth_dir``, the router accepts only the usrpwd credentials it lists in
+    ``auth_dir/credentials`` (written there, mode 0600): one user and a random password per process.
+    """
+    import secrets
+
     port = port or free_ports(1, host)[0]
     names = ["router", "plant"] + (["reference"] if scenario.reference is not None else []) + [f"agent-{r}" for r in scenario.ids]
-    plan = {n: BusConfig(mode="client", connect=(f"tcp/{host}:{port}",), lease_ms=lease_ms) for n in names}
-    plan["router"] = BusConfig(mode="router", listen=(f"tcp/{host}:{port}",), lease_ms=lease_ms)
+    creds = {n: secrets.token_hex(12) for n in names if n != "router"} if auth_dir is not None else {}
+    plan = {
+        n: BusConfig(mode="client", connect=(f"tcp/{host}:{port}",), lease_ms=lease_ms,
+                     user=n if creds else None, password=creds.get(n))
+        for n in names
+    }
+    auth_file = None
+    if auth_dir is not None:
+        auth_file = auth_dir / "credentials"
+        auth_file.write_text("".join(f"{u}:{p}\n" for u, p in creds.items()))
+        auth_file.chmod(0o600)
+    plan["router"] = BusConfig(mode="router", listen=(f"tcp/{host}:{port}",), lease_ms=lease_ms, auth_file=auth_file)
     return plan
 
 
@@ -343,6 +361,7 @@ def run_processes(
     lease_ms: int | None = None,
     delays: dict[str, float] | None = None,
     router: bool = False,
+    auth: bool = False,
 ) -> RunResult:
     """One OS process per role on this machine, over zenoh; the same run directory.
 
@@ -352,7 +371,7 @@ def run_processes(
     run_id = run_id or new_run_id()
     run_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = write_scenario_files(scenario, run_dir)
-    plan = router_plan(scenario, lease_ms=lease_ms) if router else bus_plan(scenario, lease_ms=lease_ms)
+    plan = router_plan(scenario, lease_ms=lease_ms, auth_dir=run_dir if auth else None) if router else bus_plan(scenario, lease_ms=lease_ms)
     specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
     for sp in specs:
         sp.delay_s = (delays or {}).get(sp.name, 0.0)

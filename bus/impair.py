@@ -245,6 +245,8 @@ def parse_delay(raw: Any) -> tuple[DelayModel | None, list[str]]:
     if not isinstance(raw, dict):
         return None, [f"must be a number of ticks or a table (got {raw!r})"]
     kind = raw.get("model", "constant")
+    if not isinstance(kind, str):
+        return None, [f"model must be a name (got {kind!r})"]
     allowed = {
         "constant": {"model", "ticks"},
         "uniform": {"model", "min_ticks", "max_ticks"},
@@ -299,6 +301,8 @@ def parse_loss(raw: Any) -> tuple[LossModel | None, list[str]]:
     if not isinstance(raw, dict):
         return None, [f"must be a probability or a table (got {raw!r})"]
     kind = raw.get("model", "bernoulli")
+    if not isinstance(kind, str):
+        return None, [f"model must be a name (got {kind!r})"]
     allowed = {"none": {"model"}, "bernoulli": {"model", "p"}, "gilbert_elliott": {"model", "p_gb", "p_bg", "loss_good", "loss_bad"}}
     if kind not in allowed:
         return None, [f"model must be one of {', '.join(allowed)} (got {kind!r})"]

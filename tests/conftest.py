@@ -2,16 +2,24 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from formation.launch import RunResult, run_inprocess
 from plant.trace import Trace
 from scenarios import load_scenario
 
 RunFn = Callable[..., tuple[RunResult, Trace]]
+
+# CI replays a fixed set of property-test examples (the same every run, so a landing never hangs on
+# a new random draw); developers' runs keep exploring new ones.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 
 @pytest.fixture(scope="session")

@@ -159,7 +159,8 @@ def builtin_fmu(model: str) -> Path:
     if model not in MODELS:
         raise PlantError(f"no builtin FMU for model {model!r} (builtins: {', '.join(MODELS)})")
     src = SRC.read_bytes()
-    digest = hashlib.sha256(src + model_description(model, "0").encode() + b"1").hexdigest()[:16]
+    header = SRC.parent / "unicycle_rk4.h"
+    digest = hashlib.sha256(src + header.read_bytes() + model_description(model, "0").encode() + b"1").hexdigest()[:16]
     out = cache_dir() / digest / f"formation_{model}.fmu"
     if out.exists():
         return out
@@ -174,7 +175,7 @@ def builtin_fmu(model: str) -> Path:
         so = Path(tmp) / f"{ident}.so"
         macro = {"kinematic": "-DMODEL_KINEMATIC", "single_integrator": "-DMODEL_SINGLE"}.get(model, "-DMODEL_DYNAMIC")
         cmd = [gcc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=default", macro,
-               f"-I{headers}", "-DFMI2_FUNCTION_PREFIX=", str(SRC), "-o", str(so), "-lm"]
+               f"-I{headers}", f"-I{SRC.parent}", "-DFMI2_FUNCTION_PREFIX=", str(SRC), "-o", str(so), "-lm"]
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
             raise PlantError(f"gcc failed building the {model} FMU:\n{res.stderr}")
@@ -184,6 +185,7 @@ def builtin_fmu(model: str) -> Path:
             z.writestr("modelDescription.xml", model_description(model, str(uuid.uuid5(uuid.NAMESPACE_URL, "formation/" + model + digest))))
             z.write(so, f"binaries/linux64/{ident}.so")
             z.write(SRC, "sources/robot.c")
+            z.write(header, "sources/unicycle_rk4.h")
         os.replace(tmp_fmu, out)  # atomic: parallel first uses are safe
     return out
 
@@ -195,29 +197,14 @@ _FMI3_INIT = """fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
     return fmi3OK;
 }"""
 
-# formation/integrate.py rk4_unicycle, operation for operation (as in robot.c)
+# the integrator is plant/fmu_src/unicycle_rk4.h, shared with the FMI 2.0 robot
 _FMI3_STEP = """    Model* m = (Model*)instance;
     if (!(communicationStepSize > 0.0)) return fmi3Error;
     if (m->dx != 0.0 || m->dy != 0.0 || m->dtheta != 0.0) {
         m->x += m->dx; m->y += m->dy; m->theta += m->dtheta; m->dx = m->dy = m->dtheta = 0.0;
     }
-    int sub = (int)m->substeps; if (sub < 1) sub = 1;
-    double step = communicationStepSize / sub, half = 0.5 * step, sixth = step / 6.0, d = m->d;
-    double x = m->x, y = m->y, th = m->theta, v = m->v_cmd, w = m->w_cmd;
-    for (int i = 0; i < sub; i++) {
-        double c = cos(th), s = sin(th);
-        double a1 = v * c - d * w * s, b1 = v * s + d * w * c, c1 = w;
-        double th2 = th + half * c1; c = cos(th2); s = sin(th2);
-        double a2 = v * c - d * w * s, b2 = v * s + d * w * c, c2 = w;
-        double th3 = th + half * c2; c = cos(th3); s = sin(th3);
-        double a3 = v * c - d * w * s, b3 = v * s + d * w * c, c3 = w;
-        double th4 = th + step * c3; c = cos(th4); s = sin(th4);
-        double a4 = v * c - d * w * s, b4 = v * s + d * w * c, c4 = w;
-        x = x + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
-        y = y + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
-        th = th + sixth * (c1 + 2.0 * c2 + 2.0 * c3 + c4);
-    }
-    m->x = x; m->y = y; m->theta = th; m->v = v; m->w = w;
+    unicycle_rk4(&m->x, &m->y, &m->theta, m->v_cmd, m->w_cmd, m->d, communicationStepSize, (int)m->substeps);
+    m->v = m->v_cmd; m->w = m->w_cmd;
     *eventHandlingNeeded = fmi3False; *terminateSimulation = fmi3False; *earlyReturn = fmi3False;
     *lastSuccessfulTime = currentCommunicationPoint + communicationStepSize;
     return fmi3OK;
@@ -230,7 +217,8 @@ def builtin_fmu3_kinematic() -> Path:
     import jinja2
     from fmpy.model_description import CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown
 
-    src_key = (_FMI3_INIT + _FMI3_STEP + repr([(v.name, v.causality, v.start) for v in MODELS["kinematic"]])).encode()
+    header = SRC.parent / "unicycle_rk4.h"
+    src_key = (_FMI3_INIT + _FMI3_STEP + repr([(v.name, v.causality, v.start) for v in MODELS["kinematic"]])).encode() + header.read_bytes()
     digest = hashlib.sha256(src_key + fmpy.__version__.encode()).hexdigest()[:16]
     out = cache_dir() / digest / "formation_kinematic3.fmu"
     if out.exists():
@@ -259,7 +247,7 @@ def builtin_fmu3_kinematic() -> Path:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates)), trim_blocks=True)
     xml = env.get_template("modelDescription.xml").render(modelDescription=md)
     c = env.get_template("model.c").render(modelDescription=md, fmpyVersion=fmpy.__version__)
-    c = c.replace('#include <string.h>', '#include <string.h>\n#include <math.h>', 1)
+    c = c.replace('#include <string.h>', '#include <string.h>\n#include "unicycle_rk4.h"', 1)
     init_old = "fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {\n    UNUSED(instance);\n    return fmi3OK;\n}"
     if init_old not in c:
         raise PlantError("fmpy's FMI 3.0 template changed: cannot build the FMI 3.0 robot FMU")
@@ -274,7 +262,7 @@ def builtin_fmu3_kinematic() -> Path:
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "model.c").write_text(c)
         so = Path(tmp) / f"{ident}.so"
-        res = subprocess.run([gcc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", f"-I{Path(fmpy.__file__).resolve().parent / 'c-code'}",
+        res = subprocess.run([gcc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", f"-I{Path(fmpy.__file__).resolve().parent / 'c-code'}", f"-I{SRC.parent}",
                               str(Path(tmp) / "model.c"), "-o", str(so), "-lm"], capture_output=True, text=True)
         if res.returncode != 0:
             raise PlantError(f"gcc failed building the FMI 3.0 FMU:\n{res.stderr}")
@@ -284,5 +272,6 @@ def builtin_fmu3_kinematic() -> Path:
             z.writestr("modelDescription.xml", xml)
             z.write(so, f"binaries/x86_64-linux/{ident}.so")
             z.writestr("sources/model.c", c)
+            z.write(header, "sources/unicycle_rk4.h")
         os.replace(tmp_fmu, out)
     return out

@@ -11,6 +11,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"
+#include "unicycle_rk4.h"
 
 /* dx, dy, dtheta: a displacement (a scheduled disturbance of the plant) added to the pose at the
  * start of the next doStep, then cleared. */
@@ -42,26 +43,9 @@ static void step_model(Model *m, double t0, double h) {
     m->r[VR_V] = m->r[VR_U1]; m->r[VR_W] = m->r[VR_U2];
 }
 #elif defined(MODEL_KINEMATIC)
-/* formation/integrate.py rk4_unicycle with constant inputs */
 static void step_model(Model *m, double t0, double h) {
-    int sub = (int)m->r[VR_SUB];
-    if (sub < 1) sub = 1;
-    double step = h / sub, half = 0.5 * step, sixth = step / 6.0, d = m->r[VR_D];
-    double x = m->r[VR_X], y = m->r[VR_Y], th = m->r[VR_TH], v = m->r[VR_U1], w = m->r[VR_U2];
-    for (int i = 0; i < sub; i++) {
-        double c = cos(th), s = sin(th);
-        double a1 = v * c - d * w * s, b1 = v * s + d * w * c, c1 = w;
-        double th2 = th + half * c1; c = cos(th2); s = sin(th2);
-        double a2 = v * c - d * w * s, b2 = v * s + d * w * c, c2 = w;
-        double th3 = th + half * c2; c = cos(th3); s = sin(th3);
-        double a3 = v * c - d * w * s, b3 = v * s + d * w * c, c3 = w;
-        double th4 = th + step * c3; c = cos(th4); s = sin(th4);
-        double a4 = v * c - d * w * s, b4 = v * s + d * w * c, c4 = w;
-        x = x + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
-        y = y + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
-        th = th + sixth * (c1 + 2.0 * c2 + 2.0 * c3 + c4);
-    }
-    m->r[VR_X] = x; m->r[VR_Y] = y; m->r[VR_TH] = th; m->r[VR_V] = v; m->r[VR_W] = w;
+    unicycle_rk4(&m->r[VR_X], &m->r[VR_Y], &m->r[VR_TH], m->r[VR_U1], m->r[VR_U2], m->r[VR_D], h, (int)m->r[VR_SUB]);
+    m->r[VR_V] = m->r[VR_U1]; m->r[VR_W] = m->r[VR_U2];
 }
 #else
 /* plant/dynamics.py dynamic() under formation/integrate.py integrate() */

@@ -11,7 +11,6 @@ progress, collects exit codes and completes the manifest.
 
 from __future__ import annotations
 
-import gc
 import json
 import os
 import signal
@@ -63,18 +62,8 @@ class StopFlag:
         return self.signal is not None
 
 
-def quiet_gc() -> None:
-    """Collect less during a run: every message allocates small short-lived objects, and each
-    collection also walked everything imported (numpy, zenoh); profiling showed a quarter of an
-    agent's samples in the collector. Freeze what exists, and collect the young less often."""
-    gc.collect()
-    gc.freeze()
-    gc.set_threshold(20_000, 50, 100)
-
-
 def serve(node: Node, transport: Transport, stop: StopFlag, on_stop: Callable[[str], None]) -> None:
     """Run a node until it finishes: dispatch events, fire deadlines, honour signals."""
-    quiet_gc()
     with transport.locked():
         node.start(transport)
     while True:

@@ -51,12 +51,13 @@ def _consensus_geometry(scenario: Scenario, robot_id: str) -> _ConsensusGeometry
     )
 
 
-def _check_consensus(scenario: Scenario, robot_id: str) -> list[str]:
+def _check_consensus(scenario: Scenario, robot_id: str, model: str = "kinematic") -> list[str]:
     problems = []
     if scenario.reference is None:
         problems.append("a consensus law needs a [reference] (the virtual leader)")
-    if scenario.robot(robot_id).model != "kinematic":
-        problems.append("a kinematic consensus law drives (v, w): model must be 'kinematic'")
+    if scenario.robot(robot_id).model != model:
+        drives = "(v, w)" if model == "kinematic" else "wheel torques"
+        problems.append(f"this consensus law drives {drives}: model must be {model!r}")
     missing = [r.id for r in scenario.robots if r.offset is None]
     if missing:
         problems.append(f"every robot needs a formation offset; missing for {', '.join(missing)}")

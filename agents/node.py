@@ -25,7 +25,7 @@ from agents.contract import (
     ReferenceState,
     RobotState,
 )
-from bus.impair import PERFECT, Link, in_range, input_streams, links_for, newest_arrived, with_cuts
+from bus.impair import PERFECT, Link, in_range, input_streams, links_for, newest_arrived
 from agents.reference import ReferenceGenerator
 from bus.messages import Command, Control, Measurement, Reference, Shared
 from bus.node import NodeBase
@@ -63,9 +63,9 @@ class AgentNode(NodeBase):
         if scenario.reference is not None and self.law.uses_reference_motion:
             self.plan = ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
         net = scenario.network
-        self.links = links if links is not None else with_cuts(links_for(
-            robot_id, input_streams(robot_id, self.neighbours, self.pinned, net), scenario.seed, net
-        ), robot_id, scenario.link_cuts())
+        self.links = links if links is not None else links_for(
+            robot_id, input_streams(robot_id, self.neighbours, self.pinned, net), scenario.seed, net, scenario.link_cuts()
+        )
         self._exact = net.missing == "drop"
         self._range = net.range_m
         self._own_via_network = net.own_via_network

@@ -93,9 +93,7 @@ ROBUST_PARAMS: Mapping[str, Any] = {"k_s": 2.0, "boundary": 0.01, "f_max": 5.0}
 
 
 def _check_torque(scenario: Scenario, robot_id: str) -> list[str]:
-    problems = [p for p in _check_consensus(scenario, robot_id) if "model must be" not in p]
-    if scenario.robot(robot_id).model != "dynamic":
-        problems.append("a torque law drives wheel torques: model must be 'dynamic'")
+    problems = _check_consensus(scenario, robot_id, model="dynamic")
     p = scenario.robot(robot_id).controller.params
     for k in ("alpha", "k_v", "k_w"):
         if p[k] <= 0:

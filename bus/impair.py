@@ -332,17 +332,6 @@ class CutLink:
         return self.inner.arrival(sent_tick)
 
 
-def with_cuts(links: dict[str, Link], receiver: str, cuts: Sequence[tuple[str, str, int, int | None]]) -> dict[str, Link]:
-    """Fold scheduled link cuts (sender, receiver, from tick, until tick) into the links."""
-    out = dict(links)
-    for name, link in links.items():
-        sender = name if name not in ("measurement",) else "plant"
-        windows = tuple((a, b) for s, r, a, b in cuts if r == receiver and s == sender)
-        if windows:
-            out[name] = CutLink(link, windows)
-    return out
-
-
 def input_streams(receiver: str, neighbours: Sequence[str], pinned: bool, network: NetworkSpec) -> list[tuple[str, str]]:
     """The streams into an agent that the network acts on: (stream name, sender)."""
     out = [(j, j) for j in neighbours]
@@ -353,9 +342,21 @@ def input_streams(receiver: str, neighbours: Sequence[str], pinned: bool, networ
     return out
 
 
-def links_for(receiver: str, streams: Sequence[tuple[str, str]], seed: int, network: NetworkSpec) -> dict[str, Link]:
-    """The link of each (stream name, sender) stream into ``receiver``."""
-    return {name: make_link(seed, sender, receiver, name, network.spec(sender, receiver)) for name, sender in streams}
+def links_for(
+    receiver: str,
+    streams: Sequence[tuple[str, str]],
+    seed: int,
+    network: NetworkSpec,
+    cuts: Sequence[tuple[str, str, int, int | None]] = (),
+) -> dict[str, Link]:
+    """The link of each (stream name, sender) stream into ``receiver``, with the scheduled
+    cuts (sender, receiver, from tick, until tick or None) folded in."""
+    out: dict[str, Link] = {}
+    for name, sender in streams:
+        link = make_link(seed, sender, receiver, name, network.spec(sender, receiver))
+        windows = tuple((a, b) for s, r, a, b in cuts if r == receiver and s == sender)
+        out[name] = CutLink(link, windows) if windows else link
+    return out
 
 
 def in_range(range_m: float | None, a: Sequence[float], b: Sequence[float]) -> bool:

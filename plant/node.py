@@ -13,7 +13,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from bus.codec import decode_timed
-from bus.impair import in_range, input_streams, links_for, with_cuts
+from bus.impair import in_range, input_streams, links_for
 from bus.messages import Clock, Command, Control, Info, Measurement, Reference
 from bus.node import NodeBase
 from bus.transport import Publisher, Transport
@@ -75,7 +75,7 @@ class PlantNode(NodeBase):
             nbs = scenario.neighbours
             for r in self.ids:
                 streams = input_streams(r, nbs[r], scenario.is_pinned(r), net)
-                for name, link in with_cuts(links_for(r, streams, scenario.seed, net), r, scenario.link_cuts()).items():
+                for name, link in links_for(r, streams, scenario.seed, net, scenario.link_cuts()).items():
                     sender = dict(streams)[name]
                     self._links.append((r, name, sender, link))
         self._events: dict[int, list[Any]] = {}

@@ -39,6 +39,10 @@ class BusConfig:
     user: str | None = None
     password: str | None = None
     auth_file: Path | None = None  # router: "user:password" lines it accepts
+    acl_file: Path | None = None  # router: a JSON file holding zenoh's access_control section
+    tls_ca: Path | None = None  # TLS: the CA certificate that signed the other side's certificate
+    tls_cert: Path | None = None  # TLS: this process's certificate (PEM); with a CA, mutual TLS
+    tls_key: Path | None = None  # TLS: its private key (PEM)
 
     def to_args(self) -> list[str]:
         """The flags that reproduce this configuration (for launching child processes)."""
@@ -56,6 +60,11 @@ class BusConfig:
             out += ["--user", self.user, "--password", self.password]
         if self.auth_file is not None:
             out += ["--auth-file", str(self.auth_file)]
+        if self.acl_file is not None:
+            out += ["--acl-file", str(self.acl_file)]
+        for flag, value in (("--tls-ca", self.tls_ca), ("--tls-cert", self.tls_cert), ("--tls-key", self.tls_key)):
+            if value is not None:
+                out += [flag, str(value)]
         return out
 
 
@@ -77,6 +86,11 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--user", default=os.environ.get("FORMATION_ZENOH_USER"), help="zenoh user (usrpwd auth)")
     g.add_argument("--password", default=os.environ.get("FORMATION_ZENOH_PASSWORD"), help="zenoh password (usrpwd auth)")
     g.add_argument("--auth-file", type=Path, default=None, help="router: a file of user:password lines it accepts (usrpwd auth)")
+    g.add_argument("--tls-ca", type=Path, default=None, help="TLS (tls/HOST:PORT endpoints): CA certificate (PEM) to verify the other side")
+    g.add_argument("--tls-cert", type=Path, default=None, help="TLS: this process's certificate (PEM); with --tls-ca, mutual TLS")
+    g.add_argument("--tls-key", type=Path, default=None, help="TLS: this process's private key (PEM)")
+    g.add_argument("--acl-file", type=Path, default=None,
+                   help="router: access-control rules, a JSON file as written by `formation acl` (zenoh's access_control section)")
 
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
@@ -93,6 +107,13 @@ def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
         problems.append("--user and --password go together")
     if args.auth_file is not None and not Path(args.auth_file).is_file():
         problems.append(f"--auth-file {args.auth_file}: no such file")
+    if args.acl_file is not None:
+        problems.extend(acl_file_problems(Path(args.acl_file)))
+    for flag, value in (("--tls-ca", args.tls_ca), ("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
+        if value is not None and not Path(value).is_file():
+            problems.append(f"{flag} {value}: no such file")
+    if (args.tls_cert is None) != (args.tls_key is None):
+        problems.append("--tls-cert and --tls-key go together")
     if problems:
         raise ValueError("; ".join(problems))
     return BusConfig(
@@ -105,4 +126,24 @@ def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
         user=args.user,
         password=args.password,
         auth_file=Path(args.auth_file) if args.auth_file else None,
+        acl_file=Path(args.acl_file) if args.acl_file else None,
+        tls_ca=Path(args.tls_ca) if args.tls_ca else None,
+        tls_cert=Path(args.tls_cert) if args.tls_cert else None,
+        tls_key=Path(args.tls_key) if args.tls_key else None,
     )
+
+
+def acl_file_problems(path: Path) -> list[str]:
+    """What is wrong with an access-control file (empty list if nothing)."""
+    import json
+
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        return [f"--acl-file {path}: no such file"]
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return [f"--acl-file {path}: not a JSON file ({exc})"]
+    if not isinstance(doc, dict):
+        return [f"--acl-file {path}: expected a JSON object (zenoh's access_control section)"]
+    missing = [k for k in ("enabled", "default_permission", "rules", "subjects", "policies") if k not in doc]
+    return [f"--acl-file {path}: missing {', '.join(missing)}"] if missing else []

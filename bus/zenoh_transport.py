@@ -64,6 +64,19 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
         put("transport/auth/usrpwd/password", bc.password)
     if bc.auth_file is not None:
         put("transport/auth/usrpwd/dictionary_file", str(bc.auth_file))
+    if bc.tls_ca is not None:
+        put("transport/link/tls/root_ca_certificate", str(bc.tls_ca))
+    if bc.tls_cert is not None and bc.tls_key is not None:
+        side = "listen" if bc.listen else "connect"
+        put(f"transport/link/tls/{side}_certificate", str(bc.tls_cert))
+        put(f"transport/link/tls/{side}_private_key", str(bc.tls_key))
+        if bc.tls_ca is not None:  # both sides verify each other (the router names clients by certificate)
+            put("transport/link/tls/enable_mtls", True)
+    if bc.acl_file is not None:
+        try:
+            put("access_control", json.loads(bc.acl_file.read_text()))
+        except (OSError, ValueError) as exc:
+            raise BusError(f"access-control file {bc.acl_file}: {exc}") from None
     return conf
 
 

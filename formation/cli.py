@@ -45,7 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
     p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
     p.add_argument("--router", action="store_true", help="processes layout through a zenoh router (clients), as across hosts")
-    p.add_argument("--auth", action="store_true", help="with --router: the router admits only per-process usrpwd credentials")
+    p.add_argument("--auth", action="store_true",
+                   help="implies --router: the router admits only per-process usrpwd credentials and enforces the graph's access-control rules")
+    p.add_argument("--tls", type=Path, default=None, metavar="DIR",
+                   help="implies --router: mutual TLS with your certificates in DIR: ca.pem, and NAME.pem/NAME.key for "
+                        "router, plant, reference, agent-<id> (with --auth, the rules also check each certificate's common name)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
     for role, helptext in (
@@ -66,6 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="run a zenoh router (for containers and several hosts)")
     add_bus_arguments(p)
+
+    p = sub.add_parser("secure", help="write a router's credentials (one user per process) and the graph's access-control rules")
+    _add_scenario(p)
+    p.add_argument("--out", type=Path, required=True, help="directory for `credentials` (mode 0600) and `acl.json`")
+    p.add_argument("--run-id", default=None, help="rules for this run's keys only (default: any run)")
 
     p = sub.add_parser("compose", help="write the docker-compose file of a scenario")
     _add_scenario(p)
@@ -114,6 +123,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
+    if args.tls is not None:
+        from formation.processes import tls_problems
+
+        if problems := tls_problems(scenario, args.tls):
+            raise ScenarioError(problems, f"--tls {args.tls}")
     run_id = new_run_id()
     run_dir = args.out or default_run_dir(scenario, run_id)
     progress = Progress(scenario.time.dt_s, enabled=not args.quiet)
@@ -123,7 +137,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         from formation.processes import run_processes
 
-        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, quiet=args.quiet, router=args.router or args.auth, auth=args.auth)
+        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, quiet=args.quiet, router=args.router, auth=args.auth, tls_dir=args.tls)
     if not args.no_report:
         try:
             _report([run_dir], None, show=True)
@@ -161,6 +175,18 @@ def cmd_router(args: argparse.Namespace) -> int:
     if not bus.listen:
         bus = dataclasses.replace(bus, listen=("tcp/0.0.0.0:7447",))
     return router_main(bus)
+
+
+def cmd_secure(args: argparse.Namespace) -> int:
+    from formation.processes import ACL_FILE, CREDENTIALS_FILE, write_security
+    from scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    creds = write_security(scenario, args.out, args.run_id)
+    print(f"wrote {args.out / CREDENTIALS_FILE} ({len(creds)} users) and {args.out / ACL_FILE}")
+    print(f"router:  formation router --listen tcp/0.0.0.0:7447 --auth-file {args.out / CREDENTIALS_FILE} --acl-file {args.out / ACL_FILE}")
+    print("each process: --mode client --connect tcp/ROUTER_HOST:7447 --user NAME --password PASSWORD (its line of the credentials file)")
+    return 0
 
 
 def cmd_compose(args: argparse.Namespace) -> int:
@@ -260,7 +286,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
     return reference_main(scenario, run_id, bus)  # type: ignore[arg-type]
 
 
-COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "router": cmd_router, "compose": cmd_compose, "sweep": cmd_sweep, "check": cmd_check, "report": cmd_report, "export": cmd_export}
+COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "router": cmd_router, "secure": cmd_secure, "compose": cmd_compose, "sweep": cmd_sweep, "check": cmd_check, "report": cmd_report, "export": cmd_export}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

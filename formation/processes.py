@@ -178,8 +178,7 @@ class ProcessSpec:
 
 def link_plan(scenario: Scenario) -> dict[str, set[str]]:
     """Which processes need a direct zenoh link: process name -> partners."""
-    names = ["plant"] + (["reference"] if scenario.reference is not None else []) + [f"agent-{r}" for r in scenario.ids]
-    links: dict[str, set[str]] = {n: set() for n in names}
+    links: dict[str, set[str]] = {n: set() for n in process_names(scenario)}
 
     def link(a: str, b: str) -> None:
         links[a].add(b)
@@ -197,30 +196,82 @@ def link_plan(scenario: Scenario) -> dict[str, set[str]]:
 
 
 def router_plan(
-    scenario: Scenario, host: str = "127.0.0.1", lease_ms: int | None = None, port: int | None = None, auth_dir: Path | None = None
+    scenario: Scenario, host: str = "127.0.0.1", lease_ms: int | None = None, port: int | None = None, auth_dir: Path | None = None,
+    run_id: str | None = None, tls_dir: Path | None = None,
 ) -> dict[str, BusConfig]:
     """Every process a client of one router at ``host`` (as across containers or hosts).
 
     With ``auth_dir``, the router accepts only the usrpwd credentials it lists in
-    ``auth_dir/credentials`` (written there, mode 0600): one user and a random password per process.
+    ``auth_dir/credentials`` (written there, mode 0600): one user and a random password per process;
+    and it enforces the access-control rules of the graph (``auth_dir/acl.json``, see ``bus.acl``)
+    on the keys of ``run_id`` (of any run if None).
+
+    With ``tls_dir`` (certificates the user supplies: ``ca.pem``, and ``NAME.pem``/``NAME.key`` for
+    the router and every process), the links are TLS with mutual authentication; the rules then
+    also name each process by its certificate's common name (its process name).
+    """
+    port = port or free_ports(1, host)[0]
+    names = process_names(scenario)
+    creds = write_security(scenario, auth_dir, run_id, tls=tls_dir is not None) if auth_dir is not None else {}
+    proto = "tls" if tls_dir is not None else "tcp"
+
+    def tls(name: str) -> dict[str, Path]:
+        if tls_dir is None:
+            return {}
+        return {"tls_ca": tls_dir / "ca.pem", "tls_cert": tls_dir / f"{name}.pem", "tls_key": tls_dir / f"{name}.key"}
+
+    plan = {
+        "router": BusConfig(
+            mode="router", listen=(f"{proto}/{host}:{port}",), lease_ms=lease_ms,
+            auth_file=auth_dir / CREDENTIALS_FILE if auth_dir is not None else None,
+            acl_file=auth_dir / ACL_FILE if auth_dir is not None else None, **tls("router"),
+        )
+    }
+    for n in names:
+        plan[n] = BusConfig(mode="client", connect=(f"{proto}/{host}:{port}",), lease_ms=lease_ms,
+                            user=n if creds else None, password=creds.get(n), **tls(n))
+    return plan
+
+
+def process_names(scenario: Scenario) -> list[str]:
+    """The processes of a run, by the names the launcher, credentials and rules use."""
+    return ["plant"] + (["reference"] if scenario.reference is not None else []) + [f"agent-{r}" for r in scenario.ids]
+
+
+def tls_problems(scenario: Scenario, tls_dir: Path) -> list[str]:
+    """Which of the certificate files ``router_plan`` expects in ``tls_dir`` are missing."""
+    if not tls_dir.is_dir():
+        return [f"not a directory (it should hold ca.pem and NAME.pem/NAME.key for {', '.join(['router', *process_names(scenario)])})"]
+    wanted = ["ca.pem", *(f"{n}.{ext}" for n in ["router", *process_names(scenario)] for ext in ("pem", "key"))]
+    return [f"missing {f}" for f in wanted if not (tls_dir / f).is_file()]
+
+
+CREDENTIALS_FILE = "credentials"
+ACL_FILE = "acl.json"
+
+
+def write_security(scenario: Scenario, out_dir: Path, run_id: str | None = None, tls: bool = False) -> dict[str, str]:
+    """A router's security files for ``scenario``, in ``out_dir``; returns user -> password.
+
+    ``credentials``: one usrpwd user per process (``plant``, ``reference``, ``agent-<id>``) with a
+    random password, mode 0600. ``acl.json``: the graph's access-control rules (``bus.acl``) on
+    the keys of ``run_id``, or of any run if None; with ``tls``, a process must also present a
+    client certificate whose common name is its name.
     """
     import secrets
 
-    port = port or free_ports(1, host)[0]
-    names = ["router", "plant"] + (["reference"] if scenario.reference is not None else []) + [f"agent-{r}" for r in scenario.ids]
-    creds = {n: secrets.token_hex(12) for n in names if n != "router"} if auth_dir is not None else {}
-    plan = {
-        n: BusConfig(mode="client", connect=(f"tcp/{host}:{port}",), lease_ms=lease_ms,
-                     user=n if creds else None, password=creds.get(n))
-        for n in names
-    }
-    auth_file = None
-    if auth_dir is not None:
-        auth_file = auth_dir / "credentials"
-        auth_file.write_text("".join(f"{u}:{p}\n" for u, p in creds.items()))
-        auth_file.chmod(0o600)
-    plan["router"] = BusConfig(mode="router", listen=(f"tcp/{host}:{port}",), lease_ms=lease_ms, auth_file=auth_file)
-    return plan
+    from bus.acl import access_control, permissions
+    from bus.keys import Keys
+
+    creds = {n: secrets.token_hex(12) for n in process_names(scenario)}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    auth_file = out_dir / CREDENTIALS_FILE
+    auth_file.touch(mode=0o600)
+    auth_file.chmod(0o600)
+    auth_file.write_text("".join(f"{u}:{p}\n" for u, p in creds.items()))
+    keys = Keys(run_prefix(run_id) if run_id else run_prefix("*"))
+    (out_dir / ACL_FILE).write_text(json.dumps(access_control(permissions(scenario, keys), keys, cert_common_names=tls), indent=1) + "\n")
+    return creds
 
 
 def router_main(bus: BusConfig) -> int:
@@ -351,6 +402,8 @@ def run_processes(
     delays: dict[str, float] | None = None,
     router: bool = False,
     auth: bool = False,
+    router_port: int | None = None,
+    tls_dir: Path | None = None,
 ) -> RunResult:
     """One OS process per role on this machine, over zenoh; the same run directory.
 
@@ -360,7 +413,11 @@ def run_processes(
     run_id = run_id or new_run_id()
     run_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = write_scenario_files(scenario, run_dir)
-    plan = router_plan(scenario, lease_ms=lease_ms, auth_dir=run_dir if auth else None) if router else bus_plan(scenario, lease_ms=lease_ms)
+    if router or auth or tls_dir is not None:
+        plan = router_plan(scenario, lease_ms=lease_ms, auth_dir=run_dir if auth else None, run_id=run_id, port=router_port,
+                           tls_dir=tls_dir)
+    else:
+        plan = bus_plan(scenario, lease_ms=lease_ms)
     specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
     for sp in specs:
         sp.delay_s = (delays or {}).get(sp.name, 0.0)

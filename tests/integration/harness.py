@@ -9,7 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from plant.trace import TRACE_FILE
+from plant.trace import TRACE_FILE, Trace
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -60,3 +60,34 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def same_trace(a: Trace, b: Trace) -> bool:
+    """Two traces with the same states, commands, reference and telemetry, bit for bit."""
+    return (
+        a.state.tobytes() == b.state.tobytes()
+        and a.command.tobytes() == b.command.tobytes()
+        and a.reference is not None
+        and b.reference is not None
+        and a.reference.tobytes() == b.reference.tobytes()
+        and all(a.telemetry[k].tobytes() == b.telemetry[k].tobytes() for k in a.telemetry)
+    )
+
+
+def make_certs(out: Path, names: list[str], ca_name: str = "formation-test-ca") -> Path:
+    """A throw-away CA (``ca.pem``) and, for each name, ``NAME.pem``/``NAME.key`` signed by it
+    (common name NAME; valid for 127.0.0.1 and localhost, as server and as client). openssl CLI."""
+    out.mkdir(parents=True, exist_ok=True)
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+
+    def ssl(*args: str) -> None:
+        subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=out)
+
+    ssl("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", f"/CN={ca_name}")
+    (out / "leaf.ext").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\n"
+                                  "extendedKeyUsage=serverAuth,clientAuth\n")
+    for n in names:
+        ssl("req", "-new", *ec, "-keyout", f"{n}.key", "-out", f"{n}.csr", "-subj", f"/CN={n}")
+        ssl("x509", "-req", "-in", f"{n}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-days", "2",
+            "-out", f"{n}.pem", "-extfile", "leaf.ext")
+    return out

@@ -26,20 +26,9 @@ from formation.processes import run_processes
 from plant.trace import Trace
 from scenarios import load_scenario
 
-from harness import wait_until
+from harness import same_trace, wait_until
 
 pytestmark = pytest.mark.integration
-
-
-def same_trace(a: Trace, b: Trace) -> bool:
-    return (
-        a.state.tobytes() == b.state.tobytes()
-        and a.command.tobytes() == b.command.tobytes()
-        and a.reference is not None
-        and b.reference is not None
-        and a.reference.tobytes() == b.reference.tobytes()
-        and all(a.telemetry[k].tobytes() == b.telemetry[k].tobytes() for k in a.telemetry)
-    )
 
 
 def test_processes_layout_gives_the_inprocess_trace_bit_for_bit(tmp_path: Path) -> None:

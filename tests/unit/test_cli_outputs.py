@@ -50,3 +50,31 @@ def test_bad_input_exit_codes(tmp_path: Path) -> None:
     assert p.returncode == 2
     p = run("run", "--layout", "sideways")
     assert p.returncode == 2 and "invalid choice" in p.stderr
+
+
+def test_bad_security_inputs_are_named_all_at_once(tmp_path: Path) -> None:
+    (tmp_path / "certs").mkdir()
+    (tmp_path / "certs" / "ca.pem").write_text("x")
+    p = run("run", "ch3_consensus", "--tls", str(tmp_path / "certs"), "--set", "time.duration_s=1")
+    assert p.returncode == 2
+    assert "missing router.pem" in p.stderr and "missing agent-r6.key" in p.stderr and "missing ca.pem" not in p.stderr
+    bad = tmp_path / "acl.json"
+    bad.write_text("{not json")
+    p = run("router", "--acl-file", str(bad), "--tls-cert", str(tmp_path / "nope.pem"), "--listen", "tcp/127.0.0.1:1")
+    assert p.returncode == 2
+    assert "--acl-file" in p.stderr and "not a JSON file" in p.stderr
+    assert "--tls-cert" in p.stderr and "no such file" in p.stderr and "--tls-cert and --tls-key go together" in p.stderr
+
+
+def test_formation_secure_writes_private_credentials_and_the_graph_rules(tmp_path: Path) -> None:
+    p = run("secure", "ch3_consensus", "--out", str(tmp_path / "sec"))
+    assert p.returncode == 0, p.stderr
+    creds = dict(line.split(":") for line in (tmp_path / "sec" / "credentials").read_text().splitlines())
+    assert set(creds) == {"plant", "reference", *(f"agent-r{i}" for i in range(1, 7))}
+    assert len(set(creds.values())) == len(creds)  # one password each
+    assert (tmp_path / "sec" / "credentials").stat().st_mode & 0o077 == 0
+    acl = json.loads((tmp_path / "sec" / "acl.json").read_text())
+    assert acl["default_permission"] == "deny"
+    receive = {r["id"]: r["key_exprs"] for r in acl["rules"]}["agent-r6/receive"]
+    assert sorted(receive) == sorted(["formation/*/robot/r6/measurement", "formation/*/robot/r1/shared",
+                                      "formation/*/robot/r5/shared", "formation/*/control"])  # r6: neighbours r1, r5; not pinned

@@ -34,6 +34,14 @@ from scenarios.loader import resolve_entry_point
 from scenarios.schema import Scenario
 
 
+def _kill_this_process() -> None:
+    """The fault plan's kill of a controller process: SIGKILL, no clean-up, as a crash."""
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
 def build_law(scenario: Scenario, robot_id: str) -> Any:
     """The controller of one robot, as the scenario names it."""
     cls = resolve_entry_point(scenario.robot(robot_id).controller.law)
@@ -82,6 +90,14 @@ class AgentNode(NodeBase):
         self._inputs = len(self.neighbours) + int(self.pinned) + 1
         self._have = 0  # inputs of tick self.k received so far (measurement included)
         self._ready_sent = False
+        # planned controller outages: a neighbour that is down is not waited for (its last
+        # shared state is held, or its term dropped, as for a lost message); this process may
+        # itself be a restarted one, whose first tick is one of its robot's restart ticks
+        self._outages = [o for o in scenario.outages() if o.robot in self.neighbours]
+        self._start_ticks = frozenset(scenario.start_ticks(robot_id))
+        if scenario.outages():
+            self.targets = frozenset(self.neighbours)
+        self.on_killed: Callable[[], None] = _kill_this_process
         self._started = False
         self._clock = clock
         self._start_deadline = clock() + scenario.run.start_timeout_s
@@ -124,6 +140,9 @@ class AgentNode(NodeBase):
         return None if self._started else self._start_deadline
 
     def on_deadline(self, now_s: float) -> None:
+        if self._ready_sent and ("plant", "plant") in self.alive:
+            return  # ready and the plant is there: the plant's own barrier decides (a restarted
+            # controller may wait long for its restart tick)
         if not self._started and now_s >= self._start_deadline:
             seen = ("plant", "plant") in self.alive
             missing = [j for j in self.neighbours if ("agent", j) not in self.alive]
@@ -134,13 +153,15 @@ class AgentNode(NodeBase):
 
     # --- messages ------------------------------------------------------------------
     def _on_measurement(self, msg: Measurement) -> None:
+        if not self._started and msg.robot == self.robot_id and msg.tick in self._start_ticks and msg.tick != self.k:
+            self._join_at(msg.tick)  # a restarted controller: its first tick
         if msg.robot != self.robot_id or msg.tick != self.k or self._meas is not None:
             self.reject(self.keys.measurement(self.robot_id), "unexpected", f"measurement for {msg.robot} tick {msg.tick} while at tick {self.k}")
             return
-        self._started = True
         own = RobotState.of(msg.state)
-        if msg.tick == 0:
+        if not self._started:  # the law starts from the robot's state now (fresh law state)
             self._law_state = self.law.init_state(own)
+        self._started = True
         self._meas = msg
         if self._own_via_network or self._range is not None:
             self._own_buf[msg.tick] = msg
@@ -151,9 +172,27 @@ class AgentNode(NodeBase):
         self._pub_shared.put(self.send(Shared(self.robot_id, msg.tick, msg.state, extra)))
         self._arrived(msg.tick)
 
+    def _join_at(self, k: int) -> None:
+        """Start at tick ``k`` (a restart): what came earlier is not this process's business."""
+        self.k = k
+        for j in self.neighbours:
+            self._nb_buf[j] = {s: v for s, v in self._nb_buf[j].items() if s >= k}
+        self._ref_buf = {s: v for s, v in self._ref_buf.items() if s >= k}
+        self._count_early(k)
+
+    def _early(self, tick: int) -> bool | None:
+        """Before the first measurement: True to keep an input of ``tick`` (one of the possible
+        first ticks), False to drop it silently (sent before this process's time); None after."""
+        if self._started:
+            return None
+        return tick in self._start_ticks
+
     def _on_shared(self, msg: Shared) -> None:
         j = msg.robot
-        if msg.tick <= self._nb_latest[j] or msg.tick > self.k + 1:
+        early = self._early(msg.tick)
+        if early is False:
+            return
+        if msg.tick <= self._nb_latest[j] or (msg.tick > self.k + 1 and not early):
             self.reject(self.keys.shared(j), "unexpected", f"shared of {j} tick {msg.tick} while at tick {self.k}")
             return
         self._nb_buf[j][msg.tick] = NeighbourState(RobotState(*msg.state), msg.tick, msg.extra)
@@ -161,7 +200,10 @@ class AgentNode(NodeBase):
         self._arrived(msg.tick)
 
     def _on_reference(self, msg: Reference) -> None:
-        if msg.tick <= self._ref_latest or msg.tick > self.k + 1:
+        early = self._early(msg.tick)
+        if early is False:
+            return
+        if msg.tick <= self._ref_latest or (msg.tick > self.k + 1 and not early):
             self.reject(self.keys.reference_state, "unexpected", f"reference tick {msg.tick} while at tick {self.k}")
             return
         self._ref_buf[msg.tick] = msg
@@ -172,15 +214,27 @@ class AgentNode(NodeBase):
         if msg.event == "end":
             self.send_info(final=True)
             self.finished = True
+        elif msg.event == "kill":
+            if msg.reason == self.robot_id:
+                self.on_killed()
         else:
             self.fail(f"the plant aborted the run: {msg.reason}")
 
     # --- the tick --------------------------------------------------------------------
+    def _down(self, j: str, k: int) -> bool:
+        """Is neighbour j's controller down (planned outage) at tick k?"""
+        return any(o.robot == j and o.covers(k) for o in self._outages)
+
+    def _inputs_at(self, k: int) -> int:
+        if not self._outages:
+            return self._inputs
+        return self._inputs - sum(1 for j in self.neighbours if self._down(j, k))
+
     def _arrived(self, tick: int) -> None:
         """One input of ``tick`` is in; inputs of the next tick are counted when it starts."""
         if tick == self.k:
             self._have += 1
-            if self._have >= self._inputs:
+            if self._have >= self._inputs_at(tick):
                 self._advance()
 
     def _advance(self) -> None:
@@ -189,7 +243,7 @@ class AgentNode(NodeBase):
         if m is None:
             return
         for j in self.neighbours:
-            if self._nb_latest[j] < k:
+            if self._nb_latest[j] < k and not (self._outages and self._down(j, k)):
                 return
         if self.pinned and self._ref_latest < k:
             return
@@ -223,9 +277,11 @@ class AgentNode(NodeBase):
         self._pub_command.put(self.send(Command(self.robot_id, k, out.command, out.telemetry)))
         self._meas = None
         self.k = k + 1
-        # inputs of the new tick that came early (a neighbour one tick ahead)
-        nxt = self.k
+        self._count_early(self.k)
+
+    def _count_early(self, nxt: int) -> None:
+        """Count the inputs of tick ``nxt`` that came early (a neighbour one tick ahead)."""
         self._have = (
-            sum(1 for j in self.neighbours if self._nb_latest[j] >= nxt)
-            + int(self.pinned and self._ref_latest >= nxt)
+            sum(1 for j in self.neighbours if nxt in self._nb_buf[j])
+            + int(self.pinned and nxt in self._ref_buf)
         )

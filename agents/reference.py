@@ -55,6 +55,8 @@ class ReferenceNode(NodeBase):
         self.scenario = scenario
         self.generator = ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
         self.pinned = scenario.graph.pinned
+        if scenario.outages():  # a pinned robot may restart: say when its new process is known
+            self.targets = frozenset(self.pinned)
         self._clock = clock
         self._start_deadline = clock() + scenario.run.start_timeout_s
         self._ready_sent = False
@@ -91,7 +93,7 @@ class ReferenceNode(NodeBase):
         if msg.event == "end":
             self.send_info(final=True)
             self.finished = True
-        else:
+        elif msg.event == "abort":
             self.fail(f"the plant aborted the run: {msg.reason}")
 
     def next_deadline(self) -> float | None:

@@ -46,7 +46,7 @@ def permissions(scenario: Any, keys: Keys) -> dict[str, Permissions]:
     out: dict[str, Permissions] = {}
 
     def tokens(role: str, ident: str) -> tuple[str, ...]:
-        return (keys.alive(role, ident), keys.ready(role, ident))
+        return (keys.alive(role, ident), keys.ready(role, ident), keys.sees(ident, "*"))
 
     out["plant"] = Permissions(
         put=(*(keys.measurement(r) for r in ids), *((keys.clock,) if has_ref else ()), keys.control, keys.info("plant", "plant")),

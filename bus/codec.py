@@ -169,7 +169,7 @@ def _body(kind: str, got_sender: str, tick: int, body: Any) -> Message:
         if (
             not isinstance(body, list)
             or len(body) != 2
-            or body[0] not in ("end", "abort")
+            or body[0] not in ("end", "abort", "kill")
             or not isinstance(body[1], str)
         ):
             raise DecodeError(f"control body: {_short(body)}")

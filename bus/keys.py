@@ -12,6 +12,8 @@ network never see each other (cosim.md §8)::
     <prefix>/info/<role>/<id>          every process -> plant: what it is, its counters
     <prefix>/alive/<role>/<id>         liveliness token: subscriptions declared
     <prefix>/ready/<role>/<id>         liveliness token: everyone it publishes to is alive
+    <prefix>/sees/<id>/<robot>         liveliness token: process <id> (a robot id or ``reference``)
+                                       knows that robot's subscriptions (its latest process's)
 """
 
 from __future__ import annotations
@@ -66,6 +68,9 @@ class Keys:
     def ready(self, role: str, ident: str) -> str:
         return f"{self.prefix}/ready/{role}/{ident}"
 
+    def sees(self, observer: str, robot: str) -> str:
+        return f"{self.prefix}/sees/{observer}/{robot}"
+
     @property
     def tokens_all(self) -> str:
         return f"{self.prefix}/*/*/*"
@@ -78,6 +83,15 @@ class Keys:
         if len(parts) != 3 or parts[0] not in ("alive", "ready") or parts[1] not in ROLES:
             return None
         return parts[0], parts[1], parts[2]
+
+    def parse_sees(self, key: str) -> tuple[str, str] | None:
+        """``<prefix>/sees/<observer>/<robot>`` -> (observer, robot), else None."""
+        if not key.startswith(self.prefix + "/sees/"):
+            return None
+        parts = key[len(self.prefix) + 6 :].split("/")
+        if len(parts) != 2 or not all(valid_segment(p) for p in parts):
+            return None
+        return parts[0], parts[1]
 
     def parse_info(self, key: str) -> tuple[str, str] | None:
         if not key.startswith(self.prefix + "/info/"):

@@ -117,6 +117,11 @@ class InMemoryTransport(TransportBase):
         self._tokens.append(key)
         self.bus._token(key, True, self)
 
+    def undeclare_token(self, key: str) -> None:
+        if key in self._tokens and not self.closed:
+            self._tokens.remove(key)
+            self.bus._token(key, False, self)
+
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
         self._subscriptions.append(key_expr)
         self.bus._watch(key_expr, handler, self)

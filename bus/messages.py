@@ -69,7 +69,8 @@ class Clock:
 
 @dataclass(frozen=True, slots=True)
 class Control:
-    """plant -> everyone: ``event`` is "end" (good run) or "abort" (with a reason)."""
+    """plant -> everyone: ``event`` is "end" (good run), "abort" (with a reason), or "kill" (the
+    fault plan kills the controller of the robot named in ``reason`` now)."""
 
     tick: int
     event: str

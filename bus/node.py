@@ -44,6 +44,10 @@ class NodeBase:
         self.reject_examples: list[str] = []
         self.alive: set[tuple[str, str]] = set()
         self.ready: set[tuple[str, str]] = set()
+        self.sees: set[tuple[str, str]] = set()  # (observer, robot): sees tokens of the run
+        # robots this node publishes to: it declares ``sees/<ident>/<robot>`` while each one's
+        # process is alive (the plant waits for them before a restarted robot's first tick)
+        self.targets: frozenset[str] = frozenset()
         self.finished = False
         self.error: str | None = None
         self._info_pub: Publisher | None = None
@@ -86,8 +90,19 @@ class NodeBase:
     def _on_token(self, key: str, present: bool) -> None:
         parsed = self.keys.parse_token(key)
         if parsed is None:
+            seen = self.keys.parse_sees(key)
+            if seen is not None:
+                (self.sees.add if present else self.sees.discard)(seen)
+                self.on_sees(seen[0], seen[1], present)
             return
         kind, role, ident = parsed
+        if kind == "alive" and role == "agent" and ident in self.targets and self.transport is not None:
+            # alive is declared after the robot's subscriptions: it now knows them
+            sees = self.keys.sees(self.ident, ident)
+            if present:
+                self.transport.declare_token(sees)
+            else:
+                self.transport.undeclare_token(sees)
         bucket = self.alive if kind == "alive" else self.ready
         if present:
             bucket.add((role, ident))
@@ -97,6 +112,9 @@ class NodeBase:
 
     def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
         """Hook: a token of this run appeared or went away."""
+
+    def on_sees(self, observer: str, robot: str, present: bool) -> None:
+        """Hook: ``observer`` now knows (or no longer knows) ``robot``'s process."""
 
     def declare_alive(self) -> None:
         assert self.transport is not None

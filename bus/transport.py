@@ -40,6 +40,10 @@ class Transport(Protocol):
 
     def declare_token(self, key: str) -> None: ...
 
+    def undeclare_token(self, key: str) -> None:
+        """Withdraw a token this transport declared (no-op if it did not)."""
+        ...
+
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None: ...
 
     def poll(self, timeout_s: float) -> bool:

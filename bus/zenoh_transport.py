@@ -131,6 +131,7 @@ class ZenohTransport(TransportBase):
         self._lock = threading.RLock()
         self._activity = threading.Event()
         self._entities: list[Any] = []
+        self._tokens: dict[str, Any] = {}
         self._subscriptions: list[str] = []
         self._publications: list[str] = []
         self.closed = False
@@ -171,7 +172,15 @@ class ZenohTransport(TransportBase):
         self._subscriptions.append(key)
 
     def declare_token(self, key: str) -> None:
-        self._entities.append(self._session.liveliness().declare_token(key))
+        token = self._session.liveliness().declare_token(key)
+        self._entities.append(token)
+        self._tokens[key] = token
+
+    def undeclare_token(self, key: str) -> None:
+        token = self._tokens.pop(key, None)
+        if token is not None and not self.closed:
+            self._entities.remove(token)
+            token.undeclare()
 
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
         lock = self._lock

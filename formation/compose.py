@@ -57,6 +57,9 @@ def compose_file(scenario: Scenario, scenario_arg: str | None, overrides: Sequen
     ]
     if scenario.reference is not None:
         lines += ["  reference:", "    <<: *formation", f"    command: {_cmd(['reference', *common])}"]
+    restarted = {o.robot for o in scenario.outages() if o.until is not None}
     for r in scenario.ids:
         lines += [f"  agent-{r.lower()}:", "    <<: *formation", f"    command: {_cmd(['agent', *common, '--robot', r])}"]
+        if r in restarted:  # the fault plan kills it (SIGKILL, exit 137) and restarts it: docker does
+            lines += ["    restart: on-failure"]
     return "\n".join(lines) + "\n"

@@ -150,6 +150,7 @@ def plant_manifest(plant: PlantNode, scenario: Scenario, layout: str, run_id: st
         "deterministic": True,
         "versions": versions(),
         "timings": plant.timings(),
+        "rejoins": plant.rejoins,  # restarted controllers: the tick they joined at, the wall-clock wait
         "rejected_messages": rejected,
         # real one-way latency of the bus (monotonic clock; meaningful on one host), per kind,
         # beside the simulated network effects of the scenario (which never depend on it)
@@ -177,11 +178,30 @@ def run_inprocess(
         nodes.append(ReferenceNode(scenario, run_id, prefix))
     nodes.append(plant)
     endpoints = []
+
+    def start(node: Any) -> None:
+        ep = bus.endpoint(node.name)
+        endpoints.append(ep)
+        node.start(ep)
+        if isinstance(node, AgentNode):
+            node.on_killed = lambda: kill(node, ep)
+
+    def kill(node: AgentNode, ep: Any) -> None:
+        """The fault plan's kill: the node leaves the bus (its tokens go, as a process's would);
+        a planned restart starts a fresh node at once (it joins at the restart tick)."""
+        ep.close()
+        nodes.remove(node)
+        kills[node.robot_id] = kills.get(node.robot_id, 0) + 1
+        outages = [o for o in scenario.outages() if o.robot == node.robot_id]
+        if outages[kills[node.robot_id] - 1].until is not None:
+            fresh = AgentNode(scenario, node.robot_id, run_id, prefix)
+            nodes.insert(0, fresh)
+            start(fresh)
+
+    kills: dict[str, int] = {}
     try:
-        for node in nodes:
-            ep = bus.endpoint(node.name)
-            endpoints.append(ep)
-            node.start(ep)
+        for node in list(nodes):
+            start(node)
         while not plant.finished:
             if bus.pump() == 0:
                 break

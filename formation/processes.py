@@ -11,6 +11,7 @@ progress, collects exit codes and completes the manifest.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -354,11 +355,46 @@ def launch(specs: Sequence[ProcessSpec], plant_stderr: Any = None) -> dict[str, 
     return procs
 
 
-def wait_all(procs: dict[str, subprocess.Popen[bytes]], stop: StopFlag, grace_s: float = 8.0) -> dict[str, int]:
+class Restarter:
+    """The launcher's side of the fault plan: a controller process killed as planned
+    (``kill_agent``) is restarted at once when the plan restarts it (it then waits for its
+    restart tick); its old process is kept for the manifest."""
+
+    def __init__(self, scenario: Scenario, specs: Sequence[ProcessSpec]) -> None:
+        self.plan = {r: [o for o in scenario.outages() if o.robot == r] for r in scenario.ids}
+        self.kills: dict[str, int] = dict.fromkeys(scenario.ids, 0)
+        self.specs = {sp.name: sp for sp in specs}
+        self.retired: list[tuple[ProcessSpec, subprocess.Popen[bytes]]] = []
+        self.down: set[str] = set()  # killed for good (exit by SIGKILL expected)
+
+    def check(self, procs: dict[str, subprocess.Popen[bytes]]) -> None:
+        for name, p in list(procs.items()):
+            sp = self.specs.get(name)
+            if sp is None or sp.role != "agent" or name in self.down or p.poll() is None or p.returncode != -signal.SIGKILL:
+                continue
+            r = name.removeprefix("agent-")
+            n = self.kills[r]
+            if n >= len(self.plan[r]):
+                continue  # not planned: the plant reports it
+            self.kills[r] = n + 1
+            if self.plan[r][n].until is None:
+                self.down.add(name)
+                continue
+            self.retired.append((sp, p))
+            fresh = dataclasses.replace(sp, log=sp.log.with_name(f"{name}.restart{n + 1}.log") if sp.log else None, delay_s=0.0)
+            self.specs[name] = fresh
+            procs[name] = launch([fresh])[name]
+
+
+def wait_all(
+    procs: dict[str, subprocess.Popen[bytes]], stop: StopFlag, grace_s: float = 8.0, restarter: Restarter | None = None
+) -> dict[str, int]:
     """Wait for the plant, then the others; forward a stop signal; kill what hangs."""
     forwarded = False
     plant = procs["plant"]
     while plant.poll() is None:
+        if restarter is not None:
+            restarter.check(procs)
         if stop and not forwarded:
             for p in procs.values():
                 if p.poll() is None:
@@ -424,17 +460,22 @@ def run_processes(
     stop = StopFlag().install()
     t0 = time.monotonic()
     procs = launch(specs, plant_stderr=None if quiet else sys.stderr)
-    codes = wait_all(procs, stop)
+    restarter = Restarter(scenario, specs) if scenario.outages() else None
+    codes = wait_all(procs, stop, restarter=restarter)
     manifest = read_manifest(run_dir)
     if not manifest:
         manifest = {"status": "aborted", "error": "the plant wrote no manifest (it crashed before the end; see logs/plant.log)"}
-    failed = {n: c for n, c in codes.items() if c != 0}
+    planned = restarter.down if restarter is not None else set()
+    failed = {n: c for n, c in codes.items() if c != 0 and not (n in planned and c == -signal.SIGKILL)}
+    current = restarter.specs if restarter is not None else {sp.name: sp for sp in specs}
+    rows = [(sp, p, "killed as planned") for sp, p in (restarter.retired if restarter is not None else [])]
+    rows += [(current[sp.name], procs[sp.name], "killed as planned" if sp.name in planned else "") for sp in specs]
     manifest["launcher"] = {
         "wall_s": time.monotonic() - t0,
         "processes": [
-            {"name": sp.name, "role": sp.role, "pid": procs[sp.name].pid, "exit_code": codes[sp.name],
-             "command": ["formation", *sp.args], "log": str(sp.log)}
-            for sp in specs
+            {"name": sp.name, "role": sp.role, "pid": p.pid, "exit_code": p.returncode, "command": ["formation", *sp.args],
+             "log": str(sp.log), **({"note": note} if note else {})}
+            for sp, p, note in rows
         ],
     }
     status = manifest.get("status", "aborted")

@@ -78,6 +78,13 @@ class PlantNode(NodeBase):
                 for name, link in links_for(r, streams, scenario.seed, net, scenario.link_cuts()).items():
                     sender = dict(streams)[name]
                     self._links.append((r, name, sender, link))
+        self._outages = scenario.outages()
+        self._last_u: dict[str, tuple[float, ...]] = {}  # the command each robot had last
+        self._rejoin: list[str] = []  # robots whose restarted controller tick k waits for
+        self.rejoins: list[dict[str, Any]] = []  # (manifest) who rejoined when, after what wait
+        self._publishers_to: dict[str, set[str]] = {
+            r: set(scenario.neighbours[r]) | ({"reference"} if self.has_reference and scenario.is_pinned(r) else set()) for r in self.ids
+        }
         self._events: dict[int, list[Any]] = {}
         self._sensor_faults: dict[str, list[Any]] = {}
         self._frozen: dict[tuple[str, int], tuple[float, ...]] = {}
@@ -125,8 +132,16 @@ class PlantNode(NodeBase):
         return all(
             self.infos.get(f"{role}/{ident}", {}).get("final")
             for role, ident in self.expected
-            if (role, ident) in self.alive or f"{role}/{ident}" in self.infos
+            if ((role, ident) in self.alive or f"{role}/{ident}" in self.infos) and not (role == "agent" and self.down(ident, self.k))
         )
+
+    def down(self, r: str, k: int) -> bool:
+        """Is robot r's controller down (planned outage) at tick k?"""
+        return any(o.robot == r and o.covers(k) for o in self._outages)
+
+    def on_sees(self, observer: str, robot: str, present: bool) -> None:
+        if present and self.phase == "rejoining":
+            self._try_rejoin()
 
     def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
         if (role, ident) not in self.expected:
@@ -134,7 +149,12 @@ class PlantNode(NodeBase):
         if self.phase == "waiting" and present and self.expected <= self.ready:
             self._begin()
             return
-        if not present and kind == "alive" and self.phase == "running":
+        if present and self.phase == "rejoining":
+            self._try_rejoin()
+            return
+        if not present and kind == "alive" and self.phase in ("running", "rejoining"):
+            if role == "agent" and (self.down(ident, self.k) or ident in self._rejoin):
+                return  # a planned kill (or a restarted process not yet joined)
             who = f"robot {ident}" if role == "agent" else role
             self.abort(f"{who} went away at tick {self.k} (its process ended or lost its session)")
         elif not present and kind == "alive" and self.phase == "ending" and self._all_final():
@@ -150,7 +170,8 @@ class PlantNode(NodeBase):
             if ev.kind == "displace":
                 p = ev.params
                 self.backends[ev.robot].displace(p["dx_m"], p["dy_m"], p["dtheta_rad"])
-            self.writer.event(k, ev.robot, ev.kind, {**dict(ev.params), **({"from": ev.peer} if ev.peer else {})})
+            self.writer.event(k, ev.robot, ev.kind, {**dict(ev.params), **({"from": ev.peer} if ev.peer else {}),
+                                                     **({"policy": ev.policy} if ev.policy else {})})
 
     def _sensed(self, r: str, k: int) -> tuple[float, ...]:
         """What robot r's sensor reports at tick k: the truth, unless a sensor fault is active."""
@@ -176,13 +197,43 @@ class PlantNode(NodeBase):
         self.k = k
         self._cmds = {}
         self._ref = None
+        for o in self._outages:
+            if o.start == k:  # the fault plan kills this controller now
+                self._pub_control.put(self.send(Control(k, "kill", o.robot)))
+        self._rejoin = [o.robot for o in self._outages if o.until == k]
+        if self._rejoin:
+            self.phase = "rejoining"
+            self._rejoin_since = self._clock()
+            self._deadline = self._rejoin_since + self.scenario.run.start_timeout_s
+            self._try_rejoin()
+            return
+        self._publish_tick()
+
+    def _rejoined(self, r: str) -> bool:
+        """Robot r's restarted controller is ready and known to everyone who publishes to it."""
+        return ("agent", r) in self.ready and all((p, r) in self.sees for p in self._publishers_to[r])
+
+    def _try_rejoin(self) -> None:
+        if not all(self._rejoined(r) for r in self._rejoin):
+            return
+        wait = self._clock() - self._rejoin_since
+        for r in self._rejoin:
+            self.writer.event(self.k, r, "rejoined", {})
+            self.rejoins.append({"robot": r, "tick": self.k, "wait_s": round(wait, 4)})
+        self._rejoin = []
+        self.phase = "running"
+        self._publish_tick()
+
+    def _publish_tick(self) -> None:
+        k = self.k
         now = self._clock()
         self._tick_started = now
         self._deadline = now + self.scenario.run.tick_timeout_s
         if self._pub_clock is not None:
             self._pub_clock.put(self.send(Clock(k)))
         for r in self.ids:
-            self._pub_meas[r].put(self.send(Measurement(r, k, self._sensed(r, k))))
+            if not self.down(r, k):
+                self._pub_meas[r].put(self.send(Measurement(r, k, self._sensed(r, k))))
 
     # --- the barrier -----------------------------------------------------------------
     def _on_command(self, msg: Command) -> None:
@@ -200,14 +251,17 @@ class PlantNode(NodeBase):
         self._try_close()
 
     def _try_close(self) -> None:
-        if len(self._cmds) < len(self.ids) or (self.has_reference and self._ref is None):
-            return
         k = self.k
+        expected = len(self.ids) if not self._outages else sum(1 for r in self.ids if not self.down(r, k))
+        if len(self._cmds) < expected or (self.has_reference and self._ref is None):
+            return
         now = self._clock()
         self.barrier_s.append(now - self._tick_started)
         t = k * self.dt
         states = [self.backends[r].measure() for r in self.ids]
-        cmds = [self._cmds[r] for r in self.ids]
+        cmds = [self._cmds[r] if r in self._cmds else self._stand_in(r, k) for r in self.ids]
+        if self._outages:
+            self._last_u.update((r, c.u) for r, c in zip(self.ids, cmds))
         self.writer.tick(
             k, t, states, [c.u for c in cmds], [c.telemetry for c in cmds],
             None if self._ref is None else self._ref.state,
@@ -227,6 +281,14 @@ class PlantNode(NodeBase):
             self._begin_tick(k + 1)
         except PlantError as exc:
             self.abort(f"{exc} (the run stops at tick {k}; the trace up to it is kept)")
+
+    def _stand_in(self, r: str, k: int) -> Command:
+        """The command a robot gets while its controller is down: zero, or its last one (hold)."""
+        policy = next(o.policy for o in self._outages if o.robot == r and o.covers(k))
+        last = self._last_u.get(r)
+        if policy == "hold" and last is not None:
+            return Command(r, k, last)
+        return Command(r, k, (0.0, 0.0))
 
     def _link_rows(self, k: int, states: Mapping[str, tuple[float, ...]]) -> list[tuple[str, str, int, int]]:
         """What the network does to each message sent at tick k: (receiver, stream, k, arrival or -1)."""
@@ -291,8 +353,17 @@ class PlantNode(NodeBase):
             if waiting:
                 parts.append("present but waiting for their peers: " + ", ".join(name(r, i) for r, i in waiting))
             self.abort(f"start timeout after {self.scenario.run.start_timeout_s:g} s: " + "; ".join(parts))
+        elif self.phase == "rejoining":
+            parts = []
+            for r in self._rejoin:
+                if ("agent", r) not in self.ready:
+                    parts.append(f"robot {r}'s restarted controller never became ready (was its process restarted?)")
+                else:
+                    unaware = sorted(p for p in self._publishers_to[r] if (p, r) not in self.sees)
+                    parts.append(f"robot {r} is back but not yet known to {', '.join(unaware)}")
+            self.abort(f"tick {self.k}: restart timeout after {self.scenario.run.start_timeout_s:g} s: " + "; ".join(parts))
         elif self.phase == "running":
-            late = [r for r in self.ids if r not in self._cmds]
+            late = [r for r in self.ids if r not in self._cmds and not self.down(r, self.k)]
             parts = [f"robot {r} ({'late' if ('agent', r) in self.alive else 'gone'})" for r in late]
             if self.has_reference and self._ref is None:
                 parts.append("reference (" + ("late" if ("reference", "reference") in self.alive else "gone") + ")")

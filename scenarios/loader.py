@@ -53,8 +53,25 @@ EVENT_KINDS: Mapping[str, Mapping[str, float | None]] = {
     # the robot's own measurement is offset / held from at_s until until_s
     "bias_sensor": {"dx_m": 0.0, "dy_m": 0.0, "dtheta_rad": 0.0, "until_s": -1.0},
     "freeze_sensor": {"until_s": -1.0},
+    # the robot's controller process is killed at at_s and restarted at until_s (-1: never)
+    "kill_agent": {"until_s": -1.0},
 }
+OUTAGE_POLICIES = ("zero", "hold")  # what drives a robot while its controller is down
 ROBOT_KEYS = {"id", "initial", "model", "backend", "controller", "offset", "initial_velocity", "fmu", "fmu_map"}
+
+
+def _check_outages(c: _Checker, events: list[EventSpec], edges: list[tuple[str, str]]) -> None:
+    """Controller outages of one robot must not overlap, nor those of two graph neighbours (a
+    restarted controller joins through its neighbours)."""
+    spans = [(i, e.robot, e.at_s, e.params.get("until_s", -1.0)) for i, e in enumerate(events) if e.kind == "kill_agent"]
+    linked = {frozenset(e) for e in edges}
+    for a in range(len(spans)):
+        for b in range(a + 1, len(spans)):
+            (i, ra, sa, ua), (j, rb, sb, ub) = spans[a], spans[b]
+            ua_, ub_ = (math.inf if ua < 0 else ua), (math.inf if ub < 0 else ub)
+            if sa < ub_ and sb < ua_ and (ra == rb or frozenset((ra, rb)) in linked):
+                who = f"robot {ra}" if ra == rb else f"neighbours {ra} and {rb}"
+                c.add(f"events[{j}]", f"controller outage overlaps that of events[{i}] ({who})")
 
 
 def scenario_path(name: str | Path | None = None) -> Path:
@@ -460,7 +477,8 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         et = c.table(ev, path, None)
         kind = c.string(et.get("kind"), f"{path}.kind", choices=tuple(EVENT_KINDS))
         spec_e = EVENT_KINDS.get(kind, {})
-        c.table(et, path, {"kind", "at_s", "robot", *spec_e, *(("from",) if kind == "cut_link" else ())})
+        extra_keys = ("from",) if kind == "cut_link" else ("policy",) if kind == "kill_agent" else ()
+        c.table(et, path, {"kind", "at_s", "robot", *spec_e, *extra_keys})
         at = c.number(et.get("at_s"), f"{path}.at_s", nonneg=True)
         robot = c.string(et.get("robot"), f"{path}.robot")
         if robot and robot not in ids:
@@ -479,7 +497,17 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         until = params_e.get("until_s", -1.0)
         if until >= 0 and math.isfinite(at) and until < at:
             c.add(f"{path}.until_s", f"is before at_s ({until:g} < {at:g})")
-        events.append(EventSpec(kind, at, robot, params_e, peer))
+        policy = ""
+        if kind == "kill_agent":
+            policy = c.string(et.get("policy"), f"{path}.policy", default="zero", choices=OUTAGE_POLICIES)
+            if math.isfinite(at) and at <= 0:
+                c.add(f"{path}.at_s", "must be after the start (a controller is killed during the run, from tick 1)")
+            if until >= 0 and math.isfinite(at) and until <= at:
+                c.add(f"{path}.until_s", f"the restart must come after the kill ({until:g} <= {at:g})")
+            if math.isfinite(duration) and until > duration:
+                c.add(f"{path}.until_s", f"is after the end of the run ({until:g} s > {duration:g} s)")
+        events.append(EventSpec(kind, at, robot, params_e, peer, policy))
+    _check_outages(c, events, edges)
 
     network = _network(c, top.get("network", {}), ids + ["reference", "plant"], dt)
 

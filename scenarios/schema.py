@@ -114,13 +114,17 @@ class GraphSpec:
 
 @dataclass(frozen=True, slots=True)
 class EventSpec:
-    """Something the plant does at a tick: ``displace`` moves a robot (a sudden error)."""
+    """A fault at a tick: ``displace`` moves a robot (a sudden error); ``cut_link`` loses the
+    messages of ``peer`` to ``robot``; ``bias_sensor`` / ``freeze_sensor`` falsify its own
+    measurement; ``kill_agent`` kills the robot's controller process (restarted at ``until_s``),
+    its robot meanwhile driven by ``policy``: ``zero`` (stopped) or ``hold`` (last command)."""
 
     kind: str
     at_s: float
     robot: str
     params: Mapping[str, float]
     peer: str = ""  # cut_link / restore_link: the sender whose messages to ``robot`` are cut
+    policy: str = ""  # kill_agent: what drives the robot while its controller is down
 
     def tick(self, dt_s: float) -> int:
         return int(round(self.at_s / dt_s))
@@ -128,6 +132,19 @@ class EventSpec:
     def until_tick(self, dt_s: float) -> int | None:
         u = self.params.get("until_s", -1.0)
         return None if u < 0 else int(round(u / dt_s))
+
+
+@dataclass(frozen=True, slots=True)
+class Outage:
+    """Robot ``robot``'s controller is down for ticks ``start <= k < until`` (None: to the end)."""
+
+    robot: str
+    start: int
+    until: int | None
+    policy: str = "zero"
+
+    def covers(self, k: int) -> bool:
+        return k >= self.start and (self.until is None or k < self.until)
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,6 +200,15 @@ class Scenario:
         """Scheduled cuts: (sender, receiver, from tick, until tick or None)."""
         dt = self.time.dt_s
         return [(e.peer, e.robot, e.tick(dt), e.until_tick(dt)) for e in self.events if e.kind == "cut_link"]
+
+    def outages(self) -> list[Outage]:
+        """Planned controller outages (``kill_agent`` events), in time order."""
+        dt = self.time.dt_s
+        return [Outage(e.robot, e.tick(dt), e.until_tick(dt), e.policy or "zero") for e in self.events if e.kind == "kill_agent"]
+
+    def start_ticks(self, robot_id: str) -> tuple[int, ...]:
+        """The ticks at which a controller process of ``robot_id`` may start: 0 and each restart."""
+        return (0, *(o.until for o in self.outages() if o.robot == robot_id and o.until is not None))
 
     @property
     def network_is_perfect(self) -> bool:
@@ -241,7 +267,8 @@ class Scenario:
             out["network"] = self.network.to_dict()
         if self.events:
             out["events"] = [
-                {"kind": e.kind, "at_s": e.at_s, "robot": e.robot, **({"from": e.peer} if e.peer else {}), **e.params}
+                {"kind": e.kind, "at_s": e.at_s, "robot": e.robot, **({"from": e.peer} if e.peer else {}),
+                 **({"policy": e.policy} if e.policy else {}), **e.params}
                 for e in self.events
             ]
         if self.reference is not None:

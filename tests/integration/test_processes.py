@@ -248,3 +248,33 @@ def test_sigkill_of_the_plant_leaves_a_readable_trace(start_layout) -> None:  # 
         if name != "plant":
             assert p.wait(timeout=20) == 1, name
             assert "the plant went away" in lay.log(name)
+
+
+def test_planned_kill_and_restart_of_controller_processes_gives_the_inprocess_trace(tmp_path: Path) -> None:
+    """The fault plan SIGKILLs r3's controller at 2 s (restarted by the launcher, it rejoins at
+    3 s) and r6's for good at 4 s (its robot holding its last command): every planned death is
+    expected, the run ends well, and the trace is the in-process one, bit for bit."""
+    ev = ("events=[{kind='kill_agent', at_s=2.0, until_s=3.0, robot='r3'},"
+          " {kind='kill_agent', at_s=4.0, robot='r6', policy='hold'}]")
+    s = load_scenario("ch3_consensus", [ev, "time.duration_s=5"])
+    p = run_processes(s, tmp_path / "p", quiet=True)
+    assert p.ok, p.error
+    procs = p.manifest["launcher"]["processes"]
+    killed = [(q["name"], q["exit_code"]) for q in procs if q.get("note") == "killed as planned"]
+    assert sorted(killed) == [("agent-r3", -9), ("agent-r6", -9)]
+    assert [q["exit_code"] for q in procs if q["name"] == "agent-r3"] == [-9, 0]  # the old process, then the new
+    assert [(r["robot"], r["tick"]) for r in p.manifest["rejoins"]] == [("r3", 300)]
+    assert (tmp_path / "p" / "logs" / "agent-r3.restart1.log").exists()
+    i = run_inprocess(s, tmp_path / "i")
+    assert (tmp_path / "p" / "trace.msgpack").read_bytes() == (i.run_dir / "trace.msgpack").read_bytes()
+
+
+def test_an_unplanned_death_still_stops_the_run_when_others_are_planned(start_layout) -> None:  # type: ignore[no-untyped-def]
+    ev = "events=[{kind='kill_agent', at_s=50.0, until_s=55.0, robot='r3'}]"
+    s = load_scenario("ch3_consensus", [ev, "time.duration_s=60"])
+    lay = start_layout(s)
+    wait_until(lambda: lay.ticks_written() > 20_000, 60, "ticks")
+    lay.procs["agent-r2"].kill()
+    assert lay.wait("plant", timeout_s=30) != 0
+    m = lay.manifest()
+    assert m["status"] == "aborted" and "robot r2 went away" in m["error"], m["error"]

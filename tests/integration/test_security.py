@@ -176,3 +176,14 @@ def test_a_mutual_tls_run_is_unaffected_and_shuts_out_foreign_certificates(tmp_p
     finally:
         router.terminate()
         router.communicate(timeout=10)
+
+
+def test_a_restarted_pinned_controller_rejoins_through_the_router_rules(tmp_path: Path) -> None:
+    """With access control on, the restarted r1 (pinned) is announced by its neighbours and the
+    reference (their `sees` tokens are theirs to declare) and the run goes on, bit for bit."""
+    ev = "events=[{kind='kill_agent', at_s=1.0, until_s=1.5, robot='r1'}]"
+    s = load_scenario("ch3_consensus", [ev, "time.duration_s=2"])
+    r = run_processes(s, tmp_path / "a", quiet=True, auth=True)
+    assert r.ok, r.error
+    assert [(x["robot"], x["tick"]) for x in r.manifest["rejoins"]] == [("r1", 150)]
+    assert (tmp_path / "a" / "trace.msgpack").read_bytes() == (run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack").read_bytes()

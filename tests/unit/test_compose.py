@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -22,9 +23,11 @@ def test_repository_compose_file_is_the_generated_one() -> None:
 
 def test_compose_file_passes_the_compose_spec_schema(tmp_path: Path) -> None:
     exe = shutil.which("check-jsonschema") or str(Path(sys.executable).parent / "check-jsonschema")
-    for name in ("ch3_consensus", "ch2_five", "ch5_nn"):
-        f = tmp_path / f"{name}.yml"
-        f.write_text(compose_file(load_scenario(name), name, ["time.duration_s=5"]))
+    kill = "events=[{kind='kill_agent', at_s=2.0, until_s=3.0, robot='r3'}]"
+    for name, sets in (("ch3_consensus", ["time.duration_s=5"]), ("ch2_five", ["time.duration_s=5"]),
+                       ("ch5_nn", ["time.duration_s=5"]), ("ch3_consensus", [kill])):
+        f = tmp_path / f"{name}-{len(sets[0])}.yml"
+        f.write_text(compose_file(load_scenario(name, [o for o in sets if o.startswith("events")]), name, sets))
         out = subprocess.run([exe, "--builtin-schema", "vendor.compose-spec", str(f)], capture_output=True, text=True)
         assert out.returncode == 0, out.stdout + out.stderr
 
@@ -37,6 +40,13 @@ def test_one_service_per_role_differing_only_in_command() -> None:
     assert services == ["router", "plant", *[f"agent-{r.lower()}" for r in s.ids]]  # ch2 has no reference
     assert text.count("<<: *formation") == len(s.ids) + 1
     assert "mass_kg" not in text and "L_d_m" not in text  # the scenario file stays the one source
+
+
+def test_a_planned_restart_is_docker_s_restart_policy() -> None:
+    kill = "events=[{kind='kill_agent', at_s=2.0, until_s=3.0, robot='r3'}, {kind='kill_agent', at_s=4.0, robot='r5'}]"
+    text = compose_file(load_scenario("ch3_consensus", [kill]), "ch3_consensus", [kill])
+    blocks = {b.split(":", 1)[0]: b for b in re.split(r"\n  (?=\S)", text) if b.startswith("agent-")}
+    assert [n for n, b in blocks.items() if "restart: on-failure" in b] == ["agent-r3"]  # r5 is killed for good
 
 
 def test_docker_compose_up_needs_an_engine() -> None:

@@ -162,7 +162,7 @@ def test_events_are_validated_all_at_once() -> None:
     ))
     joined = "\n".join(probs)
     assert "events[0].at_s: must fall on a tick of dt_s = 0.01 s (got 30.005)" in joined
-    assert "events[1].kind: must be one of displace, cut_link, bias_sensor, freeze_sensor (got 'teleport')" in joined
+    assert "events[1].kind: must be one of displace, cut_link, bias_sensor, freeze_sensor, kill_agent (got 'teleport')" in joined
     assert "events[2].robot: unknown robot 'F9'" in joined
     assert "events[2].at_s: is after the end of the run" in joined
     assert "events[2].dz_m: unknown key" in joined
@@ -192,3 +192,18 @@ def test_network_section_problems_all_at_once() -> None:
     assert "network.links[0].to: unknown participant 'r9'" in joined
     assert "network.links[0].delay_s: must be a whole number of ticks of 0.01 s" in joined
     assert "network.jitter: unknown key" in joined
+
+
+def test_controller_outages_are_validated_all_at_once() -> None:
+    probs = problems_of("ch3_consensus", (
+        "events=[{kind='kill_agent', at_s=0.0, robot='r1'}, {kind='kill_agent', at_s=5.0, until_s=5.0, robot='r3', policy='coast'},"
+        " {kind='kill_agent', at_s=10.0, until_s=20.0, robot='r2'}, {kind='kill_agent', at_s=15.0, until_s=25.0, robot='r5'},"
+        " {kind='kill_agent', at_s=30.0, until_s=90.0, robot='r6', from='r1'}]",
+    ))
+    joined = "\n".join(probs)
+    assert "events[0].at_s: must be after the start" in joined
+    assert "events[1].until_s: the restart must come after the kill" in joined
+    assert "events[1].policy: must be one of zero, hold (got 'coast')" in joined
+    assert "events[3]: controller outage overlaps that of events[2] (neighbours r2 and r5)" in joined
+    assert "events[4].until_s: is after the end of the run" in joined
+    assert "events[4].from: unknown key" in joined

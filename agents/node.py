@@ -98,6 +98,7 @@ class AgentNode(NodeBase):
         if scenario.outages():
             self.targets = frozenset(self.neighbours)
         self.on_killed: Callable[[], None] = _kill_this_process
+        self.free = scenario.run.free_running  # free-running: act at once on the newest inputs
         self._started = False
         self._clock = clock
         self._start_deadline = clock() + scenario.run.start_timeout_s
@@ -153,6 +154,9 @@ class AgentNode(NodeBase):
 
     # --- messages ------------------------------------------------------------------
     def _on_measurement(self, msg: Measurement) -> None:
+        if self.free:
+            self._free_step(msg)
+            return
         if not self._started and msg.robot == self.robot_id and msg.tick in self._start_ticks and msg.tick != self.k:
             self._join_at(msg.tick)  # a restarted controller: its first tick
         if msg.robot != self.robot_id or msg.tick != self.k or self._meas is not None:
@@ -189,6 +193,11 @@ class AgentNode(NodeBase):
 
     def _on_shared(self, msg: Shared) -> None:
         j = msg.robot
+        if self.free:  # keep the newest only
+            if msg.tick > self._nb_latest[j]:
+                self._nb_buf[j] = {msg.tick: NeighbourState(RobotState(*msg.state), msg.tick, msg.extra)}
+                self._nb_latest[j] = msg.tick
+            return
         early = self._early(msg.tick)
         if early is False:
             return
@@ -200,6 +209,11 @@ class AgentNode(NodeBase):
         self._arrived(msg.tick)
 
     def _on_reference(self, msg: Reference) -> None:
+        if self.free:
+            if msg.tick > self._ref_latest:
+                self._ref_buf = {msg.tick: msg}
+                self._ref_latest = msg.tick
+            return
         early = self._early(msg.tick)
         if early is False:
             return
@@ -263,21 +277,49 @@ class AgentNode(NodeBase):
             if got_r is not None:
                 s, r = got_r
                 reference = ReferenceState(*r.state, stamp_tick=s)
-        motion = None
-        if self.plan is not None:
-            p = self.plan.state(k)
-            motion = ReferenceMotion(p[2], p[3], p[4], p[5], p[6], stamp_tick=k)
         own = m.state
         if self._own_via_network:
             got_o = newest_arrived(self._own_buf, self._link("measurement"), k, self._exact)
             # before the first one arrives, the robot knows where it started (constant history)
             own = got_o[1].state if got_o is not None else min(self._own_buf.items())[1].state
-        obs = Observation(k, k * self.dt, RobotState(*own), neighbours, reference, motion)
-        self._law_state, out = self.law.update(self._law_state, obs)
-        self._pub_command.put(self.send(Command(self.robot_id, k, out.command, out.telemetry)))
+        self._act(k, own, neighbours, reference)
         self._meas = None
         self.k = k + 1
         self._count_early(self.k)
+
+    def _act(self, k: int, own: tuple[float, ...], neighbours: dict[str, NeighbourState], reference: ReferenceState | None,
+             extra_telemetry: dict[str, float] | None = None) -> None:
+        """Run the law on tick k's observation and publish the command."""
+        motion = None
+        if self.plan is not None:
+            p = self.plan.state(k)
+            motion = ReferenceMotion(p[2], p[3], p[4], p[5], p[6], stamp_tick=k)
+        obs = Observation(k, k * self.dt, RobotState(*own), neighbours, reference, motion)
+        self._law_state, out = self.law.update(self._law_state, obs)
+        telemetry = out.telemetry if extra_telemetry is None else {**out.telemetry, **extra_telemetry}
+        self._pub_command.put(self.send(Command(self.robot_id, k, out.command, telemetry)))
+
+    def _free_step(self, msg: Measurement) -> None:
+        """Free-running: share, then act at once on the newest neighbour states and reference
+        that have arrived (whatever their age: the real network's delay and loss show there)."""
+        k = msg.tick
+        if msg.robot != self.robot_id or (self._started and k <= self.k):
+            self.reject(self.keys.measurement(self.robot_id), "unexpected", f"measurement for {msg.robot} tick {k} after tick {self.k}")
+            return
+        own = RobotState.of(msg.state)
+        if not self._started:
+            self._law_state = self.law.init_state(own)
+            self._started = True
+        self.k = k
+        self._pub_shared.put(self.send(Shared(self.robot_id, k, msg.state, self.law.shared(self._law_state, own))))
+        neighbours = {j: nb for j in self.neighbours for nb in self._nb_buf[j].values()}
+        ages = {f"age_{j}": float(k - nb.stamp_tick) for j, nb in neighbours.items()}
+        reference = None
+        if self.pinned and self._ref_buf:
+            s, r = next(iter(self._ref_buf.items()))
+            reference = ReferenceState(*r.state, stamp_tick=s)
+            ages["age_reference"] = float(k - s)
+        self._act(k, msg.state, neighbours, reference, ages)
 
     def _count_early(self, nxt: int) -> None:
         """Count the inputs of tick ``nxt`` that came early (a neighbour one tick ahead)."""

@@ -17,6 +17,7 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from bus.cli import add_bus_arguments, bus_config_from_args
 from formation.errors import CosimError, ScenarioError, TraceError
@@ -70,6 +71,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="run a zenoh router (for containers and several hosts)")
     add_bus_arguments(p)
+
+    p = sub.add_parser("realnet", help="run over a real network with real delay and loss (namespaces and an emulated link per robot; root)")
+    _add_scenario(p, optional=True)
+    p.add_argument("--delay-ms", type=float, default=20.0, help="one-way delay of each robot's link, each direction (default 20)")
+    p.add_argument("--loss", type=float, default=0.0, help="packet loss probability of each link, each direction (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the emulator's packet drops")
+    p.add_argument("--lockstep", action="store_true",
+                   help="keep the scenario's lockstep clock (the result is then the deterministic one; default: free-running)")
+    p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
+    p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
 
     p = sub.add_parser("secure", help="write a router's credentials (one user per process) and the graph's access-control rules")
     _add_scenario(p)
@@ -138,15 +149,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         from formation.processes import run_processes
 
         result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, quiet=args.quiet, router=args.router, auth=args.auth, tls_dir=args.tls)
+    return _after_run(result, args)
+
+
+def _after_run(result: Any, args: argparse.Namespace) -> int:
+    """Report a finished run (unless --no-report); its exit status."""
     if not args.no_report:
         try:
-            _report([run_dir], None, show=True)
+            _report([result.run_dir], None, show=True)
         except TraceError as exc:
             print(f"no report: {exc}", file=sys.stderr)
     if not result.ok:
-        print(f"formation run: FAILED: {result.error}", file=sys.stderr)
+        print(f"formation {args.command}: FAILED: {result.error}", file=sys.stderr)
         return 1
-    print(f"run directory: {run_dir}")
+    print(f"run directory: {result.run_dir}")
     return 0
 
 
@@ -175,6 +191,27 @@ def cmd_router(args: argparse.Namespace) -> int:
     if not bus.listen:
         bus = dataclasses.replace(bus, listen=("tcp/0.0.0.0:7447",))
     return router_main(bus)
+
+
+def cmd_realnet(args: argparse.Namespace) -> int:
+    from formation.launch import default_run_dir, new_run_id
+    from formation.realnet import realnet_problems, run_realnet
+    from scenarios import load_scenario
+
+    problems = [f"--delay-ms must be >= 0 (got {args.delay_ms:g})"] if args.delay_ms < 0 else []
+    if not 0 <= args.loss < 1:
+        problems.append(f"--loss must be in [0, 1) (got {args.loss:g})")
+    problems += realnet_problems()
+    if problems:
+        raise ScenarioError(problems, "formation realnet")
+    overrides = list(args.overrides) + ([] if args.lockstep else ["run.clock=wall"])
+    scenario = load_scenario(args.scenario, overrides)
+    run_dir = args.out or default_run_dir(scenario, new_run_id())
+    clock = "lockstep" if not scenario.run.free_running else "free-running"
+    print(f"running {scenario.name} ({len(scenario.robots)} robots, {clock}) over links of {args.delay_ms:g} ms and "
+          f"{args.loss:g} loss, into {run_dir}", file=sys.stderr)
+    result = run_realnet(scenario, run_dir, args.delay_ms, args.loss, args.seed)
+    return _after_run(result, args)
 
 
 def cmd_secure(args: argparse.Namespace) -> int:
@@ -286,7 +323,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
     return reference_main(scenario, run_id, bus)  # type: ignore[arg-type]
 
 
-COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "router": cmd_router, "secure": cmd_secure, "compose": cmd_compose, "sweep": cmd_sweep, "check": cmd_check, "report": cmd_report, "export": cmd_export}
+COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "router": cmd_router, "secure": cmd_secure, "realnet": cmd_realnet, "compose": cmd_compose, "sweep": cmd_sweep, "check": cmd_check, "report": cmd_report, "export": cmd_export}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -147,9 +147,10 @@ def plant_manifest(plant: PlantNode, scenario: Scenario, layout: str, run_id: st
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "scenario_source": scenario.source,
         "seed": scenario.seed,
-        "deterministic": True,
+        "deterministic": not scenario.run.free_running,
+        "clock": scenario.run.clock,
         "versions": versions(),
-        "timings": plant.timings(),
+        "timings": {**plant.timings(), **({"late_ticks": plant.overruns} if plant.free else {})},
         "rejoins": plant.rejoins,  # restarted controllers: the tick they joined at, the wall-clock wait
         "rejected_messages": rejected,
         # real one-way latency of the bus (monotonic clock; meaningful on one host), per kind,
@@ -167,6 +168,8 @@ def run_inprocess(
     run_id: str | None = None,
 ) -> RunResult:
     """Run every node in this process through the in-memory transport (same messages)."""
+    if scenario.run.free_running:
+        raise ScenarioError(["run.clock = 'wall' (free-running) needs real processes: use the processes layout"], scenario.source)
     run_id = run_id or new_run_id()
     prefix = run_prefix(run_id)
     run_dir = run_dir or default_run_dir(scenario, run_id)

@@ -152,6 +152,21 @@ def follower_summary(trace: Trace, threshold_m: float = 0.02) -> dict[str, Any]:
     return out
 
 
+def message_ages(trace: Trace) -> dict[str, dict[str, float]]:
+    """Free-running runs: how old (in ticks) the inputs were when used, p50/p99/max: the
+    command the plant applied, the neighbours' states and the reference the controllers used."""
+    groups = {"command": [a for k, a in trace.telemetry.items() if k == "cmd_age_ticks"],
+              "neighbours": [a for k, a in trace.telemetry.items() if k.startswith("age_") and k != "age_reference"],
+              "reference": [a for k, a in trace.telemetry.items() if k == "age_reference"]}
+    out = {}
+    for name, cols in groups.items():
+        flat = np.concatenate([c.ravel() for c in cols]) if cols else np.zeros(0)
+        flat = flat[~np.isnan(flat)]
+        if len(flat):
+            out[name] = {"p50": float(np.percentile(flat, 50)), "p99": float(np.percentile(flat, 99)), "max": float(flat.max())}
+    return out
+
+
 def summarize(trace: Trace) -> dict[str, Any]:
     """The summary of a run: errors, settling times, decay rate, peak velocities."""
     t = trace.t
@@ -166,6 +181,8 @@ def summarize(trace: Trace) -> dict[str, Any]:
     }
     if trace.note:
         out["trace_note"] = trace.note
+    if "cmd_age_ticks" in trace.telemetry:
+        out["message_age_ticks"] = message_ages(trace)
     if trace.end is not None and trace.end.get("status") != "ok":
         out["aborted"] = trace.end.get("reason")
     if "e_norm" in trace.telemetry:

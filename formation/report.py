@@ -331,6 +331,8 @@ def summary_table(summary: dict[str, Any]) -> str:
         lines.append(f"  velocity error |u~|_inf: {ve['initial']:.3g} at t = 0, < 0.01 from {'never' if not math.isfinite(s) else f'{s:.2f} s'};"
                      f" last third |u~_v| <= {ve['max_abs_ut_v_last_third']:.2g}, |u~_w| <= {ve['max_abs_ut_w_last_third']:.2g}; peak torque {ve['peak_abs_torque_nm']:.3g} N m")
     lines.append(f"  peak |v| = {summary.get('peak_abs_v_mps', math.nan):.3g} m/s, peak |w| = {summary.get('peak_abs_w_radps', math.nan):.3g} rad/s")
+    for name, a in summary.get("message_age_ticks", {}).items():
+        lines.append(f"  free-running: age of {name} when used: p50 {a['p50']:g}, p99 {a['p99']:g}, max {a['max']:g} ticks")
     if summary.get("trace_note"):
         lines.append(f"  note: {summary['trace_note']}")
     if summary.get("aborted"):

@@ -8,6 +8,7 @@ last tick it announces the end and waits briefly for every participant's final r
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -78,6 +79,15 @@ class PlantNode(NodeBase):
                 for name, link in links_for(r, streams, scenario.seed, net, scenario.link_cuts()).items():
                     sender = dict(streams)[name]
                     self._links.append((r, name, sender, link))
+        self.free = scenario.run.free_running
+        self._newest: dict[str, Command] = {}  # free-running: each robot's newest command
+        self._newest_ref: Reference | None = None
+        self.overruns = 0  # free-running: ticks that began late (the plant fell behind real time)
+        self._ref_plan = None
+        if self.free and scenario.reference is not None:
+            from agents.reference import ReferenceGenerator
+
+            self._ref_plan = ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
         self._outages = scenario.outages()
         self._last_u: dict[str, tuple[float, ...]] = {}  # the command each robot had last
         self._rejoin: list[str] = []  # robots whose restarted controller tick k waits for
@@ -228,7 +238,13 @@ class PlantNode(NodeBase):
         k = self.k
         now = self._clock()
         self._tick_started = now
-        self._deadline = now + self.scenario.run.tick_timeout_s
+        if self.free:  # the tick ends at (k + 1) dt of real time, whatever has arrived by then
+            assert self.t_start is not None
+            if now > self.t_start + k * self.dt + 0.5 * self.dt:
+                self.overruns += 1
+            self._deadline = self.t_start + (k + 1) * self.dt
+        else:
+            self._deadline = now + self.scenario.run.tick_timeout_s
         if self._pub_clock is not None:
             self._pub_clock.put(self.send(Clock(k)))
         for r in self.ids:
@@ -237,6 +253,13 @@ class PlantNode(NodeBase):
 
     # --- the barrier -----------------------------------------------------------------
     def _on_command(self, msg: Command) -> None:
+        if self.free:
+            last = self._newest.get(msg.robot)
+            if self.phase != "running" or msg.tick > self.k or (last is not None and msg.tick <= last.tick):
+                self.reject(self.keys.command(msg.robot), "unexpected", f"command of {msg.robot} for tick {msg.tick} while at tick {self.k}")
+                return
+            self._newest[msg.robot] = msg
+            return
         if self.phase != "running" or msg.tick != self.k or msg.robot in self._cmds:
             self.reject(self.keys.command(msg.robot), "unexpected", f"command of {msg.robot} for tick {msg.tick} while at tick {self.k}")
             return
@@ -244,6 +267,8 @@ class PlantNode(NodeBase):
         self._try_close()
 
     def _on_reference(self, msg: Reference) -> None:
+        if self.free:
+            return  # free-running: the plant records the planned reference itself
         if self.phase != "running" or msg.tick != self.k or self._ref is not None:
             self.reject(self.keys.reference_state, "unexpected", f"reference for tick {msg.tick} while at tick {self.k}")
             return
@@ -255,17 +280,36 @@ class PlantNode(NodeBase):
         expected = len(self.ids) if not self._outages else sum(1 for r in self.ids if not self.down(r, k))
         if len(self._cmds) < expected or (self.has_reference and self._ref is None):
             return
+        cmds = [self._cmds[r] if r in self._cmds else self._stand_in(r, k) for r in self.ids]
+        self._close_tick(cmds, None if self._ref is None else self._ref.state)
+
+    def _close_free(self) -> None:
+        """Free-running: the tick's real time is up; apply each robot's newest command (zero
+        before its first), recording how many ticks old it is."""
+        k = self.k
+        cmds = []
+        for r in self.ids:
+            c = self._newest.get(r)
+            if c is None:
+                cmds.append(Command(r, k, (0.0, 0.0), {"cmd_age_ticks": math.nan}))
+            else:
+                cmds.append(Command(r, c.tick, c.u, {**c.telemetry, "cmd_age_ticks": float(k - c.tick)}))
+        ref = None
+        if self._ref_plan is not None:
+            p = self._ref_plan.state(k)
+            ref = tuple(p)
+        self._close_tick(cmds, ref)
+
+    def _close_tick(self, cmds: list[Command], ref: Any) -> None:
+        """Record tick k (states at t_k, commands, telemetry, reference), step, go on."""
+        k = self.k
         now = self._clock()
         self.barrier_s.append(now - self._tick_started)
         t = k * self.dt
         states = [self.backends[r].measure() for r in self.ids]
-        cmds = [self._cmds[r] if r in self._cmds else self._stand_in(r, k) for r in self.ids]
         if self._outages:
             self._last_u.update((r, c.u) for r, c in zip(self.ids, cmds))
-        self.writer.tick(
-            k, t, states, [c.u for c in cmds], [c.telemetry for c in cmds],
-            None if self._ref is None else self._ref.state,
-        )
+        self.writer.tick(k, t, states, [c.u for c in cmds], [c.telemetry for c in cmds], ref)
         if self._record_links:
             self.writer.link(self._link_rows(k, dict(zip(self.ids, states))))
         self.ticks_done = k + 1
@@ -362,6 +406,8 @@ class PlantNode(NodeBase):
                     unaware = sorted(p for p in self._publishers_to[r] if (p, r) not in self.sees)
                     parts.append(f"robot {r} is back but not yet known to {', '.join(unaware)}")
             self.abort(f"tick {self.k}: restart timeout after {self.scenario.run.start_timeout_s:g} s: " + "; ".join(parts))
+        elif self.phase == "running" and self.free:
+            self._close_free()
         elif self.phase == "running":
             late = [r for r in self.ids if r not in self._cmds and not self.down(r, self.k)]
             parts = [f"robot {r} ({'late' if ('agent', r) in self.alive else 'gone'})" for r in late]

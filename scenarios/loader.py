@@ -23,6 +23,7 @@ from scenarios import graph as graphs
 from scenarios.profiles import PROFILE, PROFILE_PARAMS, STEP_PARAMS, Profile, Step
 from scenarios.schema import (
     BACKENDS,
+    CLOCKS,
     MODEL_PARAMS,
     ON_MISSED_TICK,
     RUN_DEFAULTS,
@@ -470,6 +471,7 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         start_timeout_s=c.number(rt_run.get("start_timeout_s"), "run.start_timeout_s", positive=True, default=RUN_DEFAULTS["start_timeout_s"]),
         tick_timeout_s=c.number(rt_run.get("tick_timeout_s"), "run.tick_timeout_s", positive=True, default=RUN_DEFAULTS["tick_timeout_s"]),
         on_missed_tick=c.string(rt_run.get("on_missed_tick"), "run.on_missed_tick", default=RUN_DEFAULTS["on_missed_tick"], choices=ON_MISSED_TICK),
+        clock=c.string(rt_run.get("clock"), "run.clock", default=RUN_DEFAULTS["clock"], choices=CLOCKS),
     )
     events: list[EventSpec] = []
     for i, ev in enumerate(c.tables(top.get("events"), "events")):
@@ -510,7 +512,12 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
     _check_outages(c, events, edges)
 
     network = _network(c, top.get("network", {}), ids + ["reference", "plant"], dt)
-
+    if run.free_running:
+        if not network.perfect:
+            c.add("network", "simulated network effects need run.clock = 'lockstep' (free-running, the real network's own delay and loss apply)")
+        for i, e in enumerate(events):
+            if e.kind in ("cut_link", "kill_agent"):
+                c.add(f"events[{i}].kind", f"{e.kind} needs run.clock = 'lockstep'")
     ot = c.table(top.get("output", {}), "output", {"dir"})
     output = OutputSpec(dir=c.string(ot.get("dir"), "output.dir", default="runs"))
 

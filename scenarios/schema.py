@@ -44,8 +44,10 @@ RUN_DEFAULTS: Mapping[str, Any] = {
     "start_timeout_s": 30.0,
     "tick_timeout_s": 5.0,
     "on_missed_tick": "stop",
+    "clock": "lockstep",
 }
 ON_MISSED_TICK = ("stop",)
+CLOCKS = ("lockstep", "wall")
 
 
 def _plain(value: Any) -> Any:
@@ -149,11 +151,22 @@ class Outage:
 
 @dataclass(frozen=True, slots=True)
 class RunSpec:
-    """Wall-clock policies of a distributed run (they never change the trace)."""
+    """Wall-clock policies of a distributed run. They never change the trace, except ``clock``:
+
+    ``lockstep`` (default): the plant waits for every command of a tick (deterministic; network
+    effects are simulated). ``wall``: free-running: tick k starts at k*dt of real time, every
+    controller computes at once from the newest messages it has, and the plant applies the newest
+    command it has at the end of the tick: real network timing changes the result (not
+    deterministic; the processes layout only)."""
 
     start_timeout_s: float = RUN_DEFAULTS["start_timeout_s"]
     tick_timeout_s: float = RUN_DEFAULTS["tick_timeout_s"]
     on_missed_tick: str = RUN_DEFAULTS["on_missed_tick"]
+    clock: str = RUN_DEFAULTS["clock"]
+
+    @property
+    def free_running(self) -> bool:
+        return self.clock == "wall"
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,6 +255,7 @@ class Scenario:
                 "start_timeout_s": self.run.start_timeout_s,
                 "tick_timeout_s": self.run.tick_timeout_s,
                 "on_missed_tick": self.run.on_missed_tick,
+                "clock": self.run.clock,
             },
             "output": {"dir": self.output.dir},
             "robots": [],

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bus.cli import BusConfig
@@ -278,3 +279,15 @@ def test_an_unplanned_death_still_stops_the_run_when_others_are_planned(start_la
     assert lay.wait("plant", timeout_s=30) != 0
     m = lay.manifest()
     assert m["status"] == "aborted" and "robot r2 went away" in m["error"], m["error"]
+
+
+def test_free_running_on_this_host_runs_in_real_time_and_says_it_is_not_deterministic(tmp_path: Path) -> None:
+    s = load_scenario("ch3_consensus", ["time.duration_s=3", "run.clock=wall"])
+    r = run_processes(s, tmp_path / "f", quiet=True)
+    assert r.ok, r.error
+    m = json.loads((tmp_path / "f" / "manifest.json").read_text())
+    assert m["deterministic"] is False and m["clock"] == "wall"
+    assert m["timings"]["wall_s"] >= 3.0 and "late_ticks" in m["timings"]  # 300 ticks of 10 ms: never faster than real time
+    tr = Trace.load(tmp_path / "f")
+    age = tr.telemetry["cmd_age_ticks"]
+    assert len(tr.t) == 301 and np.nanmedian(age) <= 1  # the plant applies the newest command it has

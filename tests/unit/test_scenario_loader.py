@@ -207,3 +207,20 @@ def test_controller_outages_are_validated_all_at_once() -> None:
     assert "events[3]: controller outage overlaps that of events[2] (neighbours r2 and r5)" in joined
     assert "events[4].until_s: is after the end of the run" in joined
     assert "events[4].from: unknown key" in joined
+
+
+def test_free_running_rejects_what_needs_lockstep() -> None:
+    probs = problems_of("ch3_consensus", ("run.clock=wall", "network.delay=2",
+                                          "events=[{kind='kill_agent', at_s=1.0, robot='r1'}]"))
+    joined = "\n".join(probs)
+    assert "network: simulated network effects need run.clock = 'lockstep'" in joined
+    assert "events[0].kind: kill_agent needs run.clock = 'lockstep'" in joined
+    assert any("run.clock: must be one of lockstep, wall" in p for p in problems_of("ch3_consensus", ("run.clock=fast",)))
+
+
+def test_free_running_is_for_real_processes() -> None:
+    from formation.errors import ScenarioError
+    from formation.launch import run_inprocess
+
+    with pytest.raises(ScenarioError, match="needs real processes"):
+        run_inprocess(load_scenario("ch3_consensus", ["run.clock=wall", "time.duration_s=1"]))

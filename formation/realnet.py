@@ -1,0 +1,119 @@
+"""A run over a real network with real delay and loss (``formation realnet``).
+
+The hub namespace holds the router, the plant and the reference; each robot's controller runs in
+its own namespace and reaches the router over its own emulated link (``formation.netemu``): a
+measurement or a command crosses one link, a neighbour's shared state two (robot j to the hub,
+the hub to robot i). Needs root, iproute2 and /dev/net/tun.
+
+In lockstep (the default clock) the result is the deterministic one whatever the network does:
+delay and loss only slow the run down. Free-running (``run.clock = "wall"``, what ``formation
+realnet`` uses unless told ``--lockstep``), the real network's timing acts on the controllers:
+compare with the simulated model of the same delay and loss (``benchmarks/realnet_vs_model.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from formation.errors import CosimError
+from formation.launch import RunResult, new_run_id, read_manifest, write_manifest
+from formation.netemu import hub_address, ip
+from formation.processes import StopFlag, launch, process_specs, router_plan, wait_all, write_scenario_files
+from scenarios.schema import Scenario
+
+ROUTER_PORT = 7447
+
+
+def realnet_problems() -> list[str]:
+    """Why this machine cannot run an emulated network (empty if it can)."""
+    out = []
+    if os.geteuid() != 0:
+        out.append("needs root (network namespaces and TUN devices)")
+    if shutil.which("ip") is None:
+        out.append("needs iproute2 (the ip command)")
+    if not os.path.exists("/dev/net/tun"):
+        out.append("needs /dev/net/tun")
+    return out
+
+
+class Namespaces:
+    """A hub namespace and one per robot, removed on exit."""
+
+    def __init__(self, n: int, tag: str | None = None) -> None:
+        tag = tag or f"{os.getpid() % 100000}"
+        self.hub = f"rn{tag}-hub"
+        self.spokes = [f"rn{tag}-{i}" for i in range(1, n + 1)]
+
+    def __enter__(self) -> Namespaces:
+        try:
+            for ns in [self.hub, *self.spokes]:
+                ip("netns", "add", ns)
+                ip("-n", ns, "link", "set", "lo", "up")
+        except OSError:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for ns in [self.hub, *self.spokes]:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def run_realnet(
+    scenario: Scenario, run_dir: Path, delay_ms: float, loss: float, seed: int = 0, quiet: bool = True
+) -> RunResult:
+    """Run ``scenario`` with every robot behind its own emulated link of ``delay_ms`` one-way
+    delay and ``loss`` packet loss (each direction)."""
+    if problems := realnet_problems():
+        raise CosimError("an emulated network " + "; ".join(problems))
+    run_id = new_run_id()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    scenario_file = write_scenario_files(scenario, run_dir)
+    with Namespaces(len(scenario.ids)) as ns:
+        emu = subprocess.Popen(
+            [sys.executable, "-m", "formation.netemu", "--hub", ns.hub, "--spokes", ",".join(ns.spokes),
+             "--delay-ms", str(delay_ms), "--loss", str(loss), "--seed", str(seed)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        try:
+            line = emu.stdout.readline().strip() if emu.stdout else ""
+            if line != "ready":
+                emu.kill()
+                raise CosimError(f"the network emulator did not start: {line} {emu.communicate()[1].strip()}")
+            plan = router_plan(scenario, host="127.0.0.1", port=ROUTER_PORT)
+            plan["router"] = replace(plan["router"], listen=(f"tcp/0.0.0.0:{ROUTER_PORT}",))
+            for i, r in enumerate(scenario.ids, start=1):
+                plan[f"agent-{r}"] = replace(plan[f"agent-{r}"], connect=(f"tcp/{hub_address(i)}:{ROUTER_PORT}",))
+            specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet=quiet)
+            where = {f"agent-{r}": ns.spokes[i] for i, r in enumerate(scenario.ids)}
+            for sp in specs:
+                sp.prefix = ["ip", "netns", "exec", where.get(sp.name, ns.hub)]
+            t0 = time.monotonic()
+            procs = launch(specs)
+            codes = wait_all(procs, StopFlag().install())
+        finally:
+            if emu.poll() is None:
+                emu.terminate()
+            out, err = emu.communicate(timeout=10)
+    counters: dict[str, Any] = {}
+    for ln in out.splitlines():
+        if ln.startswith("{"):
+            counters = json.loads(ln)
+    manifest = read_manifest(run_dir) or {"status": "aborted", "error": "the plant wrote no manifest (see logs/plant.log)"}
+    manifest["network_emulator"] = {"delay_ms": delay_ms, "loss": loss, "seed": seed, **counters,
+                                    "topology": "hub (router, plant, reference) and one namespace per robot, one link each"}
+    manifest.setdefault("launcher", {})["wall_s"] = time.monotonic() - t0
+    failed = {n: c for n, c in codes.items() if c != 0}
+    if manifest.get("status") == "ok" and failed:
+        manifest["status"] = "aborted"
+        manifest["error"] = "processes exited with errors: " + ", ".join(f"{n} ({c})" for n, c in failed.items())
+    write_manifest(run_dir, manifest)
+    return RunResult(run_dir, manifest.get("status", "aborted"), manifest.get("error"), manifest)

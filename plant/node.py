@@ -83,11 +83,6 @@ class PlantNode(NodeBase):
         self._newest: dict[str, Command] = {}  # free-running: each robot's newest command
         self._newest_ref: Reference | None = None
         self.overruns = 0  # free-running: ticks that began late (the plant fell behind real time)
-        self._ref_plan = None
-        if self.free and scenario.reference is not None:
-            from agents.reference import ReferenceGenerator
-
-            self._ref_plan = ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
         self._outages = scenario.outages()
         self._last_u: dict[str, tuple[float, ...]] = {}  # the command each robot had last
         self._rejoin: list[str] = []  # robots whose restarted controller tick k waits for
@@ -267,8 +262,10 @@ class PlantNode(NodeBase):
         self._try_close()
 
     def _on_reference(self, msg: Reference) -> None:
-        if self.free:
-            return  # free-running: the plant records the planned reference itself
+        if self.free:  # the newest (it is published at each tick's start: normally this tick's)
+            if self.phase == "running" and msg.tick <= self.k and (self._newest_ref is None or msg.tick > self._newest_ref.tick):
+                self._newest_ref = msg
+            return
         if self.phase != "running" or msg.tick != self.k or self._ref is not None:
             self.reject(self.keys.reference_state, "unexpected", f"reference for tick {msg.tick} while at tick {self.k}")
             return
@@ -294,11 +291,7 @@ class PlantNode(NodeBase):
                 cmds.append(Command(r, k, (0.0, 0.0), {"cmd_age_ticks": math.nan}))
             else:
                 cmds.append(Command(r, c.tick, c.u, {**c.telemetry, "cmd_age_ticks": float(k - c.tick)}))
-        ref = None
-        if self._ref_plan is not None:
-            p = self._ref_plan.state(k)
-            ref = tuple(p)
-        self._close_tick(cmds, ref)
+        self._close_tick(cmds, None if self._newest_ref is None else self._newest_ref.state)
 
     def _close_tick(self, cmds: list[Command], ref: Any) -> None:
         """Record tick k (states at t_k, commands, telemetry, reference), step, go on."""

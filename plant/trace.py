@@ -192,9 +192,9 @@ class Trace:
             t = np.array([r["t"] for r in ticks], dtype=np.float64)
             state = np.array([r["x"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 5)
             command = np.array([r["u"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 2)
-            has_ref = bool(ticks) and ticks[0].get("ref") is not None
+            has_ref = any(r.get("ref") is not None for r in ticks)  # (free-running: maybe not at tick 0)
             reference = (
-                np.array([r["ref"] for r in ticks], dtype=np.float64).reshape(len(ticks), 7)
+                np.array([r["ref"] if r.get("ref") is not None else [math.nan] * 7 for r in ticks], dtype=np.float64).reshape(len(ticks), 7)
                 if has_ref
                 else None
             )

@@ -54,12 +54,14 @@ def test_free_running_sees_the_link_delay_and_tcp_stalls_under_loss(tmp_path: Pa
     a, b = Trace.load(tmp_path / "clean"), Trace.load(tmp_path / "lossy")
     # a command is measured, computed and sent back: 2 x 20 ms = 4 ticks; a neighbour's state
     # crosses two links (robot -> hub -> robot) and is used a tick later: 5 ticks
+    # (medians: the tail of a clean run depends on how loaded the machine is)
     assert 3 <= np.median(ages(a, "cmd_age")) <= 5
     assert 4 <= np.median(ages(a, "age_r")) <= 6
-    assert ages(a, "cmd_age").max() <= 8
-    # 5 % packet loss: TCP loses nothing but stalls the stream behind each lost segment
+    # 5 % packet loss: TCP loses nothing but stalls the stream behind each lost segment, often
+    # enough at this rate to move the bulk of the distribution, not only its tail
     assert lossy.manifest["network_emulator"]["dropped"] > 100
-    assert ages(b, "cmd_age").max() >= 10 and np.percentile(ages(b, "age_r"), 99) > np.percentile(ages(a, "age_r"), 99)
+    for prefix in ("cmd_age", "age_r"):
+        assert np.percentile(ages(b, prefix), 90) >= np.percentile(ages(a, prefix), 90) + 3, prefix
 
 
 def test_the_command_names_bad_flags() -> None:

@@ -302,31 +302,24 @@ class PlantNode(NodeBase):
         states = [self.backends[r].measure() for r in self.ids]
         if self._outages:
             self._last_u.update((r, c.u) for r, c in zip(self.ids, cmds))
-
-        def record() -> None:
-            self.writer.tick(k, t, states, [c.u for c in cmds], [c.telemetry for c in cmds], ref)
-            if self._record_links:
-                self.writer.link(self._link_rows(k, dict(zip(self.ids, states))))
-            if self.progress is not None and (now - self._last_progress >= 0.5 or k == self.K):
-                self._last_progress = now
-                self.progress(k, self.K, self.rate())
-
+        # the record goes before the next tick begins (that writes its events; a rejoin may be
+        # recorded at once or later): any other order would depend on timing
+        self.writer.tick(k, t, states, [c.u for c in cmds], [c.telemetry for c in cmds], ref)
+        if self._record_links:
+            self.writer.link(self._link_rows(k, dict(zip(self.ids, states))))
         self.ticks_done = k + 1
+        if self.progress is not None and (now - self._last_progress >= 0.5 or k == self.K):
+            self._last_progress = now
+            self.progress(k, self.K, self.rate())
         if k == self.K:
-            record()
             self._finish()
             return
         try:
             for r, c in zip(self.ids, cmds):
                 self.backends[r].step((c.u[0], c.u[1]), t, self.dt)
-            # the next tick's measurements go out first, so the controllers work while the
-            # plant writes this tick's record (it is off the critical path of the barrier)
             self._begin_tick(k + 1)
         except PlantError as exc:
-            record()
             self.abort(f"{exc} (the run stops at tick {k}; the trace up to it is kept)")
-            return
-        record()
 
     def _stand_in(self, r: str, k: int) -> Command:
         """The command a robot gets while its controller is down: zero, or its last one (hold)."""

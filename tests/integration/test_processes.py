@@ -116,7 +116,9 @@ def test_a_missing_agent_is_named_after_the_start_timeout(start_layout) -> None:
 
 
 def test_foreign_session_messages_are_ignored_and_counted(start_layout, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    s = load_scenario("ch3_consensus", ["time.duration_s=5"])
+    # long enough that the run is still going when the rogue's last message lands (its final
+    # counters are sent at the end: a shorter run once ended with 19 of the 20 counted)
+    s = load_scenario("ch3_consensus", ["time.duration_s=15"])
     lay = start_layout(s)
     keys = Keys(run_prefix(lay.run_id))
     plant_ep = lay.plan["plant"].listen[0]
@@ -129,7 +131,7 @@ def test_foreign_session_messages_are_ignored_and_counted(start_layout, tmp_path
         cmd_key = keys.command("r1")
         to_plant = rogue.publisher(cmd_key)
         to_r1 = rogue.publisher(keys.measurement("r1"))
-        time.sleep(0.3)  # let the rogue's publishers be known (its messages are the ones under test)
+        time.sleep(1.0)  # let the rogue's publishers be known (its messages are the ones under test)
         for k in range(20):
             to_plant.put(b"\x93garbage")
             to_plant.put(encode(Command("r1", k, (1.0, 0.0)), "another-run", "r1"))

@@ -32,6 +32,7 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 TUNSETIFF = 0x400454CA
@@ -95,7 +96,8 @@ class Emulator:
                 ip("-n", where, "addr", "add", mine, "peer", peer, "dev", dev)
                 ip("-n", where, "link", "set", dev, "up")
 
-    def run(self, should_stop: callable) -> None:  # type: ignore[valid-type]
+    def run(self, should_stop: Callable[[], bool]) -> None:
+        """Relay packets until ``should_stop()``: each is dropped, or held and sent on in order."""
         rng = random.Random(self.seed)
         pending: list[tuple[float, int, int, bytes]] = []  # (release time, seq, out fd, packet)
         seq = 0

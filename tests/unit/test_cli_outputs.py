@@ -78,3 +78,10 @@ def test_formation_secure_writes_private_credentials_and_the_graph_rules(tmp_pat
     receive = {r["id"]: r["key_exprs"] for r in acl["rules"]}["agent-r6/receive"]
     assert sorted(receive) == sorted(["formation/*/robot/r6/measurement", "formation/*/robot/r1/shared",
                                       "formation/*/robot/r5/shared", "formation/*/control"])  # r6: neighbours r1, r5; not pinned
+
+
+def test_the_link_emulator_names_bad_flags() -> None:
+    p = subprocess.run([sys.executable, "-m", "formation.netemu", "--hub", "h", "--spokes", "a", "--delay-ms", "-5", "--loss", "1"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert "--delay-ms must be >= 0 (got -5.0)" in p.stderr and "--loss must be in [0, 1) (got 1.0)" in p.stderr

@@ -31,7 +31,7 @@ from bus.messages import Command, Control, Measurement, Reference, Shared
 from bus.node import NodeBase
 from bus.transport import Transport
 from scenarios.loader import resolve_entry_point
-from scenarios.schema import Scenario
+from scenarios.schema import Scenario, is_down
 
 
 def _kill_this_process() -> None:
@@ -237,7 +237,7 @@ class AgentNode(NodeBase):
     # --- the tick --------------------------------------------------------------------
     def _down(self, j: str, k: int) -> bool:
         """Is neighbour j's controller down (planned outage) at tick k?"""
-        return any(o.robot == j and o.covers(k) for o in self._outages)
+        return is_down(self._outages, j, k)
 
     def _inputs_at(self, k: int) -> int:
         if not self._outages:

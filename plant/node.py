@@ -21,7 +21,7 @@ from bus.transport import Publisher, Transport
 from formation.errors import DecodeError, PlantError
 from plant.native import RobotBackend
 from plant.trace import TraceWriter
-from scenarios.schema import Scenario
+from scenarios.schema import Scenario, is_down
 
 ProgressFn = Callable[[int, int, float], None]
 """Called with (tick, last tick, ticks per second) about twice a second."""
@@ -142,7 +142,7 @@ class PlantNode(NodeBase):
 
     def down(self, r: str, k: int) -> bool:
         """Is robot r's controller down (planned outage) at tick k?"""
-        return any(o.robot == r and o.covers(k) for o in self._outages)
+        return is_down(self._outages, r, k)
 
     def on_sees(self, observer: str, robot: str, present: bool) -> None:
         if present and self.phase == "rejoining":

@@ -7,7 +7,7 @@ and nowhere else.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -147,6 +147,11 @@ class Outage:
 
     def covers(self, k: int) -> bool:
         return k >= self.start and (self.until is None or k < self.until)
+
+
+def is_down(outages: Sequence[Outage], robot: str, k: int) -> bool:
+    """Is ``robot``'s controller down at tick ``k`` under these outages?"""
+    return any(o.robot == robot and o.covers(k) for o in outages)
 
 
 @dataclass(frozen=True, slots=True)

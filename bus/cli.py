@@ -90,7 +90,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--tls-cert", type=Path, default=None, help="TLS: this process's certificate (PEM); with --tls-ca, mutual TLS")
     g.add_argument("--tls-key", type=Path, default=None, help="TLS: this process's private key (PEM)")
     g.add_argument("--acl-file", type=Path, default=None,
-                   help="router: access-control rules, a JSON file as written by `formation acl` (zenoh's access_control section)")
+                   help="router: access-control rules, a JSON file as written by `formation secure` (zenoh's access_control section)")
 
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:

@@ -195,14 +195,11 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 def cmd_realnet(args: argparse.Namespace) -> int:
     from formation.launch import default_run_dir, new_run_id
+    from formation.netemu import link_problems
     from formation.realnet import realnet_problems, run_realnet
     from scenarios import load_scenario
 
-    problems = [f"--delay-ms must be >= 0 (got {args.delay_ms:g})"] if args.delay_ms < 0 else []
-    if not 0 <= args.loss < 1:
-        problems.append(f"--loss must be in [0, 1) (got {args.loss:g})")
-    problems += realnet_problems()
-    if problems:
+    if problems := link_problems(args.delay_ms, args.loss) + realnet_problems():
         raise ScenarioError(problems, "formation realnet")
     overrides = list(args.overrides) + ([] if args.lockstep else ["run.clock=wall"])
     scenario = load_scenario(args.scenario, overrides)

@@ -140,6 +140,16 @@ class Emulator:
                 pass
 
 
+def link_problems(delay_ms: float, loss: float) -> list[str]:
+    """What is wrong with a link's delay and loss (the flags ``--delay-ms`` and ``--loss``)."""
+    problems = []
+    if not delay_ms >= 0:
+        problems.append(f"--delay-ms must be >= 0 (got {delay_ms})")
+    if not 0 <= loss < 1:
+        problems.append(f"--loss must be in [0, 1) (got {loss})")
+    return problems
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m formation.netemu", description=__doc__.split("\n\n")[0])
     p.add_argument("--hub", required=True, help="the hub's network namespace")
@@ -148,12 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--loss", type=float, default=0.0, help="probability that a packet is dropped, each direction")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
-    problems = []
-    if a.delay_ms < 0:
-        problems.append(f"--delay-ms must be >= 0 (got {a.delay_ms})")
-    if not 0 <= a.loss < 1:
-        problems.append(f"--loss must be in [0, 1) (got {a.loss})")
-    if problems:
+    if problems := link_problems(a.delay_ms, a.loss):
         print("formation netemu: " + "; ".join(problems), file=sys.stderr)
         return 2
     emu = Emulator(a.hub, a.spokes.split(","), a.delay_ms / 1e3, a.loss, a.seed)

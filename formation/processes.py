@@ -457,6 +457,12 @@ def run_processes(
     specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
     for sp in specs:
         sp.delay_s = (delays or {}).get(sp.name, 0.0)
+    return supervise(scenario, specs, run_dir, quiet)
+
+
+def supervise(scenario: Scenario, specs: Sequence[ProcessSpec], run_dir: Path, quiet: bool = False) -> RunResult:
+    """Start the processes, restart the planned ones, wait, and complete the plant's manifest
+    with the launcher's view (every process, its exit code; planned deaths are not failures)."""
     stop = StopFlag().install()
     t0 = time.monotonic()
     procs = launch(specs, plant_stderr=None if quiet else sys.stderr)

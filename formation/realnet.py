@@ -18,15 +18,14 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from formation.errors import CosimError
-from formation.launch import RunResult, new_run_id, read_manifest, write_manifest
+from formation.launch import RunResult, new_run_id, write_manifest
 from formation.netemu import hub_address, ip
-from formation.processes import StopFlag, launch, process_specs, router_plan, wait_all, write_scenario_files
+from formation.processes import process_specs, router_plan, supervise, write_scenario_files
 from scenarios.schema import Scenario
 
 ROUTER_PORT = 7447
@@ -96,24 +95,16 @@ def run_realnet(
             where = {f"agent-{r}": ns.spokes[i] for i, r in enumerate(scenario.ids)}
             for sp in specs:
                 sp.prefix = ["ip", "netns", "exec", where.get(sp.name, ns.hub)]
-            t0 = time.monotonic()
-            procs = launch(specs)
-            codes = wait_all(procs, StopFlag().install())
+            result = supervise(scenario, specs, run_dir, quiet)
         finally:
             if emu.poll() is None:
                 emu.terminate()
-            out, err = emu.communicate(timeout=10)
+            out, _ = emu.communicate(timeout=10)
     counters: dict[str, Any] = {}
     for ln in out.splitlines():
         if ln.startswith("{"):
             counters = json.loads(ln)
-    manifest = read_manifest(run_dir) or {"status": "aborted", "error": "the plant wrote no manifest (see logs/plant.log)"}
-    manifest["network_emulator"] = {"delay_ms": delay_ms, "loss": loss, "seed": seed, **counters,
-                                    "topology": "hub (router, plant, reference) and one namespace per robot, one link each"}
-    manifest.setdefault("launcher", {})["wall_s"] = time.monotonic() - t0
-    failed = {n: c for n, c in codes.items() if c != 0}
-    if manifest.get("status") == "ok" and failed:
-        manifest["status"] = "aborted"
-        manifest["error"] = "processes exited with errors: " + ", ".join(f"{n} ({c})" for n, c in failed.items())
-    write_manifest(run_dir, manifest)
-    return RunResult(run_dir, manifest.get("status", "aborted"), manifest.get("error"), manifest)
+    result.manifest["network_emulator"] = {"delay_ms": delay_ms, "loss": loss, "seed": seed, **counters,
+                                           "topology": "hub (router, plant, reference) and one namespace per robot, one link each"}
+    write_manifest(run_dir, result.manifest)
+    return result

@@ -6,7 +6,10 @@ measurement, puts its shared state once (its neighbours subscribe); each robot, 
 measurement, every neighbour's shared state (and the reference state if pinned), puts a
 command; the plant waits for every command and the reference state and starts the next
 tick. Payloads are bytes of the size ours have; no codec, controller or trace.
-Handlers run in zenoh's callback thread under a lock (the fastest pattern measured here).
+Handlers run in zenoh's callback thread under a lock (the fastest pattern measured here),
+and keep a Python thread state on that thread as the project's transport does (without it,
+every callback builds and drops one: about 20 % of the floor's rate; ``FLOOR_ADOPT=0`` runs
+the plain variant).
 
     python benchmarks/zenoh_floor.py plant N TICKS LISTEN CONNECT_JSON PREFIX
     python benchmarks/zenoh_floor.py reference LISTEN CONNECT_JSON PREFIX N_PINNED
@@ -16,7 +19,9 @@ Handlers run in zenoh's callback thread under a lock (the fastest pattern measur
 
 from __future__ import annotations
 
+import ctypes
 import json
+import os
 import sys
 import threading
 import time
@@ -28,6 +33,22 @@ SHARED = b"s" * 90
 CMD = b"c" * 70
 REF = b"r" * 100
 CLOCK = b"k" * 40
+
+
+ADOPT = os.environ.get("FLOOR_ADOPT", "1") == "1"
+_adopted: set[int] = set()
+
+
+def callback(fn):  # noqa: ANN001, ANN201
+    """A zenoh callback handler; like the project's transport, it keeps a Python thread state
+    on zenoh's thread (else every callback builds and drops one)."""
+    def run(sample: zenoh.Sample) -> None:
+        if ADOPT and threading.get_ident() not in _adopted:
+            _adopted.add(threading.get_ident())
+            ctypes.pythonapi.PyGILState_Ensure()
+        fn(sample)
+
+    return zenoh.handlers.Callback(run, indirect=False)
 
 
 def session(listen: str, connect: list[str]) -> zenoh.Session:
@@ -71,8 +92,8 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
                     return
                 start_tick()
 
-    subs = [s.declare_subscriber(f"{prefix}/r{i}/cmd", zenoh.handlers.Callback(on_cmd, indirect=False)) for i in range(n)]
-    subs.append(s.declare_subscriber(f"{prefix}/ref", zenoh.handlers.Callback(on_cmd, indirect=False)))
+    subs = [s.declare_subscriber(f"{prefix}/r{i}/cmd", callback(on_cmd)) for i in range(n)]
+    subs.append(s.declare_subscriber(f"{prefix}/ref", callback(on_cmd)))
     alive = set()
     ready = threading.Event()
 
@@ -82,7 +103,7 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
             if len(alive) == n + 1:
                 ready.set()
 
-    lsub = s.liveliness().declare_subscriber(f"{prefix}/ready/*", zenoh.handlers.Callback(on_token, indirect=False), history=True)
+    lsub = s.liveliness().declare_subscriber(f"{prefix}/ready/*", callback(on_token), history=True)
     tok = s.liveliness().declare_token(f"{prefix}/alive/plant")
     ready.wait(60)
     time.sleep(0.2)
@@ -112,7 +133,7 @@ def announce_and_wait(s: zenoh.Session, prefix: str, name: str, partners_alive: 
             stop.set()
 
     tok = s.liveliness().declare_token(f"{prefix}/alive/{name}")
-    lsub = s.liveliness().declare_subscriber(f"{prefix}/alive/*", zenoh.handlers.Callback(on_alive, indirect=False), history=True)
+    lsub = s.liveliness().declare_subscriber(f"{prefix}/alive/*", callback(on_alive), history=True)
     ok.wait(60)
     rtok = s.liveliness().declare_token(f"{prefix}/ready/{name}")
     return [tok, lsub, rtok], stop
@@ -148,10 +169,10 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
                 have["nb"] += 1
             maybe_cmd()
 
-    subs = [s.declare_subscriber(f"{prefix}/r{i}/meas", zenoh.handlers.Callback(on_meas, indirect=False))]
-    subs += [s.declare_subscriber(f"{prefix}/r{j}/shared", zenoh.handlers.Callback(on_shared, indirect=False)) for j in neighbours]
+    subs = [s.declare_subscriber(f"{prefix}/r{i}/meas", callback(on_meas))]
+    subs += [s.declare_subscriber(f"{prefix}/r{j}/shared", callback(on_shared)) for j in neighbours]
     if pinned:
-        subs.append(s.declare_subscriber(f"{prefix}/ref", zenoh.handlers.Callback(on_shared, indirect=False)))
+        subs.append(s.declare_subscriber(f"{prefix}/ref", callback(on_shared)))
     entities, stop = announce_and_wait(s, prefix, f"r{i}", partners_alive)
     stop.wait(600)
     print(json.dumps({"robot": i, "cpu_s": time.process_time()}), file=sys.stderr, flush=True)
@@ -167,7 +188,7 @@ def reference(listen: str, connect: list[str], prefix: str, partners_alive: int)
     def on_clock(sample: zenoh.Sample) -> None:
         ref.put(REF)
 
-    sub = s.declare_subscriber(f"{prefix}/clock", zenoh.handlers.Callback(on_clock, indirect=False))
+    sub = s.declare_subscriber(f"{prefix}/clock", callback(on_clock))
     entities, stop = announce_and_wait(s, prefix, "reference", partners_alive)
     stop.wait(600)
     for x in (sub, *entities):

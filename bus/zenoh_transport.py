@@ -14,6 +14,7 @@ thread only added GIL hand-offs (measured: +15 % ticks/s for the six-robot run w
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import threading
@@ -106,6 +107,22 @@ def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
         session.close()
 
 
+_adopted: set[int] = set()
+
+
+def _adopt_thread() -> None:
+    """Give zenoh's callback thread a Python thread state for good.
+
+    zenoh's threads are not Python threads: without this, every callback creates a fresh
+    thread state and deletes it on return (with its frame stack, mapped and unmapped each
+    time), and the code runs with cold caches. Measured: about a third of an agent's CPU.
+    """
+    ident = threading.get_ident()
+    if ident not in _adopted:
+        _adopted.add(ident)
+        ctypes.pythonapi.PyGILState_Ensure()  # never released: the state lives as long as the thread
+
+
 class _Publisher:
     __slots__ = ("_pub",)
 
@@ -162,6 +179,8 @@ class ZenohTransport(TransportBase):
         exact = "*" not in key  # then every sample's key is this one: skip converting it
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if threading.get_ident() not in _adopted:
+                _adopt_thread()
             data = sample.payload.to_bytes()
             with lock:
                 if not self.closed:
@@ -187,6 +206,8 @@ class ZenohTransport(TransportBase):
         activity = self._activity
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if threading.get_ident() not in _adopted:
+                _adopt_thread()
             alive = sample.kind == zenoh.SampleKind.PUT
             with lock:
                 if not self.closed:

@@ -16,27 +16,49 @@ from scenarios.schema import ReferenceSpec, Scenario
 
 
 class ReferenceGenerator:
-    """The reference state at each tick, integrated forward on demand."""
+    """The reference state at each tick, integrated forward on demand.
+
+    States are computed ``CHUNK`` ticks at a time (a warm loop costs a fraction of one
+    integration step per lockstep tick in a process that wakes for each message) and are
+    the same numbers one step at a time would give.
+    """
+
+    CHUNK = 64
 
     def __init__(self, spec: ReferenceSpec, dt_s: float, substeps: int) -> None:
         self.spec = spec
         self.dt_s = dt_s
         self.substeps = substeps
-        self._k = 0
+        self._k = 0  # the tick of _pose
         self._pose: tuple[float, ...] = tuple(float(x) for x in spec.initial)
+        self._base = 0  # the tick of _ahead[0]
+        self._ahead: list[tuple[float, float, float, float, float, float, float]] = []
 
     def state(self, k: int) -> tuple[float, float, float, float, float, float, float]:
-        """(x0, y0, theta0, v0, w0, dv0, dw0) at tick k (k must not go backwards)."""
-        if k < self._k:
-            raise ValueError(f"reference asked for tick {k} after tick {self._k}")
+        """(x0, y0, theta0, v0, w0, dv0, dw0) at tick k (k must not go back before an earlier request)."""
+        i = k - self._base
+        if 0 <= i < len(self._ahead):
+            return self._ahead[i]
+        if k < self._base:
+            raise ValueError(f"reference asked for tick {k} after tick {self._base}")
+        self._fill(k)
+        return self._ahead[0]
+
+    def _fill(self, k: int) -> None:
+        """Integrate up to tick k and keep ticks k .. k + CHUNK - 1."""
         sp = self.spec
-        while self._k < k:
+        dt = self.dt_s
+        v, w = sp.v, sp.w
+        ahead = []
+        while self._k < k + self.CHUNK:
             x, y, th = self._pose
-            self._pose = rk4_unicycle(x, y, th, sp.d_m, self._k * self.dt_s, self.dt_s, self.substeps, sp.v.value, sp.w.value)
+            if self._k >= k:
+                t = self._k * dt
+                ahead.append((x, y, th, v.value(t), w.value(t), v.derivative(t), w.derivative(t)))
+            self._pose = rk4_unicycle(x, y, th, sp.d_m, self._k * dt, dt, self.substeps, v.value, w.value)
             self._k += 1
-        t = k * self.dt_s
-        x, y, th = self._pose
-        return (x, y, th, sp.v.value(t), sp.w.value(t), sp.v.derivative(t), sp.w.derivative(t))
+        self._base = k
+        self._ahead = ahead
 
 
 class ReferenceNode(NodeBase):

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import replace
 from typing import Any
 
-from agents.contract import Observation, Output
+from agents.contract import Observation, Output, replace
 from formation.errors import CosimError
 
 

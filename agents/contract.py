@@ -1,7 +1,9 @@
 """The controller contract.
 
 A law is a frozen dataclass holding its gains and this robot's geometry, built once by
-``Law.build(scenario, robot_id)``. Memory is explicit: ``init_state(own)`` returns the law's
+``Law.build(scenario, robot_id)``. What it reads and returns are frozen structs (msgspec:
+built in C, which matters on the per-message path); ``replace(obj, field=value)`` gives a
+changed copy. Memory is explicit: ``init_state(own)`` returns the law's
 state and ``update(state, obs)`` returns the next state with the ``Output``. A law never
 sees anything but its ``Observation``: its own measurement, its neighbours' last-known
 shared states (with the tick they were measured), and the reference if it receives it.
@@ -19,12 +21,16 @@ Implementers provide:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
+import msgspec
+from msgspec.structs import replace
 
-@dataclass(frozen=True, slots=True)
-class RobotState:
+__all__ = ["RobotState", "NeighbourState", "ReferenceState", "ReferenceMotion", "Observation", "Output", "Stateless",
+           "Controller", "replace"]
+
+
+class RobotState(msgspec.Struct, frozen=True):
     """Front-point pose (world frame, m, rad CCW) and the inputs applied (m/s, rad/s)."""
 
     x_m: float
@@ -41,17 +47,15 @@ class RobotState:
         return (self.x_m, self.y_m, self.theta_rad, self.v_mps, self.w_radps)
 
 
-@dataclass(frozen=True, slots=True)
-class NeighbourState:
+class NeighbourState(msgspec.Struct, frozen=True):
     """A neighbour's last-known shared state; its age at tick k is ``k - stamp_tick``."""
 
     state: RobotState
     stamp_tick: int
-    extra: Mapping[str, float] = field(default_factory=dict)
+    extra: Mapping[str, float] = msgspec.field(default_factory=dict)
 
 
-@dataclass(frozen=True, slots=True)
-class ReferenceState:
+class ReferenceState(msgspec.Struct, frozen=True):
     """The virtual leader: front point r0 = (x_m, y_m), heading, velocities, derivatives."""
 
     x_m: float
@@ -64,8 +68,7 @@ class ReferenceState:
     stamp_tick: int
 
 
-@dataclass(frozen=True, slots=True)
-class ReferenceMotion:
+class ReferenceMotion(msgspec.Struct, frozen=True):
     """The reference's heading, velocities and derivatives, without its position."""
 
     theta_rad: float
@@ -76,8 +79,7 @@ class ReferenceMotion:
     stamp_tick: int
 
 
-@dataclass(frozen=True, slots=True)
-class Observation:
+class Observation(msgspec.Struct, frozen=True):
     """Everything a law may use at one tick."""
 
     tick: int
@@ -88,12 +90,11 @@ class Observation:
     motion: ReferenceMotion | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class Output:
+class Output(msgspec.Struct, frozen=True):
     """The command (v, w) or wheel torques (tau_R, tau_L), and telemetry for the trace."""
 
     command: tuple[float, float]
-    telemetry: Mapping[str, float] = field(default_factory=dict)
+    telemetry: Mapping[str, float] = msgspec.field(default_factory=dict)
 
 
 class Stateless:

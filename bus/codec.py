@@ -5,6 +5,13 @@ Every payload is the msgpack array ``[schema, kind, run, sender, tick, body, sen
 so receivers on the same host measure one-way latency; it never enters the trace). ``decode``
 checks all of it (schema, kind, run, sender, tick, body shape, finite numbers) and raises
 ``DecodeError`` naming what is wrong; receivers count such messages and ignore them.
+
+The lockstep kinds are encoded and decoded by msgspec (typed msgpack in C: one call checks
+the whole shape). This is the hot path of every process, and it runs with cold caches
+(each process wakes for one message while eight others share two cores), where interpreted
+validation cost four to six times its warm price. A payload msgspec refuses goes through
+``_decode_checked``, plain Python over msgpack, which names the problem; the two accept the
+same payloads and return equal messages (a property test holds them to it).
 """
 
 from __future__ import annotations
@@ -12,9 +19,10 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import msgpack
+import msgspec
 
 from bus.messages import (
     COMMAND_LEN,
@@ -34,25 +42,32 @@ from formation.errors import DecodeError
 
 MAX_PAYLOAD = 1 << 20
 MAX_TELEMETRY = 256
+_MAX_FLOAT = 1.7976931348623157e308
 
 _packer = msgpack.Packer(use_bin_type=True)
+_pack = msgspec.msgpack.Encoder().encode  # the same bytes as msgpack's Packer for our types
+_monotonic_ns = time.monotonic_ns
 
 
-def _floats(xs: tuple[float, ...]) -> list[float]:
-    return [float(x) for x in xs]
+def _named_body(d: Mapping[str, float]) -> dict[str, float]:
+    return {k: float(v) for k, v in d.items()} if d else {}
 
 
 def encode(msg: Message, run: str, sender: str) -> bytes:
     """Encode a message of run ``run`` sent by ``sender``."""
+    t = type(msg)
+    if t is Measurement:
+        m: Any = msg
+        return _pack((SCHEMA_VERSION, "meas", run, sender, m.tick, (m.robot, tuple(map(float, m.state))), _monotonic_ns()))
+    if t is Shared:
+        m = msg
+        return _pack((SCHEMA_VERSION, "shared", run, sender, m.tick, (tuple(map(float, m.state)), _named_body(m.extra)), _monotonic_ns()))
+    if t is Command:
+        m = msg
+        return _pack((SCHEMA_VERSION, "cmd", run, sender, m.tick, (tuple(map(float, m.u)), _named_body(m.telemetry)), _monotonic_ns()))
     body: Any
-    if isinstance(msg, Measurement):
-        body = [msg.robot, _floats(msg.state)]
-    elif isinstance(msg, Shared):
-        body = [_floats(msg.state), {k: float(v) for k, v in msg.extra.items()}]
-    elif isinstance(msg, Reference):
-        body = _floats(msg.state)
-    elif isinstance(msg, Command):
-        body = [_floats(msg.u), {k: float(v) for k, v in msg.telemetry.items()}]
+    if isinstance(msg, Reference):
+        body = [float(x) for x in msg.state]
     elif isinstance(msg, Clock):
         body = None
     elif isinstance(msg, Control):
@@ -61,7 +76,7 @@ def encode(msg: Message, run: str, sender: str) -> bytes:
         body = [msg.role, msg.ident, dict(msg.data)]
     else:  # pragma: no cover - guarded by the type
         raise TypeError(f"not a message: {msg!r}")
-    return _packer.pack([SCHEMA_VERSION, msg.KIND, run, sender, getattr(msg, "tick", 0), body, time.monotonic_ns()])
+    return _packer.pack([SCHEMA_VERSION, msg.KIND, run, sender, getattr(msg, "tick", 0), body, _monotonic_ns()])
 
 
 _NUMBER_TYPES = frozenset((float, int))
@@ -109,6 +124,34 @@ def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:
     return decode_timed(payload, kind, run, sender)[0]
 
 
+# --- the fast path: one msgspec decoder per lockstep kind ------------------------------
+_F = Annotated[float, msgspec.Meta(ge=-_MAX_FLOAT, le=_MAX_FLOAT)]  # finite (NaN fails both bounds)
+_V2 = tuple[_F, _F]
+_V5 = tuple[_F, _F, _F, _F, _F]
+_V7 = tuple[_F, _F, _F, _F, _F, _F, _F]
+_NAMED = Annotated[dict[str, _F], msgspec.Meta(max_length=MAX_TELEMETRY)]
+
+
+def _envelope(kind: str, body: Any) -> msgspec.msgpack.Decoder[Any]:
+    env = msgspec.defstruct(
+        f"Envelope_{kind}",
+        [("schema", Literal[SCHEMA_VERSION]), ("kind", Literal[kind]), ("run", str), ("sender", str),  # type: ignore[valid-type]
+         ("tick", Annotated[int, msgspec.Meta(ge=0)]), ("body", body), ("sent_ns", int)],
+        array_like=True, forbid_unknown_fields=True, frozen=True,
+    )
+    return msgspec.msgpack.Decoder(env)
+
+
+_FAST = {
+    Measurement.KIND: _envelope(Measurement.KIND, tuple[str, _V5]),
+    Shared.KIND: _envelope(Shared.KIND, tuple[_V5, _NAMED]),
+    Command.KIND: _envelope(Command.KIND, tuple[_V2, _NAMED]),
+    Reference.KIND: _envelope(Reference.KIND, _V7),
+    Clock.KIND: _envelope(Clock.KIND, None),
+}
+_FastError = (msgspec.DecodeError, msgspec.ValidationError)
+
+
 def decode_timed(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Message, int]:
     """Decode and validate one payload.
 
@@ -122,6 +165,29 @@ def decode_timed(payload: bytes, kind: str, run: str, sender: str | None) -> tup
         DecodeError: malformed, another schema, kind or run, the wrong sender, a bad tick,
             or non-finite numbers.
     """
+    fast = _FAST.get(kind)
+    if fast is not None and len(payload) <= MAX_PAYLOAD:
+        try:
+            e = fast.decode(payload)
+        except _FastError:
+            pass
+        else:
+            if e.run == run and (sender is None or e.sender == sender):
+                b = e.body
+                if kind == "shared":
+                    return Shared(e.sender, e.tick, b[0], b[1]), e.sent_ns
+                if kind == "meas":
+                    return Measurement(b[0], e.tick, b[1]), e.sent_ns
+                if kind == "cmd":
+                    return Command(e.sender, e.tick, b[0], b[1]), e.sent_ns
+                if kind == "ref":
+                    return Reference(e.tick, b), e.sent_ns
+                return Clock(e.tick), e.sent_ns
+    return _decode_checked(payload, kind, run, sender)
+
+
+def _decode_checked(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Message, int]:
+    """Decode and validate in Python, naming what is wrong (every payload the fast path refuses)."""
     if len(payload) > MAX_PAYLOAD:
         raise DecodeError(f"payload of {len(payload)} bytes is larger than {MAX_PAYLOAD}")
     try:

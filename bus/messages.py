@@ -1,4 +1,4 @@
-"""Wire types: frozen dataclasses, one per message kind, each tagged with its tick.
+"""Wire types: frozen structs, one per message kind, each tagged with its tick.
 
 States are tuples of floats in SI units, world frame:
 ``RobotState`` fields are (x_m, y_m, theta_rad, v_mps, w_radps) of the robot's front point.
@@ -7,8 +7,9 @@ States are tuples of floats in SI units, world frame:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
+
+import msgspec
 
 SCHEMA_VERSION = 1
 
@@ -18,74 +19,67 @@ REFERENCE_LEN = 7  # x0, y0, theta0, v0, w0, dv0/dt, dw0/dt
 COMMAND_LEN = 2
 
 
-@dataclass(frozen=True, slots=True)
-class Measurement:
+class Measurement(msgspec.Struct, frozen=True):
     """plant -> agent: the robot's own state at ``tick``."""
 
     robot: str
     tick: int
     state: tuple[float, ...]
-    KIND = "meas"
+    KIND: ClassVar[str] = "meas"
 
 
-@dataclass(frozen=True, slots=True)
-class Shared:
+class Shared(msgspec.Struct, frozen=True):
     """agent -> neighbours: what the graph shares at ``tick`` (state and law variables)."""
 
     robot: str
     tick: int
     state: tuple[float, ...]
-    extra: Mapping[str, float] = field(default_factory=dict)
-    KIND = "shared"
+    extra: Mapping[str, float] = msgspec.field(default_factory=dict)
+    KIND: ClassVar[str] = "shared"
 
 
-@dataclass(frozen=True, slots=True)
-class Reference:
+class Reference(msgspec.Struct, frozen=True):
     """reference -> pinned agents: the virtual leader's full state at ``tick``."""
 
     tick: int
     state: tuple[float, ...]
-    KIND = "ref"
+    KIND: ClassVar[str] = "ref"
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(msgspec.Struct, frozen=True):
     """agent -> plant: the command held over [t_k, t_k+1) and the telemetry of ``tick``."""
 
     robot: str
     tick: int
     u: tuple[float, ...]
-    telemetry: Mapping[str, float] = field(default_factory=dict)
-    KIND = "cmd"
+    telemetry: Mapping[str, float] = msgspec.field(default_factory=dict)
+    KIND: ClassVar[str] = "cmd"
 
 
-@dataclass(frozen=True, slots=True)
-class Clock:
+class Clock(msgspec.Struct, frozen=True):
     """plant -> reference: tick ``tick`` has started."""
 
     tick: int
-    KIND = "clock"
+    KIND: ClassVar[str] = "clock"
 
 
-@dataclass(frozen=True, slots=True)
-class Control:
+class Control(msgspec.Struct, frozen=True):
     """plant -> everyone: ``event`` is "end" (good run), "abort" (with a reason), or "kill" (the
     fault plan kills the controller of the robot named in ``reason`` now)."""
 
     tick: int
     event: str
     reason: str = ""
-    KIND = "control"
+    KIND: ClassVar[str] = "control"
 
 
-@dataclass(frozen=True, slots=True)
-class Info:
+class Info(msgspec.Struct, frozen=True):
     """every process -> plant: identity, what it subscribes to and publishes, counters."""
 
     role: str
     ident: str
     data: Mapping[str, Any]
-    KIND = "info"
+    KIND: ClassVar[str] = "info"
 
 
 Message = Measurement | Shared | Reference | Command | Clock | Control | Info

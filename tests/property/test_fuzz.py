@@ -7,7 +7,7 @@ import msgpack
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.codec import decode
+from bus.codec import _decode_checked, decode, decode_timed
 from formation.errors import DecodeError, ScenarioError
 from scenarios.loader import build_scenario
 
@@ -25,6 +25,56 @@ def test_decoders_never_crash(payload: bytes) -> None:
             decode(payload, kind, "run", None)
         except DecodeError as exc:
             assert str(exc)
+
+
+def _templates() -> dict[str, list]:  # type: ignore[type-arg]
+    v5 = [0.5, -1.0, 2.0, 0.0, 3.25]
+    return {
+        "meas": [1, "meas", "run", "plant", 4, ["r1", v5], 17],
+        "shared": [1, "shared", "run", "r1", 4, [v5, {"z": 1.5}], 17],
+        "cmd": [1, "cmd", "run", "r1", 4, [[0.1, 0.2], {"s_x": 0.0, "s_y": 2.0}], 17],
+        "ref": [1, "ref", "run", "reference", 4, [*v5, 0.5, 0.25], 17],
+        "clock": [1, "clock", "run", "plant", 4, None, 17],
+    }
+
+
+def _mutate(obj: object, path: list[int], value: object) -> object:
+    """obj with the element at ``path`` (indices into nested lists / dict items) replaced."""
+    if not path:
+        return value
+    if isinstance(obj, list) and obj:
+        i = path[0] % (len(obj) + 1)
+        if i == len(obj):  # one element more
+            return [*obj, value]
+        return [*obj[:i], _mutate(obj[i], path[1:], value), *obj[i + 1:]]
+    if isinstance(obj, dict) and obj:
+        k = sorted(obj)[path[0] % len(obj)]
+        return {**obj, k: _mutate(obj[k], path[1:], value)}
+    return value
+
+
+mutants = st.tuples(st.sampled_from(sorted(_templates())), st.lists(st.integers(0, 8), max_size=4),
+                    st.one_of(scalars, st.lists(scalars, max_size=6), st.sampled_from([2**63, 2**64 - 1, -(2**63), 1e308, -0.0])),
+                    st.sampled_from([None, "r1", "plant", "reference"]), st.booleans())
+
+
+@settings(max_examples=5_000, suppress_health_check=[HealthCheck.too_slow], deadline=None)
+@given(mutants)
+def test_fast_and_checked_decoders_agree(case: tuple) -> None:  # type: ignore[type-arg]
+    """The msgspec path and the Python checks accept the same payloads, with equal results."""
+    kind, path, value, sender, keep = case
+    obj = _templates()[kind] if keep else _mutate(_templates()[kind], path, value)
+    payload = msgpack.packb(obj, use_bin_type=True)
+    for want in (kind, "shared", "cmd"):
+        try:
+            slow = _decode_checked(payload, want, "run", sender)
+        except DecodeError:
+            slow = None
+        try:
+            fast = decode_timed(payload, want, "run", sender)
+        except DecodeError:
+            fast = None
+        assert fast == slow, (obj, want, sender)
 
 
 KEYS = ["name", "seed", "time", "robots", "graph", "reference", "controller", "robot", "network", "events", "run", "output",

@@ -78,7 +78,7 @@ def test_smooth_consensus_feels_a_move_of_one_robot(data: st.DataObject) -> None
     geo, obs = world(data)
     if not obs.neighbours and not geo.pinned:
         return
-    from dataclasses import replace
+    from agents.contract import replace
 
     a = SmoothConsensus(1.0, geo).update(None, obs)[1].command
     shifted = replace(obs, own=replace(obs.own, x_m=obs.own.x_m + 0.5))

@@ -64,7 +64,7 @@ def test_smooth_consensus_without_reference_velocity_uses_zero_feedforward() -> 
     obs = observation("ch3_consensus", "r2")
     law = build_law(load_scenario("ch3_consensus"), "r2")
     _, a = law.update(None, obs)
-    from dataclasses import replace
+    from agents.contract import replace
 
     _, b = law.update(None, replace(obs, motion=None))
     assert a.command != b.command

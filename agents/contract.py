@@ -26,8 +26,8 @@ from typing import Any, ClassVar, Protocol
 import msgspec
 from msgspec.structs import replace
 
-__all__ = ["RobotState", "NeighbourState", "ReferenceState", "ReferenceMotion", "Observation", "Output", "Stateless",
-           "Controller", "replace"]
+__all__ = ["Controller", "NeighbourState", "Observation", "Output", "ReferenceMotion", "ReferenceState", "RobotState",
+           "Stateless", "replace"]
 
 
 class RobotState(msgspec.Struct, frozen=True):

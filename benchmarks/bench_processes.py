@@ -30,8 +30,10 @@ from scenarios.schema import Scenario
 HERE = Path(__file__).resolve().parent
 
 
-def floor(scenario: Scenario, ticks: int) -> float:
-    """Ticks/s of the bare zenoh floor for this scenario's graph and reference."""
+def floor(scenario: Scenario, ticks: int, plain: bool = False) -> float:
+    """Ticks/s of the bare zenoh floor for this scenario's graph and reference (``plain``: the
+    floor's callbacks without a kept thread state, as a program using zenoh naively)."""
+    env = {**os.environ, "FLOOR_ADOPT": "0" if plain else "1"}
     plan = bus_plan(scenario)
     prefix = f"floor/{uuid.uuid4().hex[:8]}"
     ids = list(scenario.ids)
@@ -44,16 +46,16 @@ def floor(scenario: Scenario, ticks: int) -> float:
         procs.append(subprocess.Popen([
             sys.executable, str(HERE / "zenoh_floor.py"), "robot", str(index[r]), bc.listen[0], json.dumps(list(bc.connect)),
             json.dumps(nb), prefix, str(len(nb) + 1), "1" if pinned else "0",
-        ], stderr=subprocess.DEVNULL))
+        ], stderr=subprocess.DEVNULL, env=env))
     bc = plan["reference"]
     procs.append(subprocess.Popen([
         sys.executable, str(HERE / "zenoh_floor.py"), "reference", bc.listen[0], json.dumps(list(bc.connect)), prefix,
         str(len(scenario.graph.pinned) + 1),
-    ]))
+    ], env=env))
     bc = plan["plant"]
     out = subprocess.run(
         [sys.executable, str(HERE / "zenoh_floor.py"), "plant", str(len(ids)), str(ticks), bc.listen[0], json.dumps(list(bc.connect)), prefix],
-        capture_output=True, text=True, timeout=900,
+        capture_output=True, text=True, timeout=900, env=env,
     )
     for p in procs:
         try:
@@ -79,25 +81,35 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="*", default=[6, 12, 24, 48])
     ap.add_argument("--ticks", type=int, default=500)
     ap.add_argument("--repeat", type=int, default=3, help="runs of each; the median is shown")
+    ap.add_argument("--plain-floor", action="store_true", help="also run the floor with plain callbacks (no kept thread state)")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; median of {args.repeat}")
     cases: list[tuple[str, Scenario]] = [("ch3_consensus (6)", load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]))]
     for n in args.sizes:
         cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))
-    print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}")
+    plain_head = f"{'plain t/s':>11}{'ratio':>8}" if args.plain_floor else ""
+    print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}{plain_head}")
     for name, sc in cases:
         n = len(sc.robots)
         msgs = 3 * n + 2  # measurement, shared and command per robot; clock and reference state
         runs = []
         floors = []
+        plains = []
         for _ in range(args.repeat):  # interleaved, so drifting machine load hits both alike
             runs.append(ours(sc))
             floors.append(floor(sc, sc.time.ticks))
+            if args.plain_floor:
+                plains.append(floor(sc, sc.time.ticks, plain=True))
         runs.sort(key=lambda r: r["ticks_per_s"])
         o = runs[len(runs) // 2]
         f = sorted(floors)[len(floors) // 2]
         per_msg = 1e6 / (o["ticks_per_s"] * msgs)
-        print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{f:>11.0f}{o['ticks_per_s'] / f:>8.0%}{per_msg:>9.0f}", flush=True)
+        plain = ""
+        if plains:
+            p = sorted(plains)[len(plains) // 2]
+            plain = f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
+        print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{f:>11.0f}{o['ticks_per_s'] / f:>8.0%}"
+              f"{per_msg:>9.0f}{plain}", flush=True)
         time.sleep(0.5)
 
 

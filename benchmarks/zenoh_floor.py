@@ -25,6 +25,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 import zenoh
 
@@ -39,7 +40,7 @@ ADOPT = os.environ.get("FLOOR_ADOPT", "1") == "1"
 _adopted: set[int] = set()
 
 
-def callback(fn):  # noqa: ANN001, ANN201
+def callback(fn: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback:
     """A zenoh callback handler; like the project's transport, it keeps a Python thread state
     on zenoh's thread (else every callback builds and drops one)."""
     def run(sample: zenoh.Sample) -> None:

@@ -114,8 +114,9 @@ def _adopt_thread() -> None:
     """Give zenoh's callback thread a Python thread state for good.
 
     zenoh's threads are not Python threads: without this, every callback creates a fresh
-    thread state and deletes it on return (with its frame stack, mapped and unmapped each
-    time), and the code runs with cold caches. Measured: about a third of an agent's CPU.
+    thread state and deletes it on return (with its frame stack, allocated and freed each
+    time), and the code runs with cold caches. Measured: +10-15 % ticks/s in the processes
+    layout (+20 % for the bare-zenoh floor, which does the same).
     """
     ident = threading.get_ident()
     if ident not in _adopted:

@@ -20,21 +20,23 @@ import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import msgpack
-import numpy as np
-from numpy.typing import NDArray
 
 from formation.errors import TraceError
+
+if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processes that write one
+    import numpy as np
+    from numpy.typing import NDArray
+
+    FloatArray = NDArray[np.float64]
 
 FORMAT = "formation-trace"
 VERSION = 1
 TRACE_FILE = "trace.msgpack"
 STATE_FIELDS = ("x", "y", "theta", "v", "w")
 REFERENCE_FIELDS = ("x", "y", "theta", "v", "w", "dv", "dw")
-
-FloatArray = NDArray[np.float64]
 
 
 class TraceWriter:
@@ -182,6 +184,8 @@ class Trace:
         path = p / TRACE_FILE if p.is_dir() else p
         if not path.exists():
             raise TraceError(f"{path}: no trace here (is {p} a run directory?)")
+        import numpy as np
+
         records, note = read_records(path)
         header = records[0]
         robots = list(header.get("robots", []))

@@ -1,21 +1,27 @@
 """Graph utilities (thesis ch. 1): adjacency, degree, Laplacian, pinning, H = L + B.
 
-Node order is the order of ``ids``. All matrices are numpy float64 arrays.
+Node order is the order of ``ids``. All matrices are numpy float64 arrays. Validating a
+scenario needs only the pure-Python part (neighbours, components, pinning coverage): every
+controller process loads its scenario, and numpy is imported only where a matrix is built.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
-from numpy.typing import NDArray
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+    FloatArray = NDArray[np.float64]
 
 
 def adjacency(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> FloatArray:
     """Symmetric 0/1 adjacency matrix of an undirected graph (a_ii = 0)."""
+    import numpy as np
+
     index = {rid: i for i, rid in enumerate(ids)}
     a = np.zeros((len(ids), len(ids)))
     for u, v in edges:
@@ -26,48 +32,62 @@ def adjacency(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> FloatArra
 
 def laplacian(a: FloatArray) -> FloatArray:
     """L = D - A, with D the degree matrix."""
+    import numpy as np
+
     return np.diag(a.sum(axis=1)) - a
 
 
 def pinning(ids: Sequence[str], pinned: Iterable[str]) -> FloatArray:
     """B = diag(b_i), with b_i = 1 when robot i measures the reference."""
+    import numpy as np
+
     chosen = set(pinned)
     return np.diag([1.0 if rid in chosen else 0.0 for rid in ids])
 
 
+def _matrix_edges(ids: Sequence[str], a: FloatArray) -> list[tuple[str, str]]:
+    n = len(ids)
+    return [(ids[i], ids[j]) for i in range(n) for j in range(i + 1, n) if a[i][j] or a[j][i]]
+
+
 def is_connected(a: FloatArray) -> bool:
-    """True when the undirected graph of ``a`` is connected (breadth-first search)."""
-    n = a.shape[0]
-    if n == 0:
-        return False
-    seen = {0}
-    frontier = [0]
-    while frontier:
-        i = frontier.pop()
-        for j in np.nonzero(a[i])[0]:
-            if int(j) not in seen:
-                seen.add(int(j))
-                frontier.append(int(j))
-    return len(seen) == n
+    """True when the undirected graph of ``a`` is connected."""
+    ids = [str(i) for i in range(a.shape[0])]
+    return bool(ids) and len(connected_components(ids, _matrix_edges(ids, a))) == 1
 
 
 def components(ids: Sequence[str], a: FloatArray) -> list[list[str]]:
-    """The connected components, as lists of ids."""
-    left = set(range(len(ids)))
+    """The connected components of the graph of ``a``, as lists of ids."""
+    return connected_components(ids, _matrix_edges(ids, a))
+
+
+def connected_components(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[list[str]]:
+    """The connected components (breadth-first search), each in the order of ``ids``, ordered
+    by their first member."""
+    nb = neighbours(ids, edges)
+    order = {rid: i for i, rid in enumerate(ids)}
+    seen: set[str] = set()
     out: list[list[str]] = []
-    while left:
-        start = min(left)
+    for start in ids:
+        if start in seen:
+            continue
         comp = {start}
         frontier = [start]
         while frontier:
-            i = frontier.pop()
-            for j in np.nonzero(a[i])[0]:
-                if int(j) not in comp:
-                    comp.add(int(j))
-                    frontier.append(int(j))
-        left -= comp
-        out.append([ids[i] for i in sorted(comp)])
+            for j in nb[frontier.pop()]:
+                if j not in comp:
+                    comp.add(j)
+                    frontier.append(j)
+        seen |= comp
+        out.append(sorted(comp, key=order.__getitem__))
     return out
+
+
+def unpinned_components(ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]) -> list[list[str]]:
+    """The components with no pinned robot: L + B is positive definite (lambda_min(L+B) > 0)
+    exactly when there are none."""
+    chosen = set(pinned)
+    return [c for c in connected_components(ids, edges) if not chosen.intersection(c)]
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,6 +108,8 @@ class GraphSpectra:
 
 def spectra(ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]) -> GraphSpectra:
     """Eigenvalues of L and of L + B (symmetric, so real)."""
+    import numpy as np
+
     edges = list(edges)
     a = adjacency(ids, edges)
     lap = laplacian(a)

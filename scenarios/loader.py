@@ -452,17 +452,16 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         )
 
     if len(ids) > 1 and not c.problems or (len(ids) > 1 and len(set(ids)) == len(ids) and all(ids)):
-        a = graphs.adjacency(ids, edges)
-        if not graphs.is_connected(a):
-            comps = graphs.components(ids, a)
+        comps = graphs.connected_components(ids, edges)
+        if len(comps) > 1:
             c.add("graph.edges", "graph is not connected; components: " + "; ".join("{" + ", ".join(x) + "}" for x in comps))
     if reference is not None:
         if not pinned:
             c.add("graph.pinned", "no robot is pinned to the reference: at least one robot must measure it (lambda_min(L+B) > 0)")
         elif len(set(ids)) == len(ids) and all(ids):
-            sp = graphs.spectra(ids, edges, pinned)
-            if sp.lambda_min_h <= 1e-12:
-                c.add("graph", f"lambda_min(L+B) = {sp.lambda_min_h:.3g}: some connected component sees no pinned robot")
+            blind = graphs.unpinned_components(ids, edges, pinned)
+            if blind:
+                c.add("graph", "lambda_min(L+B) = 0: no pinned robot in the component " + "; ".join("{" + ", ".join(x) + "}" for x in blind))
     elif pinned:
         c.add("graph.pinned", "robots are pinned but the scenario has no [reference]")
 

@@ -88,3 +88,19 @@ def test_random_bytes_never_crash(data: bytes) -> None:
             decode(data, kind, "run", None)
         except DecodeError:
             pass
+
+
+def test_latency_percentiles_are_numpys() -> None:
+    import random
+
+    import numpy as np
+
+    from bus.codec import latency_summary
+
+    rng = random.Random(3)
+    for n in (1, 2, 3, 10, 99, 1000):
+        xs = [rng.randrange(10_000, 10_000_000) for _ in range(n)]
+        got = latency_summary({"k": xs})["k"]
+        a = np.asarray(xs, dtype=np.float64) / 1e6
+        assert got["n"] == n and got["max"] == a.max()
+        assert abs(got["p50"] - np.percentile(a, 50)) < 1e-12 and abs(got["p99"] - np.percentile(a, 99)) < 1e-12

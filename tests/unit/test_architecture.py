@@ -53,3 +53,25 @@ def test_only_the_transport_imports_zenoh() -> None:
             if f.name == "zenoh_transport.py":
                 continue
             assert "zenoh" not in {m.split(".")[0] for m in imports(f)}, f
+
+
+def test_a_consensus_controller_process_does_not_import_numpy() -> None:
+    """Every robot is a process: what one imports is paid N times at start (numpy alone was
+    ~40 % of an agent's start-up CPU and ~11 MB of its memory)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import formation.cli, formation.processes, bus.zenoh_transport\n"
+        "from agents.node import AgentNode\n"
+        "from agents.reference import ReferenceNode\n"
+        "from bus.codec import latency_summary\n"
+        "from scenarios import load_scenario\n"
+        "s = load_scenario('ch3_consensus').agent_view()\n"
+        "nodes = [AgentNode(s, r, 'run', 'p') for r in s.ids]\n"
+        "latency_summary({'shared': [1000, 2000, 4000]})\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'scipy', 'matplotlib', 'fmpy')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "[]", out.stdout[:500]

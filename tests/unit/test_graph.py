@@ -31,3 +31,22 @@ def test_disconnected_has_repeated_zero() -> None:
     assert sum(abs(x) < 1e-12 for x in sp.laplacian) == 2
     assert sp.lambda_min_h < 1e-12  # the {3,4,5,6} component sees no pinned robot
     assert graphs.components(IDS, a) == [["1", "2"], ["3", "4", "5", "6"]]
+
+
+def test_pinning_coverage_agrees_with_the_spectrum_of_h() -> None:
+    """The loader's pure-Python check (every component has a pinned robot) is the
+    lambda_min(L + B) > 0 condition, on every graph of 5 robots with 0..3 pinned."""
+    import itertools
+    import random
+
+    ids = IDS[:5]
+    pairs = list(itertools.combinations(ids, 2))
+    rng = random.Random(7)
+    for _ in range(300):
+        edges = [e for e in pairs if rng.random() < 0.3]
+        pinned = rng.sample(ids, rng.randrange(0, 4))
+        blind = graphs.unpinned_components(ids, edges, pinned)
+        assert (not blind) == (graphs.spectra(ids, edges, pinned).lambda_min_h > 1e-9), (edges, pinned)
+        comps = graphs.connected_components(ids, edges)
+        assert sorted(r for c in comps for r in c) == sorted(ids)
+        assert graphs.is_connected(graphs.adjacency(ids, edges)) == (len(comps) == 1)

@@ -44,6 +44,9 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
     put("mode", bc.mode)
     if bc.config_file is None:
         put("scouting/multicast/enabled", False)
+        # open() returns at once instead of waiting 500 ms for peers that may not listen yet:
+        # the start barrier (liveliness tokens) is what waits for them
+        put("scouting/delay", 0)
     # Gossip stays on either way: zenoh 1.10 peers need it to de-duplicate declarations that
     # reach them by several paths (without it, tokens and subscribers were dropped in our
     # meshed layouts, and zenoh warns "cannot de-duplicate data traversing region gateways").
@@ -55,7 +58,10 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
         put("connect/endpoints", list(bc.connect))
         if bc.mode == "client":  # wait for the router to come up (processes start in any order)
             put("connect/timeout_ms", 30_000)
-            put("connect/retry", {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2})
+        if bc.mode == "client" or bc.config_file is None:
+            # processes start in any order: dial a peer that is not listening yet again soon
+            # (zenoh's default waits 1 s, then 2 s, 4 s), so a run starts when the last one is up
+            put("connect/retry", {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 1.5})
     if bc.listen:
         put("listen/endpoints", list(bc.listen))
     if bc.lease_ms is not None:

@@ -39,6 +39,7 @@ from bus.messages import (
     Shared,
 )
 from formation.errors import DecodeError
+from formation.stats import summary
 
 MAX_PAYLOAD = 1 << 20
 MAX_TELEMETRY = 256
@@ -247,24 +248,9 @@ def _body(kind: str, got_sender: str, tick: int, body: Any) -> Message:
     raise DecodeError(f"unknown kind {kind!r}")
 
 
-def _percentile(ordered: list[float], p: float) -> float:
-    """The p-th percentile of sorted values, interpolated linearly (numpy's default)."""
-    x = p / 100.0 * (len(ordered) - 1)
-    i = int(x)
-    if i + 1 >= len(ordered):
-        return ordered[-1]
-    return ordered[i] + (ordered[i + 1] - ordered[i]) * (x - i)
-
-
 def latency_summary(samples_ns: Mapping[str, list[int]]) -> dict[str, dict[str, float]]:
-    """p50/p99/max one-way latency (ms) per message kind, from receive-minus-send samples
-    (plain Python: a controller process does not import numpy for this)."""
-    out = {}
-    for kind, xs in samples_ns.items():
-        if xs:
-            a = sorted(x / 1e6 for x in xs)
-            out[kind] = {"n": len(a), "p50": _percentile(a, 50), "p99": _percentile(a, 99), "max": a[-1]}
-    return out
+    """p50/p99/max one-way latency (ms) per message kind, from receive-minus-send samples."""
+    return {kind: {"n": len(xs), **summary([x / 1e6 for x in xs])} for kind, xs in samples_ns.items() if xs}
 
 
 def counters_summary(counts: Mapping[str, int]) -> str:

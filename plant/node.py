@@ -19,6 +19,7 @@ from bus.messages import Clock, Command, Control, Info, Measurement, Reference
 from bus.node import NodeBase
 from bus.transport import Publisher, Transport
 from formation.errors import DecodeError, PlantError
+from formation.stats import summary
 from plant.native import RobotBackend
 from plant.trace import TraceWriter
 from scenarios.schema import Scenario, is_down
@@ -414,19 +415,11 @@ class PlantNode(NodeBase):
 
     # --- what the manifest says --------------------------------------------------------
     def timings(self) -> dict[str, Any]:
-        import numpy as np
-
         wall = (self.t_end or self._clock()) - (self.t_start or self.t_created)
-        b = np.array(self.barrier_s) if self.barrier_s else np.zeros(1)
         return {
             "ticks": self.ticks_done,
             "wall_s": wall,
             "start_wait_s": (self.t_start or self._clock()) - self.t_created,
             "ticks_per_s": self.ticks_done / wall if wall > 0 else 0.0,
-            "barrier_ms": {
-                "p50": float(np.percentile(b, 50) * 1e3),
-                "p90": float(np.percentile(b, 90) * 1e3),
-                "p99": float(np.percentile(b, 99) * 1e3),
-                "max": float(b.max() * 1e3),
-            },
+            "barrier_ms": summary([b * 1e3 for b in self.barrier_s], (50, 90, 99)),
         }

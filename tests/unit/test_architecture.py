@@ -7,7 +7,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-CORE_MODULES = ("formation.errors", "formation.geometry", "formation.integrate")
+CORE_MODULES = ("formation.errors", "formation.geometry", "formation.integrate", "formation.stats")
 
 
 def imports(path: Path) -> set[str]:

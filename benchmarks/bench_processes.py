@@ -6,6 +6,10 @@ ticks/s of the floor (benchmarks/zenoh_floor.py: bare zenoh processes, the same 
 the same plant->robot, robot->neighbours, robot->plant messages, no codec/law/trace).
 
     python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 500]
+
+``start s`` is the start barrier (the plant up until tick 0: every process started, connected
+and ready); ``+ s`` is everything of ``formation run`` that is not ticking (launch, start,
+end, exit), median of the runs.
 """
 
 from __future__ import annotations
@@ -68,12 +72,15 @@ def floor(scenario: Scenario, ticks: int, plain: bool = False) -> float:
 
 
 def ours(scenario: Scenario) -> dict[str, float]:
+    t0 = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
         r = run_processes(scenario, Path(tmp) / "run", quiet=True)
+        total = time.monotonic() - t0
     if not r.ok:
         raise RuntimeError(r.error)
     t = r.manifest["timings"]
-    return {"ticks_per_s": t["ticks_per_s"], "p50_ms": t["barrier_ms"]["p50"], "p99_ms": t["barrier_ms"]["p99"]}
+    return {"ticks_per_s": t["ticks_per_s"], "p50_ms": t["barrier_ms"]["p50"], "p99_ms": t["barrier_ms"]["p99"],
+            "start_s": t["start_wait_s"], "overhead_s": total - t["wall_s"]}
 
 
 def main() -> None:
@@ -88,7 +95,8 @@ def main() -> None:
     for n in args.sizes:
         cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))
     plain_head = f"{'plain t/s':>11}{'ratio':>8}" if args.plain_floor else ""
-    print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}{plain_head}")
+    print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}"
+          f"{'start s':>9}{'+ s':>7}{plain_head}")
     for name, sc in cases:
         n = len(sc.robots)
         msgs = 3 * n + 2  # measurement, shared and command per robot; clock and reference state
@@ -108,8 +116,10 @@ def main() -> None:
         if plains:
             p = sorted(plains)[len(plains) // 2]
             plain = f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
+        start = sorted(r["start_s"] for r in runs)[len(runs) // 2]
+        extra = sorted(r["overhead_s"] for r in runs)[len(runs) // 2]
         print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{f:>11.0f}{o['ticks_per_s'] / f:>8.0%}"
-              f"{per_msg:>9.0f}{plain}", flush=True)
+              f"{per_msg:>9.0f}{start:>9.2f}{extra:>7.2f}{plain}", flush=True)
         time.sleep(0.5)
 
 

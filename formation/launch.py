@@ -17,7 +17,6 @@ import platform
 import subprocess
 import uuid
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -86,8 +85,10 @@ def make_plant(
 
 
 def versions() -> dict[str, str]:
+    from importlib import metadata  # (only the plant writes them: not imported by every process)
+
     out = {"python": platform.python_version()}
-    for dist in ("formation-cosim", "numpy", "scipy", "msgpack", "eclipse-zenoh", "fmpy"):
+    for dist in ("formation-cosim", "numpy", "scipy", "msgpack", "msgspec", "eclipse-zenoh", "fmpy"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

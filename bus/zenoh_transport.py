@@ -7,9 +7,10 @@ transport's one lock; ``poll`` only waits (for deadlines and signals, which the 
 handles under the same lock). So a node is never entered by two threads at once, and a
 message costs no thread hand-off.
 
-Zenoh's receive and transmit runtimes run one worker thread each unless ``ZENOH_RUNTIME`` says
-otherwise: the handlers are serialised by the lock and the GIL anyway, and a second receive
-thread only added GIL hand-offs (measured: +15 % ticks/s for the six-robot run with one).
+zenoh reads every link of a process on one thread, which also runs the handlers
+(``DEFAULT_RUNTIME``, unless ``ZENOH_RUNTIME`` says otherwise); a second thread writes. The
+handlers are serialised by the lock and the GIL anyway, and every thread hand-off costs a
+context switch, which on a machine with fewer cores than processes is much of a message's cost.
 """
 
 from __future__ import annotations
@@ -87,7 +88,13 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
     return conf
 
 
-DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1))"
+# zenoh's acceptor and network runtimes own the sockets of the links they open: by default a
+# message wakes their thread (an epoll wake-up), which wakes the rx thread that decodes it and
+# runs the handler. Handed over to the rx runtime, one thread reads and handles: a context
+# switch less per message, which on a machine with fewer cores than processes is much of a
+# message's cost (chapter 3, six robots: 310 -> 420-450 ticks/s). The transmit runtime keeps
+# its own thread: handed over as well, client sessions never got their declarations out.
+DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
 
 
 def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:

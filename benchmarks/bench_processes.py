@@ -25,6 +25,7 @@ import time
 import uuid
 from pathlib import Path
 
+from bus.zenoh_transport import DEFAULT_RUNTIME
 from formation.generate import ring_scenario
 from formation.processes import bus_plan, run_processes
 from scenarios import load_scenario
@@ -34,10 +35,17 @@ from scenarios.schema import Scenario
 HERE = Path(__file__).resolve().parent
 
 
-def floor(scenario: Scenario, ticks: int, plain: bool = False) -> float:
-    """Ticks/s of the bare zenoh floor for this scenario's graph and reference (``plain``: the
-    floor's callbacks without a kept thread state, as a program using zenoh naively)."""
-    env = {**os.environ, "FLOOR_ADOPT": "0" if plain else "1"}
+def floor(scenario: Scenario, ticks: int, stock: bool = False) -> float:
+    """Ticks/s of the bare zenoh floor for this scenario's graph and reference.
+
+    The floor runs zenoh as the project's transport does (its runtime threads, a kept thread
+    state per callback thread), so the ratio is the cost of what the project adds; ``stock``
+    runs it as zenoh comes (default runtime, plain callbacks), a program using zenoh naively."""
+    env = {**os.environ, "FLOOR_ADOPT": "0" if stock else "1"}
+    if stock:
+        env.pop("ZENOH_RUNTIME", None)
+    else:
+        env.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
     plan = bus_plan(scenario)
     prefix = f"floor/{uuid.uuid4().hex[:8]}"
     ids = list(scenario.ids)
@@ -88,13 +96,13 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="*", default=[6, 12, 24, 48])
     ap.add_argument("--ticks", type=int, default=500)
     ap.add_argument("--repeat", type=int, default=3, help="runs of each; the median is shown")
-    ap.add_argument("--plain-floor", action="store_true", help="also run the floor with plain callbacks (no kept thread state)")
+    ap.add_argument("--stock-floor", action="store_true", help="also run the floor with zenoh as it comes (default runtime, plain callbacks)")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; median of {args.repeat}")
     cases: list[tuple[str, Scenario]] = [("ch3_consensus (6)", load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]))]
     for n in args.sizes:
         cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))
-    plain_head = f"{'plain t/s':>11}{'ratio':>8}" if args.plain_floor else ""
+    plain_head = f"{'stock t/s':>11}{'ratio':>8}" if args.stock_floor else ""
     print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}"
           f"{'start s':>9}{'+ s':>7}{plain_head}")
     for name, sc in cases:
@@ -106,8 +114,8 @@ def main() -> None:
         for _ in range(args.repeat):  # interleaved, so drifting machine load hits both alike
             runs.append(ours(sc))
             floors.append(floor(sc, sc.time.ticks))
-            if args.plain_floor:
-                plains.append(floor(sc, sc.time.ticks, plain=True))
+            if args.stock_floor:
+                plains.append(floor(sc, sc.time.ticks, stock=True))
         runs.sort(key=lambda r: r["ticks_per_s"])
         o = runs[len(runs) // 2]
         f = sorted(floors)[len(floors) // 2]

@@ -8,8 +8,9 @@ command; the plant waits for every command and the reference state and starts th
 tick. Payloads are bytes of the size ours have; no codec, controller or trace.
 Handlers run in zenoh's callback thread under a lock (the fastest pattern measured here),
 and keep a Python thread state on that thread as the project's transport does (without it,
-every callback builds and drops one: about 20 % of the floor's rate; ``FLOOR_ADOPT=0`` runs
-the plain variant).
+every callback builds and drops one; ``FLOOR_ADOPT=0`` runs the plain variant).
+bench_processes.py runs it with the transport's ``ZENOH_RUNTIME`` (zenoh's threads as the
+project uses them) unless asked for the stock floor.
 
     python benchmarks/zenoh_floor.py plant N TICKS LISTEN CONNECT_JSON PREFIX
     python benchmarks/zenoh_floor.py reference LISTEN CONNECT_JSON PREFIX N_PINNED

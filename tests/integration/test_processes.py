@@ -27,7 +27,7 @@ from formation.processes import run_processes
 from plant.trace import Trace
 from scenarios import load_scenario
 
-from harness import same_trace, wait_until
+from harness import free_port, same_trace, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -293,3 +293,28 @@ def test_free_running_on_this_host_runs_in_real_time_and_says_it_is_not_determin
     tr = Trace.load(tmp_path / "f")
     age = tr.telemetry["cmd_age_ticks"]
     assert len(tr.t) == 301 and np.nanmedian(age) <= 1  # the plant applies the newest command it has
+
+
+def test_one_zenoh_thread_reads_and_handles_every_message() -> None:
+    """The transport's zenoh runtime: no acceptor or network thread between a socket and the
+    callback thread (each was a context switch per message); a user's ZENOH_RUNTIME wins."""
+    code = (
+        "import os, sys\n"
+        "from bus.cli import BusConfig\n"
+        "from bus.zenoh_transport import ZenohTransport\n"
+        "t = ZenohTransport(BusConfig(mode='peer', listen=(sys.argv[1],)))\n"
+        "names = sorted(open(f'/proc/self/task/{x}/comm').read().strip() for x in os.listdir('/proc/self/task'))\n"
+        "t.close()\n"
+        "print(' '.join(names))\n"
+    )
+
+    def threads(env: dict[str, str]) -> list[str]:
+        out = subprocess.run([sys.executable, "-c", code, f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True,
+                             env=env, timeout=60, check=True)
+        return out.stdout.split()
+
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    ours = threads(env)
+    assert "rx-0" in ours and not any(n.startswith(("acc-", "net-")) for n in ours), ours
+    stock = threads({**env, "ZENOH_RUNTIME": "(rx: (worker_threads: 1))"})
+    assert any(n.startswith("acc-") for n in stock), stock

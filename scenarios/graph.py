@@ -45,23 +45,7 @@ def pinning(ids: Sequence[str], pinned: Iterable[str]) -> FloatArray:
     return np.diag([1.0 if rid in chosen else 0.0 for rid in ids])
 
 
-def _matrix_edges(ids: Sequence[str], a: FloatArray) -> list[tuple[str, str]]:
-    n = len(ids)
-    return [(ids[i], ids[j]) for i in range(n) for j in range(i + 1, n) if a[i][j] or a[j][i]]
-
-
-def is_connected(a: FloatArray) -> bool:
-    """True when the undirected graph of ``a`` is connected."""
-    ids = [str(i) for i in range(a.shape[0])]
-    return bool(ids) and len(connected_components(ids, _matrix_edges(ids, a))) == 1
-
-
-def components(ids: Sequence[str], a: FloatArray) -> list[list[str]]:
-    """The connected components of the graph of ``a``, as lists of ids."""
-    return connected_components(ids, _matrix_edges(ids, a))
-
-
-def connected_components(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[list[str]]:
+def components(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[list[str]]:
     """The connected components (breadth-first search), each in the order of ``ids``, ordered
     by their first member."""
     nb = neighbours(ids, edges)
@@ -87,7 +71,7 @@ def unpinned_components(ids: Sequence[str], edges: Iterable[tuple[str, str]], pi
     """The components with no pinned robot: L + B is positive definite (lambda_min(L+B) > 0)
     exactly when there are none."""
     chosen = set(pinned)
-    return [c for c in connected_components(ids, edges) if not chosen.intersection(c)]
+    return [c for c in components(ids, edges) if not chosen.intersection(c)]
 
 
 @dataclass(frozen=True, slots=True)

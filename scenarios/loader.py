@@ -452,7 +452,7 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         )
 
     if len(ids) > 1 and not c.problems or (len(ids) > 1 and len(set(ids)) == len(ids) and all(ids)):
-        comps = graphs.connected_components(ids, edges)
+        comps = graphs.components(ids, edges)
         if len(comps) > 1:
             c.add("graph.edges", "graph is not connected; components: " + "; ".join("{" + ", ".join(x) + "}" for x in comps))
     if reference is not None:

@@ -25,12 +25,11 @@ def test_spectrum_of_h_matches_spec() -> None:
 
 def test_disconnected_has_repeated_zero() -> None:
     edges = [("1", "2"), ("3", "4"), ("4", "5"), ("5", "6")]
-    a = graphs.adjacency(IDS, edges)
-    assert not graphs.is_connected(a)
     sp = graphs.spectra(IDS, edges, ["1"])
     assert sum(abs(x) < 1e-12 for x in sp.laplacian) == 2
     assert sp.lambda_min_h < 1e-12  # the {3,4,5,6} component sees no pinned robot
-    assert graphs.components(IDS, a) == [["1", "2"], ["3", "4", "5", "6"]]
+    assert graphs.components(IDS, edges) == [["1", "2"], ["3", "4", "5", "6"]]
+    assert graphs.unpinned_components(IDS, edges, ["1"]) == [["3", "4", "5", "6"]]
 
 
 def test_pinning_coverage_agrees_with_the_spectrum_of_h() -> None:
@@ -47,6 +46,7 @@ def test_pinning_coverage_agrees_with_the_spectrum_of_h() -> None:
         pinned = rng.sample(ids, rng.randrange(0, 4))
         blind = graphs.unpinned_components(ids, edges, pinned)
         assert (not blind) == (graphs.spectra(ids, edges, pinned).lambda_min_h > 1e-9), (edges, pinned)
-        comps = graphs.connected_components(ids, edges)
+        comps = graphs.components(ids, edges)
         assert sorted(r for c in comps for r in c) == sorted(ids)
-        assert graphs.is_connected(graphs.adjacency(ids, edges)) == (len(comps) == 1)
+        # the multiplicity of L's zero eigenvalue is the number of components
+        assert sum(abs(x) < 1e-9 for x in graphs.spectra(ids, edges, pinned).laplacian) == len(comps)

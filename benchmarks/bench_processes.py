@@ -5,7 +5,7 @@ barrier latency p50/p99 of ``formation run --layout processes`` (from the manife
 ticks/s of the floor (benchmarks/zenoh_floor.py: bare zenoh processes, the same links and
 the same plant->robot, robot->neighbours, robot->plant messages, no codec/law/trace).
 
-    python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 500]
+    python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 500] [--stock-floor]
 
 ``start s`` is the start barrier (the plant up until tick 0: every process started, connected
 and ready); ``+ s`` is everything of ``formation run`` that is not ticking (launch, start,
@@ -102,32 +102,32 @@ def main() -> None:
     cases: list[tuple[str, Scenario]] = [("ch3_consensus (6)", load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]))]
     for n in args.sizes:
         cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))
-    plain_head = f"{'stock t/s':>11}{'ratio':>8}" if args.stock_floor else ""
+    stock_head = f"{'stock t/s':>11}{'ratio':>8}" if args.stock_floor else ""
     print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}"
-          f"{'start s':>9}{'+ s':>7}{plain_head}")
+          f"{'start s':>9}{'+ s':>7}{stock_head}")
     for name, sc in cases:
         n = len(sc.robots)
         msgs = 3 * n + 2  # measurement, shared and command per robot; clock and reference state
         runs = []
         floors = []
-        plains = []
+        stocks = []
         for _ in range(args.repeat):  # interleaved, so drifting machine load hits both alike
             runs.append(ours(sc))
             floors.append(floor(sc, sc.time.ticks))
             if args.stock_floor:
-                plains.append(floor(sc, sc.time.ticks, stock=True))
+                stocks.append(floor(sc, sc.time.ticks, stock=True))
         runs.sort(key=lambda r: r["ticks_per_s"])
         o = runs[len(runs) // 2]
         f = sorted(floors)[len(floors) // 2]
         per_msg = 1e6 / (o["ticks_per_s"] * msgs)
-        plain = ""
-        if plains:
-            p = sorted(plains)[len(plains) // 2]
-            plain = f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
+        stock = ""
+        if stocks:
+            p = sorted(stocks)[len(stocks) // 2]
+            stock = f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
         start = sorted(r["start_s"] for r in runs)[len(runs) // 2]
         extra = sorted(r["overhead_s"] for r in runs)[len(runs) // 2]
         print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{f:>11.0f}{o['ticks_per_s'] / f:>8.0%}"
-              f"{per_msg:>9.0f}{start:>9.2f}{extra:>7.2f}{plain}", flush=True)
+              f"{per_msg:>9.0f}{start:>9.2f}{extra:>7.2f}{stock}", flush=True)
         time.sleep(0.5)
 
 

@@ -92,8 +92,9 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
 # message wakes their thread (an epoll wake-up), which wakes the rx thread that decodes it and
 # runs the handler. Handed over to the rx runtime, one thread reads and handles: a context
 # switch less per message, which on a machine with fewer cores than processes is much of a
-# message's cost (chapter 3, six robots: 310 -> 420-450 ticks/s). The transmit runtime keeps
-# its own thread: handed over as well, client sessions never got their declarations out.
+# message's cost (chapter 3, six robots: 347 -> 395 ticks/s, medians of 5 alternating runs;
+# rings of 12 and 24 robots: +31 % and +12 %). The transmit runtime keeps its own thread:
+# handed over as well, client sessions never got their declarations out.
 DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
 
 

@@ -98,13 +98,19 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
 DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
 
 
+def _init_zenoh() -> None:
+    """What a process sets before its first session: zenoh's threads (unless the environment
+    says otherwise) and zenoh's own log (``RUST_LOG=zenoh=debug`` shows it on stderr)."""
+    os.environ.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
+    zenoh.try_init_log_from_env()
+
+
 def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
     """A zenoh router (a session in router mode) until ``should_stop()`` is true.
 
     Clients connect to it; it routes between them (no zenohd needed).
     """
-    os.environ.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
-    zenoh.try_init_log_from_env()
+    _init_zenoh()
     from dataclasses import replace
 
     conf = zenoh_config(replace(config, mode="router"))
@@ -152,8 +158,7 @@ class ZenohTransport(TransportBase):
     """A zenoh session behind the ``Transport`` contract. Use as a context manager."""
 
     def __init__(self, config: BusConfig) -> None:
-        os.environ.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
-        zenoh.try_init_log_from_env()  # RUST_LOG=zenoh=debug shows zenoh's own log on stderr
+        _init_zenoh()
         try:
             self._session = zenoh.open(zenoh_config(config))
         except BusError:

@@ -299,11 +299,16 @@ def test_one_zenoh_thread_reads_and_handles_every_message() -> None:
     """The transport's zenoh runtime: no acceptor or network thread between a socket and the
     callback thread (each was a context switch per message); a user's ZENOH_RUNTIME wins."""
     code = (
-        "import os, sys\n"
+        "import os, sys, time\n"
         "from bus.cli import BusConfig\n"
         "from bus.zenoh_transport import ZenohTransport\n"
         "t = ZenohTransport(BusConfig(mode='peer', listen=(sys.argv[1],)))\n"
-        "names = sorted(open(f'/proc/self/task/{x}/comm').read().strip() for x in os.listdir('/proc/self/task'))\n"
+        "def names():\n"
+        "    return sorted(open(f'/proc/self/task/{x}/comm').read().strip() for x in os.listdir('/proc/self/task'))\n"
+        "end = time.monotonic() + 10\n"  # zenoh's threads are named once they run
+        "while names().count('python') > 1 and time.monotonic() < end:\n"
+        "    time.sleep(0.01)\n"
+        "names = names()\n"
         "t.close()\n"
         "print(' '.join(names))\n"
     )

@@ -38,10 +38,11 @@ HERE = Path(__file__).resolve().parent
 def floor(scenario: Scenario, ticks: int, stock: bool = False) -> float:
     """Ticks/s of the bare zenoh floor for this scenario's graph and reference.
 
-    The floor runs zenoh as the project's transport does (its runtime threads, a kept thread
-    state per callback thread), so the ratio is the cost of what the project adds; ``stock``
-    runs it as zenoh comes (default runtime, plain callbacks), a program using zenoh naively."""
-    env = {**os.environ, "FLOOR_ADOPT": "0" if stock else "1"}
+    The floor runs zenoh as the project's processes do (its runtime threads, a kept thread
+    state per callback thread, robots and reference as SCHED_BATCH), so the ratio is the cost
+    of what the project adds; ``stock`` runs it as zenoh comes (default runtime, plain
+    callbacks, default scheduling), a program using zenoh naively."""
+    env = {**os.environ, "FLOOR_ADOPT": "0" if stock else "1", "FLOOR_BATCH": "0" if stock else "1"}
     if stock:
         env.pop("ZENOH_RUNTIME", None)
     else:

@@ -10,7 +10,8 @@ Handlers run in zenoh's callback thread under a lock (the fastest pattern measur
 and keep a Python thread state on that thread as the project's transport does (without it,
 every callback builds and drops one; ``FLOOR_ADOPT=0`` runs the plain variant).
 bench_processes.py runs it with the transport's ``ZENOH_RUNTIME`` (zenoh's threads as the
-project uses them) unless asked for the stock floor.
+project uses them) and, like the project's controllers and reference in a lockstep run, the
+robots and the reference as SCHED_BATCH (``FLOOR_BATCH=1``), unless asked for the stock floor.
 
     python benchmarks/zenoh_floor.py plant N TICKS LISTEN CONNECT_JSON PREFIX
     python benchmarks/zenoh_floor.py reference LISTEN CONNECT_JSON PREFIX N_PINNED
@@ -38,6 +39,7 @@ CLOCK = b"k" * 40
 
 
 ADOPT = os.environ.get("FLOOR_ADOPT", "1") == "1"
+BATCH = os.environ.get("FLOOR_BATCH", "0") == "1"
 _adopted: set[int] = set()
 
 
@@ -141,7 +143,14 @@ def announce_and_wait(s: zenoh.Session, prefix: str, name: str, partners_alive: 
     return [tok, lsub, rtok], stop
 
 
+def batch() -> None:
+    """SCHED_BATCH, as formation.processes.yield_on_wakeup sets it (before the session)."""
+    if BATCH:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+
+
 def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix: str, partners_alive: int, pinned: bool) -> None:
+    batch()
     s = session(listen, connect)
     lock = threading.Lock()
     shared = pub(s, f"{prefix}/r{i}/shared")
@@ -184,6 +193,7 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
 
 
 def reference(listen: str, connect: list[str], prefix: str, partners_alive: int) -> None:
+    batch()
     s = session(listen, connect)
     ref = pub(s, f"{prefix}/ref")
 

@@ -28,6 +28,25 @@ MAX_EXAMPLES = 5
 MAX_LATENCY_SAMPLES = 200_000
 
 
+_POLICIES = {getattr(os, f"SCHED_{n}"): n.lower() for n in ("OTHER", "BATCH", "IDLE", "FIFO", "RR") if hasattr(os, f"SCHED_{n}")}
+
+
+def scheduling() -> str:
+    """The scheduling policy of this process's threads: "other", "batch", ... ("+"-joined
+    if they differ; "unknown" where the OS does not tell)."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return "unknown"
+    seen = set()
+    for tid in tids:
+        try:
+            seen.add(_POLICIES.get(os.sched_getscheduler(tid), "?"))
+        except (OSError, AttributeError):  # a thread that has just ended; no sched_getscheduler
+            pass
+    return "+".join(sorted(seen)) or "unknown"
+
+
 class NodeBase:
     """Shared plumbing of a node. Subclasses implement ``start`` and the protocol."""
 
@@ -144,6 +163,7 @@ class NodeBase:
             "reject_examples": list(self.reject_examples),
             "final": final,
             "cpu_s": time.process_time(),
+            "scheduling": scheduling(),
             "error": self.error,
         }
 

@@ -45,6 +45,10 @@ def test_processes_layout_gives_the_inprocess_trace_bit_for_bit(tmp_path: Path) 
     assert all(proc["exit_code"] == 0 for proc in m["launcher"]["processes"])
     assert len({proc["pid"] for proc in m["launcher"]["processes"]}) == 8  # really 8 processes
     assert m["rejected_messages"] == {}
+    # lockstep: woken controllers and the reference do not preempt the running process (every
+    # thread, zenoh's included); the plant is scheduled as usual
+    sched = {name: info["scheduling"] for name, info in m["participants"].items()}
+    assert sched == {**{f"agent/{r}": "batch" for r in s.ids}, "reference/reference": "batch", "plant": "other"}
 
 
 def test_agents_receive_only_from_their_neighbours(tmp_path: Path) -> None:
@@ -289,6 +293,7 @@ def test_free_running_on_this_host_runs_in_real_time_and_says_it_is_not_determin
     assert r.ok, r.error
     m = json.loads((tmp_path / "f" / "manifest.json").read_text())
     assert m["deterministic"] is False and m["clock"] == "wall"
+    assert {info["scheduling"] for info in m["participants"].values()} == {"other"}  # answering in real time comes first
     assert m["timings"]["wall_s"] >= 3.0 and "late_ticks" in m["timings"]  # 300 ticks of 10 ms: never faster than real time
     tr = Trace.load(tmp_path / "f")
     age = tr.telemetry["cmd_age_ticks"]

@@ -5,7 +5,11 @@ barrier latency p50/p99 of ``formation run --layout processes`` (from the manife
 ticks/s of the floor (benchmarks/zenoh_floor.py: bare zenoh processes, the same links and
 the same plant->robot, robot->neighbours, robot->plant messages, no codec/law/trace).
 
-    python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 500] [--stock-floor]
+    python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 500] [--stock-floor] [--codec-floor]
+
+``--codec-floor`` adds the floor whose messages are ours, built, encoded and decoded by the
+project's codec at every put and delivery: between it and the floor is what the wire format
+costs, between it and ours what the nodes (bookkeeping, law, dynamics, trace) cost.
 
 ``start s`` is the start barrier (the plant up until tick 0: every process started, connected
 and ready); ``+ s`` is everything of ``formation run`` that is not ticking (launch, start,
@@ -35,14 +39,16 @@ from scenarios.schema import Scenario
 HERE = Path(__file__).resolve().parent
 
 
-def floor(scenario: Scenario, ticks: int, stock: bool = False) -> float:
+def floor(scenario: Scenario, ticks: int, stock: bool = False, codec: bool = False) -> float:
     """Ticks/s of the bare zenoh floor for this scenario's graph and reference.
 
     The floor runs zenoh as the project's processes do (its runtime threads, a kept thread
     state per callback thread, robots and reference as SCHED_BATCH), so the ratio is the cost
     of what the project adds; ``stock`` runs it as zenoh comes (default runtime, plain
-    callbacks, default scheduling), a program using zenoh naively."""
-    env = {**os.environ, "FLOOR_ADOPT": "0" if stock else "1", "FLOOR_BATCH": "0" if stock else "1"}
+    callbacks, default scheduling), a program using zenoh naively; ``codec`` builds, encodes
+    and decodes every message with the project's codec (what the wire format costs)."""
+    env = {**os.environ, "FLOOR_ADOPT": "0" if stock else "1", "FLOOR_BATCH": "0" if stock else "1",
+           "FLOOR_CODEC": "1" if codec else "0"}
     if stock:
         env.pop("ZENOH_RUNTIME", None)
     else:
@@ -98,12 +104,14 @@ def main() -> None:
     ap.add_argument("--ticks", type=int, default=500)
     ap.add_argument("--repeat", type=int, default=3, help="runs of each; the median is shown")
     ap.add_argument("--stock-floor", action="store_true", help="also run the floor with zenoh as it comes (default runtime, plain callbacks)")
+    ap.add_argument("--codec-floor", action="store_true", help="also run the floor with our payloads, encoded and decoded by our codec")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; median of {args.repeat}")
     cases: list[tuple[str, Scenario]] = [("ch3_consensus (6)", load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]))]
     for n in args.sizes:
         cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))
     stock_head = f"{'stock t/s':>11}{'ratio':>8}" if args.stock_floor else ""
+    stock_head += f"{'codec t/s':>11}{'ratio':>8}" if args.codec_floor else ""
     print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}"
           f"{'start s':>9}{'+ s':>7}{stock_head}")
     for name, sc in cases:
@@ -112,11 +120,14 @@ def main() -> None:
         runs = []
         floors = []
         stocks = []
+        codecs = []
         for _ in range(args.repeat):  # interleaved, so drifting machine load hits both alike
             runs.append(ours(sc))
             floors.append(floor(sc, sc.time.ticks))
             if args.stock_floor:
                 stocks.append(floor(sc, sc.time.ticks, stock=True))
+            if args.codec_floor:
+                codecs.append(floor(sc, sc.time.ticks, codec=True))
         runs.sort(key=lambda r: r["ticks_per_s"])
         o = runs[len(runs) // 2]
         f = sorted(floors)[len(floors) // 2]
@@ -125,6 +136,9 @@ def main() -> None:
         if stocks:
             p = sorted(stocks)[len(stocks) // 2]
             stock = f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
+        if codecs:
+            p = sorted(codecs)[len(codecs) // 2]
+            stock += f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
         start = sorted(r["start_s"] for r in runs)[len(runs) // 2]
         extra = sorted(r["overhead_s"] for r in runs)[len(runs) // 2]
         print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{f:>11.0f}{o['ticks_per_s'] / f:>8.0%}"

@@ -5,7 +5,9 @@ on the clock, puts its state (to the plant and the pinned robots); each robot, o
 measurement, puts its shared state once (its neighbours subscribe); each robot, with its
 measurement, every neighbour's shared state (and the reference state if pinned), puts a
 command; the plant waits for every command and the reference state and starts the next
-tick. Payloads are bytes of the size ours have; no codec, controller or trace.
+tick. Payloads are bytes of the size ours have; no codec, controller or trace. With
+``FLOOR_CODEC=1`` every message is built, encoded and decoded by the project's codec (ours
+as they are, at every put and every delivery): what the wire format costs by itself.
 Handlers run in zenoh's callback thread under a lock (the fastest pattern measured here),
 and keep a Python thread state on that thread as the project's transport does (without it,
 every callback builds and drops one; ``FLOOR_ADOPT=0`` runs the plain variant).
@@ -31,16 +33,40 @@ from collections.abc import Callable
 
 import zenoh
 
+ADOPT = os.environ.get("FLOOR_ADOPT", "1") == "1"
+BATCH = os.environ.get("FLOOR_BATCH", "0") == "1"
+CODEC = os.environ.get("FLOOR_CODEC", "0") == "1"
+_adopted: set[int] = set()
+
+if CODEC:  # the wire format's own cost: every payload encoded and decoded by the project's codec
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
+    from bus.codec import decode_timed, encode
+    from bus.messages import Clock, Command, Measurement, Reference, Shared
+
+    RUN = "ch3_consensus"  # a run id of the length ours have
+    STATE = (1.25, -0.5, 0.75, 0.5, 0.125)
+
+    _MESSAGES = {  # as ours are: our states, the telemetry of law 3.A
+        "meas": lambda who: Measurement(who, 7, STATE),
+        "shared": lambda who: Shared(who, 7, STATE, {}),
+        "cmd": lambda who: Command(who, 7, (0.5, 0.125), {"s_x": 0.25, "s_y": -0.75}),
+        "ref": lambda who: Reference(7, STATE + (0.0, 0.0)),
+        "clock": lambda who: Clock(7),
+    }
+
+    def payload(kind: str, sender: str) -> bytes:
+        """A message of ``kind`` from ``sender``, built and encoded (as each of ours is)."""
+        return encode(_MESSAGES[kind](sender), RUN, sender)
+
+    def received(sample: zenoh.Sample, kind: str) -> None:
+        decode_timed(sample.payload.to_bytes(), kind, RUN, None)
+
+# otherwise bytes of the size ours have, sent as they are and not looked at
 MEAS = b"m" * 80
 SHARED = b"s" * 90
 CMD = b"c" * 70
 REF = b"r" * 100
 CLOCK = b"k" * 40
-
-
-ADOPT = os.environ.get("FLOOR_ADOPT", "1") == "1"
-BATCH = os.environ.get("FLOOR_BATCH", "0") == "1"
-_adopted: set[int] = set()
 
 
 def callback(fn: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback:
@@ -81,11 +107,13 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
     expected = n + 1  # every command and the reference state
 
     def start_tick() -> None:
-        clock.put(CLOCK)
+        clock.put(payload("clock", "plant") if CODEC else CLOCK)
         for p in meas:
-            p.put(MEAS)
+            p.put(payload("meas", "plant") if CODEC else MEAS)
 
-    def on_cmd(sample: zenoh.Sample) -> None:
+    def on_cmd(sample: zenoh.Sample, kind: str = "cmd") -> None:
+        if CODEC:
+            received(sample, kind)
         with lock:
             got[0] += 1
             if got[0] == expected:
@@ -97,7 +125,7 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
                 start_tick()
 
     subs = [s.declare_subscriber(f"{prefix}/r{i}/cmd", callback(on_cmd)) for i in range(n)]
-    subs.append(s.declare_subscriber(f"{prefix}/ref", callback(on_cmd)))
+    subs.append(s.declare_subscriber(f"{prefix}/ref", callback((lambda sample: on_cmd(sample, "ref")) if CODEC else on_cmd)))
     alive = set()
     ready = threading.Event()
 
@@ -164,15 +192,19 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
             have["meas"] = 0
             have["nb"] = early[0]
             early[0] = 0
-            cmd.put(CMD)
+            cmd.put(payload("cmd", f"r{i}") if CODEC else CMD)
 
     def on_meas(sample: zenoh.Sample) -> None:
+        if CODEC:
+            received(sample, "meas")
         with lock:
             have["meas"] = 1
-            shared.put(SHARED)
+            shared.put(payload("shared", f"r{i}") if CODEC else SHARED)
             maybe_cmd()
 
-    def on_shared(sample: zenoh.Sample) -> None:
+    def on_shared(sample: zenoh.Sample, kind: str = "shared") -> None:
+        if CODEC:
+            received(sample, kind)
         with lock:
             if have["nb"] >= need:  # a neighbour already in the next tick
                 early[0] += 1
@@ -183,7 +215,7 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
     subs = [s.declare_subscriber(f"{prefix}/r{i}/meas", callback(on_meas))]
     subs += [s.declare_subscriber(f"{prefix}/r{j}/shared", callback(on_shared)) for j in neighbours]
     if pinned:
-        subs.append(s.declare_subscriber(f"{prefix}/ref", callback(on_shared)))
+        subs.append(s.declare_subscriber(f"{prefix}/ref", callback((lambda sample: on_shared(sample, "ref")) if CODEC else on_shared)))
     entities, stop = announce_and_wait(s, prefix, f"r{i}", partners_alive)
     stop.wait(600)
     print(json.dumps({"robot": i, "cpu_s": time.process_time()}), file=sys.stderr, flush=True)
@@ -198,7 +230,9 @@ def reference(listen: str, connect: list[str], prefix: str, partners_alive: int)
     ref = pub(s, f"{prefix}/ref")
 
     def on_clock(sample: zenoh.Sample) -> None:
-        ref.put(REF)
+        if CODEC:
+            received(sample, "clock")
+        ref.put(payload("ref", "reference") if CODEC else REF)
 
     sub = s.declare_subscriber(f"{prefix}/clock", callback(on_clock))
     entities, stop = announce_and_wait(s, prefix, "reference", partners_alive)

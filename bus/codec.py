@@ -66,12 +66,14 @@ def encode(msg: Message, run: str, sender: str) -> bytes:
     if t is Command:
         m = msg
         return _pack((SCHEMA_VERSION, "cmd", run, sender, m.tick, (tuple(map(float, m.u)), _named_body(m.telemetry)), _monotonic_ns()))
+    if t is Reference:
+        m = msg
+        return _pack((SCHEMA_VERSION, "ref", run, sender, m.tick, tuple(map(float, m.state)), _monotonic_ns()))
+    if t is Clock:
+        m = msg
+        return _pack((SCHEMA_VERSION, "clock", run, sender, m.tick, None, _monotonic_ns()))
     body: Any
-    if isinstance(msg, Reference):
-        body = [float(x) for x in msg.state]
-    elif isinstance(msg, Clock):
-        body = None
-    elif isinstance(msg, Control):
+    if isinstance(msg, Control):
         body = [msg.event, msg.reason]
     elif isinstance(msg, Info):
         body = [msg.role, msg.ident, dict(msg.data)]

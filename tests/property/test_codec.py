@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bus.codec import decode, encode
-from bus.messages import Clock, Command, Control, Measurement, Reference, Shared
+from bus.messages import Clock, Command, Control, Info, Measurement, Reference, Shared
 from formation.errors import DecodeError
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
@@ -48,6 +48,19 @@ def test_reference_clock_control_round_trip(k: int, s: tuple[float, ...]) -> Non
     assert decode(encode(Clock(k), "r", "plant"), Clock.KIND, "r", "plant") == Clock(k)
     c = Control(k, "abort", "why")
     assert decode(encode(c, "r", "plant"), Control.KIND, "r", "plant") == c
+
+
+@given(ident, ticks, st.tuples(*[finite] * 7), names)
+def test_every_kind_is_written_as_msgpack_writes_its_envelope(who: str, k: int, s: tuple[float, ...], extra: dict[str, float]) -> None:
+    """Encoded by msgspec or by msgpack, a payload is the bytes msgpack's Packer writes for the
+    envelope [schema, kind, run, sender, tick, body, sent_ns] (floats as doubles)."""
+    msgs = [Measurement(who, k, s[:5]), Shared(who, k, s[:5], extra), Command(who, k, s[:2], extra),
+            Reference(k, s), Clock(k), Control(k, "end", ""), Info("agent", who, {"n": 1})]
+    for msg in msgs:
+        payload = encode(msg, "run", who)
+        envelope = msgpack.unpackb(payload)
+        assert envelope[:5] == [1, msg.KIND, "run", who, getattr(msg, "tick", 0)]
+        assert msgpack.Packer(use_bin_type=True).pack(envelope) == payload, msg
 
 
 def good() -> bytes:

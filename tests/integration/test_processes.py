@@ -120,9 +120,11 @@ def test_a_missing_agent_is_named_after_the_start_timeout(start_layout) -> None:
 
 
 def test_foreign_session_messages_are_ignored_and_counted(start_layout, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    # long enough that the run is still going when the rogue's last message lands (its final
-    # counters are sent at the end: a shorter run once ended with 19 of the 20 counted)
-    s = load_scenario("ch3_consensus", ["time.duration_s=15"])
+    # long enough that the run is still going when the rogue's last message lands, about 1.5 s
+    # after it sees the run (the final counters are sent at the end: 1500 ticks, under 3 s since
+    # the controllers run as SCHED_BATCH, ended once with 19 of the 20 counted); 4000 ticks take
+    # 4 s even at 1000 ticks/s
+    s = load_scenario("ch3_consensus", ["time.duration_s=40"])
     lay = start_layout(s)
     keys = Keys(run_prefix(lay.run_id))
     plant_ep = lay.plan["plant"].listen[0]

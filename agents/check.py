@@ -47,7 +47,7 @@ def check_controller(law: Any, obs: Observation) -> None:
     shared = law.shared(state, obs.own)
     if not all(isinstance(k, str) and isinstance(v, float) and math.isfinite(v) for k, v in dict(shared).items()):
         problems.append(f"shared() must map names to finite floats, got {shared!r}")
-    s1, out1 = law.update(state, obs)
+    _, out1 = law.update(state, obs)
     problems += _output_problems(out1, "update")
     if obs != obs_copy:
         problems.append("update mutated its observation")

@@ -225,7 +225,7 @@ class BioBackstepping(Backstepping):
     """(2.25) with shunting neurons on x_bar and sin(theta_je), zero initial state (§2.8)."""
 
     PARAMS: ClassVar[Mapping[str, Any]] = {**FOLLOWER_PARAMS, **NEURON_PARAMS}
-    neuron: Shunting = Shunting(5.0, 5.0, 5.0)
+    neuron: Shunting = Shunting(5.0, 5.0, 5.0)  # noqa: RUF009 - frozen: one shared default is safe
 
     @classmethod
     def build(cls, scenario: Scenario, robot_id: str) -> BioBackstepping:

@@ -25,8 +25,8 @@ from agents.contract import (
     ReferenceState,
     RobotState,
 )
-from bus.impair import PERFECT, Link, in_range, input_streams, links_for, newest_arrived
 from agents.reference import ReferenceGenerator
+from bus.impair import PERFECT, Link, in_range, input_streams, links_for, newest_arrived
 from bus.messages import Command, Control, Measurement, Reference, Shared
 from bus.node import NodeBase
 from bus.transport import Transport

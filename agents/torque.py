@@ -25,7 +25,13 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from agents.contract import Observation, Output, RobotState
-from agents.laws import _check_consensus, _consensus_geometry, _ConsensusGeometry, consensus_error, saturate
+from agents.laws import (
+    _check_consensus,
+    _consensus_geometry,
+    _ConsensusGeometry,
+    consensus_error,
+    saturate,
+)
 from formation.geometry import front_point_velocity
 from scenarios.schema import Scenario
 

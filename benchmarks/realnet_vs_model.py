@@ -85,8 +85,8 @@ def main() -> int:
         return 2
     out = a.out or Path(tempfile.mkdtemp(prefix="realnet-"))
     print(f"machine: {platform.machine()}, {platform.python_version()}; ch3_consensus, {a.duration:g} s, dt = 10 ms; runs in {out}")
-    head = (f"| D ms | loss | real: command age | model | real: neighbour age | model | real: pattern err mean/last (m) "
-            f"| model | packets dropped |")
+    head = ("| D ms | loss | real: command age | model | real: neighbour age | model | real: pattern err mean/last (m) "
+            "| model | packets dropped |")
     print(head)
     print("|" + "---|" * 9)
     for d_ms, p in GRID:

@@ -195,7 +195,7 @@ def _decode_checked(payload: bytes, kind: str, run: str, sender: str | None) -> 
         raise DecodeError(f"payload of {len(payload)} bytes is larger than {MAX_PAYLOAD}")
     try:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
-    except Exception as exc:  # msgpack raises several unrelated types on garbage
+    except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types on garbage
         raise DecodeError(f"not msgpack: {type(exc).__name__}: {exc}") from None
     if type(obj) is not list or len(obj) != 7:
         raise DecodeError(f"not a message envelope: {_short(obj)}")

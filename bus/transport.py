@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from contextlib import AbstractContextManager
-from typing import Protocol
+from typing import Protocol, Self
 
 PayloadHandler = Callable[[str, bytes], None]
 """Called with (key, payload) for each message received on a subscribed key."""
@@ -97,7 +97,7 @@ class TransportBase:
     def publications(self) -> list[str]:
         return list(self._publications)
 
-    def __enter__(self) -> TransportBase:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

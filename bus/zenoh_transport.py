@@ -34,7 +34,7 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
     """Build the session config: file first, then the flags, multicast scouting off."""
     try:
         conf = zenoh.Config.from_file(str(bc.config_file)) if bc.config_file else zenoh.Config()
-    except Exception as exc:  # zenoh raises ZError; anything here is a bad file
+    except Exception as exc:  # noqa: BLE001 - zenoh raises ZError; anything here is a bad file
         raise BusError(f"zenoh config {bc.config_file}: {exc}") from None
     def put(key: str, value: Any) -> None:
         try:
@@ -258,7 +258,7 @@ class ZenohTransport(TransportBase):
         for e in reversed(self._entities):
             try:
                 e.undeclare()
-            except Exception:  # noqa: BLE001 - closing anyway
+            except Exception:  # noqa: BLE001, S110 - closing anyway: what is left goes with the session
                 pass
         self._entities.clear()
         self._session.close()

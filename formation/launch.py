@@ -145,7 +145,7 @@ def plant_manifest(plant: PlantNode, scenario: Scenario, layout: str, run_id: st
         "layout": layout,
         "status": plant.status,
         "error": plant.error,
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "scenario_source": scenario.source,
         "seed": scenario.seed,
         "deterministic": not scenario.run.free_running,

@@ -173,7 +173,7 @@ def summarize(trace: Trace) -> dict[str, Any]:
     out: dict[str, Any] = {
         "scenario": trace.scenario.get("name"),
         "complete": trace.complete,
-        "ticks": int(len(t)),
+        "ticks": len(t),
         "duration_s": float(t[-1]) if len(t) else 0.0,
         "peak_abs_v_mps": float(np.abs(trace.state[:, :, 3]).max()) if len(t) else math.nan,
         "peak_abs_w_radps": float(np.abs(trace.state[:, :, 4]).max()) if len(t) else math.nan,

@@ -365,7 +365,7 @@ def launch(specs: Sequence[ProcessSpec], plant_stderr: Any = None) -> dict[str, 
             time.sleep(wait)
         assert sp.log is not None
         sp.log.parent.mkdir(parents=True, exist_ok=True)
-        log = open(sp.log, "wb")
+        log = open(sp.log, "wb")  # noqa: SIM115 - the child writes it for its whole life
         stderr = plant_stderr if (sp.role == "plant" and plant_stderr is not None) else log
         procs[sp.name] = subprocess.Popen(
             [*sp.prefix, sys.executable, "-m", "formation.cli", *sp.args],

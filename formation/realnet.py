@@ -20,7 +20,7 @@ import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from formation.errors import CosimError
 from formation.launch import RunResult, new_run_id, write_manifest
@@ -51,7 +51,7 @@ class Namespaces:
         self.hub = f"rn{tag}-hub"
         self.spokes = [f"rn{tag}-{i}" for i in range(1, n + 1)]
 
-    def __enter__(self) -> Namespaces:
+    def __enter__(self) -> Self:
         try:
             for ns in [self.hub, *self.spokes]:
                 ip("netns", "add", ns)

@@ -115,7 +115,7 @@ class FmuRobot:
         self.tick = 0
         self.fmu: Any = None
         cs = self.md.coSimulation
-        kwargs = dict(guid=self.md.guid, unzipDirectory=self._dir, modelIdentifier=cs.modelIdentifier, instanceName=spec.id)
+        kwargs = {"guid": self.md.guid, "unzipDirectory": self._dir, "modelIdentifier": cs.modelIdentifier, "instanceName": spec.id}
         if self.md.fmiVersion == "3.0":
             from fmpy.fmi3 import FMU3Slave
 

@@ -121,9 +121,9 @@ def model_description(model: str, guid: str) -> str:
     units = sorted({v.unit for v in MODELS[model] if v.unit})
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
-        f'<fmiModelDescription fmiVersion="2.0" modelName="{ident}" guid="{{{guid}}}" '
-        f'description="formation-cosim {model} robot model" generationTool="formation-cosim" '
-        'variableNamingConvention="flat" numberOfEventIndicators="0">',
+        (f'<fmiModelDescription fmiVersion="2.0" modelName="{ident}" guid="{{{guid}}}" '
+         f'description="formation-cosim {model} robot model" generationTool="formation-cosim" '
+         'variableNamingConvention="flat" numberOfEventIndicators="0">'),
         f'  <CoSimulation modelIdentifier="{ident}" canHandleVariableCommunicationStepSize="true" canBeInstantiatedOnlyOncePerProcess="false"/>',
         "  <UnitDefinitions>",
         *[f'    <Unit name="{u}"/>' for u in units],
@@ -215,7 +215,13 @@ def builtin_fmu3_kinematic() -> Path:
     """The kinematic robot as an FMI 3.0 co-simulation FMU (fmpy's C template, our integrator)."""
     import fmpy
     import jinja2
-    from fmpy.model_description import CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown
+    from fmpy.model_description import (
+        CoSimulation,
+        DefaultExperiment,
+        ModelDescription,
+        ModelVariable,
+        Unknown,
+    )
 
     header = SRC.parent / "unicycle_rk4.h"
     src_key = (_FMI3_INIT + _FMI3_STEP + repr([(v.name, v.causality, v.start) for v in MODELS["kinematic"]])).encode() + header.read_bytes()

@@ -45,7 +45,7 @@ class TraceWriter:
     def __init__(self, path: Path, header: Mapping[str, Any], flush_every: int = 10) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self._f: IO[bytes] | None = open(path, "wb")
+        self._f: IO[bytes] | None = open(path, "wb")  # noqa: SIM115 - open until close()
         self._packer = msgpack.Packer(use_bin_type=True)
         self._since_flush = 0
         self._flush_every = flush_every

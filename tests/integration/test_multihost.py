@@ -18,8 +18,14 @@ from pathlib import Path
 import pytest
 
 from formation.launch import new_run_id, run_inprocess
-from formation.processes import launch, process_specs, router_plan, wait_all, write_scenario_files, StopFlag
-from plant.trace import Trace
+from formation.processes import (
+    StopFlag,
+    launch,
+    process_specs,
+    router_plan,
+    wait_all,
+    write_scenario_files,
+)
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.integration

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from harness import free_port, same_trace, wait_until
 
 from bus.cli import BusConfig
 from bus.codec import encode
@@ -26,8 +27,6 @@ from formation.launch import run_inprocess
 from formation.processes import run_processes
 from plant.trace import Trace
 from scenarios import load_scenario
-
-from harness import free_port, same_trace, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -62,7 +61,7 @@ def test_agents_receive_only_from_their_neighbours(tmp_path: Path) -> None:
         if s.is_pinned(rid):
             allowed.add(keys.reference_state)
         assert set(info["received"]) <= allowed, (rid, set(info["received"]) - allowed)
-        assert set(k for k in info["subscriptions"] if not k.startswith("liveliness:")) == allowed
+        assert {k for k in info["subscriptions"] if not k.startswith("liveliness:")} == allowed
         for j in s.neighbours[rid]:
             assert info["received"][keys.shared(j)] == s.time.ticks + 1
         assert not any("*" in k for k in info["subscriptions"] if not k.startswith("liveliness:"))
@@ -239,7 +238,7 @@ def test_through_a_router_every_process_a_client(tmp_path: Path) -> None:
     s = load_scenario("ch3_consensus", ["time.duration_s=2"])
     r = run_processes(s, tmp_path / "r", quiet=True, router=True)
     assert r.ok, r.error
-    assert [p["name"] for p in r.manifest["launcher"]["processes"]][0] == "router"
+    assert r.manifest["launcher"]["processes"][0]["name"] == "router"
     assert all(p["exit_code"] == 0 for p in r.manifest["launcher"]["processes"])
     assert (tmp_path / "r" / "trace.msgpack").read_bytes() == (run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack").read_bytes()
 

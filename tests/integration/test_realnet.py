@@ -9,7 +9,6 @@ into stalls (no message is lost, some arrive very late) rather than into indepen
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path

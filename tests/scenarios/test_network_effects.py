@@ -9,6 +9,7 @@ Ring of six single integrators, linear consensus, gain 1, h = 0.033 s (lambda_ma
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -62,7 +63,7 @@ def test_delays_are_recorded_per_message(run_scenario) -> None:  # type: ignore[
 def test_chapter_3_formation_error_grows_with_the_delay(tmp_path: Path) -> None:
     res = run_sweep("ch3_consensus", ["network.delay=0,1,2,5,10"], None, tmp_path / "sweep", ["time.duration_s=30"], progress=False)
     errors = [float(r["pattern_m_max_last_quarter_mean"]) for r in res["summary"]]
-    assert all(b > a for a, b in zip(errors, errors[1:])), errors
+    assert all(b > a for a, b in itertools.pairwise(errors)), errors
     assert errors[0] < 0.01 and errors[-1] > 1.0
     for f in ("results.csv", "summary.csv", "summary.md"):
         assert (tmp_path / "sweep" / f).stat().st_size > 100

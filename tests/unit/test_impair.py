@@ -26,7 +26,7 @@ def ci(p: float, n: int) -> float:
     return 4 * math.sqrt(p * (1 - p) / n)  # 4 sigma
 
 
-def link(delay: DelayModel = DelayModel(), loss: LossModel = LossModel(), sender: str = "a") -> ImpairedLink:
+def link(delay: DelayModel = DelayModel(), loss: LossModel = LossModel(), sender: str = "a") -> ImpairedLink:  # noqa: B008 - frozen
     return ImpairedLink(link_key(7, sender, "b", "shared"), delay, loss)
 
 

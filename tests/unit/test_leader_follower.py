@@ -66,7 +66,7 @@ def test_auxiliary_law_makes_the_axle_errors_a_unicycle_tracking_error() -> None
         v_d, w_d = auxiliary_rates(li, theta_d, L_d, psi_d, D)
 
         def bars(l: RobotState, f: RobotState, td: float) -> tuple[float, float, float]:
-            e = formation_errors(l, f, L_d, psi_d, D)
+            e = formation_errors(l, f, L_d, psi_d, D)  # noqa: B023 - called in this iteration
             th = td - f.theta_rad
             return e.x_je - D * (math.cos(th) - 1), e.y_je - D * math.sin(th), th
 

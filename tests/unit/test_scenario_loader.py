@@ -157,8 +157,8 @@ def test_check_command_prints_spectra_or_problems(tmp_path: Path) -> None:
 
 def test_events_are_validated_all_at_once() -> None:
     probs = problems_of("ch2_five", (
-        "events=[{kind = 'displace', at_s = 30.005, robot = 'F1'}, {kind = 'teleport', at_s = 1.0, robot = 'F1'},"
-        " {kind = 'displace', at_s = 99.0, robot = 'F9', dz_m = 1.0}]",
+        ("events=[{kind = 'displace', at_s = 30.005, robot = 'F1'}, {kind = 'teleport', at_s = 1.0, robot = 'F1'},"
+         " {kind = 'displace', at_s = 99.0, robot = 'F9', dz_m = 1.0}]"),
     ))
     joined = "\n".join(probs)
     assert "events[0].at_s: must fall on a tick of dt_s = 0.01 s (got 30.005)" in joined
@@ -196,9 +196,9 @@ def test_network_section_problems_all_at_once() -> None:
 
 def test_controller_outages_are_validated_all_at_once() -> None:
     probs = problems_of("ch3_consensus", (
-        "events=[{kind='kill_agent', at_s=0.0, robot='r1'}, {kind='kill_agent', at_s=5.0, until_s=5.0, robot='r3', policy='coast'},"
-        " {kind='kill_agent', at_s=10.0, until_s=20.0, robot='r2'}, {kind='kill_agent', at_s=15.0, until_s=25.0, robot='r5'},"
-        " {kind='kill_agent', at_s=30.0, until_s=90.0, robot='r6', from='r1'}]",
+        ("events=[{kind='kill_agent', at_s=0.0, robot='r1'}, {kind='kill_agent', at_s=5.0, until_s=5.0, robot='r3', policy='coast'},"
+         " {kind='kill_agent', at_s=10.0, until_s=20.0, robot='r2'}, {kind='kill_agent', at_s=15.0, until_s=25.0, robot='r5'},"
+         " {kind='kill_agent', at_s=30.0, until_s=90.0, robot='r6', from='r1'}]"),
     ))
     joined = "\n".join(probs)
     assert "events[0].at_s: must be after the start" in joined

@@ -67,6 +67,11 @@ class ReferenceState(msgspec.Struct, frozen=True):
     dw_radps2: float
     stamp_tick: int
 
+    @classmethod
+    def of(cls, values: tuple[float, ...], stamp_tick: int) -> ReferenceState:
+        """From the seven numbers of a reference message, sent at ``stamp_tick``."""
+        return cls(values[0], values[1], values[2], values[3], values[4], values[5], values[6], stamp_tick)
+
 
 class ReferenceMotion(msgspec.Struct, frozen=True):
     """The reference's heading, velocities and derivatives, without its position."""

@@ -276,7 +276,7 @@ class AgentNode(NodeBase):
             got_r = newest_arrived(self._ref_buf, self._link("reference"), k, self._exact)
             if got_r is not None:
                 s, r = got_r
-                reference = ReferenceState(*r.state, stamp_tick=s)
+                reference = ReferenceState.of(r.state, s)
         own = m.state
         if self._own_via_network:
             got_o = newest_arrived(self._own_buf, self._link("measurement"), k, self._exact)
@@ -317,7 +317,7 @@ class AgentNode(NodeBase):
         reference = None
         if self.pinned and self._ref_buf:
             s, r = next(iter(self._ref_buf.items()))
-            reference = ReferenceState(*r.state, stamp_tick=s)
+            reference = ReferenceState.of(r.state, s)
             ages["age_reference"] = float(k - s)
         self._act(k, msg.state, neighbours, reference, ages)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 from collections import deque
+from functools import partial
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -19,6 +20,16 @@ class _Sub:
     key: str
     handler: PayloadHandler
     owner: InMemoryTransport
+
+
+def _deliver(sub: _Sub, key: str, payload: bytes) -> None:
+    if not sub.owner.closed:  # (it may have closed since the message was queued)
+        sub.handler(key, payload)
+
+
+def _notify(handler: TokenHandler, watcher: InMemoryTransport, key: str, alive: bool) -> None:
+    if not watcher.closed:
+        handler(key, alive)
 
 
 class InMemoryBus:
@@ -40,13 +51,13 @@ class InMemoryBus:
     def _put(self, key: str, payload: bytes) -> None:
         for sub in self._subs.get(key, ()):
             if not sub.owner.closed:
-                self._queue.append(lambda s=sub: s.owner.closed or s.handler(key, payload))
+                self._queue.append(partial(_deliver, sub, key, payload))
         matching = self._pattern_cache.get(key)
         if matching is None:
             matching = self._pattern_cache[key] = [s for s in self._pattern_subs if key_matches(s.key, key)]
         for sub in matching:
             if not sub.owner.closed:
-                self._queue.append(lambda s=sub: s.owner.closed or s.handler(key, payload))
+                self._queue.append(partial(_deliver, sub, key, payload))
 
     def _token(self, key: str, alive: bool, owner: InMemoryTransport) -> None:
         if alive:
@@ -55,13 +66,13 @@ class InMemoryBus:
             self._tokens.pop(key, None)
         for pattern, handler, watcher in self._watchers:
             if key_matches(pattern, key) and not watcher.closed:
-                self._queue.append(lambda h=handler, w=watcher: w.closed or h(key, alive))
+                self._queue.append(partial(_notify, handler, watcher, key, alive))
 
     def _watch(self, pattern: str, handler: TokenHandler, owner: InMemoryTransport) -> None:
         self._watchers.append((pattern, handler, owner))
         for key in list(self._tokens):
             if key_matches(pattern, key):
-                self._queue.append(lambda k=key: owner.closed or handler(k, True))
+                self._queue.append(partial(_notify, handler, owner, key, True))
 
     def pump(self, max_events: int | None = None) -> int:
         """Deliver queued events (and those they cause) in FIFO order; return how many."""

@@ -239,7 +239,7 @@ def router_plan(
     creds = write_security(scenario, auth_dir, run_id, tls=tls_dir is not None) if auth_dir is not None else {}
     proto = "tls" if tls_dir is not None else "tcp"
 
-    def tls(name: str) -> dict[str, Path]:
+    def tls(name: str) -> dict[str, Any]:  # BusConfig's tls_ca, tls_cert and tls_key
         if tls_dir is None:
             return {}
         return {"tls_ca": tls_dir / "ca.pem", "tls_cert": tls_dir / f"{name}.pem", "tls_key": tls_dir / f"{name}.key"}

@@ -181,7 +181,7 @@ class PlantNode(NodeBase):
 
     def _sensed(self, r: str, k: int) -> tuple[float, ...]:
         """What robot r's sensor reports at tick k: the truth, unless a sensor fault is active."""
-        x = self.backends[r].measure()
+        x: tuple[float, ...] = self.backends[r].measure()
         for ev in self._sensor_faults.get(r, ()):
             a, b = ev.tick(self.dt), ev.until_tick(self.dt)
             if k >= a and (b is None or k < b):

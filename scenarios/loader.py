@@ -350,9 +350,9 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
     duration = c.number(tt.get("duration_s"), "time.duration_s", positive=True)
     substeps = c.integer(tt.get("substeps"), "time.substeps", minimum=1, default=1)
     if dt > 0 and duration > 0 and math.isfinite(dt) and math.isfinite(duration):
-        k = duration / dt
-        if abs(k - round(k)) > 1e-6 * max(1.0, k):
-            c.add("time.duration_s", f"must be a whole number of ticks of dt_s (got {k:.6g} ticks)")
+        n_ticks = duration / dt
+        if abs(n_ticks - round(n_ticks)) > 1e-6 * max(1.0, n_ticks):
+            c.add("time.duration_s", f"must be a whole number of ticks of dt_s (got {n_ticks:.6g} ticks)")
     time = TimeSpec(dt, duration, substeps)
 
     robot_defaults = c.table(top.get("robot", {}), "robot", (ROBOT_KEYS - {"id", "initial", "offset"}) | _all_model_params())

@@ -129,7 +129,7 @@ def yield_on_wakeup() -> None:
     or another controller in its handler): each runs its handler through instead of being
     switched out and back, with cold caches both times. The plant stays SCHED_OTHER and is
     still scheduled at once when the last command wakes it. Measured (alternating runs):
-    +13 % ticks/s for chapter 3, +21 % and +23 % for rings of 12 and 24 robots. Free-running
+    chapter 3 +5-15 % ticks/s, rings of 12 and 24 robots +15-25 %. Free-running
     runs keep the default: there a controller must answer within a tick of real time.
     No privilege is needed; where the OS has no SCHED_BATCH this does nothing.
     """

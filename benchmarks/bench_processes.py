@@ -110,10 +110,10 @@ def main() -> None:
     cases: list[tuple[str, Scenario]] = [("ch3_consensus (6)", load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]))]
     for n in args.sizes:
         cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))
-    stock_head = f"{'stock t/s':>11}{'ratio':>8}" if args.stock_floor else ""
-    stock_head += f"{'codec t/s':>11}{'ratio':>8}" if args.codec_floor else ""
+    more_head = f"{'stock t/s':>11}{'ratio':>8}" if args.stock_floor else ""
+    more_head += f"{'codec t/s':>11}{'ratio':>8}" if args.codec_floor else ""
     print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}"
-          f"{'start s':>9}{'+ s':>7}{stock_head}")
+          f"{'start s':>9}{'+ s':>7}{more_head}")
     for name, sc in cases:
         n = len(sc.robots)
         msgs = 3 * n + 2  # measurement, shared and command per robot; clock and reference state
@@ -132,17 +132,17 @@ def main() -> None:
         o = runs[len(runs) // 2]
         f = sorted(floors)[len(floors) // 2]
         per_msg = 1e6 / (o["ticks_per_s"] * msgs)
-        stock = ""
+        more = ""  # the stock and codec floors asked for
         if stocks:
             p = sorted(stocks)[len(stocks) // 2]
-            stock = f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
+            more += f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
         if codecs:
             p = sorted(codecs)[len(codecs) // 2]
-            stock += f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
+            more += f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
         start = sorted(r["start_s"] for r in runs)[len(runs) // 2]
         extra = sorted(r["overhead_s"] for r in runs)[len(runs) // 2]
         print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{f:>11.0f}{o['ticks_per_s'] / f:>8.0%}"
-              f"{per_msg:>9.0f}{start:>9.2f}{extra:>7.2f}{stock}", flush=True)
+              f"{per_msg:>9.0f}{start:>9.2f}{extra:>7.2f}{more}", flush=True)
         time.sleep(0.5)
 
 

@@ -279,8 +279,7 @@ def parse_delay(raw: Any) -> tuple[DelayModel | None, list[str]]:
         m = DelayModel("geometric", p=float(p))
     else:
         ticks, probs = raw.get("ticks"), raw.get("probabilities")
-        ok = isinstance(ticks, list) and isinstance(probs, list) and len(ticks) == len(probs) and ticks
-        if not ok or not isinstance(ticks, list) or not isinstance(probs, list):  # (the second half narrows the types)
+        if not (isinstance(ticks, list) and isinstance(probs, list) and len(ticks) == len(probs) and ticks):
             problems.append("ticks and probabilities must be lists of the same, non-zero length")
             return None, problems
         if any(isinstance(t, bool) or not isinstance(t, int) or t < 0 for t in ticks):

@@ -142,9 +142,9 @@ def yield_on_wakeup() -> None:
         pass
 
 
-def _peer_main(node: Any, bus: BusConfig, label: str, lockstep: bool) -> int:
+def _peer_main(node: Any, bus: BusConfig, label: str) -> int:
     stop = StopFlag().install()
-    if lockstep:
+    if not node.scenario.run.free_running:
         yield_on_wakeup()  # before the session: zenoh's threads inherit it
     with open_transport(bus) as transport:  # type: ignore[attr-defined]
         serve(node, transport, stop, node.fail)
@@ -160,14 +160,14 @@ def agent_main(scenario: Scenario, robot_id: str, run_id: str, bus: BusConfig) -
     from agents.node import AgentNode
 
     node = AgentNode(scenario, robot_id, run_id, run_prefix(run_id))
-    return _peer_main(node, bus, f"agent {robot_id}", not scenario.run.free_running)
+    return _peer_main(node, bus, f"agent {robot_id}")
 
 
 def reference_main(scenario: Scenario, run_id: str, bus: BusConfig) -> int:
     from agents.reference import ReferenceNode
 
     node = ReferenceNode(scenario, run_id, run_prefix(run_id))
-    return _peer_main(node, bus, "reference", not scenario.run.free_running)
+    return _peer_main(node, bus, "reference")
 
 
 # --- the launcher ---------------------------------------------------------------------

@@ -46,7 +46,7 @@ from scenarios.loader import build_scenario
 from scenarios.schema import Scenario
 
 HZ = os.sysconf("SC_CLK_TCK")
-PERIOD_NS = 1_000_003  # a sample per this much CPU time of a thread (a fixed period, so samples
+PERIOD_NS = 1_000_003  # a sample every this much time on each CPU (a fixed period, so samples
 # count time; odd, so it does not beat with the ticks)
 
 # shared object (as perf names it) -> component; the first pattern found in the name wins
@@ -213,7 +213,7 @@ def median(xs: list[float]) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", type=int, default=0, help="robots of a generated ring; 0: the chapter-3 scenario")
-    ap.add_argument("--ticks", type=int, default=None, help="length of each run (default 72000 / N, at least 12000 for 6 robots)")
+    ap.add_argument("--ticks", type=int, default=None, help="length of each run (default 72000 / N ticks: 12000 for six robots)")
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds from the launch to the window (past the start barrier)")
     ap.add_argument("--window", type=float, default=5.0, help="seconds sampled")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each, interleaved; medians shown")
@@ -229,9 +229,9 @@ def main() -> None:
     why_not = perf_usable()
     if why_not:
         print(f"{why_not}: per-role CPU from /proc only", file=sys.stderr)
-    duration = f"{args.ticks * 0.01:g}"
-    sc: Scenario = (build_scenario(ring_scenario(args.size, duration_s=args.ticks * 0.01), f"ring_{args.size}") if args.size
-                    else load_scenario("ch3_consensus", [f"time.duration_s={duration}"]))
+    duration_s = args.ticks * 0.01  # both scenarios tick every 10 ms
+    sc: Scenario = (build_scenario(ring_scenario(args.size, duration_s=duration_s), f"ring_{args.size}") if args.size
+                    else load_scenario("ch3_consensus", [f"time.duration_s={duration_s:g}"]))
     kinds: dict[str, Callable[[], float]] = {
         "ours": lambda: ours(sc)["ticks_per_s"],
         "floor": lambda: floor(sc, sc.time.ticks),

@@ -85,6 +85,12 @@ def role_of(cmdline: list[str]) -> str | None:
     return None
 
 
+def stat(pid: int | str) -> list[str]:
+    """The fields of /proc/PID/stat after the command name (state, ppid, ...; utime is [11]).
+    Raises OSError for a process that has ended."""
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+
+
 def children() -> dict[int, str]:
     """This process's children that are processes of a run: pid -> role."""
     me = os.getpid()
@@ -93,24 +99,25 @@ def children() -> dict[int, str]:
         if not name.isdigit():
             continue
         try:
-            stat = Path(f"/proc/{name}/stat").read_text().rsplit(")", 1)[1].split()
+            ppid = int(stat(name)[1])
             cmdline = Path(f"/proc/{name}/cmdline").read_bytes().decode(errors="replace").split("\0")
         except OSError:
             continue
         role = role_of(cmdline)
-        if int(stat[1]) == me and role is not None:
+        if ppid == me and role is not None:
             out[int(name)] = role
     return out
 
 
 def cpu_s(pids: dict[int, str]) -> dict[int, float]:
+    """Each live process's CPU time so far (user + system), seconds."""
     out = {}
     for pid in pids:
         try:
-            stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            fields = stat(pid)
         except OSError:
             continue
-        out[pid] = (int(stat[11]) + int(stat[12])) / HZ
+        out[pid] = (int(fields[11]) + int(fields[12])) / HZ
     return out
 
 

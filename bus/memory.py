@@ -140,6 +140,9 @@ class InMemoryTransport(TransportBase):
     def poll(self, timeout_s: float) -> bool:
         return self.bus.pump() > 0
 
+    def wake(self) -> None:
+        pass  # poll never waits
+
     def locked(self) -> contextlib.nullcontext[None]:
         return contextlib.nullcontext()
 

@@ -67,7 +67,7 @@ class NodeBase:
         # robots this node publishes to: it declares ``sees/<ident>/<robot>`` while each one's
         # process is alive (the plant waits for them before a restarted robot's first tick)
         self.targets: frozenset[str] = frozenset()
-        self.finished = False
+        self._finished = False
         self.error: str | None = None
         self._info_pub: Publisher | None = None
 
@@ -173,6 +173,24 @@ class NodeBase:
 
     def send(self, msg: Message) -> bytes:
         return encode(msg, self.run_id, self.ident)
+
+    # --- waking the main loop -------------------------------------------------------
+    @property
+    def finished(self) -> bool:
+        """True once the node is done; setting it wakes the loop that serves the node."""
+        return self._finished
+
+    @finished.setter
+    def finished(self, value: bool) -> None:
+        self._finished = value
+        if value:
+            self.wake()
+
+    def wake(self) -> None:
+        """Have the loop serving this node look at it now (it finished, or its next deadline
+        moved earlier): that loop otherwise sleeps until the deadline it knew of."""
+        if self.transport is not None:
+            self.transport.wake()
 
     def fail(self, reason: str) -> None:
         self.error = reason

@@ -50,6 +50,10 @@ class Transport(Protocol):
         """Dispatch pending events, waiting up to ``timeout_s`` for the first; True if any."""
         ...
 
+    def wake(self) -> None:
+        """Make the pending (or the next) ``poll`` return now; callable from any thread."""
+        ...
+
     def close(self) -> None: ...
 
     def locked(self) -> AbstractContextManager[None]:

@@ -241,14 +241,18 @@ class ZenohTransport(TransportBase):
         self._subscriptions.append(f"liveliness:{key_expr}")
 
     def poll(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` (or until a liveliness change); True if one came.
+        """Wait up to ``timeout_s``, or until a liveliness change or ``wake``; True if one came.
 
         Data handlers do not wake the caller (a wake-up per message costs a context switch);
-        the caller re-checks its node at least every ``timeout_s``.
+        the node calls ``wake`` when what the caller waits for changes (it finished, or its
+        next deadline moved earlier).
         """
         happened = self._activity.wait(timeout_s) if timeout_s > 0 else self._activity.is_set()
         self._activity.clear()
         return happened
+
+    def wake(self) -> None:
+        self._activity.set()
 
     def close(self) -> None:
         with self._lock:

@@ -41,14 +41,19 @@ from scenarios.schema import Scenario
 SCENARIO_FILE = "scenario.json"
 AGENT_SCENARIO_FILE = "scenario-agents.json"  # the same without what only the plant may know
 LINGER_S = 3.0
-POLL_S = 0.05
+# The longest a serving loop sleeps. Nodes wake it when they finish or their next deadline
+# moves earlier, token changes and stop signals wake it too: this is only a safety net. (At
+# 0.05 s, the polls of a ring of 48 robots were 1000 wake-ups a second on two cores, one for
+# every five messages, each with cold caches; see the README's performance section.)
+POLL_S = 1.0
 
 
 class StopFlag:
-    """Set by SIGTERM/SIGINT; the loop turns it into a clean stop."""
+    """Set by SIGTERM/SIGINT; the loop turns it into a clean stop (``wake`` rouses it)."""
 
     def __init__(self) -> None:
         self.signal: str | None = None
+        self.wake: Callable[[], None] | None = None
 
     def install(self) -> StopFlag:
         if threading.current_thread() is threading.main_thread():
@@ -58,6 +63,10 @@ class StopFlag:
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         self.signal = signal.Signals(signum).name
+        if self.wake is not None:
+            # from another thread: the handler runs on the main thread, which may hold the
+            # lock that waking takes (then a call from here would never return)
+            threading.Thread(target=self.wake, daemon=True).start()
 
     def __bool__(self) -> bool:
         return self.signal is not None
@@ -65,6 +74,7 @@ class StopFlag:
 
 def serve(node: Node, transport: Transport, stop: StopFlag, on_stop: Callable[[str], None]) -> None:
     """Run a node until it finishes: dispatch events, fire deadlines, honour signals."""
+    stop.wake = transport.wake
     with transport.locked():
         node.start(transport)
     while True:
@@ -86,11 +96,11 @@ def serve(node: Node, transport: Transport, stop: StopFlag, on_stop: Callable[[s
 def linger(transport: Transport, until: Callable[[], bool], timeout_s: float = LINGER_S) -> None:
     """Keep dispatching until ``until()`` or the timeout (lets last messages leave)."""
     end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
+    while (now := time.monotonic()) < end:
         with transport.locked():
             if until():
                 return
-        transport.poll(POLL_S)
+        transport.poll(min(POLL_S, end - now))
 
 
 def open_transport(bus: BusConfig) -> Transport:

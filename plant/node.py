@@ -210,7 +210,7 @@ class PlantNode(NodeBase):
         if self._rejoin:
             self.phase = "rejoining"
             self._rejoin_since = self._clock()
-            self._deadline = self._rejoin_since + self.scenario.run.start_timeout_s
+            self._set_deadline(self._rejoin_since + self.scenario.run.start_timeout_s)
             self._try_rejoin()
             return
         self._publish_tick()
@@ -238,9 +238,9 @@ class PlantNode(NodeBase):
             assert self.t_start is not None
             if now > self.t_start + k * self.dt + 0.5 * self.dt:
                 self.overruns += 1
-            self._deadline = self.t_start + (k + 1) * self.dt
+            self._set_deadline(self.t_start + (k + 1) * self.dt)
         else:
-            self._deadline = now + self.scenario.run.tick_timeout_s
+            self._set_deadline(now + self.scenario.run.tick_timeout_s)
         if self._pub_clock is not None:
             self._pub_clock.put(self.send(Clock(k)))
         for r in self.ids:
@@ -351,7 +351,7 @@ class PlantNode(NodeBase):
         self.status = "ok"
         self.writer.end(self.k, "ok")
         self.phase = "ending"
-        self._deadline = self._clock() + BYE_TIMEOUT_S
+        self._set_deadline(self._clock() + BYE_TIMEOUT_S)
         self._pub_control.put(self.send(Control(self.k, "end")))
         if self._all_final():
             self._done()
@@ -377,6 +377,14 @@ class PlantNode(NodeBase):
     # --- deadlines -------------------------------------------------------------------
     def next_deadline(self) -> float | None:
         return self._deadline
+
+    def _set_deadline(self, t: float) -> None:
+        """Move the next deadline; wake the serving loop if it is now earlier (the loop sleeps
+        until the deadline it last read)."""
+        old = self._deadline
+        self._deadline = t
+        if old is None or t < old:
+            self.wake()
 
     def on_deadline(self, now_s: float) -> None:
         if self._deadline is None or now_s < self._deadline:

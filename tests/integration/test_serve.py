@@ -1,0 +1,131 @@
+"""The serving loop of a process sleeps between looks at its node; what must wake it does.
+
+Every test sets the loop's longest sleep (``POLL_S``) to 30 s, so a missed wake-up shows as a
+return 30 s late instead of at once.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import pytest
+
+from bus.cli import BusConfig
+from bus.node import NodeBase
+from bus.zenoh_transport import ZenohTransport
+from formation import processes
+from formation.processes import StopFlag, serve
+
+PROMPT_S = 0.5  # "at once": well under the 30 s sleep
+
+
+class Waiter(NodeBase):
+    """Finishes on the first message on its key (in zenoh's handler thread)."""
+
+    def __init__(self) -> None:
+        super().__init__("run", "p", "agent", "w")
+        self.finished_at: float | None = None
+
+    def start(self, transport: Any) -> None:
+        self.transport = transport
+        transport.subscribe("p/test/go", self._on_go)
+
+    def _on_go(self, key: str, payload: bytes) -> None:
+        if self.finished_at is None:
+            self.finished_at = time.monotonic()
+            self.finished = True
+
+    def next_deadline(self) -> float | None:
+        return None
+
+    def on_deadline(self, now_s: float) -> None:
+        pass
+
+
+@pytest.fixture
+def pair(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[ZenohTransport, ZenohTransport]]:
+    from harness import free_port
+
+    monkeypatch.setattr(processes, "POLL_S", 30.0)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    a = ZenohTransport(BusConfig(mode="peer", listen=(ep,), gossip=False))
+    b = ZenohTransport(BusConfig(mode="peer", connect=(ep,), gossip=False))
+    try:
+        yield a, b
+    finally:
+        b.close()
+        a.close()
+
+
+def test_a_node_that_finishes_in_a_handler_ends_the_loop_at_once(pair: tuple[ZenohTransport, ZenohTransport]) -> None:
+    served, sender = pair
+    node = Waiter()
+    pub = sender.publisher("p/test/go")
+    halt = threading.Event()
+
+    def keep_sending() -> None:  # until the subscriber is known to the sender (a put before is lost)
+        while not halt.is_set():
+            pub.put(b"go")
+            halt.wait(0.05)
+
+    th = threading.Thread(target=keep_sending)
+    th.start()
+    try:
+        serve(node, served, StopFlag(), node.fail)
+        returned = time.monotonic()
+    finally:
+        halt.set()
+        th.join()
+    assert node.finished_at is not None and node.error is None
+    assert returned - node.finished_at < PROMPT_S, returned - node.finished_at
+
+
+def test_a_stop_signal_ends_the_loop_at_once(pair: tuple[ZenohTransport, ZenohTransport]) -> None:
+    served, _ = pair
+    node = Waiter()  # never receives its message
+    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    stop = StopFlag().install()
+    sent: list[float] = []
+
+    def send_sigterm() -> None:
+        sent.append(time.monotonic())
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    timer = threading.Timer(0.3, send_sigterm)
+    timer.start()
+    try:
+        serve(node, served, stop, node.fail)
+        returned = time.monotonic()
+    finally:
+        timer.cancel()
+        for s, h in old.items():
+            signal.signal(s, h)
+    assert node.error == "stopped by SIGTERM"
+    assert sent and returned - sent[0] < PROMPT_S, returned - sent[0]
+
+
+def test_the_plant_wakes_the_loop_when_its_next_deadline_moves_earlier(tmp_path: Path) -> None:
+    """As when the run starts (the start deadline gives way to the first tick's) or ends (the
+    last reports are awaited for less than a tick's timeout)."""
+    from formation.launch import make_plant
+    from scenarios import load_scenario
+
+    plant = make_plant(load_scenario("ch3_consensus", ["time.duration_s=0.1"]), "run", "p", tmp_path, None)
+    woken: list[float | None] = []
+    plant.transport = SimpleNamespace(wake=lambda: woken.append(plant.next_deadline()))  # type: ignore[assignment]
+    try:
+        start = plant.next_deadline()
+        assert start is not None
+        plant._set_deadline(start + 5.0)  # later: the loop wakes at the earlier one and reads it then
+        assert woken == []
+        plant._set_deadline(start - 1.0)
+        assert woken == [start - 1.0]
+    finally:
+        plant.close()

@@ -47,6 +47,23 @@ def scheduling() -> str:
     return "+".join(sorted(seen)) or "unknown"
 
 
+def thread_names() -> list[str]:
+    """The names of this process's threads (zenoh's: ``rx-0``, ``tx-0``, ...), sorted; empty
+    where the OS does not tell."""
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return []
+    names = []
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                names.append(f.read().strip())
+        except OSError:  # a thread that has just ended
+            pass
+    return sorted(names)
+
+
 class NodeBase:
     """Shared plumbing of a node. Subclasses implement ``start`` and the protocol."""
 
@@ -164,6 +181,7 @@ class NodeBase:
             "final": final,
             "cpu_s": time.process_time(),
             "scheduling": scheduling(),
+            "threads": thread_names(),
             "error": self.error,
         }
 

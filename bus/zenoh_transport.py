@@ -8,9 +8,11 @@ handles under the same lock). So a node is never entered by two threads at once,
 message costs no thread hand-off.
 
 zenoh reads every link of a process on one thread, which also runs the handlers
-(``DEFAULT_RUNTIME``, unless ``ZENOH_RUNTIME`` says otherwise); a second thread writes. The
-handlers are serialised by the lock and the GIL anyway, and every thread hand-off costs a
-context switch, which on a machine with fewer cores than processes is much of a message's cost.
+(``DEFAULT_RUNTIME``, unless ``ZENOH_RUNTIME`` says otherwise); a second thread writes,
+except in the processes of a run in peer mode, where the reading thread writes too
+(``PEER_RUNTIME``). The handlers are serialised by the lock and the GIL anyway, and every
+thread hand-off costs a context switch, which on a machine with fewer cores than processes
+is much of a message's cost.
 """
 
 from __future__ import annotations
@@ -93,15 +95,22 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
 # runs the handler. Handed over to the rx runtime, one thread reads and handles: a context
 # switch less per message, which on a machine with fewer cores than processes is much of a
 # message's cost (chapter 3, six robots: 347 -> 395 ticks/s, medians of 5 alternating runs;
-# rings of 12 and 24 robots: +31 % and +12 %). The transmit runtime keeps its own thread:
-# handed over as well, client sessions never got their declarations out.
+# rings of 12 and 24 robots: +31 % and +12 %).
 DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
+# The transmit runtime handed over as well: a put from a handler is written out by the same
+# thread once the handler returns, instead of waking a transmit thread (a controller makes two
+# puts a tick: 4.6 -> 2.1 context switches per tick; 47 -> 51 ticks/s for a ring of 48 robots,
+# 4 of 4 alternating runs faster). Client sessions lose their traffic that way (zenoh 1.10:
+# a run through a router missed its first tick), and zenoh's runtime is one per process, fixed
+# by its first session: so only a process that opens just one peer session, a run's plant,
+# controller or reference process, uses it (``ZenohTransport(config, whole_process=True)``).
+PEER_RUNTIME = "(rx: (worker_threads: 1), tx: (handover: rx), acc: (handover: rx), net: (handover: rx))"
 
 
-def _init_zenoh() -> None:
+def _init_zenoh(runtime: str = DEFAULT_RUNTIME) -> None:
     """What a process sets before its first session: zenoh's threads (unless the environment
     says otherwise) and zenoh's own log (``RUST_LOG=zenoh=debug`` shows it on stderr)."""
-    os.environ.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
+    os.environ.setdefault("ZENOH_RUNTIME", runtime)
     zenoh.try_init_log_from_env()
 
 
@@ -155,10 +164,14 @@ class _Publisher:
 
 
 class ZenohTransport(TransportBase):
-    """A zenoh session behind the ``Transport`` contract. Use as a context manager."""
+    """A zenoh session behind the ``Transport`` contract. Use as a context manager.
 
-    def __init__(self, config: BusConfig) -> None:
-        _init_zenoh()
+    ``whole_process``: this is the only session the process will open (a run's plant,
+    controller or reference process); in peer mode it then uses ``PEER_RUNTIME``.
+    """
+
+    def __init__(self, config: BusConfig, whole_process: bool = False) -> None:
+        _init_zenoh(PEER_RUNTIME if whole_process and config.mode == "peer" else DEFAULT_RUNTIME)
         try:
             self._session = zenoh.open(zenoh_config(config))
         except BusError:

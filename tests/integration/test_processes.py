@@ -48,6 +48,9 @@ def test_processes_layout_gives_the_inprocess_trace_bit_for_bit(tmp_path: Path) 
     # thread, zenoh's included); the plant is scheduled as usual
     sched = {name: info["scheduling"] for name, info in m["participants"].items()}
     assert sched == {**{f"agent/{r}": "batch" for r in s.ids}, "reference/reference": "batch", "plant": "other"}
+    # peers: one zenoh thread reads, runs the handlers and writes (no transmit thread to wake)
+    for name, info in m["participants"].items():
+        assert "rx-0" in info["threads"] and not any(t.startswith("tx-") for t in info["threads"]), (name, info["threads"])
 
 
 def test_agents_receive_only_from_their_neighbours(tmp_path: Path) -> None:
@@ -241,6 +244,9 @@ def test_through_a_router_every_process_a_client(tmp_path: Path) -> None:
     assert r.manifest["launcher"]["processes"][0]["name"] == "router"
     assert all(p["exit_code"] == 0 for p in r.manifest["launcher"]["processes"])
     assert (tmp_path / "r" / "trace.msgpack").read_bytes() == (run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack").read_bytes()
+    # clients keep zenoh's transmit thread (without it, zenoh 1.10 clients lose their traffic)
+    for name, info in r.manifest["participants"].items():
+        assert "tx-0" in info["threads"], (name, info["threads"])
 
 
 def test_sigkill_of_the_plant_leaves_a_readable_trace(start_layout) -> None:  # type: ignore[no-untyped-def]

@@ -100,10 +100,11 @@ DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1), acc: (hand
 # The transmit runtime handed over as well: a put from a handler is written out by the same
 # thread once the handler returns, instead of waking a transmit thread (a controller makes two
 # puts a tick: 4.6 -> 2.1 context switches per tick; chapter 3 498 -> 521 ticks/s, 5 of 5
-# alternating runs faster; a ring of 48 robots +5-8 %). Client sessions lose their traffic that way (zenoh 1.10:
-# a run through a router missed its first tick), and zenoh's runtime is one per process, fixed
-# by its first session: so only a process that opens just one peer session, a run's plant,
-# controller or reference process, uses it (``ZenohTransport(config, whole_process=True)``).
+# alternating runs faster; a ring of 48 robots +5-8 %). Client sessions lose their traffic
+# that way (zenoh 1.10: a run through a router missed its first tick), and zenoh's runtime is
+# one per process, fixed by its first session: so only a process that opens just one peer
+# session, a run's plant, controller or reference process, uses it
+# (``ZenohTransport(config, whole_process=True)``).
 # (A put blocked on a full transmit queue would now wait for its own thread, until zenoh closes
 # the link (its block budget, wait_before_close); a run's traffic, a message or two per link
 # and tick, never fills one.)

@@ -31,17 +31,21 @@ MAX_LATENCY_SAMPLES = 200_000
 _POLICIES = {getattr(os, f"SCHED_{n}"): n.lower() for n in ("OTHER", "BATCH", "IDLE", "FIFO", "RR") if hasattr(os, f"SCHED_{n}")}
 
 
+def _thread_ids() -> list[str]:
+    """This process's thread ids (empty where the OS does not tell)."""
+    try:
+        return os.listdir("/proc/self/task")
+    except OSError:
+        return []
+
+
 def scheduling() -> str:
     """The scheduling policy of this process's threads: "other", "batch", ... ("+"-joined
     if they differ; "unknown" where the OS does not tell)."""
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        return "unknown"
     seen = set()
-    for tid in tids:
+    for tid in _thread_ids():
         try:
-            seen.add(_POLICIES.get(os.sched_getscheduler(tid), "?"))
+            seen.add(_POLICIES.get(os.sched_getscheduler(int(tid)), "?"))
         except (OSError, AttributeError):  # a thread that has just ended; no sched_getscheduler
             pass
     return "+".join(sorted(seen)) or "unknown"
@@ -50,12 +54,8 @@ def scheduling() -> str:
 def thread_names() -> list[str]:
     """The names of this process's threads (zenoh's: ``rx-0``, ``tx-0``, ...), sorted; empty
     where the OS does not tell."""
-    try:
-        tids = os.listdir("/proc/self/task")
-    except OSError:
-        return []
     names = []
-    for tid in tids:
+    for tid in _thread_ids():
         try:
             with open(f"/proc/self/task/{tid}/comm") as f:
                 names.append(f.read().strip())

@@ -29,7 +29,7 @@ import time
 import uuid
 from pathlib import Path
 
-from bus.zenoh_transport import PEER_RUNTIME
+from bus.zenoh_transport import DEFAULT_RUNTIME
 from formation.generate import ring_scenario
 from formation.processes import bus_plan, run_processes
 from scenarios import load_scenario
@@ -52,7 +52,7 @@ def floor(scenario: Scenario, ticks: int, stock: bool = False, codec: bool = Fal
     if stock:
         env.pop("ZENOH_RUNTIME", None)
     else:
-        env.setdefault("ZENOH_RUNTIME", PEER_RUNTIME)  # as our peer processes run
+        env.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
     plan = bus_plan(scenario)
     prefix = f"floor/{uuid.uuid4().hex[:8]}"
     ids = list(scenario.ids)

@@ -11,10 +11,9 @@ as they are, at every put and every delivery): what the wire format costs by its
 Handlers run in zenoh's callback thread under a lock (the fastest pattern measured here),
 and keep a Python thread state on that thread as the project's transport does (without it,
 every callback builds and drops one; ``FLOOR_ADOPT=0`` runs the plain variant).
-bench_processes.py runs it with the transport's ``PEER_RUNTIME`` (zenoh's threads as the
-project's peer processes use them) and, like the project's controllers and reference in a
-lockstep run, the robots and the reference as SCHED_BATCH (``FLOOR_BATCH=1``), unless asked
-for the stock floor.
+bench_processes.py runs it with the transport's ``ZENOH_RUNTIME`` (zenoh's threads as the
+project uses them) and, like the project's controllers and reference in a lockstep run, the
+robots and the reference as SCHED_BATCH (``FLOOR_BATCH=1``), unless asked for the stock floor.
 
     python benchmarks/zenoh_floor.py plant N TICKS LISTEN CONNECT_JSON PREFIX
     python benchmarks/zenoh_floor.py reference LISTEN CONNECT_JSON PREFIX N_PINNED

@@ -8,11 +8,9 @@ handles under the same lock). So a node is never entered by two threads at once,
 message costs no thread hand-off.
 
 zenoh reads every link of a process on one thread, which also runs the handlers
-(``DEFAULT_RUNTIME``, unless ``ZENOH_RUNTIME`` says otherwise); a second thread writes,
-except in the processes of a run in peer mode, where the reading thread writes too
-(``PEER_RUNTIME``). The handlers are serialised by the lock and the GIL anyway, and every
-thread hand-off costs a context switch, which on a machine with fewer cores than processes
-is much of a message's cost.
+(``DEFAULT_RUNTIME``, unless ``ZENOH_RUNTIME`` says otherwise); a second thread writes. The
+handlers are serialised by the lock and the GIL anyway, and every thread hand-off costs a
+context switch, which on a machine with fewer cores than processes is much of a message's cost.
 """
 
 from __future__ import annotations
@@ -95,27 +93,28 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
 # runs the handler. Handed over to the rx runtime, one thread reads and handles: a context
 # switch less per message, which on a machine with fewer cores than processes is much of a
 # message's cost (chapter 3, six robots: 347 -> 395 ticks/s, medians of 5 alternating runs;
-# rings of 12 and 24 robots: +31 % and +12 %).
+# rings of 12 and 24 robots: +31 % and +12 %). The transmit runtime keeps its own thread:
+# handed over as well, a client session's traffic never left, and a peer session that another
+# joined mid-run could stall the run (a third of the trials of the foreign-session test).
 DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
-# The transmit runtime handed over as well: a put from a handler is written out by the same
-# thread once the handler returns, instead of waking a transmit thread (a controller makes two
-# puts a tick: 4.6 -> 2.1 context switches per tick; chapter 3 498 -> 521 ticks/s, 5 of 5
-# alternating runs faster; a ring of 48 robots +5-8 %). Client sessions lose their traffic
-# that way (zenoh 1.10: a run through a router missed its first tick), and zenoh's runtime is
-# one per process, fixed by its first session: so only a process that opens just one peer
-# session, a run's plant, controller or reference process, uses it
-# (``ZenohTransport(config, whole_process=True)``).
-# (A put blocked on a full transmit queue would now wait for its own thread, until zenoh closes
-# the link (its block budget, wait_before_close); a run's traffic, a message or two per link
-# and tick, never fills one.)
-PEER_RUNTIME = "(rx: (worker_threads: 1), tx: (handover: rx), acc: (handover: rx), net: (handover: rx))"
 
 
-def _init_zenoh(runtime: str = DEFAULT_RUNTIME) -> None:
-    """What a process sets before its first session: zenoh's threads (unless the environment
-    says otherwise) and zenoh's own log (``RUST_LOG=zenoh=debug`` shows it on stderr)."""
-    os.environ.setdefault("ZENOH_RUNTIME", runtime)
+def _open_session(conf: zenoh.Config) -> zenoh.Session:
+    """Open a session with zenoh's threads as ``DEFAULT_RUNTIME`` says (unless ``ZENOH_RUNTIME``
+    does) and zenoh's own log (``RUST_LOG=zenoh=debug`` shows it on stderr).
+
+    zenoh reads ``ZENOH_RUNTIME`` once, when the process's first session starts; the variable
+    is set for that moment only, so what a user sets reaches the processes this one starts (a
+    launcher's, a test's) and nothing else does."""
+    mine = "ZENOH_RUNTIME" not in os.environ
+    if mine:
+        os.environ["ZENOH_RUNTIME"] = DEFAULT_RUNTIME
     zenoh.try_init_log_from_env()
+    try:
+        return zenoh.open(conf)
+    finally:
+        if mine:
+            os.environ.pop("ZENOH_RUNTIME", None)
 
 
 def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
@@ -123,12 +122,11 @@ def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
 
     Clients connect to it; it routes between them (no zenohd needed).
     """
-    _init_zenoh()
     from dataclasses import replace
 
     conf = zenoh_config(replace(config, mode="router"))
     try:
-        session = zenoh.open(conf)
+        session = _open_session(conf)
     except Exception as exc:  # noqa: BLE001 - ZError: port in use, bad endpoint
         raise BusError(f"cannot start the zenoh router (listen {list(config.listen)}): {exc}") from None
     try:
@@ -168,16 +166,11 @@ class _Publisher:
 
 
 class ZenohTransport(TransportBase):
-    """A zenoh session behind the ``Transport`` contract. Use as a context manager.
+    """A zenoh session behind the ``Transport`` contract. Use as a context manager."""
 
-    ``whole_process``: this is the only session the process will open (a run's plant,
-    controller or reference process); in peer mode it then uses ``PEER_RUNTIME``.
-    """
-
-    def __init__(self, config: BusConfig, whole_process: bool = False) -> None:
-        _init_zenoh(PEER_RUNTIME if whole_process and config.mode == "peer" else DEFAULT_RUNTIME)
+    def __init__(self, config: BusConfig) -> None:
         try:
-            self._session = zenoh.open(zenoh_config(config))
+            self._session = _open_session(zenoh_config(config))
         except BusError:
             raise
         except Exception as exc:  # noqa: BLE001 - ZError from open (bad endpoint, port in use)

@@ -106,7 +106,7 @@ def linger(transport: Transport, until: Callable[[], bool], timeout_s: float = L
 def open_transport(bus: BusConfig) -> Transport:
     from bus.zenoh_transport import ZenohTransport
 
-    return ZenohTransport(bus, whole_process=True)  # each entry point opens this one session
+    return ZenohTransport(bus)
 
 
 def plant_main(scenario: Scenario, run_dir: Path, run_id: str, bus: BusConfig, progress: Any = None, layout: str = "processes") -> int:

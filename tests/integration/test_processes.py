@@ -48,9 +48,12 @@ def test_processes_layout_gives_the_inprocess_trace_bit_for_bit(tmp_path: Path) 
     # thread, zenoh's included); the plant is scheduled as usual
     sched = {name: info["scheduling"] for name, info in m["participants"].items()}
     assert sched == {**{f"agent/{r}": "batch" for r in s.ids}, "reference/reference": "batch", "plant": "other"}
-    # peers: one zenoh thread reads, runs the handlers and writes (no transmit thread to wake)
+    # zenoh's threads as the transport sets them: the receiving runtime reads every link and
+    # runs the handlers (the acceptor's and network's sockets handed over to it), one writes
     for name, info in m["participants"].items():
-        assert "rx-0" in info["threads"] and not any(t.startswith("tx-") for t in info["threads"]), (name, info["threads"])
+        threads = info["threads"]
+        assert "rx-0" in threads and "tx-0" in threads, (name, threads)
+        assert not any(t.startswith(("acc-", "net-")) for t in threads), (name, threads)
 
 
 def test_agents_receive_only_from_their_neighbours(tmp_path: Path) -> None:
@@ -99,7 +102,7 @@ def test_a_late_agent_is_waited_for(tmp_path: Path) -> None:
     s = load_scenario("ch3_consensus", ["time.duration_s=1"])
     r = run_processes(s, tmp_path / "late", quiet=True, delays={"agent-r5": 3.0})
     assert r.ok, r.error
-    assert r.manifest["timings"]["start_wait_s"] >= 2.5
+    assert r.manifest["timings"]["start_wait_s"] >= 2.0  # its delay, less the others' start-up (an unheld start: 0.1-0.5 s)
     assert same_trace(Trace.load(tmp_path / "late"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir))
 
 
@@ -146,7 +149,7 @@ def test_foreign_session_messages_are_ignored_and_counted(start_layout, tmp_path
             to_plant.put(encode(Command("r2", k, (9.0, 9.0)), lay.run_id, "r2"))  # r2 posing on r1's key
             to_r1.put(encode(Command("r1", k, (1.0, 0.0)), lay.run_id, "plant"))  # a command kind on a measurement key
             time.sleep(0.02)
-        assert lay.wait("plant", timeout_s=120) == 0
+        assert lay.wait("plant", timeout_s=120) == 0, lay.manifest()["error"]
     finally:
         rogue.close()
     for name, p in lay.procs.items():
@@ -244,9 +247,6 @@ def test_through_a_router_every_process_a_client(tmp_path: Path) -> None:
     assert r.manifest["launcher"]["processes"][0]["name"] == "router"
     assert all(p["exit_code"] == 0 for p in r.manifest["launcher"]["processes"])
     assert (tmp_path / "r" / "trace.msgpack").read_bytes() == (run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack").read_bytes()
-    # clients keep zenoh's transmit thread (without it, zenoh 1.10 clients lose their traffic)
-    for name, info in r.manifest["participants"].items():
-        assert "tx-0" in info["threads"], (name, info["threads"])
 
 
 def test_sigkill_of_the_plant_leaves_a_readable_trace(start_layout) -> None:  # type: ignore[no-untyped-def]

@@ -24,6 +24,7 @@ from formation import processes
 from formation.processes import StopFlag, serve
 
 PROMPT_S = 0.5  # "at once": well under the 30 s sleep
+RUNTIME_BEFORE = os.environ.get("ZENOH_RUNTIME")  # read at collection, before any session opens
 
 
 class Waiter(NodeBase):
@@ -129,3 +130,9 @@ def test_the_plant_wakes_the_loop_when_its_next_deadline_moves_earlier(tmp_path:
         assert woken == [start - 1.0]
     finally:
         plant.close()
+
+
+def test_opening_sessions_leaves_zenoh_runtime_to_the_processes_this_one_starts(pair: tuple[ZenohTransport, ZenohTransport]) -> None:
+    """The transport sets zenoh's threads for its own session only: what a user sets in
+    ZENOH_RUNTIME reaches the processes a test or the launcher starts, nothing else does."""
+    assert os.environ.get("ZENOH_RUNTIME") == RUNTIME_BEFORE

@@ -1,7 +1,7 @@
 """The serving loop of a process sleeps between looks at its node; what must wake it does.
 
-Every test sets the loop's longest sleep (``POLL_S``) to 30 s, so a missed wake-up shows as a
-return 30 s late instead of at once.
+The tests that serve a node set the loop's longest sleep (``POLL_S``) to 30 s, so a missed
+wake-up shows as a return 30 s late instead of at once.
 """
 
 from __future__ import annotations

@@ -93,12 +93,14 @@ def serve(node: Node, transport: Transport, stop: StopFlag, on_stop: Callable[[s
         transport.poll(timeout)
 
 
-def linger(transport: Transport, until: Callable[[], bool], timeout_s: float = LINGER_S) -> None:
-    """Keep dispatching until ``until()`` or the timeout (lets last messages leave)."""
+def linger(transport: Transport, until: Callable[[], bool], stop: StopFlag | None = None, timeout_s: float = LINGER_S) -> None:
+    """Keep dispatching until ``until()``, a stop signal or the timeout (lets last messages leave)."""
+    if stop is not None:
+        stop.wake = transport.wake
     end = time.monotonic() + timeout_s
     while (now := time.monotonic()) < end:
         with transport.locked():
-            if until():
+            if until() or stop:
                 return
         transport.poll(min(POLL_S, end - now))
 
@@ -159,7 +161,7 @@ def _peer_main(node: Any, bus: BusConfig, label: str) -> int:
     with open_transport(bus) as transport:  # type: ignore[attr-defined]
         serve(node, transport, stop, node.fail)
         if node.error is None:
-            linger(transport, lambda: ("plant", "plant") not in node.alive)
+            linger(transport, lambda: ("plant", "plant") not in node.alive, stop)
     if node.error:
         print(f"formation {label}: {node.error}", file=sys.stderr)
         return 1

@@ -112,6 +112,30 @@ def test_a_stop_signal_ends_the_loop_at_once(pair: tuple[ZenohTransport, ZenohTr
     assert sent and returned - sent[0] < PROMPT_S, returned - sent[0]
 
 
+def test_a_stop_signal_ends_the_wait_for_the_plant_to_go_at_once(pair: tuple[ZenohTransport, ZenohTransport]) -> None:
+    """After a good run a controller waits up to ``LINGER_S`` (3 s) for the plant to go; a
+    stop signal (Ctrl-C) ends that wait too."""
+    served, _ = pair
+    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    stop = StopFlag().install()
+    sent: list[float] = []
+
+    def send_sigterm() -> None:
+        sent.append(time.monotonic())
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    timer = threading.Timer(0.3, send_sigterm)
+    timer.start()
+    try:
+        processes.linger(served, lambda: False, stop)  # the plant never goes
+        returned = time.monotonic()
+    finally:
+        timer.cancel()
+        for s, h in old.items():
+            signal.signal(s, h)
+    assert sent and returned - sent[0] < PROMPT_S, returned - sent[0]
+
+
 def test_the_plant_wakes_the_loop_when_its_next_deadline_moves_earlier(tmp_path: Path) -> None:
     """As when the run starts (the start deadline gives way to the first tick's) or ends (the
     last reports are awaited for less than a tick's timeout)."""

@@ -5,7 +5,12 @@ barrier latency p50/p99 of ``formation run --layout processes`` (from the manife
 ticks/s of the floor (benchmarks/zenoh_floor.py: bare zenoh processes, the same links and
 the same plant->robot, robot->neighbours, robot->plant messages, no codec/law/trace).
 
-    python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 500] [--stock-floor] [--codec-floor]
+    python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 1000] [--repeat 3] [--stock-floor] [--codec-floor]
+
+Each round runs ours, then each floor. A ratio is the median over the rounds of ours against
+the floor of the same round, with its range over the rounds: the machine's speed drifts by
+20 % or more within minutes, and one-second runs differ by as much, so the range says how far
+one figure can be trusted.
 
 ``--codec-floor`` adds the floor whose messages are ours, built, encoded and decoded by the
 project's codec at every put and delivery: between it and the floor is what the wire format
@@ -28,6 +33,7 @@ import tempfile
 import time
 import uuid
 from pathlib import Path
+from statistics import median
 
 from bus.zenoh_transport import DEFAULT_RUNTIME
 from formation.generate import ring_scenario
@@ -98,11 +104,18 @@ def ours(scenario: Scenario) -> dict[str, float]:
             "start_s": t["start_wait_s"], "overhead_s": total - t["wall_s"]}
 
 
+def versus(ours_rates: list[float], floor_rates: list[float]) -> str:
+    """The floor's median rate, and ours against it: the median of the ratios of each round's
+    runs (one after the other, so the machine's drift hits both alike) and their range."""
+    ratios = sorted(o / f for o, f in zip(ours_rates, floor_rates))
+    return f"{median(floor_rates):>11.0f}{f'{median(ratios):.0%} ({ratios[0]:.0%}-{ratios[-1]:.0%})':>17}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sizes", type=int, nargs="*", default=[6, 12, 24, 48])
-    ap.add_argument("--ticks", type=int, default=500)
-    ap.add_argument("--repeat", type=int, default=3, help="runs of each; the median is shown")
+    ap.add_argument("--ticks", type=int, default=1000)
+    ap.add_argument("--repeat", type=int, default=3, help="rounds (ours, then each floor); medians are shown")
     ap.add_argument("--stock-floor", action="store_true", help="also run the floor with zenoh as it comes (default runtime, plain callbacks)")
     ap.add_argument("--codec-floor", action="store_true", help="also run the floor with our payloads, encoded and decoded by our codec")
     args = ap.parse_args()
@@ -110,38 +123,30 @@ def main() -> None:
     cases: list[tuple[str, Scenario]] = [("ch3_consensus (6)", load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]))]
     for n in args.sizes:
         cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))
-    more_head = f"{'stock t/s':>11}{'ratio':>8}" if args.stock_floor else ""
-    more_head += f"{'codec t/s':>11}{'ratio':>8}" if args.codec_floor else ""
-    print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio':>8}{'us/msg':>9}"
+    more_head = f"{'stock t/s':>11}{'ratio (range)':>17}" if args.stock_floor else ""
+    more_head += f"{'codec t/s':>11}{'ratio (range)':>17}" if args.codec_floor else ""
+    print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio (range)':>17}{'us/msg':>9}"
           f"{'start s':>9}{'+ s':>7}{more_head}")
     for name, sc in cases:
         n = len(sc.robots)
         msgs = 3 * n + 2  # measurement, shared and command per robot; clock and reference state
         runs = []
-        floors = []
-        stocks = []
-        codecs = []
+        floors: dict[str, list[float]] = {"floor": [], "stock": [], "codec": []}
         for _ in range(args.repeat):  # interleaved, so drifting machine load hits both alike
             runs.append(ours(sc))
-            floors.append(floor(sc, sc.time.ticks))
+            floors["floor"].append(floor(sc, sc.time.ticks))
             if args.stock_floor:
-                stocks.append(floor(sc, sc.time.ticks, stock=True))
+                floors["stock"].append(floor(sc, sc.time.ticks, stock=True))
             if args.codec_floor:
-                codecs.append(floor(sc, sc.time.ticks, codec=True))
-        runs.sort(key=lambda r: r["ticks_per_s"])
-        o = runs[len(runs) // 2]
-        f = sorted(floors)[len(floors) // 2]
+                floors["codec"].append(floor(sc, sc.time.ticks, codec=True))
+        rates = [r["ticks_per_s"] for r in runs]
+
+        o = sorted(runs, key=lambda r: r["ticks_per_s"])[len(runs) // 2]
         per_msg = 1e6 / (o["ticks_per_s"] * msgs)
-        more = ""  # the stock and codec floors asked for
-        if stocks:
-            p = sorted(stocks)[len(stocks) // 2]
-            more += f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
-        if codecs:
-            p = sorted(codecs)[len(codecs) // 2]
-            more += f"{p:>11.0f}{o['ticks_per_s'] / p:>8.0%}"
-        start = sorted(r["start_s"] for r in runs)[len(runs) // 2]
-        extra = sorted(r["overhead_s"] for r in runs)[len(runs) // 2]
-        print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{f:>11.0f}{o['ticks_per_s'] / f:>8.0%}"
+        more = "".join(versus(rates, floors[k]) for k in ("stock", "codec") if floors[k])  # the floors asked for
+        start = median([r["start_s"] for r in runs])
+        extra = median([r["overhead_s"] for r in runs])
+        print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{versus(rates, floors['floor'])}"
               f"{per_msg:>9.0f}{start:>9.2f}{extra:>7.2f}{more}", flush=True)
         time.sleep(0.5)
 

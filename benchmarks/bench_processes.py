@@ -70,12 +70,12 @@ def floor(scenario: Scenario, ticks: int, stock: bool = False, codec: bool = Fal
         pinned = scenario.is_pinned(r)
         procs.append(subprocess.Popen([
             sys.executable, str(HERE / "zenoh_floor.py"), "robot", str(index[r]), bc.listen[0], json.dumps(list(bc.connect)),
-            json.dumps(nb), prefix, str(len(nb) + 1), "1" if pinned else "0",
+            json.dumps(nb), prefix, "1" if pinned else "0",
         ], stderr=subprocess.DEVNULL, env=env))
     bc = plan["reference"]
     procs.append(subprocess.Popen([
         sys.executable, str(HERE / "zenoh_floor.py"), "reference", bc.listen[0], json.dumps(list(bc.connect)), prefix,
-        str(len(scenario.graph.pinned) + 1),
+        json.dumps([index[r] for r in scenario.graph.pinned]),
     ], env=env))
     bc = plan["plant"]
     out = subprocess.run(
@@ -139,6 +139,8 @@ def main() -> None:
                 floors["stock"].append(floor(sc, sc.time.ticks, stock=True))
             if args.codec_floor:
                 floors["codec"].append(floor(sc, sc.time.ticks, codec=True))
+            print(f"  {name}, round {len(runs)}: ours {runs[-1]['ticks_per_s']:.0f} ticks/s, "
+                  + ", ".join(f"{k} {v[-1]:.0f}" for k, v in floors.items() if v), file=sys.stderr, flush=True)
         rates = [r["ticks_per_s"] for r in runs]
 
         o = sorted(runs, key=lambda r: r["ticks_per_s"])[len(runs) // 2]

@@ -16,8 +16,8 @@ project uses them) and, like the project's controllers and reference in a lockst
 robots and the reference as SCHED_BATCH (``FLOOR_BATCH=1``), unless asked for the stock floor.
 
     python benchmarks/zenoh_floor.py plant N TICKS LISTEN CONNECT_JSON PREFIX
-    python benchmarks/zenoh_floor.py reference LISTEN CONNECT_JSON PREFIX N_PINNED
-    python benchmarks/zenoh_floor.py robot I LISTEN CONNECT_JSON NEIGHBOURS_JSON PREFIX N_PARTNERS PINNED
+    python benchmarks/zenoh_floor.py reference LISTEN CONNECT_JSON PREFIX PINNED_JSON
+    python benchmarks/zenoh_floor.py robot I LISTEN CONNECT_JSON NEIGHBOURS_JSON PREFIX PINNED
 (started by bench_processes.py)
 """
 
@@ -103,6 +103,7 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
     meas = [pub(s, f"{prefix}/r{i}/meas") for i in range(n)]
     clock = pub(s, f"{prefix}/clock")
     k = [0]
+    last = [-1]
     t0 = [0.0]
     expected = n + 1  # every command and the reference state
 
@@ -137,12 +138,16 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
 
     lsub = s.liveliness().declare_subscriber(f"{prefix}/ready/*", callback(on_token), history=True)
     tok = s.liveliness().declare_token(f"{prefix}/alive/plant")
-    ready.wait(60)
+    if not ready.wait(60):
+        sys.exit(f"floor plant: ready after 60 s: {sorted(alive)} of {n + 1}")
     time.sleep(0.2)
     t0[0] = time.perf_counter()
     with lock:
         start_tick()
-    done.wait(600)
+    while not done.wait(30):  # a tick takes milliseconds: 30 s without one is a stall, not a rate
+        if k[0] == last[0]:
+            sys.exit(f"floor plant: stalled at tick {k[0]} of {ticks} ({got[0]} of {expected} inputs in)")
+        last[0] = k[0]
     wall = time.perf_counter() - t0[0]
     print(json.dumps({"ticks": ticks, "wall_s": wall, "ticks_per_s": ticks / wall, "cpu_s": time.process_time()}), flush=True)
     for x in (*subs, lsub, tok):
@@ -150,23 +155,27 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
     s.close()
 
 
-def announce_and_wait(s: zenoh.Session, prefix: str, name: str, partners_alive: int) -> tuple[list, threading.Event]:
-    """Declare alive, wait for the partners, declare ready; the event is set when the plant goes."""
+def announce_and_wait(s: zenoh.Session, prefix: str, name: str, partners: set[str]) -> tuple[list, threading.Event]:
+    """Declare alive (after the subscriptions), wait until every partner (the processes this
+    one puts to) is seen alive, so that their subscriptions are known; then declare ready.
+    The event is set when the plant goes."""
     seen: set[str] = set()
     ok = threading.Event()
     stop = threading.Event()
+    wanted = {f"{prefix}/alive/{p}" for p in partners}
 
     def on_alive(sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
             seen.add(str(sample.key_expr))
-            if len(seen) >= partners_alive:
+            if wanted <= seen:
                 ok.set()
         elif "plant" in str(sample.key_expr):
             stop.set()
 
     tok = s.liveliness().declare_token(f"{prefix}/alive/{name}")
     lsub = s.liveliness().declare_subscriber(f"{prefix}/alive/*", callback(on_alive), history=True)
-    ok.wait(60)
+    if not ok.wait(60):
+        sys.exit(f"floor {name}: never saw {sorted(wanted - seen)}")
     rtok = s.liveliness().declare_token(f"{prefix}/ready/{name}")
     return [tok, lsub, rtok], stop
 
@@ -177,7 +186,7 @@ def batch() -> None:
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 
 
-def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix: str, partners_alive: int, pinned: bool) -> None:
+def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix: str, pinned: bool) -> None:
     batch()
     s = session(listen, connect)
     lock = threading.Lock()
@@ -216,7 +225,7 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
     subs += [s.declare_subscriber(f"{prefix}/r{j}/shared", callback(on_shared)) for j in neighbours]
     if pinned:
         subs.append(s.declare_subscriber(f"{prefix}/ref", callback((lambda sample: on_shared(sample, "ref")) if CODEC else on_shared)))
-    entities, stop = announce_and_wait(s, prefix, f"r{i}", partners_alive)
+    entities, stop = announce_and_wait(s, prefix, f"r{i}", {"plant", *(f"r{j}" for j in neighbours)})
     stop.wait(600)
     print(json.dumps({"robot": i, "cpu_s": time.process_time()}), file=sys.stderr, flush=True)
     for x in (*subs, *entities):
@@ -224,7 +233,7 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
     s.close()
 
 
-def reference(listen: str, connect: list[str], prefix: str, partners_alive: int) -> None:
+def reference(listen: str, connect: list[str], prefix: str, pinned: list[int]) -> None:
     batch()
     s = session(listen, connect)
     ref = pub(s, f"{prefix}/ref")
@@ -235,7 +244,7 @@ def reference(listen: str, connect: list[str], prefix: str, partners_alive: int)
         ref.put(payload("ref", "reference") if CODEC else REF)
 
     sub = s.declare_subscriber(f"{prefix}/clock", callback(on_clock))
-    entities, stop = announce_and_wait(s, prefix, "reference", partners_alive)
+    entities, stop = announce_and_wait(s, prefix, "reference", {"plant", *(f"r{j}" for j in pinned)})
     stop.wait(600)
     for x in (sub, *entities):
         x.undeclare()
@@ -249,8 +258,8 @@ if __name__ == "__main__":
         listen, connect, prefix = sys.argv[4], json.loads(sys.argv[5]), sys.argv[6]
         plant(n, ticks, listen, connect, prefix)
     elif role == "reference":
-        reference(sys.argv[2], json.loads(sys.argv[3]), sys.argv[4], int(sys.argv[5]))
+        reference(sys.argv[2], json.loads(sys.argv[3]), sys.argv[4], json.loads(sys.argv[5]))
     else:
         i = int(sys.argv[2])
-        listen, connect, nb, prefix, partners = sys.argv[3], json.loads(sys.argv[4]), json.loads(sys.argv[5]), sys.argv[6], int(sys.argv[7])
-        robot(i, listen, connect, nb, prefix, partners, sys.argv[8] == "1")
+        listen, connect, nb, prefix = sys.argv[3], json.loads(sys.argv[4]), json.loads(sys.argv[5]), sys.argv[6]
+        robot(i, listen, connect, nb, prefix, sys.argv[7] == "1")

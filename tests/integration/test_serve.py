@@ -11,6 +11,7 @@ import signal
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -88,9 +89,10 @@ def test_a_node_that_finishes_in_a_handler_ends_the_loop_at_once(pair: tuple[Zen
     assert returned - node.finished_at < PROMPT_S, returned - node.finished_at
 
 
-def test_a_stop_signal_ends_the_loop_at_once(pair: tuple[ZenohTransport, ZenohTransport]) -> None:
-    served, _ = pair
-    node = Waiter()  # never receives its message
+@contextmanager
+def sigterm_soon() -> Iterator[tuple[StopFlag, list[float]]]:
+    """A stop flag installed for SIGTERM/SIGINT, and SIGTERM to this process 0.3 s from now
+    (its time goes in the list); the previous handlers come back after."""
     old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
     stop = StopFlag().install()
     sent: list[float] = []
@@ -102,12 +104,19 @@ def test_a_stop_signal_ends_the_loop_at_once(pair: tuple[ZenohTransport, ZenohTr
     timer = threading.Timer(0.3, send_sigterm)
     timer.start()
     try:
-        serve(node, served, stop, node.fail)
-        returned = time.monotonic()
+        yield stop, sent
     finally:
         timer.cancel()
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def test_a_stop_signal_ends_the_loop_at_once(pair: tuple[ZenohTransport, ZenohTransport]) -> None:
+    served, _ = pair
+    node = Waiter()  # never receives its message
+    with sigterm_soon() as (stop, sent):
+        serve(node, served, stop, node.fail)
+        returned = time.monotonic()
     assert node.error == "stopped by SIGTERM"
     assert sent and returned - sent[0] < PROMPT_S, returned - sent[0]
 
@@ -116,23 +125,9 @@ def test_a_stop_signal_ends_the_wait_for_the_plant_to_go_at_once(pair: tuple[Zen
     """After a good run a controller waits up to ``LINGER_S`` (3 s) for the plant to go; a
     stop signal (Ctrl-C) ends that wait too."""
     served, _ = pair
-    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
-    stop = StopFlag().install()
-    sent: list[float] = []
-
-    def send_sigterm() -> None:
-        sent.append(time.monotonic())
-        os.kill(os.getpid(), signal.SIGTERM)
-
-    timer = threading.Timer(0.3, send_sigterm)
-    timer.start()
-    try:
+    with sigterm_soon() as (stop, sent):
         processes.linger(served, lambda: False, stop)  # the plant never goes
         returned = time.monotonic()
-    finally:
-        timer.cancel()
-        for s, h in old.items():
-            signal.signal(s, h)
     assert sent and returned - sent[0] < PROMPT_S, returned - sent[0]
 
 

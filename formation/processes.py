@@ -24,19 +24,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bus.cli import BusConfig
 from bus.keys import run_prefix
 from bus.transport import Node, Transport
-from formation.launch import (
-    RunResult,
-    new_run_id,
-    plant_manifest,
-    read_manifest,
-    write_manifest,
-)
 from scenarios.schema import Scenario
+
+if TYPE_CHECKING:  # the plant's and the launcher's side: a controller process does not import it
+    from formation.launch import RunResult
 
 SCENARIO_FILE = "scenario.json"
 AGENT_SCENARIO_FILE = "scenario-agents.json"  # the same without what only the plant may know
@@ -113,7 +109,7 @@ def open_transport(bus: BusConfig) -> Transport:
 
 def plant_main(scenario: Scenario, run_dir: Path, run_id: str, bus: BusConfig, progress: Any = None, layout: str = "processes") -> int:
     """The plant process: returns its exit status (0 for a good run)."""
-    from formation.launch import make_plant
+    from formation.launch import make_plant, plant_manifest, write_manifest
 
     prefix = run_prefix(run_id)
     stop = StopFlag().install()
@@ -481,6 +477,8 @@ def run_processes(
     With ``router``, a zenoh router process starts first and every other process is its client
     (the topology of containers or several hosts); else peers wired along the graph.
     """
+    from formation.launch import new_run_id
+
     run_id = run_id or new_run_id()
     run_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = write_scenario_files(scenario, run_dir)
@@ -498,6 +496,8 @@ def run_processes(
 def supervise(scenario: Scenario, specs: Sequence[ProcessSpec], run_dir: Path, quiet: bool = False) -> RunResult:
     """Start the processes, restart the planned ones, wait, and complete the plant's manifest
     with the launcher's view (every process, its exit code; planned deaths are not failures)."""
+    from formation.launch import RunResult, read_manifest, write_manifest
+
     stop = StopFlag().install()
     t0 = time.monotonic()
     procs = launch(specs, plant_stderr=None if quiet else sys.stderr)

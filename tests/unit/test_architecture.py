@@ -55,9 +55,10 @@ def test_only_the_transport_imports_zenoh() -> None:
             assert "zenoh" not in {m.split(".")[0] for m in imports(f)}, f
 
 
-def test_a_consensus_controller_process_does_not_import_numpy() -> None:
+def test_a_consensus_controller_process_imports_neither_numpy_nor_the_plant() -> None:
     """Every robot is a process: what one imports is paid N times at start (numpy alone was
-    ~40 % of an agent's start-up CPU and ~11 MB of its memory)."""
+    ~40 % of an agent's start-up CPU and ~11 MB of its memory; the plant's side and the
+    launcher's, which formation.processes used to import for every role, ~20 %)."""
     import subprocess
     import sys
 
@@ -71,7 +72,8 @@ def test_a_consensus_controller_process_does_not_import_numpy() -> None:
         "s = load_scenario('ch3_consensus').agent_view()\n"
         "nodes = [AgentNode(s, r, 'run', 'p') for r in s.ids]\n"
         "latency_summary({'shared': [1000, 2000, 4000]})\n"
-        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'scipy', 'matplotlib', 'fmpy')))\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'scipy', 'matplotlib', 'fmpy', 'plant')\n"
+        "             or m in ('formation.launch', 'bus.memory')))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "[]", out.stdout[:500]

@@ -58,7 +58,7 @@ def test_only_the_transport_imports_zenoh() -> None:
 def test_a_consensus_controller_process_imports_neither_numpy_nor_the_plant() -> None:
     """Every robot is a process: what one imports is paid N times at start (numpy alone was
     ~40 % of an agent's start-up CPU and ~11 MB of its memory; the plant's side and the
-    launcher's, which formation.processes used to import for every role, ~20 %)."""
+    launcher's, which formation.processes used to import for every role, ~15 % of its imports)."""
     import subprocess
     import sys
 

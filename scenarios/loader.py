@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import importlib
 import math
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +80,9 @@ def scenario_path(name: str | Path | None = None) -> Path:
     p = Path(name)
     if p.exists():
         return p
+    # (imported here, not at the top: a controller process reads a file by its path)
+    from importlib import resources
+
     shipped = resources.files("scenarios")
     for candidate in (str(name), f"{name}.toml"):
         f = shipped / candidate
@@ -92,6 +93,8 @@ def scenario_path(name: str | Path | None = None) -> Path:
 
 def shipped_scenarios() -> list[Path]:
     """Every scenario file shipped with the package."""
+    from importlib import resources
+
     return sorted(Path(str(f)) for f in resources.files("scenarios").iterdir() if f.name.endswith(".toml"))
 
 
@@ -114,6 +117,8 @@ def parse_override(text: str) -> tuple[str, Any]:
     if not sep or not key:
         raise ValueError(f"--set {text!r}: expected dotted.key=value")
     value = value.strip()
+    import tomllib  # (here: a controller process reads the launcher's JSON, rarely with overrides)
+
     try:
         parsed = tomllib.loads(f"v = {value}")["v"]
     except tomllib.TOMLDecodeError:
@@ -636,6 +641,8 @@ def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ())
         except json.JSONDecodeError as exc:
             raise ScenarioError([f"not valid JSON: {exc}"], source) from None
     else:
+        import tomllib
+
         try:
             raw = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:

@@ -3,7 +3,7 @@
 FROM python:3.11-slim
 RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev && rm -rf /var/lib/apt/lists/*
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
 COPY agents agents
 COPY bus bus
 COPY formation formation

@@ -284,7 +284,7 @@ def parse_delay(raw: Any) -> tuple[DelayModel | None, list[str]]:
             return None, problems
         if any(isinstance(t, bool) or not isinstance(t, int) or t < 0 for t in ticks):
             problems.append(f"ticks: whole numbers >= 0 (got {ticks!r})")
-        if any(isinstance(q, bool) or not isinstance(q, (int, float)) or q < 0 for q in probs) or abs(sum(probs) - 1.0) > 1e-9:
+        if any(isinstance(q, bool) or not isinstance(q, (int, float)) or q < 0 for q in probs) or abs(sum(float(q) for q in probs) - 1.0) > 1e-9:
             problems.append(f"probabilities: numbers >= 0 that sum to 1 (got {probs!r})")
         cdf, acc = [], 0.0
         for q in probs:

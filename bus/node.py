@@ -16,6 +16,8 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+from mypy_extensions import mypyc_attr
+
 from bus.codec import decode_timed, encode, latency_summary
 from bus.keys import Keys
 from bus.messages import Info, Message
@@ -64,6 +66,7 @@ def thread_names() -> list[str]:
     return sorted(names)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled (setup.py); nodes of users' own may subclass it
 class NodeBase:
     """Shared plumbing of a node. Subclasses implement ``start`` and the protocol."""
 

@@ -269,7 +269,7 @@ class ZenohTransport(TransportBase):
             if self.closed:
                 return
             self.closed = True
-        for e in reversed(self._entities):
+        for e in self._entities[::-1]:  # (not reversed(): mypyc 2.4 fails on it)
             try:
                 e.undeclare()
             except Exception:  # noqa: BLE001, S110 - closing anyway: what is left goes with the session

@@ -7,3 +7,5 @@ on them without depending on the application layer.
 """
 
 __version__ = "0.1.0"
+
+from formation import fastpath as _fastpath  # noqa: F401 - first: which code the message path runs

@@ -87,7 +87,9 @@ def make_plant(
 def versions() -> dict[str, str]:
     from importlib import metadata  # (only the plant writes them: not imported by every process)
 
-    out = {"python": platform.python_version()}
+    from formation.fastpath import STATUS
+
+    out = {"python": platform.python_version(), "message_path": STATUS}
     for dist in ("formation-cosim", "numpy", "scipy", "msgpack", "msgspec", "eclipse-zenoh", "fmpy"):
         try:
             out[dist] = metadata.version(dist)

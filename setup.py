@@ -1,0 +1,72 @@
+"""The build: metadata is in pyproject.toml; here, the compiled message path.
+
+The modules every message and every tick go through (``COMPILED``) are compiled to C by mypyc
+(part of mypy: the same type annotations the suite checks) when the machine has a C compiler
+and Python's headers. The compiled modules replace the Python ones at import; the sources stay
+next to them, and ``formation/fastpath.py`` falls back to them, saying why, when a source has
+changed since it was compiled (``pip install -e .`` compiles again) or when
+``FORMATION_PURE_PYTHON=1`` asks for it. Where compiling is impossible or fails, the install
+is the pure Python one: the same code and results, slower.
+
+``FORMATION_PURE_PYTHON=1`` at install time skips compiling altogether.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+
+from setuptools import setup
+
+HERE = Path(__file__).resolve().parent
+RECORD = HERE / "formation" / "_compiled.json"  # what was compiled, with each source's hash
+GROUP = "formation_fastpath"  # the name of the shared library of the compiled modules
+
+# the message path: the transport's callbacks, the codec, the nodes, the link model, the
+# plant's dynamics and the reference plan (the control laws stay Python: users write their own)
+COMPILED = [
+    "bus/codec.py",
+    "bus/node.py",
+    "bus/impair.py",
+    "bus/zenoh_transport.py",
+    "agents/node.py",
+    "agents/reference.py",
+    "plant/node.py",
+    "plant/native.py",
+    "plant/dynamics.py",
+    "formation/integrate.py",
+    "formation/geometry.py",
+]
+
+
+def _module(path: str) -> str:
+    return path.removesuffix(".py").replace("/", ".")
+
+
+def compiled_extensions() -> list:
+    """mypyc's extensions for ``COMPILED``, or none (pure Python) if they cannot be made."""
+    RECORD.unlink(missing_ok=True)
+    if os.environ.get("FORMATION_PURE_PYTHON") == "1":
+        print("formation-cosim: FORMATION_PURE_PYTHON=1: not compiling", file=sys.stderr)
+        return []
+    try:
+        from mypyc.build import mypycify
+
+        exts = mypycify(["--explicit-package-bases", "--ignore-missing-imports", *COMPILED],
+                        opt_level="3", group_name=GROUP)
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - mypyc missing or refusing: install the Python
+        print(f"formation-cosim: not compiling the message path ({type(exc).__name__}: {exc}); "
+              "the pure Python code is installed", file=sys.stderr)
+        return []
+    for ext in exts:
+        ext.optional = True  # no C compiler or headers: the Python code, which fastpath.py notices
+    hashes = {_module(p): hashlib.sha256((HERE / p).read_bytes()).hexdigest() for p in COMPILED}
+    RECORD.write_text(json.dumps({"group": GROUP, "modules": hashes}, indent=1) + "\n")
+    return exts
+
+
+os.chdir(HERE)  # mypyc names modules by their paths from here
+setup(ext_modules=compiled_extensions())

@@ -63,6 +63,10 @@ def compiled_extensions() -> list:
         return []
     for ext in exts:
         ext.optional = True  # no C compiler or headers: the Python code, which fastpath.py notices
+        if sys.platform != "win32":
+            # never fuse a * b + c into one rounding (GCC does on ARM by default): the compiled
+            # arithmetic stays Python's, bit for bit, on every machine
+            ext.extra_compile_args.append("-ffp-contract=off")
     hashes = {_module(p): hashlib.sha256((HERE / p).read_bytes()).hexdigest() for p in COMPILED}
     RECORD.write_text(json.dumps({"group": GROUP, "modules": hashes}, indent=1) + "\n")
     return exts

@@ -78,7 +78,7 @@ class NodeBase:
         self.name = f"{role}/{ident}" if role != ident else role
         self.transport: Transport | None = None
         self.rejected: Counter[str] = Counter()
-        self.received: Counter[str] = Counter()
+        self.received: dict[str, int] = {}  # messages per key (a plain dict: cheaper than a Counter compiled)
         self.latency_ns: dict[str, list[int]] = {}  # one-way, per message kind (bounded)
         self.reject_examples: list[str] = []
         self.alive: set[tuple[str, str]] = set()
@@ -102,7 +102,7 @@ class NodeBase:
 
         def on_payload(k: str, payload: bytes) -> None:
             now = time.monotonic_ns()
-            received[k] += 1
+            received[k] = received.get(k, 0) + 1
             try:
                 msg, sent_ns = decode_timed(payload, kind, self.run_id, sender)
             except DecodeError as exc:

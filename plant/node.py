@@ -115,7 +115,7 @@ class PlantNode(NodeBase):
         self.watch_tokens()
 
     def _on_info_payload(self, key: str, payload: bytes) -> None:
-        self.received[key] += 1  # (info is not timed: it is not lockstep traffic)
+        self.received[key] = self.received.get(key, 0) + 1  # (info is not timed: it is not lockstep traffic)
         parsed = self.keys.parse_info(key)
         if parsed is None:
             self.reject(key, "unexpected", "info on a key of no participant")
@@ -143,7 +143,7 @@ class PlantNode(NodeBase):
 
     def down(self, r: str, k: int) -> bool:
         """Is robot r's controller down (planned outage) at tick k?"""
-        return is_down(self._outages, r, k)
+        return bool(self._outages) and is_down(self._outages, r, k)  # (most runs plan none)
 
     def on_sees(self, observer: str, robot: str, present: bool) -> None:
         if present and self.phase == "rejoining":

@@ -12,6 +12,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from formation.fastpath import STATUS
 from formation.launch import run_inprocess
 from plant.fmu import FmuRobot
 from scenarios import load_scenario
@@ -41,7 +42,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}; python {platform.python_version()}")
+    print(f"machine: {platform.machine()}; python {platform.python_version()}; message path {STATUS}")
     native = max(run("native") for _ in range(args.repeat))
     fmu = max(run("fmu") for _ in range(args.repeat))
     print(f"native robots: {native:8.0f} ticks/s ({1e6 / native:6.1f} us/tick)")

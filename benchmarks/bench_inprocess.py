@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from formation.fastpath import STATUS
 from formation.launch import run_inprocess
 from scenarios import graph as graphs
 from scenarios import load_scenario
@@ -90,7 +91,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}, {platform.processor() or '?'}; python {platform.python_version()}; numpy {np.__version__}")
+    print(f"machine: {platform.machine()}, {platform.processor() or '?'}; python {platform.python_version()}; message path {STATUS}; numpy {np.__version__}")
     fl = max(floor()[0] for _ in range(args.repeat))
     ip = [inprocess() for _ in range(args.repeat)]
     best_total = max(x[0] for x in ip)

@@ -35,7 +35,9 @@ import uuid
 from pathlib import Path
 from statistics import median
 
+import formation  # noqa: F401 - first (formation/fastpath.py): the code FORMATION_PURE_PYTHON asks for
 from bus.zenoh_transport import DEFAULT_RUNTIME
+from formation.fastpath import STATUS
 from formation.generate import ring_scenario
 from formation.processes import bus_plan, run_processes
 from scenarios import load_scenario
@@ -119,7 +121,7 @@ def main() -> None:
     ap.add_argument("--stock-floor", action="store_true", help="also run the floor with zenoh as it comes (default runtime, plain callbacks)")
     ap.add_argument("--codec-floor", action="store_true", help="also run the floor with our payloads, encoded and decoded by our codec")
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; median of {args.repeat}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; message path {STATUS}; median of {args.repeat}")
     cases: list[tuple[str, Scenario]] = [("ch3_consensus (6)", load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]))]
     for n in args.sizes:
         cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))

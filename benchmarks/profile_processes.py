@@ -40,6 +40,7 @@ from typing import Any
 
 from bench_processes import floor, ours
 
+from formation.fastpath import STATUS
 from formation.generate import ring_scenario
 from scenarios import load_scenario
 from scenarios.loader import build_scenario
@@ -51,6 +52,7 @@ PERIOD_NS = 1_000_003  # a sample every this much time on each CPU (a fixed peri
 
 # shared object (as perf names it) -> component; the first pattern found in the name wins
 COMPONENTS = (
+    ("__mypyc", "our compiled code (mypyc)"),
     ("libpython", "python interpreter"),
     ("/bin/python", "python interpreter"),
     ("zenoh", "zenoh"),
@@ -250,7 +252,7 @@ def main() -> None:
         for name, run in kinds.items():
             runs[name].append(profile(run, args.warmup, args.window, why_not is None))
     name = f"ring of {args.size}" if args.size else "ch3_consensus (6 robots)"
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; {name}; "
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; message path {STATUS}; {name}; "
           f"medians of {args.repeat}, {args.window:g} s windows")
     cols = list(kinds)
     rates = {k: median([p.rate for p in runs[k]]) for k in cols}

@@ -40,6 +40,7 @@ _adopted: set[int] = set()
 
 if CODEC:  # the wire format's own cost: every payload encoded and decoded by the project's codec
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
+    import formation  # noqa: F401 - first, as every entry point: the codec compiled or not as ours runs it
     from bus.codec import decode_timed, encode
     from bus.messages import Clock, Command, Measurement, Reference, Shared
 

@@ -13,7 +13,9 @@ is the pure Python one: the same code and results, slower.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import json
 import os
 import sys
@@ -52,21 +54,26 @@ def compiled_extensions() -> list:
     if os.environ.get("FORMATION_PURE_PYTHON") == "1":
         print("formation-cosim: FORMATION_PURE_PYTHON=1: not compiling", file=sys.stderr)
         return []
+    said = io.StringIO()  # mypy's report, if it refuses the code
     try:
         from mypyc.build import mypycify
 
-        exts = mypycify(["--explicit-package-bases", "--ignore-missing-imports", *COMPILED],
-                        opt_level="3", group_name=GROUP)
+        with contextlib.redirect_stdout(said):
+            exts = mypycify(["--explicit-package-bases", "--ignore-missing-imports", *COMPILED],
+                            opt_level="3", group_name=GROUP)
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - mypyc missing or refusing: install the Python
-        print(f"formation-cosim: not compiling the message path ({type(exc).__name__}: {exc}); "
-              "the pure Python code is installed", file=sys.stderr)
+        lines = [line for line in said.getvalue().splitlines() if line.strip()][:5]
+        why = "; ".join(lines) or f"{type(exc).__name__}: {exc}"
+        print(f"formation-cosim: not compiling the message path ({why}); the pure Python code is installed",
+              file=sys.stderr)
+        RECORD.write_text(json.dumps({"failed": why}) + "\n")  # fastpath.py says it
         return []
     for ext in exts:
         ext.optional = True  # no C compiler or headers: the Python code, which fastpath.py notices
         if sys.platform != "win32":
             # never fuse a * b + c into one rounding (GCC does on ARM by default): the compiled
             # arithmetic stays Python's, bit for bit, on every machine
-            ext.extra_compile_args.append("-ffp-contract=off")
+            ext.extra_compile_args = [*ext.extra_compile_args, "-ffp-contract=off"]  # (a list they share)
     hashes = {_module(p): hashlib.sha256((HERE / p).read_bytes()).hexdigest() for p in COMPILED}
     RECORD.write_text(json.dumps({"group": GROUP, "modules": hashes}, indent=1) + "\n")
     return exts

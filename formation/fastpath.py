@@ -36,6 +36,8 @@ def check(root: Path, record_path: Path, env: dict[str, str] | os._Environ[str])
     """(compiled code in use, why not, the recorded modules)."""
     try:
         record = json.loads(record_path.read_text())
+        if "failed" in record:
+            return False, f"not compiled: mypyc refused at install ({record['failed']})", []
         modules: dict[str, str] = dict(record["modules"])
         group = str(record["group"])
     except FileNotFoundError:

@@ -22,9 +22,9 @@ import sys
 from pathlib import Path
 
 from setuptools import setup
+from setuptools.command.build_ext import build_ext
 
 HERE = Path(__file__).resolve().parent
-RECORD = HERE / "formation" / "_compiled.json"  # what was compiled, with each source's hash
 GROUP = "formation_fastpath"  # the name of the shared library of the compiled modules
 
 # the message path: the transport's callbacks, the codec, the nodes, the link model, the
@@ -50,7 +50,6 @@ def _module(path: str) -> str:
 
 def compiled_extensions() -> list:
     """mypyc's extensions for ``COMPILED``, or none (pure Python) if they cannot be made."""
-    RECORD.unlink(missing_ok=True)
     if os.environ.get("FORMATION_PURE_PYTHON") == "1":
         print("formation-cosim: FORMATION_PURE_PYTHON=1: not compiling", file=sys.stderr)
         return []
@@ -66,7 +65,6 @@ def compiled_extensions() -> list:
         why = "; ".join(lines) or f"{type(exc).__name__}: {exc}"
         print(f"formation-cosim: not compiling the message path ({why}); the pure Python code is installed",
               file=sys.stderr)
-        RECORD.write_text(json.dumps({"failed": why}) + "\n")  # fastpath.py says it
         return []
     for ext in exts:
         ext.optional = True  # no C compiler or headers: the Python code, which fastpath.py notices
@@ -74,10 +72,26 @@ def compiled_extensions() -> list:
             # never fuse a * b + c into one rounding (GCC does on ARM by default): the compiled
             # arithmetic stays Python's, bit for bit, on every machine
             ext.extra_compile_args = [*ext.extra_compile_args, "-ffp-contract=off"]  # (a list they share)
-    hashes = {_module(p): hashlib.sha256((HERE / p).read_bytes()).hexdigest() for p in COMPILED}
-    RECORD.write_text(json.dumps({"group": GROUP, "modules": hashes}, indent=1) + "\n")
     return exts
 
 
+# the sources as they are compiled now (before anything can change them)
+HASHES = {_module(p): hashlib.sha256((HERE / p).read_bytes()).hexdigest() for p in COMPILED}
+
+
+class BuildExt(build_ext):
+    """Builds the extensions, then records what they were compiled from where they went: in the
+    checkout for an editable install, in the wheel otherwise (a wheel built from a checkout
+    leaves that checkout's record alone)."""
+
+    def run(self) -> None:
+        super().run()
+        if self.extensions:
+            library = Path(self.get_ext_fullpath(f"{GROUP}__mypyc"))
+            record = library.parent / "formation" / "_compiled.json"
+            record.parent.mkdir(parents=True, exist_ok=True)
+            record.write_text(json.dumps({"group": GROUP, "modules": HASHES}, indent=1) + "\n")
+
+
 os.chdir(HERE)  # mypyc names modules by their paths from here
-setup(ext_modules=compiled_extensions())
+setup(ext_modules=compiled_extensions(), cmdclass={"build_ext": BuildExt})

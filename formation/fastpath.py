@@ -26,6 +26,8 @@ from types import ModuleType
 ROOT = Path(__file__).resolve().parent.parent  # where the packages are (the checkout, or site-packages)
 RECORD = Path(__file__).with_name("_compiled.json")
 PURE_ENV = "FORMATION_PURE_PYTHON"
+NOT_COMPILED = ("not compiled at install (no C compiler or Python headers, mypyc refused the code, or "
+                "FORMATION_PURE_PYTHON=1; `pip install -v -e .` shows which)")
 
 
 def source_of(root: Path, module: str) -> Path:
@@ -36,12 +38,10 @@ def check(root: Path, record_path: Path, env: dict[str, str] | os._Environ[str])
     """(compiled code in use, why not, the recorded modules)."""
     try:
         record = json.loads(record_path.read_text())
-        if "failed" in record:
-            return False, f"not compiled: mypyc refused at install ({record['failed']})", []
         modules: dict[str, str] = dict(record["modules"])
         group = str(record["group"])
     except FileNotFoundError:
-        return False, "not compiled (installed without a C compiler, or with FORMATION_PURE_PYTHON=1)", []
+        return False, NOT_COMPILED, []
     except (OSError, ValueError, KeyError, TypeError) as exc:
         return False, f"unreadable {record_path.name} ({exc})", []
     names = sorted(modules)

@@ -96,10 +96,7 @@ def test_a_failed_compile_or_the_switch_runs_the_python(tmp_path: Path) -> None:
     assert "pkg.mod was not compiled" in fastpath.check(tmp_path, record, {})[1]
     (tmp_path / f"grp__mypyc{suffix}").unlink()
     assert "compiled library is missing" in fastpath.check(tmp_path, record, {})[1]
-    assert fastpath.check(tmp_path, tmp_path / "none.json", {})[:2] == (
-        False, "not compiled (installed without a C compiler, or with FORMATION_PURE_PYTHON=1)")
-    record.write_text(json.dumps({"failed": "agents/node.py:3: error: bad"}))
-    assert fastpath.check(tmp_path, record, {})[1] == "not compiled: mypyc refused at install (agents/node.py:3: error: bad)"
+    assert fastpath.check(tmp_path, tmp_path / "none.json", {}) == (False, fastpath.NOT_COMPILED, [])
     record.write_text("{not json")
     assert "unreadable _compiled.json" in fastpath.check(tmp_path, record, {})[1]
 

@@ -4,6 +4,8 @@ install, the same results as the Python sources bit for bit, and never stale."""
 from __future__ import annotations
 
 import hashlib
+import importlib.machinery
+import importlib.util
 import json
 import os
 import shutil
@@ -69,7 +71,7 @@ def test_compiled_and_python_give_the_same_trace_bit_for_bit(tmp_path: Path, sce
 
 def fake_install(root: Path, source: str = "x = 1\n") -> Path:
     """A checkout with one compiled module ``pkg.mod`` and its record."""
-    suffix = fastpath.importlib.machinery.EXTENSION_SUFFIXES[0]
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
     (root / "pkg").mkdir()
     (root / "pkg" / "mod.py").write_text(source)
     (root / "pkg" / f"mod{suffix}").write_bytes(b"")
@@ -91,7 +93,7 @@ def test_an_edited_source_runs_as_python_and_says_which(tmp_path: Path) -> None:
 def test_a_failed_compile_or_the_switch_runs_the_python(tmp_path: Path) -> None:
     record = fake_install(tmp_path)
     assert fastpath.check(tmp_path, record, {fastpath.PURE_ENV: "1"})[:2] == (False, "FORMATION_PURE_PYTHON=1")
-    suffix = fastpath.importlib.machinery.EXTENSION_SUFFIXES[0]
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
     (tmp_path / "pkg" / f"mod{suffix}").unlink()
     assert "pkg.mod was not compiled" in fastpath.check(tmp_path, record, {})[1]
     (tmp_path / f"grp__mypyc{suffix}").unlink()
@@ -108,7 +110,7 @@ def test_the_python_sources_load_ahead_of_the_compiled_modules(tmp_path: Path) -
     assert finder.find_spec("pkg.other", None) is None
     spec = finder.find_spec("pkg.mod", None)
     assert spec is not None and spec.origin == str(tmp_path / "pkg" / "mod.py")
-    module = fastpath.importlib.util.module_from_spec(spec)
+    module = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
     spec.loader.exec_module(module)
     assert module.value == "from the source"

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Final
 
 from agents.contract import (
     NeighbourState,
@@ -32,6 +32,15 @@ from bus.node import NodeBase
 from bus.transport import Transport
 from scenarios.loader import resolve_entry_point
 from scenarios.schema import Scenario, is_down
+
+# The structs of every tick as C statics of the compiled module (setup.py): an imported name is
+# otherwise looked up in the module's dict at each use (their modules cannot be compiled)
+_ROBOT: Final = RobotState
+_NEIGHBOUR: Final = NeighbourState
+_OBSERVATION: Final = Observation
+_MOTION: Final = ReferenceMotion
+_SHARED: Final = Shared
+_COMMAND: Final = Command
 
 
 def _kill_this_process() -> None:
@@ -162,7 +171,7 @@ class AgentNode(NodeBase):
         if msg.robot != self.robot_id or msg.tick != self.k or self._meas is not None:
             self.reject(self.keys.measurement(self.robot_id), "unexpected", f"measurement for {msg.robot} tick {msg.tick} while at tick {self.k}")
             return
-        own = RobotState.of(msg.state)
+        own = _ROBOT(*msg.state)
         if not self._started:  # the law starts from the robot's state now (fresh law state)
             self._law_state = self.law.init_state(own)
         self._started = True
@@ -173,7 +182,7 @@ class AgentNode(NodeBase):
             for s in [s for s in self._own_buf if s < keep]:
                 del self._own_buf[s]
         extra = self.law.shared(self._law_state, own)
-        self._pub_shared.put(self.send(Shared(self.robot_id, msg.tick, msg.state, extra)))
+        self._pub_shared.put(self.send(_SHARED(self.robot_id, msg.tick, msg.state, extra)))
         self._arrived(msg.tick)
 
     def _join_at(self, k: int) -> None:
@@ -195,7 +204,7 @@ class AgentNode(NodeBase):
         j = msg.robot
         if self.free:  # keep the newest only
             if msg.tick > self._nb_latest[j]:
-                self._nb_buf[j] = {msg.tick: NeighbourState(RobotState(*msg.state), msg.tick, msg.extra)}
+                self._nb_buf[j] = {msg.tick: _NEIGHBOUR(_ROBOT(*msg.state), msg.tick, msg.extra)}
                 self._nb_latest[j] = msg.tick
             return
         early = self._early(msg.tick)
@@ -204,7 +213,7 @@ class AgentNode(NodeBase):
         if msg.tick <= self._nb_latest[j] or (msg.tick > self.k + 1 and not early):
             self.reject(self.keys.shared(j), "unexpected", f"shared of {j} tick {msg.tick} while at tick {self.k}")
             return
-        self._nb_buf[j][msg.tick] = NeighbourState(RobotState(*msg.state), msg.tick, msg.extra)
+        self._nb_buf[j][msg.tick] = _NEIGHBOUR(_ROBOT(*msg.state), msg.tick, msg.extra)
         self._nb_latest[j] = msg.tick
         self._arrived(msg.tick)
 
@@ -293,11 +302,11 @@ class AgentNode(NodeBase):
         motion = None
         if self.plan is not None:
             p = self.plan.state(k)
-            motion = ReferenceMotion(p[2], p[3], p[4], p[5], p[6], stamp_tick=k)
-        obs = Observation(k, k * self.dt, RobotState(*own), neighbours, reference, motion)
+            motion = _MOTION(p[2], p[3], p[4], p[5], p[6], k)
+        obs = _OBSERVATION(k, k * self.dt, _ROBOT(*own), neighbours, reference, motion)
         self._law_state, out = self.law.update(self._law_state, obs)
         telemetry = out.telemetry if extra_telemetry is None else {**out.telemetry, **extra_telemetry}
-        self._pub_command.put(self.send(Command(self.robot_id, k, out.command, telemetry)))
+        self._pub_command.put(self.send(_COMMAND(self.robot_id, k, out.command, telemetry)))
 
     def _free_step(self, msg: Measurement) -> None:
         """Free-running: share, then act at once on the newest neighbour states and reference
@@ -306,12 +315,12 @@ class AgentNode(NodeBase):
         if msg.robot != self.robot_id or (self._started and k <= self.k):
             self.reject(self.keys.measurement(self.robot_id), "unexpected", f"measurement for {msg.robot} tick {k} after tick {self.k}")
             return
-        own = RobotState.of(msg.state)
+        own = _ROBOT(*msg.state)
         if not self._started:
             self._law_state = self.law.init_state(own)
             self._started = True
         self.k = k
-        self._pub_shared.put(self.send(Shared(self.robot_id, k, msg.state, self.law.shared(self._law_state, own))))
+        self._pub_shared.put(self.send(_SHARED(self.robot_id, k, msg.state, self.law.shared(self._law_state, own))))
         neighbours = {j: nb for j in self.neighbours for nb in self._nb_buf[j].values()}
         ages = {f"age_{j}": float(k - nb.stamp_tick) for j, nb in neighbours.items()}
         reference = None

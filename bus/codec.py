@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
-from typing import Annotated, Any, Literal
+from collections.abc import Callable, Mapping
+from typing import Annotated, Any, Final, Literal
 
 import msgpack
 import msgspec
@@ -41,13 +41,21 @@ from bus.messages import (
 from formation.errors import DecodeError
 from formation.stats import summary
 
-MAX_PAYLOAD = 1 << 20
-MAX_TELEMETRY = 256
-_MAX_FLOAT = 1.7976931348623157e308
+# Final: compiled (setup.py), these are C constants and statics, not looked up in the module's
+# dict at every call; the same goes for the wire types, imported from a module that cannot be
+# compiled (msgspec structs), under the names below
+MAX_PAYLOAD: Final = 1 << 20
+MAX_TELEMETRY: Final = 256
+_MAX_FLOAT: Final = 1.7976931348623157e308
 
-_packer = msgpack.Packer(use_bin_type=True)
-_pack = msgspec.msgpack.Encoder().encode  # the same bytes as msgpack's Packer for our types
-_monotonic_ns = time.monotonic_ns
+_packer: Final = msgpack.Packer(use_bin_type=True)
+_pack: Final = msgspec.msgpack.Encoder().encode  # the same bytes as msgpack's Packer for our types
+_monotonic_ns: Final = time.monotonic_ns
+_MEASUREMENT: Final = Measurement
+_SHARED: Final = Shared
+_COMMAND: Final = Command
+_REFERENCE: Final = Reference
+_CLOCK: Final = Clock
 
 
 def _named_body(d: Mapping[str, float]) -> dict[str, float]:
@@ -57,19 +65,19 @@ def _named_body(d: Mapping[str, float]) -> dict[str, float]:
 def encode(msg: Message, run: str, sender: str) -> bytes:
     """Encode a message of run ``run`` sent by ``sender``."""
     t = type(msg)
-    if t is Measurement:
+    if t is _MEASUREMENT:
         m: Any = msg
         return _pack((SCHEMA_VERSION, "meas", run, sender, m.tick, (m.robot, tuple(map(float, m.state))), _monotonic_ns()))
-    if t is Shared:
+    if t is _SHARED:
         m = msg
         return _pack((SCHEMA_VERSION, "shared", run, sender, m.tick, (tuple(map(float, m.state)), _named_body(m.extra)), _monotonic_ns()))
-    if t is Command:
+    if t is _COMMAND:
         m = msg
         return _pack((SCHEMA_VERSION, "cmd", run, sender, m.tick, (tuple(map(float, m.u)), _named_body(m.telemetry)), _monotonic_ns()))
-    if t is Reference:
+    if t is _REFERENCE:
         m = msg
         return _pack((SCHEMA_VERSION, "ref", run, sender, m.tick, tuple(map(float, m.state)), _monotonic_ns()))
-    if t is Clock:
+    if t is _CLOCK:
         m = msg
         return _pack((SCHEMA_VERSION, "clock", run, sender, m.tick, None, _monotonic_ns()))
     body: Any
@@ -135,24 +143,22 @@ _V7 = tuple[_F, _F, _F, _F, _F, _F, _F]
 _NAMED = Annotated[dict[str, _F], msgspec.Meta(max_length=MAX_TELEMETRY)]
 
 
-def _envelope(kind: str, body: Any) -> msgspec.msgpack.Decoder[Any]:
-    env = msgspec.defstruct(
-        f"Envelope_{kind}",
-        [("schema", Literal[SCHEMA_VERSION]), ("kind", Literal[kind]), ("run", str), ("sender", str),  # type: ignore[valid-type]
-         ("tick", Annotated[int, msgspec.Meta(ge=0)]), ("body", body), ("sent_ns", int)],
-        array_like=True, forbid_unknown_fields=True, frozen=True,
-    )
-    return msgspec.msgpack.Decoder(env)
+def _envelope(kind: str, body: Any) -> Callable[[bytes], Any]:
+    """The decoder of one lockstep kind: the whole envelope checked in one call, to a tuple
+    (cheaper to take apart, compiled, than a struct's attributes)."""
+    # (annotated, so that mypyc builds the type at run time rather than taking it for an alias)
+    env: Any = tuple[Literal[SCHEMA_VERSION], Literal[kind], str, str, Annotated[int, msgspec.Meta(ge=0)], body, int]  # type: ignore[valid-type]
+    return msgspec.msgpack.Decoder(env).decode
 
 
-_FAST = {
+_FAST: Final[dict[str, Callable[[bytes], Any]]] = {
     Measurement.KIND: _envelope(Measurement.KIND, tuple[str, _V5]),
     Shared.KIND: _envelope(Shared.KIND, tuple[_V5, _NAMED]),
     Command.KIND: _envelope(Command.KIND, tuple[_V2, _NAMED]),
     Reference.KIND: _envelope(Reference.KIND, _V7),
     Clock.KIND: _envelope(Clock.KIND, None),
 }
-_FastError = (msgspec.DecodeError, msgspec.ValidationError)
+_FastError: Final = (msgspec.DecodeError, msgspec.ValidationError)
 
 
 def decode_timed(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Message, int]:
@@ -171,21 +177,21 @@ def decode_timed(payload: bytes, kind: str, run: str, sender: str | None) -> tup
     fast = _FAST.get(kind)
     if fast is not None and len(payload) <= MAX_PAYLOAD:
         try:
-            e = fast.decode(payload)
+            e: tuple[int, str, str, str, int, Any, int] = fast(payload)
         except _FastError:
             pass
         else:
-            if e.run == run and (sender is None or e.sender == sender):
-                b = e.body
+            _, _, got_run, got_sender, tick, b, sent_ns = e
+            if got_run == run and (sender is None or got_sender == sender):
                 if kind == "shared":
-                    return Shared(e.sender, e.tick, b[0], b[1]), e.sent_ns
+                    return _SHARED(got_sender, tick, b[0], b[1]), sent_ns
                 if kind == "meas":
-                    return Measurement(b[0], e.tick, b[1]), e.sent_ns
+                    return _MEASUREMENT(b[0], tick, b[1]), sent_ns
                 if kind == "cmd":
-                    return Command(e.sender, e.tick, b[0], b[1]), e.sent_ns
+                    return _COMMAND(got_sender, tick, b[0], b[1]), sent_ns
                 if kind == "ref":
-                    return Reference(e.tick, b), e.sent_ns
-                return Clock(e.tick), e.sent_ns
+                    return _REFERENCE(tick, b), sent_ns
+                return _CLOCK(tick), sent_ns
     return _decode_checked(payload, kind, run, sender)
 
 

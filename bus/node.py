@@ -14,7 +14,7 @@ import socket
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Final
 
 from mypy_extensions import mypyc_attr
 
@@ -26,8 +26,9 @@ from formation.errors import DecodeError
 
 log = logging.getLogger("formation.bus")
 
-MAX_EXAMPLES = 5
-MAX_LATENCY_SAMPLES = 200_000
+MAX_EXAMPLES: Final = 5
+MAX_LATENCY_SAMPLES: Final = 200_000
+_monotonic_ns: Final = time.monotonic_ns  # a C static compiled, not a module attribute per message
 
 
 _POLICIES = {getattr(os, f"SCHED_{n}"): n.lower() for n in ("OTHER", "BATCH", "IDLE", "FIFO", "RR") if hasattr(os, f"SCHED_{n}")}
@@ -101,7 +102,7 @@ class NodeBase:
         lat = self.latency_ns.setdefault(kind, [])
 
         def on_payload(k: str, payload: bytes) -> None:
-            now = time.monotonic_ns()
+            now = _monotonic_ns()
             received[k] = received.get(k, 0) + 1
             try:
                 msg, sent_ns = decode_timed(payload, kind, self.run_id, sender)

@@ -21,7 +21,7 @@ import os
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, Final
 
 import zenoh
 
@@ -138,7 +138,8 @@ def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
         session.close()
 
 
-_adopted: set[int] = set()
+_adopted: Final[set[int]] = set()
+_get_ident: Final = threading.get_ident  # C statics compiled: no module lookups per message
 
 
 def _adopt_thread() -> None:
@@ -149,7 +150,7 @@ def _adopt_thread() -> None:
     time), and the code runs with cold caches. Measured: +10-15 % ticks/s in the processes
     layout (+20 % for the bare-zenoh floor, which does the same).
     """
-    ident = threading.get_ident()
+    ident = _get_ident()
     if ident not in _adopted:
         _adopted.add(ident)
         ctypes.pythonapi.PyGILState_Ensure()  # never released: the state lives as long as the thread
@@ -205,16 +206,19 @@ class ZenohTransport(TransportBase):
             yield
 
     def subscribe(self, key: str, handler: PayloadHandler) -> None:
-        lock = self._lock
+        acquire, release = self._lock.acquire, self._lock.release  # bound once, not per message
         exact = "*" not in key  # then every sample's key is this one: skip converting it
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if threading.get_ident() not in _adopted:
+            if _get_ident() not in _adopted:
                 _adopt_thread()
             data = sample.payload.to_bytes()
-            with lock:
+            acquire()
+            try:
                 if not self.closed:
                     handler(key if exact else str(sample.key_expr), data)
+            finally:
+                release()
 
         sub = self._session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
         self._entities.append(sub)
@@ -236,7 +240,7 @@ class ZenohTransport(TransportBase):
         activity = self._activity
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if threading.get_ident() not in _adopted:
+            if _get_ident() not in _adopted:
                 _adopt_thread()
             alive = sample.kind == zenoh.SampleKind.PUT
             with lock:

@@ -1,5 +1,10 @@
 """Bad input everywhere: random payloads to every decoder and random scenarios to the loader;
-each gets a clear error or a valid result, never a crash."""
+each gets a clear error or a valid result, never a crash.
+
+Examples: 3,000 random payloads and 3,000 random scenarios (5,000 near-valid mutants for the
+decoders' agreement, which are cheap to draw). Hypothesis takes 6-16 ms to draw one of the
+nested random inputs on this machine (the code under test about 0.1 ms): at 10,000 each, the
+two broad tests were 4.5 of the suite's 11 minutes."""
 
 from __future__ import annotations
 
@@ -16,7 +21,7 @@ scalars = st.one_of(st.none(), st.booleans(), st.integers(-10, 10**6), st.floats
 values = st.recursive(scalars, lambda c: st.one_of(st.lists(c, max_size=4), st.dictionaries(st.text(max_size=6), c, max_size=4)), max_leaves=12)
 
 
-@settings(max_examples=10_000, suppress_health_check=[HealthCheck.too_slow], deadline=None)
+@settings(max_examples=3_000, suppress_health_check=[HealthCheck.too_slow], deadline=None)
 @given(st.one_of(st.binary(max_size=120), values.map(lambda v: msgpack.packb(v, use_bin_type=True)),
                  st.lists(values, min_size=7, max_size=7).map(lambda v: msgpack.packb([1, *v[1:]], use_bin_type=True))))
 def test_decoders_never_crash(payload: bytes) -> None:
@@ -87,7 +92,7 @@ trees = st.recursive(
 )
 
 
-@settings(max_examples=10_000, suppress_health_check=[HealthCheck.too_slow], deadline=None)
+@settings(max_examples=3_000, suppress_health_check=[HealthCheck.too_slow], deadline=None)
 @given(st.dictionaries(st.sampled_from(KEYS), trees, max_size=8))
 def test_scenario_loader_never_crashes(raw: dict) -> None:  # type: ignore[type-arg]
     try:

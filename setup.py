@@ -41,6 +41,7 @@ COMPILED = [
     "plant/dynamics.py",
     "formation/integrate.py",
     "formation/geometry.py",
+    "formation/curves.py",
 ]
 
 

@@ -166,24 +166,25 @@ class AgentNode(NodeBase):
         if self.free:
             self._free_step(msg)
             return
-        if not self._started and msg.robot == self.robot_id and msg.tick in self._start_ticks and msg.tick != self.k:
-            self._join_at(msg.tick)  # a restarted controller: its first tick
-        if msg.robot != self.robot_id or msg.tick != self.k or self._meas is not None:
-            self.reject(self.keys.measurement(self.robot_id), "unexpected", f"measurement for {msg.robot} tick {msg.tick} while at tick {self.k}")
+        robot, tick, state = msg.robot, msg.tick, msg.state
+        if not self._started and robot == self.robot_id and tick in self._start_ticks and tick != self.k:
+            self._join_at(tick)  # a restarted controller: its first tick
+        if robot != self.robot_id or tick != self.k or self._meas is not None:
+            self.reject(self.keys.measurement(self.robot_id), "unexpected", f"measurement for {robot} tick {tick} while at tick {self.k}")
             return
-        own = _ROBOT(*msg.state)
+        own = _ROBOT(*state)
         if not self._started:  # the law starts from the robot's state now (fresh law state)
             self._law_state = self.law.init_state(own)
         self._started = True
         self._meas = msg
         if self._own_via_network or self._range is not None:
-            self._own_buf[msg.tick] = msg
-            keep = msg.tick - 10_000  # beyond any delay a run can use
+            self._own_buf[tick] = msg
+            keep = tick - 10_000  # beyond any delay a run can use
             for s in [s for s in self._own_buf if s < keep]:
                 del self._own_buf[s]
         extra = self.law.shared(self._law_state, own)
-        self._pub_shared.put(self.send(_SHARED(self.robot_id, msg.tick, msg.state, extra)))
-        self._arrived(msg.tick)
+        self._pub_shared.put(self.send(_SHARED(self.robot_id, tick, state, extra)))
+        self._arrived(tick)
 
     def _join_at(self, k: int) -> None:
         """Start at tick ``k`` (a restart): what came earlier is not this process's business."""
@@ -201,21 +202,21 @@ class AgentNode(NodeBase):
         return tick in self._start_ticks
 
     def _on_shared(self, msg: Shared) -> None:
-        j = msg.robot
+        j, tick = msg.robot, msg.tick  # (each read of a struct's field is a lookup, compiled too)
         if self.free:  # keep the newest only
-            if msg.tick > self._nb_latest[j]:
-                self._nb_buf[j] = {msg.tick: _NEIGHBOUR(_ROBOT(*msg.state), msg.tick, msg.extra)}
-                self._nb_latest[j] = msg.tick
+            if tick > self._nb_latest[j]:
+                self._nb_buf[j] = {tick: _NEIGHBOUR(_ROBOT(*msg.state), tick, msg.extra)}
+                self._nb_latest[j] = tick
             return
-        early = self._early(msg.tick)
+        early = self._early(tick)
         if early is False:
             return
-        if msg.tick <= self._nb_latest[j] or (msg.tick > self.k + 1 and not early):
-            self.reject(self.keys.shared(j), "unexpected", f"shared of {j} tick {msg.tick} while at tick {self.k}")
+        if tick <= self._nb_latest[j] or (tick > self.k + 1 and not early):
+            self.reject(self.keys.shared(j), "unexpected", f"shared of {j} tick {tick} while at tick {self.k}")
             return
-        self._nb_buf[j][msg.tick] = _NEIGHBOUR(_ROBOT(*msg.state), msg.tick, msg.extra)
-        self._nb_latest[j] = msg.tick
-        self._arrived(msg.tick)
+        self._nb_buf[j][tick] = _NEIGHBOUR(_ROBOT(*msg.state), tick, msg.extra)
+        self._nb_latest[j] = tick
+        self._arrived(tick)
 
     def _on_reference(self, msg: Reference) -> None:
         if self.free:

@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 from bus.messages import Clock, Control, Reference
 from bus.node import NodeBase
+from formation.curves import Curve
 from formation.integrate import rk4_unicycle
 from scenarios.schema import ReferenceSpec, Scenario
 
@@ -33,6 +34,9 @@ class ReferenceGenerator:
         self._pose: tuple[float, ...] = tuple(float(x) for x in spec.initial)
         self._base = 0  # the tick of _ahead[0]
         self._ahead: list[tuple[float, float, float, float, float, float, float]] = []
+        # compiled, a Curve's methods are native (a Profile's are interpreted calls)
+        self._v = Curve(spec.v.kind, spec.v.params, spec.v.steps)
+        self._w = Curve(spec.w.kind, spec.w.params, spec.w.steps)
 
     def state(self, k: int) -> tuple[float, float, float, float, float, float, float]:
         """(x0, y0, theta0, v0, w0, dv0, dw0) at tick k (k must not go back before an earlier request)."""
@@ -46,16 +50,16 @@ class ReferenceGenerator:
 
     def _fill(self, k: int) -> None:
         """Integrate up to tick k and keep ticks k .. k + CHUNK - 1."""
-        sp = self.spec
+        d = self.spec.d_m
         dt = self.dt_s
-        v, w = sp.v, sp.w
+        v, w = self._v, self._w
         ahead = []
         while self._k < k + self.CHUNK:
             x, y, th = self._pose
             if self._k >= k:
                 t = self._k * dt
                 ahead.append((x, y, th, v.value(t), w.value(t), v.derivative(t), w.derivative(t)))
-            self._pose = rk4_unicycle(x, y, th, sp.d_m, self._k * dt, dt, self.substeps, v.value, w.value)
+            self._pose = rk4_unicycle(x, y, th, d, self._k * dt, dt, self.substeps, v.value, w.value)
             self._k += 1
         self._base = k
         self._ahead = ahead

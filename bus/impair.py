@@ -212,11 +212,15 @@ def newest_arrived(buffer: dict[int, T], link: Link, tick: int, exact: bool = Fa
     """
     if not buffer:
         return None
-    if link is PERFECT and tick in buffer:
-        if len(buffer) > 1:
-            for s in [s for s in buffer if s < tick]:
-                del buffer[s]
-        return tick, buffer[tick]
+    if link is PERFECT:
+        m = buffer.get(tick)
+        if m is not None:
+            if len(buffer) > 1:  # usually the one before it only, in lockstep
+                buffer.pop(tick - 1, None)
+                if len(buffer) > 1:
+                    for s in [s for s in buffer if s < tick]:
+                        del buffer[s]
+            return tick, m
     if exact:
         m = buffer.get(tick)
         for s in [s for s in buffer if s < tick]:

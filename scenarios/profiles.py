@@ -5,10 +5,11 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
+
+from formation.curves import profile_derivative, profile_value
 
 # name -> {parameter: default or None when required}
 PROFILE_PARAMS: Mapping[str, Mapping[str, float | None]] = {
@@ -48,32 +49,10 @@ class Profile:
     steps: tuple[Step, ...] = ()
 
     def value(self, t: float) -> float:
-        p = self.params
-        if self.kind == "constant":
-            return p["value"]
-        if self.kind == "sinusoid":
-            return p["offset"] + p["amplitude"] * math.sin(p["omega_radps"] * t + p["phase_rad"])
-        if self.kind == "exp_rise":
-            return p["final"] * (1.0 - math.exp(-t / p["tau_s"]))
-        total = p["base"]
-        for s in self.steps:
-            total += s.height * 0.5 * (1.0 + math.tanh((t - s.at_s) / s.width_s))
-        return total
+        return profile_value(self.kind, self.params, self.steps, t)
 
     def derivative(self, t: float) -> float:
-        p = self.params
-        if self.kind == "constant":
-            return 0.0
-        if self.kind == "sinusoid":
-            w = p["omega_radps"]
-            return p["amplitude"] * w * math.cos(w * t + p["phase_rad"])
-        if self.kind == "exp_rise":
-            return p["final"] / p["tau_s"] * math.exp(-t / p["tau_s"])
-        total = 0.0
-        for s in self.steps:
-            c = math.cosh((t - s.at_s) / s.width_s)
-            total += s.height * 0.5 / (s.width_s * c * c)
-        return total
+        return profile_derivative(self.kind, self.params, self.steps, t)
 
     def bound(self) -> float:
         """An upper bound of |f(t)| over t >= 0."""

@@ -7,7 +7,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-CORE_MODULES = ("formation.errors", "formation.geometry", "formation.integrate", "formation.stats")
+CORE_MODULES = ("formation.curves", "formation.errors", "formation.geometry", "formation.integrate", "formation.stats")
 
 
 def imports(path: Path) -> set[str]:
@@ -42,7 +42,8 @@ def test_runtime_packages_use_only_the_core_of_formation() -> None:
 
 def test_numeric_cores_import_no_io() -> None:
     banned = {"zenoh", "fmpy", "matplotlib", "argparse", "msgpack", "socket", "subprocess"}
-    for name in ("agents/laws.py", "agents/contract.py", "formation/geometry.py", "formation/integrate.py"):
+    for name in ("agents/laws.py", "agents/contract.py", "formation/geometry.py", "formation/integrate.py",
+                 "formation/curves.py"):
         mods = {m.split(".")[0] for m in imports(ROOT / name)}
         assert not mods & banned, (name, mods & banned)
 

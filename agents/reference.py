@@ -59,7 +59,7 @@ class ReferenceGenerator:
             if self._k >= k:
                 t = self._k * dt
                 ahead.append((x, y, th, v.value(t), w.value(t), v.derivative(t), w.derivative(t)))
-            self._pose = rk4_unicycle(x, y, th, d, self._k * dt, dt, self.substeps, v.value, w.value)
+            self._pose = rk4_unicycle(x, y, th, d, self._k * dt, dt, self.substeps, v, w)
             self._k += 1
         self._base = k
         self._ahead = ahead

@@ -3,7 +3,8 @@
 Every agent integrates the reference plan itself (its feed-forward), evaluating both profiles
 at each RK4 stage: interpreted, that was about a tenth of a controller's instructions per tick.
 ``Profile.value`` and ``Profile.derivative`` call these functions, so there is one formula for
-every caller, compiled or not; ``Curve`` holds one profile for the integrators.
+every caller, compiled or not; ``Curve`` holds one profile for the integrators, ``Held`` an
+input held over a step (the plant's commands).
 """
 
 from __future__ import annotations
@@ -56,3 +57,17 @@ class Curve:
 
     def derivative(self, t: float) -> float:
         return profile_derivative(self.kind, self.params, self.steps, t)
+
+
+class Held(Curve):
+    """An input held over a step (zero-order hold): ``level`` whatever the time."""
+
+    def __init__(self, level: float = 0.0) -> None:
+        super().__init__("constant", {"value": level}, ())
+        self.level = level
+
+    def value(self, t: float) -> float:
+        return self.level
+
+    def derivative(self, t: float) -> float:
+        return 0.0

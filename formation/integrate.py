@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
+from formation.curves import Curve
+
 State = tuple[float, ...]
 Derivative = Callable[[float, State], Sequence[float]]
 
@@ -48,13 +50,14 @@ def rk4_unicycle(
     t0: float,
     h: float,
     substeps: int,
-    v_of_t: Callable[[float], float],
-    w_of_t: Callable[[float], float],
+    v_of_t: Curve,
+    w_of_t: Curve,
 ) -> tuple[float, float, float]:
     """RK4 of the front-point unicycle (2.2) over [t0, t0 + h], inputs as functions of time.
 
     The same arithmetic as ``integrate`` on ``(x, y, theta)``, written out for speed: the plant
-    (inputs held: constant functions) and the reference (its profiles) both step with it.
+    (inputs held: ``Held``) and the reference (its profiles) both step with it. The inputs are
+    ``Curve`` objects rather than any callable: compiled, their ``value`` is a direct call.
     """
     step = h / substeps
     half = 0.5 * step
@@ -63,17 +66,17 @@ def rk4_unicycle(
     sin = math.sin
     for i in range(substeps):
         t = t0 + i * step
-        v1, w1 = v_of_t(t), w_of_t(t)
+        v1, w1 = v_of_t.value(t), w_of_t.value(t)
         c, s = cos(th), sin(th)
         a1, b1, c1 = v1 * c - d * w1 * s, v1 * s + d * w1 * c, w1
-        v2, w2 = v_of_t(t + half), w_of_t(t + half)
+        v2, w2 = v_of_t.value(t + half), w_of_t.value(t + half)
         th2 = th + half * c1
         c, s = cos(th2), sin(th2)
         a2, b2, c2 = v2 * c - d * w2 * s, v2 * s + d * w2 * c, w2
         th3 = th + half * c2
         c, s = cos(th3), sin(th3)
         a3, b3, c3 = v2 * c - d * w2 * s, v2 * s + d * w2 * c, w2
-        v4, w4 = v_of_t(t + step), w_of_t(t + step)
+        v4, w4 = v_of_t.value(t + step), w_of_t.value(t + step)
         th4 = th + step * c3
         c, s = cos(th4), sin(th4)
         a4, b4, c4 = v4 * c - d * w4 * s, v4 * s + d * w4 * c, w4

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from formation.curves import Held
 from formation.integrate import integrate, rk4_unicycle
 from plant.dynamics import DynamicParams, dynamic
 from scenarios.schema import RobotSpec
@@ -36,6 +37,7 @@ class KinematicRobot:
         self.substeps = substeps
         self.pose: tuple[float, ...] = tuple(float(x) for x in spec.initial)
         self.velocity: tuple[float, float] = (float(spec.initial_velocity[0]), float(spec.initial_velocity[1]))
+        self._v, self._w = Held(), Held()  # the command over the step
 
     def measure(self) -> tuple[float, float, float, float, float]:
         x, y, th = self.pose
@@ -44,7 +46,8 @@ class KinematicRobot:
     def step(self, u: tuple[float, float], t0: float, h: float) -> None:
         v, w = u
         x, y, th = self.pose
-        self.pose = rk4_unicycle(x, y, th, self.d_m, t0, h, self.substeps, lambda t: v, lambda t: w)
+        self._v.level, self._w.level = v, w
+        self.pose = rk4_unicycle(x, y, th, self.d_m, t0, h, self.substeps, self._v, self._w)
         self.velocity = (v, w)
 
     def displace(self, dx: float, dy: float, dtheta: float) -> None:

@@ -16,6 +16,7 @@ from agents.leader_follower import (
     auxiliary_rates,
     formation_errors,
 )
+from formation.curves import Held
 from formation.geometry import wrap_angle
 from formation.integrate import rk4_unicycle
 
@@ -23,7 +24,7 @@ D = 0.2
 
 
 def moved(s: RobotState, v: float, w: float, h: float) -> RobotState:
-    x, y, th = rk4_unicycle(s.x_m, s.y_m, s.theta_rad, D, 0.0, h, 20, lambda t: v, lambda t: w)
+    x, y, th = rk4_unicycle(s.x_m, s.y_m, s.theta_rad, D, 0.0, h, 20, Held(v), Held(w))
     return RobotState(x, y, th, v, w)
 
 

@@ -7,6 +7,7 @@ import math
 import pytest
 
 from agents.reference import ReferenceGenerator
+from formation.curves import Curve, Held
 from formation.integrate import rk4_unicycle
 from scenarios.profiles import Profile, Step
 from scenarios.schema import ReferenceSpec
@@ -43,8 +44,9 @@ def test_value_is_the_closed_form_and_derivative_its_slope(kind: str) -> None:
 
 def test_the_plan_is_the_one_step_at_a_time_integration_bit_for_bit() -> None:
     """The generator (chunks of ticks, its own copy of the profiles) gives exactly what
-    stepping the unicycle one tick at a time with the profiles' own methods gives."""
+    stepping the unicycle one tick at a time gives, and its states carry the profiles' own values."""
     v, w = PROFILES["sinusoid"], PROFILES["steps"]
+    cv, cw = Curve(v.kind, v.params, v.steps), Curve(w.kind, w.params, w.steps)
     spec = ReferenceSpec((0.5, -1.0, 0.3), v, w, 0.2)
     dt, substeps = 0.01, 2
     gen = ReferenceGenerator(spec, dt, substeps)
@@ -52,6 +54,16 @@ def test_the_plan_is_the_one_step_at_a_time_integration_bit_for_bit() -> None:
     for k in range(3 * gen.CHUNK + 5):  # (on the instance: compiled, CHUNK is an attribute)
         t = k * dt
         assert gen.state(k) == (x, y, th, v.value(t), w.value(t), v.derivative(t), w.derivative(t))
-        x, y, th = rk4_unicycle(x, y, th, 0.2, t, dt, substeps, v.value, w.value)
+        x, y, th = rk4_unicycle(x, y, th, 0.2, t, dt, substeps, cv, cw)
     with pytest.raises(ValueError, match="after tick"):
         gen.state(0)
+
+
+def test_a_held_input_is_its_level_at_every_time() -> None:
+    h = Held(0.5)
+    assert [h.value(t) for t in TIMES] == [0.5] * len(TIMES) and h.derivative(3.0) == 0.0
+    h.level = -1.25
+    assert h.value(0.0) == -1.25
+    # a held command integrates as the constant profile of the same value does, bit for bit
+    c = Curve("constant", {"value": -1.25}, ())
+    assert rk4_unicycle(0.1, 0.2, 0.3, 0.2, 0.0, 0.01, 3, h, h) == rk4_unicycle(0.1, 0.2, 0.3, 0.2, 0.0, 0.01, 3, c, c)

@@ -58,7 +58,24 @@ _REFERENCE: Final = Reference
 _CLOCK: Final = Clock
 
 
+def _floats(xs: Any) -> Any:
+    """``xs`` as a tuple of floats: itself when it is one (as every state and command the nodes
+    pass on is), else converted (a law's ints, a list, numpy's numbers)."""
+    if type(xs) is tuple:
+        for x in xs:
+            if type(x) is not float:
+                return tuple(map(float, xs))
+        return xs
+    return tuple(map(float, xs))
+
+
 def _named_body(d: Mapping[str, float]) -> dict[str, float]:
+    if type(d) is dict:
+        for v in d.values():
+            if type(v) is not float:
+                break
+        else:
+            return d  # type: ignore[return-value]  # (a dict already: mypy does not narrow Mapping by type())
     return {k: float(v) for k, v in d.items()} if d else {}
 
 
@@ -67,16 +84,16 @@ def encode(msg: Message, run: str, sender: str) -> bytes:
     t = type(msg)
     if t is _MEASUREMENT:
         m: Any = msg
-        return _pack((SCHEMA_VERSION, "meas", run, sender, m.tick, (m.robot, tuple(map(float, m.state))), _monotonic_ns()))
+        return _pack((SCHEMA_VERSION, "meas", run, sender, m.tick, (m.robot, _floats(m.state)), _monotonic_ns()))
     if t is _SHARED:
         m = msg
-        return _pack((SCHEMA_VERSION, "shared", run, sender, m.tick, (tuple(map(float, m.state)), _named_body(m.extra)), _monotonic_ns()))
+        return _pack((SCHEMA_VERSION, "shared", run, sender, m.tick, (_floats(m.state), _named_body(m.extra)), _monotonic_ns()))
     if t is _COMMAND:
         m = msg
-        return _pack((SCHEMA_VERSION, "cmd", run, sender, m.tick, (tuple(map(float, m.u)), _named_body(m.telemetry)), _monotonic_ns()))
+        return _pack((SCHEMA_VERSION, "cmd", run, sender, m.tick, (_floats(m.u), _named_body(m.telemetry)), _monotonic_ns()))
     if t is _REFERENCE:
         m = msg
-        return _pack((SCHEMA_VERSION, "ref", run, sender, m.tick, tuple(map(float, m.state)), _monotonic_ns()))
+        return _pack((SCHEMA_VERSION, "ref", run, sender, m.tick, _floats(m.state), _monotonic_ns()))
     if t is _CLOCK:
         m = msg
         return _pack((SCHEMA_VERSION, "clock", run, sender, m.tick, None, _monotonic_ns()))

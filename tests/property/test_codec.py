@@ -63,6 +63,32 @@ def test_every_kind_is_written_as_msgpack_writes_its_envelope(who: str, k: int, 
         assert msgpack.Packer(use_bin_type=True).pack(envelope) == payload, msg
 
 
+@settings(max_examples=200)
+@given(ident, ticks, st.lists(st.integers(-1000, 1000) | finite, min_size=5, max_size=5),
+       st.dictionaries(st.text(min_size=1, max_size=5), st.integers(-9, 9) | finite, max_size=4))
+def test_numbers_go_out_as_doubles_whatever_their_type(who: str, k: int, s: list[float], tel: dict[str, float]) -> None:
+    """States, commands and telemetry may come from a law as ints, lists, numpy numbers or other
+    mappings: the payload is the one of their float values, doubles on the wire."""
+    from types import MappingProxyType
+
+    import numpy as np
+
+    floats, named = tuple(map(float, s)), {key: float(v) for key, v in tel.items()}
+
+    def body(msg: object) -> list[object]:
+        envelope = msgpack.unpackb(encode(msg, "run", who))  # type: ignore[arg-type]
+        return envelope[:6]  # (not sent_ns: the time of the encoding)
+
+    for state in (tuple(s), list(s), tuple(np.float64(x) for x in s), np.array(floats)):
+        for extra in (tel, MappingProxyType(tel), named):
+            got = [body(Measurement(who, k, state)), body(Shared(who, k, state, extra)),  # type: ignore[arg-type]
+                   body(Command(who, k, state[:2], extra)), body(Reference(k, tuple(state) + (0, 1)))]  # type: ignore[arg-type]
+            assert got == [body(Measurement(who, k, floats)), body(Shared(who, k, floats, named)),
+                           body(Command(who, k, floats[:2], named)), body(Reference(k, floats + (0.0, 1.0)))]
+            raw = msgpack.unpackb(encode(Shared(who, k, state, extra), "run", who))[5]  # type: ignore[arg-type]
+            assert all(type(x) is float for x in raw[0]) and all(type(v) is float for v in raw[1].values())
+
+
 def good() -> bytes:
     return encode(Command("r1", 3, (1.0, 2.0), {"e": 0.5}), "run", "r1")
 

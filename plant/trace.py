@@ -40,8 +40,9 @@ STATE_FIELDS = ("x", "y", "theta", "v", "w")
 REFERENCE_FIELDS = ("x", "y", "theta", "v", "w", "dv", "dw")
 
 # a tick record is the plant's biggest write (every robot's state, command and telemetry):
-# msgspec writes the bytes msgpack's Packer writes for it, five times faster and without the
-# copies into lists and dicts that the Packer needs (tuples and any Mapping)
+# msgspec writes the bytes msgpack's Packer writes for it, from the tuples and dicts as they
+# come (the Packer was given copies as lists and dicts, to take any sequence and mapping), five
+# times faster
 _encode_tick = msgspec.msgpack.Encoder().encode
 
 

@@ -47,14 +47,17 @@ from scenarios.schema import Scenario
 HERE = Path(__file__).resolve().parent
 
 
-def floor(scenario: Scenario, ticks: int, stock: bool = False, codec: bool = False) -> float:
+def floor(scenario: Scenario, ticks: int, stock: bool = False, codec: bool = False,
+          wrap: dict[str, list[str]] | None = None) -> float:
     """Ticks/s of the bare zenoh floor for this scenario's graph and reference.
 
     The floor runs zenoh as the project's processes do (its runtime threads, a kept thread
     state per callback thread, robots and reference as SCHED_BATCH), so the ratio is the cost
     of what the project adds; ``stock`` runs it as zenoh comes (default runtime, plain
     callbacks, default scheduling), a program using zenoh naively; ``codec`` builds, encodes
-    and decodes every message with the project's codec (what the wire format costs)."""
+    and decodes every message with the project's codec (what the wire format costs). ``wrap``
+    runs processes named as ours are (``plant``, ``agent-r5``, ``reference``) under a command."""
+    wrap = wrap or {}
     env = {**os.environ, "FLOOR_ADOPT": "0" if stock else "1", "FLOOR_BATCH": "0" if stock else "1",
            "FLOOR_CODEC": "1" if codec else "0"}
     if stock:
@@ -71,22 +74,22 @@ def floor(scenario: Scenario, ticks: int, stock: bool = False, codec: bool = Fal
         nb = [index[j] for j in scenario.neighbours[r]]
         pinned = scenario.is_pinned(r)
         procs.append(subprocess.Popen([
-            sys.executable, str(HERE / "zenoh_floor.py"), "robot", str(index[r]), bc.listen[0], json.dumps(list(bc.connect)),
+            *wrap.get(f"agent-{r}", []), sys.executable, str(HERE / "zenoh_floor.py"), "robot", str(index[r]), bc.listen[0], json.dumps(list(bc.connect)),
             json.dumps(nb), prefix, "1" if pinned else "0",
         ], stderr=subprocess.DEVNULL, env=env))
     bc = plan["reference"]
     procs.append(subprocess.Popen([
-        sys.executable, str(HERE / "zenoh_floor.py"), "reference", bc.listen[0], json.dumps(list(bc.connect)), prefix,
+        *wrap.get("reference", []), sys.executable, str(HERE / "zenoh_floor.py"), "reference", bc.listen[0], json.dumps(list(bc.connect)), prefix,
         json.dumps([index[r] for r in scenario.graph.pinned]),
     ], env=env))
     bc = plan["plant"]
     out = subprocess.run(
-        [sys.executable, str(HERE / "zenoh_floor.py"), "plant", str(len(ids)), str(ticks), bc.listen[0], json.dumps(list(bc.connect)), prefix],
+        [*wrap.get("plant", []), sys.executable, str(HERE / "zenoh_floor.py"), "plant", str(len(ids)), str(ticks), bc.listen[0], json.dumps(list(bc.connect)), prefix],
         capture_output=True, text=True, timeout=900, env=env,
     )
     for p in procs:
         try:
-            p.wait(timeout=10)
+            p.wait(timeout=60 if wrap else 10)  # (a profiled process writes its profile on exit)
         except subprocess.TimeoutExpired:
             p.kill()
     if out.returncode != 0:

@@ -467,6 +467,7 @@ def run_processes(
     quiet: bool = False,
     lease_ms: int | None = None,
     delays: dict[str, float] | None = None,
+    wrap: dict[str, list[str]] | None = None,
     router: bool = False,
     auth: bool = False,
     router_port: int | None = None,
@@ -475,7 +476,9 @@ def run_processes(
     """One OS process per role on this machine, over zenoh; the same run directory.
 
     With ``router``, a zenoh router process starts first and every other process is its client
-    (the topology of containers or several hosts); else peers wired along the graph.
+    (the topology of containers or several hosts); else peers wired along the graph. ``delays``
+    starts named processes (``plant``, ``agent-r1``, ...) that many seconds late; ``wrap`` runs
+    them under a command (a profiler: ``{"agent-r5": ["valgrind", "--tool=callgrind"]}``).
     """
     from formation.launch import new_run_id
 
@@ -490,6 +493,7 @@ def run_processes(
     specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
     for sp in specs:
         sp.delay_s = (delays or {}).get(sp.name, 0.0)
+        sp.prefix = [*(wrap or {}).get(sp.name, []), *sp.prefix]
     return supervise(scenario, specs, run_dir, quiet)
 
 

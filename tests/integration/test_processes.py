@@ -99,11 +99,16 @@ def test_sigkill_of_an_agent_stops_the_plant_within_a_second(start_layout) -> No
 
 
 def test_a_late_agent_is_waited_for(tmp_path: Path) -> None:
+    """(And a process started under a wrapping command, as a profiler starts one, runs as ever.)"""
     s = load_scenario("ch3_consensus", ["time.duration_s=1"])
-    r = run_processes(s, tmp_path / "late", quiet=True, delays={"agent-r5": 3.0})
+    marker = tmp_path / "wrapped.pid"
+    wrap = {"agent-r2": ["sh", "-c", f'echo $$ > {marker}; exec "$@"', "sh"]}  # its pid, then the agent in its place
+    r = run_processes(s, tmp_path / "late", quiet=True, delays={"agent-r5": 3.0}, wrap=wrap)
     assert r.ok, r.error
     assert r.manifest["timings"]["start_wait_s"] >= 2.0  # its delay, less the others' start-up (an unheld start: 0.1-0.5 s)
     assert same_trace(Trace.load(tmp_path / "late"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir))
+    pids = {p["name"]: p["pid"] for p in r.manifest["launcher"]["processes"]}
+    assert int(marker.read_text()) == pids["agent-r2"]
 
 
 def test_a_missing_agent_is_named_after_the_start_timeout(start_layout) -> None:  # type: ignore[no-untyped-def]

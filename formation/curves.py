@@ -63,7 +63,7 @@ class Held(Curve):
     """An input held over a step (zero-order hold): ``level`` whatever the time."""
 
     def __init__(self, level: float = 0.0) -> None:
-        super().__init__("constant", {"value": level}, ())
+        super().__init__("held", {}, ())  # (no parameters: ``level`` is the one, set at each step)
         self.level = level
 
     def value(self, t: float) -> float:

@@ -21,7 +21,7 @@ import os
 import sys
 from pathlib import Path
 
-from setuptools import setup
+from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 HERE = Path(__file__).resolve().parent
@@ -43,6 +43,11 @@ COMPILED = [
     "formation/geometry.py",
     "formation/curves.py",
 ]
+
+
+# C written by hand: the lockstep messages' canonical msgpack (bus/codec.py falls back to its own
+# code for anything else, and wherever this is not built)
+C_EXTENSIONS = {"bus._wire": "bus/_wire.c"}
 
 
 def _module(path: str) -> str:
@@ -73,11 +78,14 @@ def compiled_extensions() -> list:
             # never fuse a * b + c into one rounding (GCC does on ARM by default): the compiled
             # arithmetic stays Python's, bit for bit, on every machine
             ext.extra_compile_args = [*ext.extra_compile_args, "-ffp-contract=off"]  # (a list they share)
+    for name, src in C_EXTENSIONS.items():
+        exts.append(Extension(name, [src], optional=True, extra_compile_args=["-O2"] if sys.platform != "win32" else []))
     return exts
 
 
 # the sources as they are compiled now (before anything can change them)
 HASHES = {_module(p): hashlib.sha256((HERE / p).read_bytes()).hexdigest() for p in COMPILED}
+C_HASHES = {name: hashlib.sha256((HERE / src).read_bytes()).hexdigest() for name, src in C_EXTENSIONS.items()}
 
 
 class BuildExt(build_ext):
@@ -91,7 +99,8 @@ class BuildExt(build_ext):
             library = Path(self.get_ext_fullpath(f"{GROUP}__mypyc"))
             record = library.parent / "formation" / "_compiled.json"
             record.parent.mkdir(parents=True, exist_ok=True)
-            record.write_text(json.dumps({"group": GROUP, "modules": HASHES}, indent=1) + "\n")
+            built = {n: h for n, h in C_HASHES.items() if Path(self.get_ext_fullpath(n)).exists()}
+            record.write_text(json.dumps({"group": GROUP, "modules": HASHES, "c": built}, indent=1) + "\n")
 
 
 os.chdir(HERE)  # mypyc names modules by their paths from here

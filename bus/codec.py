@@ -6,16 +6,20 @@ so receivers on the same host measure one-way latency; it never enters the trace
 checks all of it (schema, kind, run, sender, tick, body shape, finite numbers) and raises
 ``DecodeError`` naming what is wrong; receivers count such messages and ignore them.
 
-The lockstep kinds are encoded and decoded by msgspec (typed msgpack in C: one call checks
-the whole shape). This is the hot path of every process, and it runs with cold caches
-(each process wakes for one message while eight others share two cores), where interpreted
-validation cost four to six times its warm price. A payload msgspec refuses goes through
-``_decode_checked``, plain Python over msgpack, which names the problem; the two accept the
-same payloads and return equal messages (a property test holds them to it).
+The lockstep kinds go first to ``bus/_wire.c`` (built at install, as the compiled modules
+are), which writes and reads their canonical payloads (doubles, short arrays and maps, the
+smallest ints: what our senders write) and answers None for anything else. Otherwise they are
+encoded and decoded by msgspec (typed msgpack in C: one call checks the whole shape). This is
+the hot path of every process, and it runs with cold caches (each process wakes for one
+message while others share two cores), where every step costs many times its warm price. A
+payload msgspec refuses goes through ``_decode_checked``, plain Python over msgpack, which
+names the problem. The three give the same bytes, accept the same payloads and return equal
+messages (property tests hold them to it).
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -58,6 +62,31 @@ _REFERENCE: Final = Reference
 _CLOCK: Final = Clock
 
 
+def _load_wire() -> Any:
+    """``bus._wire``, or None where it was not built (no C compiler, the pure Python install)."""
+    try:
+        return importlib.import_module("bus._wire")
+    except ImportError:
+        return None
+
+
+_WIRE: Final[Any] = _load_wire()
+_wire_encode: Final[Any] = None if _WIRE is None else _WIRE.encode
+_wire_decode: Final[Any] = None if _WIRE is None else _WIRE.decode
+_HEADERS: Final[dict[str, tuple[str, str, bytes]]] = {}  # kind -> the last (run, sender, header)
+
+
+def _header(kind: str, run: str, sender: str) -> bytes:
+    """The envelope's schema, kind, run and sender in msgpack (for ``bus._wire``; a process
+    sends each kind under one run and sender, so the last one is kept)."""
+    got = _HEADERS.get(kind)
+    if got is not None and got[0] == run and got[1] == sender:
+        return got[2]
+    header = _pack((SCHEMA_VERSION, kind, run, sender))[1:]  # (without the array's marker)
+    _HEADERS[kind] = (run, sender, header)
+    return header
+
+
 def _floats(xs: Any) -> Any:
     """``xs`` as a tuple of floats: itself when it is one (as every state and command the nodes
     pass on is), else converted (a law's ints, a list, numpy's numbers)."""
@@ -82,20 +111,31 @@ def _named_body(d: Mapping[str, float]) -> dict[str, float]:
 def encode(msg: Message, run: str, sender: str) -> bytes:
     """Encode a message of run ``run`` sent by ``sender``."""
     t = type(msg)
+    w = _wire_encode
+    m: Any = msg
+    if w is not None:  # the canonical payload in C (None: not canonical, done below)
+        b: Any = None
+        if t is _SHARED:
+            b = w(_header("shared", run, sender), m.tick, 1, m.state, m.extra)
+        elif t is _COMMAND:
+            b = w(_header("cmd", run, sender), m.tick, 1, m.u, m.telemetry)
+        elif t is _MEASUREMENT:
+            b = w(_header("meas", run, sender), m.tick, 0, m.robot, m.state)
+        elif t is _REFERENCE:
+            b = w(_header("ref", run, sender), m.tick, 2, m.state, None)
+        elif t is _CLOCK:
+            b = w(_header("clock", run, sender), m.tick, 3, None, None)
+        if b is not None:
+            return b  # type: ignore[no-any-return]
     if t is _MEASUREMENT:
-        m: Any = msg
         return _pack((SCHEMA_VERSION, "meas", run, sender, m.tick, (m.robot, _floats(m.state)), _monotonic_ns()))
     if t is _SHARED:
-        m = msg
         return _pack((SCHEMA_VERSION, "shared", run, sender, m.tick, (_floats(m.state), _named_body(m.extra)), _monotonic_ns()))
     if t is _COMMAND:
-        m = msg
         return _pack((SCHEMA_VERSION, "cmd", run, sender, m.tick, (_floats(m.u), _named_body(m.telemetry)), _monotonic_ns()))
     if t is _REFERENCE:
-        m = msg
         return _pack((SCHEMA_VERSION, "ref", run, sender, m.tick, _floats(m.state), _monotonic_ns()))
     if t is _CLOCK:
-        m = msg
         return _pack((SCHEMA_VERSION, "clock", run, sender, m.tick, None, _monotonic_ns()))
     body: Any
     if isinstance(msg, Control):
@@ -177,6 +217,26 @@ _FAST: Final[dict[str, Callable[[bytes], Any]]] = {
 }
 _FastError: Final = (msgspec.DecodeError, msgspec.ValidationError)
 
+# kind -> bus._wire's layout, the body's float count, the message type
+_WIRE_KINDS: Final[dict[str, tuple[int, int, Any]]] = {
+    Measurement.KIND: (0, STATE_LEN, Measurement),
+    Shared.KIND: (1, STATE_LEN, Shared),
+    Command.KIND: (1, COMMAND_LEN, Command),
+    Reference.KIND: (2, REFERENCE_LEN, Reference),
+    Clock.KIND: (3, 0, Clock),
+}
+_PREFIXES: Final[dict[str, tuple[str, bytes]]] = {}  # kind -> the last (run, envelope prefix)
+
+
+def _prefix(kind: str, run: str) -> bytes:
+    """The envelope's array marker, schema, kind and run in msgpack (for ``bus._wire``)."""
+    got = _PREFIXES.get(kind)
+    if got is not None and got[0] == run:
+        return got[1]
+    prefix = b"\x97" + _pack((SCHEMA_VERSION, kind, run))[1:]
+    _PREFIXES[kind] = (run, prefix)
+    return prefix
+
 
 def decode_timed(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Message, int]:
     """Decode and validate one payload.
@@ -191,6 +251,18 @@ def decode_timed(payload: bytes, kind: str, run: str, sender: str | None) -> tup
         DecodeError: malformed, another schema, kind or run, the wrong sender, a bad tick,
             or non-finite numbers.
     """
+    w = _wire_decode
+    if w is not None:
+        spec = _WIRE_KINDS.get(kind)
+        if spec is not None:
+            got: Any = w(payload, spec[0], spec[1], _prefix(kind, run), sender, spec[2])
+            if got is not None:
+                return got  # type: ignore[no-any-return]
+    return _decode_python(payload, kind, run, sender)
+
+
+def _decode_python(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Message, int]:
+    """``decode_timed`` without ``bus._wire``: msgspec, then ``_decode_checked``."""
     fast = _FAST.get(kind)
     if fast is not None and len(payload) <= MAX_PAYLOAD:
         try:

@@ -7,7 +7,9 @@ source, so after a source is edited the compiled one would still run: at the fir
 has changed, a compiled module is missing or ``FORMATION_PURE_PYTHON=1`` is set, it makes every
 recorded module load from its source (all of them: compiled modules call each other directly,
 so a mix would still run old code) and says so once. ``STATUS`` says what runs; the manifest
-records it.
+records it. The C modules written by hand (``bus._wire``) are in the record too, with their
+sources' hashes: where the Python code runs, or one of them changed since it was built, none of
+them is imported (their callers have a Python path of their own).
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ NOT_COMPILED = ("not compiled at install (no C compiler or Python headers, mypyc
                 "FORMATION_PURE_PYTHON=1; `pip install -v -e .` shows which)")
 
 
+C_MODULES = ("bus._wire",)  # (setup.py's C_EXTENSIONS)
+
+
 def source_of(root: Path, module: str) -> Path:
     return root.joinpath(*module.split(".")).with_suffix(".py")
 
@@ -48,6 +53,20 @@ def check(root: Path, record_path: Path, env: dict[str, str] | os._Environ[str])
     if env.get(PURE_ENV) == "1":
         return False, f"{PURE_ENV}=1", names
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    try:
+        c_modules: dict[str, str] = dict(record.get("c", {}))
+    except (TypeError, ValueError) as exc:
+        return False, f"unreadable {record_path.name} ({exc})", names
+    for name, recorded in sorted(c_modules.items()):
+        src = source_of(root, name).with_suffix(".c")
+        if not src.with_name(src.stem + suffix).exists():
+            return False, f"{name} was not built (compiling failed at install)", names
+        try:
+            digest = hashlib.sha256(src.read_bytes()).hexdigest()
+        except OSError:
+            return False, f"{src.relative_to(root)} is missing", names
+        if digest != recorded:
+            return False, f"{src.relative_to(root)} changed since it was built (`pip install -e .` builds it again)", names
     if not (root / f"{group}__mypyc{suffix}").exists():
         return False, "the compiled library is missing (compiling failed at install)", names
     for name in names:
@@ -78,6 +97,10 @@ class SourcesFirst(importlib.abc.MetaPathFinder):
 
 def _install() -> str:
     compiled, why, names = check(ROOT, RECORD, os.environ)
+    built = set(json.loads(RECORD.read_text()).get("c", {})) if compiled else set()
+    for name in C_MODULES:
+        if name not in built:  # (also a stale build the record does not know of)
+            sys.modules.setdefault(name, None)  # type: ignore[arg-type]  # (None: `import` raises ImportError)
     if compiled:
         return "compiled (mypyc)"
     if names:

@@ -103,6 +103,21 @@ def test_a_failed_compile_or_the_switch_runs_the_python(tmp_path: Path) -> None:
     assert "unreadable _compiled.json" in fastpath.check(tmp_path, record, {})[1]
 
 
+def test_a_changed_or_missing_c_module_runs_the_python(tmp_path: Path) -> None:
+    record = fake_install(tmp_path)
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    (tmp_path / "pkg" / "fast.c").write_text("/* C */\n")
+    (tmp_path / "pkg" / f"fast{suffix}").write_bytes(b"")
+    r = json.loads(record.read_text())
+    record.write_text(json.dumps({**r, "c": {"pkg.fast": hashlib.sha256(b"/* C */\n").hexdigest()}}))
+    assert fastpath.check(tmp_path, record, {}) == (True, "", ["pkg.mod"])
+    (tmp_path / "pkg" / "fast.c").write_text("/* C, edited */\n")
+    compiled, why, _ = fastpath.check(tmp_path, record, {})
+    assert not compiled and "pkg/fast.c changed since it was built" in why
+    (tmp_path / "pkg" / f"fast{suffix}").unlink()
+    assert "pkg.fast was not built" in fastpath.check(tmp_path, record, {})[1]
+
+
 def test_the_python_sources_load_ahead_of_the_compiled_modules(tmp_path: Path) -> None:
     # the finder the fallback installs serves the .py even where an extension module shadows it
     fake_install(tmp_path, "value = 'from the source'\n")
@@ -127,11 +142,13 @@ def test_a_stale_checkout_warns_once_and_runs_every_process_as_python(tmp_path: 
     src.write_text(src.read_text() + "\n# edited\n")
     env = {k: v for k, v in os.environ.items() if k != fastpath.PURE_ENV}
     env["PYTHONPATH"] = str(copy)
-    code = "import formation.fastpath as f, bus.impair as m, os; print(f.STATUS); print(m.__file__); print(os.environ.get('FORMATION_PURE_PYTHON'))"
+    code = ("import formation.fastpath as f, bus.impair as m, bus.codec as c, os; print(f.STATUS); print(m.__file__); "
+            "print(os.environ.get('FORMATION_PURE_PYTHON')); print(c._WIRE)")
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    status, path, inherited = proc.stdout.splitlines()
+    status, path, inherited, wire = proc.stdout.splitlines()
     assert status.startswith("python (bus/impair.py changed since it was compiled")
     assert path == str(src)
     assert inherited == "1"  # what it starts runs the Python too, without saying it again
+    assert wire == "None"  # and no C of ours either
     assert proc.stderr.count("running the Python code of the message path") == 1

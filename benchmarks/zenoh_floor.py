@@ -41,7 +41,7 @@ _adopted: set[int] = set()
 if CODEC:  # the wire format's own cost: every payload encoded and decoded by the project's codec
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
     import formation  # noqa: F401 - first, as every entry point: the codec compiled or not as ours runs it
-    from bus.codec import decode_timed, encode
+    from bus.codec import Decoder, encode
     from bus.messages import Clock, Command, Measurement, Reference, Shared
 
     RUN = "ch3_consensus"  # a run id of the length ours have
@@ -59,8 +59,10 @@ if CODEC:  # the wire format's own cost: every payload encoded and decoded by th
         """A message of ``kind`` from ``sender``, built and encoded (as each of ours is)."""
         return encode(_MESSAGES[kind](sender), RUN, sender)
 
+    _DECODE = {kind: Decoder(kind, RUN, None).decode for kind in ("meas", "shared", "cmd", "ref", "clock")}
+
     def received(sample: zenoh.Sample, kind: str) -> None:
-        decode_timed(sample.payload.to_bytes(), kind, RUN, None)
+        _DECODE[kind](sample.payload.to_bytes())
 
 # otherwise bytes of the size ours have, sent as they are and not looked at
 MEAS = b"m" * 80

@@ -225,17 +225,35 @@ _WIRE_KINDS: Final[dict[str, tuple[int, int, Any]]] = {
     Reference.KIND: (2, REFERENCE_LEN, Reference),
     Clock.KIND: (3, 0, Clock),
 }
-_PREFIXES: Final[dict[str, tuple[str, bytes]]] = {}  # kind -> the last (run, envelope prefix)
 
 
-def _prefix(kind: str, run: str) -> bytes:
-    """The envelope's array marker, schema, kind and run in msgpack (for ``bus._wire``)."""
-    got = _PREFIXES.get(kind)
-    if got is not None and got[0] == run:
-        return got[1]
-    prefix = b"\x97" + _pack((SCHEMA_VERSION, kind, run))[1:]
-    _PREFIXES[kind] = (run, prefix)
-    return prefix
+class Decoder:
+    """``decode_timed`` for one kind, run and sender (a subscription's), with what it needs for
+    each payload looked up once."""
+
+    def __init__(self, kind: str, run: str, sender: str | None) -> None:
+        self.kind = kind
+        self.run = run
+        self.sender = sender
+        spec = _WIRE_KINDS.get(kind) if _wire_decode is not None else None
+        self._wire: Any = None if spec is None else _wire_decode
+        self._layout: Any = 0 if spec is None else spec[0]
+        self._n: Any = 0 if spec is None else spec[1]
+        self._cls: Any = None if spec is None else spec[2]
+        # the envelope's array marker, schema, kind and run, as bus._wire compares them
+        self._prefix = b"\x97" + _pack((SCHEMA_VERSION, kind, run))[1:]
+
+    def decode(self, payload: bytes) -> tuple[Message, int]:
+        """Decode and validate one payload (see ``decode_timed``)."""
+        w = self._wire
+        if w is not None:
+            got: Any = w(payload, self._layout, self._n, self._prefix, self.sender, self._cls)
+            if got is not None:
+                return got  # type: ignore[no-any-return]
+        return _decode_python(payload, self.kind, self.run, self.sender)
+
+
+_DECODERS: Final[dict[str, Decoder]] = {}  # kind -> the last one decode_timed used
 
 
 def decode_timed(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Message, int]:
@@ -247,18 +265,17 @@ def decode_timed(payload: bytes, kind: str, run: str, sender: str | None) -> tup
         run: the run id this receiver belongs to.
         sender: the only sender allowed on this key, or None when any is allowed.
 
+    Returns:
+        The message and its sender's send time (``time.monotonic_ns()``).
+
     Raises:
         DecodeError: malformed, another schema, kind or run, the wrong sender, a bad tick,
             or non-finite numbers.
     """
-    w = _wire_decode
-    if w is not None:
-        spec = _WIRE_KINDS.get(kind)
-        if spec is not None:
-            got: Any = w(payload, spec[0], spec[1], _prefix(kind, run), sender, spec[2])
-            if got is not None:
-                return got  # type: ignore[no-any-return]
-    return _decode_python(payload, kind, run, sender)
+    d = _DECODERS.get(kind)
+    if d is None or d.run != run or d.sender != sender:
+        d = _DECODERS[kind] = Decoder(kind, run, sender)
+    return d.decode(payload)
 
 
 def _decode_python(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Message, int]:

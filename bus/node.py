@@ -18,7 +18,7 @@ from typing import Any, Final
 
 from mypy_extensions import mypyc_attr
 
-from bus.codec import decode_timed, encode, latency_summary
+from bus.codec import Decoder, encode, latency_summary
 from bus.keys import Keys
 from bus.messages import Info, Message
 from bus.transport import Publisher, Transport
@@ -100,12 +100,13 @@ class NodeBase:
 
         received = self.received
         lat = self.latency_ns.setdefault(kind, [])
+        decode = Decoder(kind, self.run_id, sender).decode
 
         def on_payload(k: str, payload: bytes) -> None:
             now = _monotonic_ns()
             received[k] = received.get(k, 0) + 1
             try:
-                msg, sent_ns = decode_timed(payload, kind, self.run_id, sender)
+                msg, sent_ns = decode(payload)
             except DecodeError as exc:
                 self.reject(k, exc.category, str(exc))
                 return

@@ -138,7 +138,7 @@ def test_the_nodes_payloads_take_the_c_path() -> None:
     for msg in msgs:
         layout, n, cls = codec._WIRE_KINDS[msg.KIND]
         payload = codec.encode(msg, "ch3-x", "r1")
-        got = WIRE.decode(payload, layout, n, codec._prefix(msg.KIND, "ch3-x"), "r1", cls)
+        got = WIRE.decode(payload, layout, n, codec.Decoder(msg.KIND, "ch3-x", "r1")._prefix, "r1", cls)
         assert got is not None and got[0] == msg
         assert payload == _python_payload(msg.KIND, "ch3-x", "r1", msg.tick, msgspec.msgpack.decode(payload)[5], got[1])
 

@@ -32,7 +32,7 @@
 
 enum { MEAS = 0, PAIR = 1, VEC = 2, CLOCK = 3 };
 #define MAX_FIX 15  /* arrays and maps of up to 15 entries (one-byte headers); longer: the codec */
-#define BUF 2048
+#define BUF 8192  /* the longest canonical payload: about 4.7 kB (15 entries with 255-byte keys) */
 
 /* ---- encoding --------------------------------------------------------------------------- */
 typedef struct { char *p, *end; } Out;

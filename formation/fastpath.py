@@ -58,28 +58,29 @@ def check(root: Path, record_path: Path, env: dict[str, str] | os._Environ[str])
     except (TypeError, ValueError) as exc:
         return False, f"unreadable {record_path.name} ({exc})", names
     for name, recorded in sorted(c_modules.items()):
-        src = source_of(root, name).with_suffix(".c")
-        if not src.with_name(src.stem + suffix).exists():
-            return False, f"{name} was not built (compiling failed at install)", names
-        try:
-            digest = hashlib.sha256(src.read_bytes()).hexdigest()
-        except OSError:
-            return False, f"{src.relative_to(root)} is missing", names
-        if digest != recorded:
-            return False, f"{src.relative_to(root)} changed since it was built (`pip install -e .` builds it again)", names
+        why = _out_of_date(root, name, source_of(root, name).with_suffix(".c"), recorded, "built", "builds")
+        if why:
+            return False, why, names
     if not (root / f"{group}__mypyc{suffix}").exists():
         return False, "the compiled library is missing (compiling failed at install)", names
     for name in names:
-        src = source_of(root, name)
-        if not src.with_name(src.stem + suffix).exists():
-            return False, f"{name} was not compiled (compiling failed at install)", names
-        try:
-            digest = hashlib.sha256(src.read_bytes()).hexdigest()
-        except OSError:
-            return False, f"{src.relative_to(root)} is missing", names
-        if digest != modules[name]:
-            return False, f"{src.relative_to(root)} changed since it was compiled (`pip install -e .` compiles it again)", names
+        why = _out_of_date(root, name, source_of(root, name), modules[name], "compiled", "compiles")
+        if why:
+            return False, why, names
     return True, "", names
+
+
+def _out_of_date(root: Path, name: str, src: Path, recorded: str, made: str, makes: str) -> str:
+    """Why module ``name``, made from ``src``, cannot run (nothing if it can)."""
+    if not src.with_name(src.stem + importlib.machinery.EXTENSION_SUFFIXES[0]).exists():
+        return f"{name} was not {made} (compiling failed at install)"
+    try:
+        digest = hashlib.sha256(src.read_bytes()).hexdigest()
+    except OSError:
+        return f"{src.relative_to(root)} is missing"
+    if digest != recorded:
+        return f"{src.relative_to(root)} changed since it was {made} (`pip install -e .` {makes} it again)"
+    return ""
 
 
 class SourcesFirst(importlib.abc.MetaPathFinder):

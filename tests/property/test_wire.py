@@ -151,3 +151,14 @@ def test_bad_arguments_are_errors_not_crashes() -> None:
     assert WIRE.encode(b"", -1, 0, "r", (1.0,) * 5) is None  # a negative tick: the codec's
     assert WIRE.decode(b"\x97", 0, 5, b"", None, Measurement) is None
     assert WIRE.decode(b"\x97", 0, 99, b"", None, Measurement) is None
+
+
+def test_the_longest_canonical_payload_takes_the_c_path() -> None:
+    run, sender = "r" * 255, "é" * 127  # (254 bytes)
+    telemetry = {f"{i:x}" + "k" * 254: float(i) for i in range(15)}  # 15 keys of 255 bytes
+    msg = Command(sender, 2**64 - 1, (1.5, -2.5), telemetry)
+    header = msgspec.msgpack.encode((SCHEMA_VERSION, "cmd", run, sender))[1:]
+    out = WIRE.encode(header, msg.tick, 1, msg.u, telemetry, 2**64 - 1)
+    assert out == _python_payload("cmd", run, sender, msg.tick, [list(msg.u), telemetry], 2**64 - 1)
+    c, py = _both(out, "cmd", run, sender)
+    assert c is not None and c == py == (msg, 2**64 - 1)

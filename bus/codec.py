@@ -74,6 +74,11 @@ _WIRE: Final[Any] = _load_wire()
 _wire_encode: Final[Any] = None if _WIRE is None else _WIRE.encode
 _wire_decode: Final[Any] = None if _WIRE is None else _WIRE.decode
 _HEADERS: Final[dict[str, tuple[str, str, bytes]]] = {}  # kind -> the last (run, sender, header)
+# bus._wire's body layouts: [robot, floats], [floats, named], floats, nil
+_MEAS_BODY: Final = 0
+_PAIR_BODY: Final = 1
+_VEC_BODY: Final = 2
+_NIL_BODY: Final = 3
 
 
 def _header(kind: str, run: str, sender: str) -> bytes:
@@ -116,15 +121,15 @@ def encode(msg: Message, run: str, sender: str) -> bytes:
     if w is not None:  # the canonical payload in C (None: not canonical, done below)
         b: Any = None
         if t is _SHARED:
-            b = w(_header("shared", run, sender), m.tick, 1, m.state, m.extra)
+            b = w(_header("shared", run, sender), m.tick, _PAIR_BODY, m.state, m.extra)
         elif t is _COMMAND:
-            b = w(_header("cmd", run, sender), m.tick, 1, m.u, m.telemetry)
+            b = w(_header("cmd", run, sender), m.tick, _PAIR_BODY, m.u, m.telemetry)
         elif t is _MEASUREMENT:
-            b = w(_header("meas", run, sender), m.tick, 0, m.robot, m.state)
+            b = w(_header("meas", run, sender), m.tick, _MEAS_BODY, m.robot, m.state)
         elif t is _REFERENCE:
-            b = w(_header("ref", run, sender), m.tick, 2, m.state, None)
+            b = w(_header("ref", run, sender), m.tick, _VEC_BODY, m.state, None)
         elif t is _CLOCK:
-            b = w(_header("clock", run, sender), m.tick, 3, None, None)
+            b = w(_header("clock", run, sender), m.tick, _NIL_BODY, None, None)
         if b is not None:
             return b  # type: ignore[no-any-return]
     if t is _MEASUREMENT:
@@ -219,11 +224,11 @@ _FastError: Final = (msgspec.DecodeError, msgspec.ValidationError)
 
 # kind -> bus._wire's layout, the body's float count, the message type
 _WIRE_KINDS: Final[dict[str, tuple[int, int, Any]]] = {
-    Measurement.KIND: (0, STATE_LEN, Measurement),
-    Shared.KIND: (1, STATE_LEN, Shared),
-    Command.KIND: (1, COMMAND_LEN, Command),
-    Reference.KIND: (2, REFERENCE_LEN, Reference),
-    Clock.KIND: (3, 0, Clock),
+    Measurement.KIND: (_MEAS_BODY, STATE_LEN, Measurement),
+    Shared.KIND: (_PAIR_BODY, STATE_LEN, Shared),
+    Command.KIND: (_PAIR_BODY, COMMAND_LEN, Command),
+    Reference.KIND: (_VEC_BODY, REFERENCE_LEN, Reference),
+    Clock.KIND: (_NIL_BODY, 0, Clock),
 }
 
 

@@ -162,3 +162,7 @@ def test_the_longest_canonical_payload_takes_the_c_path() -> None:
     assert out == _python_payload("cmd", run, sender, msg.tick, [list(msg.u), telemetry], 2**64 - 1)
     c, py = _both(out, "cmd", run, sender)
     assert c is not None and c == py == (msg, 2**64 - 1)
+
+
+def test_the_codec_and_the_c_name_the_same_layouts() -> None:
+    assert (codec._MEAS_BODY, codec._PAIR_BODY, codec._VEC_BODY, codec._NIL_BODY) == (WIRE.MEAS, WIRE.PAIR, WIRE.VEC, WIRE.CLOCK)

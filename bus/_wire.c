@@ -11,14 +11,14 @@
  * The suite holds both directions to the codec's Python path (tests/unit/test_wire.py).
  *
  * encode(header, tick, layout, a, b[, sent_ns]) -> bytes | None
- *     header: the envelope's first four fields as msgpack, after its array marker 0x97
+ *     header: the envelope's array marker and first four fields (schema, kind, run, sender)
  *     layout: MEAS  body [a: str, b: tuple of floats]
  *             PAIR  body [a: tuple of floats, b: dict of str -> float]
  *             VEC   body a: tuple of floats
  *             CLOCK body nil
  *     sent_ns: time.monotonic_ns() when not given
  * decode(payload, layout, n, prefix, sender, cls) -> (message, sent_ns) | None
- *     prefix: the envelope's first three fields as msgpack (schema, kind, run), marker included
+ *     prefix: the envelope's array marker and first three fields (schema, kind, run)
  *     n: the length of the body's float array; sender: the only one allowed, or None for any
  *     cls: the message type, called as cls(robot, tick, state) (MEAS), cls(sender, tick,
  *     floats, named) (PAIR), cls(tick, floats) (VEC), cls(tick) (CLOCK)
@@ -110,8 +110,7 @@ static PyObject *wire_encode(PyObject *self, PyObject *const *args, Py_ssize_t n
     char buf[BUF];
     Out o = {buf, buf + BUF};
     Py_ssize_t hn = PyBytes_GET_SIZE(header);
-    if (!room(&o, hn + 1)) Py_RETURN_NONE;
-    *o.p++ = (char)0x97;
+    if (!room(&o, hn)) Py_RETURN_NONE;
     memcpy(o.p, PyBytes_AS_STRING(header), hn);
     o.p += hn;
     unsigned long long k = PyLong_AsUnsignedLongLong(tick);  /* (negative or past 64 bits: the codec's) */

@@ -81,13 +81,18 @@ _VEC_BODY: Final = 2
 _NIL_BODY: Final = 3
 
 
+def _leading(fields: tuple[Any, ...]) -> bytes:
+    """The envelope's array marker and its first ``fields``, in msgpack (for ``bus._wire``)."""
+    return b"\x97" + _pack(fields)[1:]  # (the marker of an array of 7 for that of len(fields))
+
+
 def _header(kind: str, run: str, sender: str) -> bytes:
-    """The envelope's schema, kind, run and sender in msgpack (for ``bus._wire``; a process
-    sends each kind under one run and sender, so the last one is kept)."""
+    """The envelope up to its sender (a process sends each kind under one run and sender, so
+    the last one is kept)."""
     got = _HEADERS.get(kind)
     if got is not None and got[0] == run and got[1] == sender:
         return got[2]
-    header = _pack((SCHEMA_VERSION, kind, run, sender))[1:]  # (without the array's marker)
+    header = _leading((SCHEMA_VERSION, kind, run, sender))
     _HEADERS[kind] = (run, sender, header)
     return header
 
@@ -245,8 +250,7 @@ class Decoder:
         self._layout: Any = 0 if spec is None else spec[0]
         self._n: Any = 0 if spec is None else spec[1]
         self._cls: Any = None if spec is None else spec[2]
-        # the envelope's array marker, schema, kind and run, as bus._wire compares them
-        self._prefix = b"\x97" + _pack((SCHEMA_VERSION, kind, run))[1:]
+        self._prefix = _leading((SCHEMA_VERSION, kind, run))  # (what bus._wire compares)
 
     def decode(self, payload: bytes) -> tuple[Message, int]:
         """Decode and validate one payload (see ``decode_timed``)."""

@@ -65,7 +65,7 @@ def messages(draw: st.DrawFn) -> tuple[Any, str, Any, Any, Any]:
 @given(messages(), idents, idents, st.integers(0, 2**64 - 1))
 def test_c_writes_the_bytes_msgspec_writes_or_leaves_it_to_the_codec(m: Any, run: str, sender: str, ns: int) -> None:
     msg, kind, (layout, a, b), body, canonical = m
-    header = msgspec.msgpack.encode((SCHEMA_VERSION, kind, run, sender))[1:]
+    header = b"\x97" + msgspec.msgpack.encode((SCHEMA_VERSION, kind, run, sender))[1:]
     out = WIRE.encode(header, msg.tick, layout, a, b, ns)
     if canonical and len(run.encode()) < 256 and len(sender.encode()) < 256:
         assert out is not None, "a canonical message left to the slow path"
@@ -157,7 +157,7 @@ def test_the_longest_canonical_payload_takes_the_c_path() -> None:
     run, sender = "r" * 255, "é" * 127  # (254 bytes)
     telemetry = {f"{i:x}" + "k" * 254: float(i) for i in range(15)}  # 15 keys of 255 bytes
     msg = Command(sender, 2**64 - 1, (1.5, -2.5), telemetry)
-    header = msgspec.msgpack.encode((SCHEMA_VERSION, "cmd", run, sender))[1:]
+    header = b"\x97" + msgspec.msgpack.encode((SCHEMA_VERSION, "cmd", run, sender))[1:]
     out = WIRE.encode(header, msg.tick, 1, msg.u, telemetry, 2**64 - 1)
     assert out == _python_payload("cmd", run, sender, msg.tick, [list(msg.u), telemetry], 2**64 - 1)
     c, py = _both(out, "cmd", run, sender)

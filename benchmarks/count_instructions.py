@@ -8,7 +8,7 @@ difference of the two totals over the difference of the ticks is that process's 
 per tick, start-up and shut-down cancelled. The controller measured is r5 (not pinned: one
 measurement, its neighbours' shared states, two puts per tick).
 
-    python benchmarks/count_instructions.py [--size 24] [--ticks 200] [--roles agent plant]
+    python benchmarks/count_instructions.py [--size 24] [--ticks 200] [--roles agent plant] [--kinds ours]
 
 Needs valgrind (Debian's package). Open an output with ``callgrind_annotate`` (``--keep DIR``
 keeps them) to see where the instructions go, function by function. About a minute per run of
@@ -33,6 +33,7 @@ from scenarios.loader import build_scenario
 from scenarios.schema import Scenario
 
 VICTIM = {"agent": "agent-r5", "plant": "plant"}
+KINDS = ("ours", "codec floor", "floor")
 
 
 def scenario(n: int, ticks: int) -> Scenario:
@@ -68,6 +69,8 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=24, help="robots of the ring (at least 6)")
     ap.add_argument("--ticks", type=int, default=200, help="the shorter run; the longer one is three times as long")
     ap.add_argument("--roles", nargs="+", choices=sorted(VICTIM), default=["agent", "plant"])
+    ap.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS),
+                    help="what to count (the floors do not change with this project's code)")
     ap.add_argument("--keep", type=Path, default=None, help="keep the callgrind outputs in this directory")
     args = ap.parse_args()
     if shutil.which("valgrind") is None:
@@ -77,13 +80,14 @@ def main() -> None:
     out = args.keep or Path(tempfile.mkdtemp(prefix="callgrind-"))
     out.mkdir(parents=True, exist_ok=True)
     print(f"ring of {args.size}, message path {STATUS}; instructions per tick, runs of {args.ticks} and {3 * args.ticks} ticks")
-    print(f"{'process':<22}{'ours':>12}{'codec floor':>14}{'floor':>12}")
+    kinds = [k for k in KINDS if k in args.kinds]
+    print(f"{'process':<22}" + "".join(f"{k:>14}" for k in kinds))
     for role in args.roles:
         row = []
-        for kind in ("ours", "codec floor", "floor"):
+        for kind in kinds:
             short, long = (count(kind, role, args.size, t, out) for t in (args.ticks, 3 * args.ticks))
             row.append((long - short) / (2 * args.ticks))
-        print(f"{VICTIM[role]:<22}" + "".join(f"{x:>{w}.0f}" for x, w in zip(row, (12, 14, 12))), flush=True)
+        print(f"{VICTIM[role]:<22}" + "".join(f"{x:>14.0f}" for x in row), flush=True)
     if args.keep is None:
         shutil.rmtree(out, ignore_errors=True)
 

@@ -185,12 +185,38 @@ static int get_str(In *in, const char **s, Py_ssize_t *n) {
     return 1;
 }
 
+/* The strings of a run repeat (robot ids, telemetry names): short ASCII ones are kept in a small
+ * table, hashed once, and handed out again (a str is immutable, so a shared one is the same
+ * value); only when a slot's string differs is a new one made, and it takes the slot. */
+#define CACHE_SLOTS 64
+#define CACHE_MAX_LEN 32
+static PyObject *cache[CACHE_SLOTS];
+
 static PyObject *new_str(In *in) {  /* NULL, no error set, when not a valid UTF-8 string */
     const char *s;
     Py_ssize_t n;
     if (!get_str(in, &s, &n)) return NULL;
+    PyObject **slot = NULL;
+    if (n <= CACHE_MAX_LEN) {
+        uint32_t h = 2166136261u;  /* FNV-1a of the bytes */
+        for (Py_ssize_t i = 0; i < n; i++) h = (h ^ (unsigned char)s[i]) * 16777619u;
+        slot = &cache[h % CACHE_SLOTS];
+        PyObject *c = *slot;
+        if (c != NULL && PyUnicode_GET_LENGTH(c) == n && memcmp(PyUnicode_DATA(c), s, n) == 0) {
+            Py_INCREF(c);
+            return c;
+        }
+    }
     PyObject *u = PyUnicode_DecodeUTF8(s, n, "strict");
-    if (u == NULL) PyErr_Clear();
+    if (u == NULL) {
+        PyErr_Clear();
+        return NULL;
+    }
+    if (slot != NULL && PyUnicode_IS_COMPACT_ASCII(u)) {  /* (ASCII: its characters are its bytes) */
+        if (PyObject_Hash(u) == -1) PyErr_Clear();  /* (cannot fail for a str) */
+        Py_INCREF(u);
+        Py_XSETREF(*slot, u);
+    }
     return u;
 }
 

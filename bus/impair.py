@@ -216,7 +216,8 @@ def newest_arrived(buffer: dict[int, T], link: Link, tick: int, exact: bool = Fa
         m = buffer.get(tick)
         if m is not None:
             if len(buffer) > 1:  # usually the one before it only, in lockstep
-                buffer.pop(tick - 1, None)
+                if tick - 1 in buffer:  # (compiled, ``in`` and ``del`` are C; ``pop`` is a method call)
+                    del buffer[tick - 1]
                 if len(buffer) > 1:
                     for s in [s for s in buffer if s < tick]:
                         del buffer[s]

@@ -58,27 +58,27 @@ def rk4_unicycle(
     The same arithmetic as ``integrate`` on ``(x, y, theta)``, written out for speed: the plant
     (inputs held: ``Held``) and the reference (its profiles) both step with it. The inputs are
     ``Curve`` objects rather than any callable: compiled, their ``value`` is a direct call.
+    ``math.cos`` and ``math.sin`` are called by their names: compiled, that is C's on a double
+    (through a local alias it was a Python call, boxing its argument and its result).
     """
     step = h / substeps
     half = 0.5 * step
     sixth = step / 6.0
-    cos = math.cos
-    sin = math.sin
     for i in range(substeps):
         t = t0 + i * step
         v1, w1 = v_of_t.value(t), w_of_t.value(t)
-        c, s = cos(th), sin(th)
+        c, s = math.cos(th), math.sin(th)
         a1, b1, c1 = v1 * c - d * w1 * s, v1 * s + d * w1 * c, w1
         v2, w2 = v_of_t.value(t + half), w_of_t.value(t + half)
         th2 = th + half * c1
-        c, s = cos(th2), sin(th2)
+        c, s = math.cos(th2), math.sin(th2)
         a2, b2, c2 = v2 * c - d * w2 * s, v2 * s + d * w2 * c, w2
         th3 = th + half * c2
-        c, s = cos(th3), sin(th3)
+        c, s = math.cos(th3), math.sin(th3)
         a3, b3, c3 = v2 * c - d * w2 * s, v2 * s + d * w2 * c, w2
         v4, w4 = v_of_t.value(t + step), w_of_t.value(t + step)
         th4 = th + step * c3
-        c, s = cos(th4), sin(th4)
+        c, s = math.cos(th4), math.sin(th4)
         a4, b4, c4 = v4 * c - d * w4 * s, v4 * s + d * w4 * c, w4
         x = x + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         y = y + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)

@@ -29,30 +29,30 @@ class RobotBackend(Protocol):
 
 
 class KinematicRobot:
-    """(2.2) with (v, w) as input; the measured velocity is the one applied last."""
+    """(2.2) with (v, w) as input; the measured velocity is the one applied last.
+
+    The pose and velocity are plain float attributes (compiled: unboxed, not a tuple's objects
+    read back at every step)."""
 
     def __init__(self, spec: RobotSpec, substeps: int) -> None:
         self.robot_id = spec.id
         self.d_m = spec.params["d_m"]
         self.substeps = substeps
-        self.pose: tuple[float, ...] = tuple(float(x) for x in spec.initial)
-        self.velocity: tuple[float, float] = (float(spec.initial_velocity[0]), float(spec.initial_velocity[1]))
+        self.x, self.y, self.theta = (float(spec.initial[0]), float(spec.initial[1]), float(spec.initial[2]))
+        self.v, self.w = (float(spec.initial_velocity[0]), float(spec.initial_velocity[1]))
         self._v, self._w = Held(), Held()  # the command over the step
 
     def measure(self) -> tuple[float, float, float, float, float]:
-        x, y, th = self.pose
-        return (x, y, th, self.velocity[0], self.velocity[1])
+        return (self.x, self.y, self.theta, self.v, self.w)
 
     def step(self, u: tuple[float, float], t0: float, h: float) -> None:
         v, w = u
-        x, y, th = self.pose
         self._v.level, self._w.level = v, w
-        self.pose = rk4_unicycle(x, y, th, self.d_m, t0, h, self.substeps, self._v, self._w)
-        self.velocity = (v, w)
+        self.x, self.y, self.theta = rk4_unicycle(self.x, self.y, self.theta, self.d_m, t0, h, self.substeps, self._v, self._w)
+        self.v, self.w = v, w
 
     def displace(self, dx: float, dy: float, dtheta: float) -> None:
-        x, y, th = self.pose
-        self.pose = (x + dx, y + dy, th + dtheta)
+        self.x, self.y, self.theta = (self.x + dx, self.y + dy, self.theta + dtheta)
 
     def close(self) -> None:
         pass

@@ -47,6 +47,8 @@ class PlantNode(NodeBase):
         self.scenario = scenario
         self.ids = scenario.ids
         self.backends = backends
+        self._robots = [backends[r] for r in self.ids]  # (in the order of ids: no lookup per robot and tick)
+        self._truth: list[tuple[float, ...]] = []  # every robot's true state at the current tick
         self.writer = writer
         self.progress = progress
         self._clock = clock
@@ -179,9 +181,9 @@ class PlantNode(NodeBase):
             self.writer.event(k, ev.robot, ev.kind, {**dict(ev.params), **({"from": ev.peer} if ev.peer else {}),
                                                      **({"policy": ev.policy} if ev.policy else {})})
 
-    def _sensed(self, r: str, k: int) -> tuple[float, ...]:
-        """What robot r's sensor reports at tick k: the truth, unless a sensor fault is active."""
-        x: tuple[float, ...] = self.backends[r].measure()
+    def _sensed(self, r: str, k: int, x: tuple[float, ...]) -> tuple[float, ...]:
+        """What robot r's sensor reports at tick k when its true state is x: the truth, unless a
+        sensor fault is active."""
         for ev in self._sensor_faults.get(r, ()):
             a, b = ev.tick(self.dt), ev.until_tick(self.dt)
             if k >= a and (b is None or k < b):
@@ -243,9 +245,12 @@ class PlantNode(NodeBase):
             self._set_deadline(now + self.scenario.run.tick_timeout_s)
         if self._pub_clock is not None:
             self._pub_clock.put(self.send(Clock(k)))
-        for r in self.ids:
+        # the states of tick k: measured once, sent (as sensed) and then recorded with the commands
+        truth: list[tuple[float, ...]] = [b.measure() for b in self._robots]
+        self._truth = truth
+        for r, x in zip(self.ids, truth):
             if not self.down(r, k):
-                self._pub_meas[r].put(self.send(Measurement(r, k, self._sensed(r, k))))
+                self._pub_meas[r].put(self.send(Measurement(r, k, self._sensed(r, k, x))))
 
     # --- the barrier -----------------------------------------------------------------
     def _on_command(self, msg: Command) -> None:
@@ -300,12 +305,13 @@ class PlantNode(NodeBase):
         now = self._clock()
         self.barrier_s.append(now - self._tick_started)
         t = k * self.dt
-        states = [self.backends[r].measure() for r in self.ids]
+        states = self._truth  # (nothing moved the robots since they were measured for tick k)
+        us = [c.u for c in cmds]
         if self._outages:
-            self._last_u.update((r, c.u) for r, c in zip(self.ids, cmds))
+            self._last_u.update(zip(self.ids, us))
         # the record goes before the next tick begins (that writes its events; a rejoin may be
         # recorded at once or later): any other order would depend on timing
-        self.writer.tick(k, t, states, [c.u for c in cmds], [c.telemetry for c in cmds], ref)
+        self.writer.tick(k, t, states, us, [c.telemetry for c in cmds], ref)
         if self._record_links:
             self.writer.link(self._link_rows(k, dict(zip(self.ids, states))))
         self.ticks_done = k + 1
@@ -316,8 +322,8 @@ class PlantNode(NodeBase):
             self._finish()
             return
         try:
-            for r, c in zip(self.ids, cmds):
-                self.backends[r].step((c.u[0], c.u[1]), t, self.dt)
+            for b, u in zip(self._robots, us):
+                b.step((u[0], u[1]), t, self.dt)
             self._begin_tick(k + 1)
         except PlantError as exc:
             self.abort(f"{exc} (the run stops at tick {k}; the trace up to it is kept)")

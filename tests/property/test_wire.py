@@ -166,3 +166,22 @@ def test_the_longest_canonical_payload_takes_the_c_path() -> None:
 
 def test_the_codec_and_the_c_name_the_same_layouts() -> None:
     assert (codec._MEAS_BODY, codec._PAIR_BODY, codec._VEC_BODY, codec._NIL_BODY) == (WIRE.MEAS, WIRE.PAIR, WIRE.VEC, WIRE.CLOCK)
+
+
+@settings(max_examples=200)
+@given(st.lists(st.text(alphabet="abcr0123456789_é", min_size=0, max_size=34), min_size=1, max_size=300))
+def test_strings_kept_between_messages_are_always_the_ones_sent(names: list[str]) -> None:
+    """The C keeps short ASCII strings between messages (robot ids, telemetry names): whatever
+    the order, collisions and lengths, every message still carries exactly its own."""
+    layout, n, cls = codec._WIRE_KINDS["meas"]
+    prefix = codec.Decoder("meas", "run", "plant")._prefix
+    cmd_layout, cmd_n, cmd_cls = codec._WIRE_KINDS["cmd"]
+    cmd_prefix = codec.Decoder("cmd", "run", "r1")._prefix
+    for i, name in enumerate(names):
+        payload = _python_payload("meas", "run", "plant", i, [name, [0.5] * 5], 7)
+        got = WIRE.decode(payload, layout, n, prefix, "plant", cls)
+        assert got is not None and got[0].robot == name and type(got[0].robot) is str
+        telemetry = {name: 1.0, name + "x": 2.0}
+        payload = _python_payload("cmd", "run", "r1", i, [[0.1, 0.2], telemetry], 7)
+        got = WIRE.decode(payload, cmd_layout, cmd_n, cmd_prefix, "r1", cmd_cls)
+        assert got is not None and dict(got[0].telemetry) == telemetry

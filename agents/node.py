@@ -43,6 +43,12 @@ _SHARED: Final = Shared
 _COMMAND: Final = Command
 
 
+def _robot(s: tuple[Any, ...]) -> RobotState:
+    """A message's state (five floats: the codec checks the length) as the law reads it."""
+    # (positional: cheaper than ``*s`` compiled; the items as objects, not unboxed and boxed again)
+    return _ROBOT(s[0], s[1], s[2], s[3], s[4])
+
+
 def _kill_this_process() -> None:
     """The fault plan's kill of a controller process: SIGKILL, no clean-up, as a crash."""
     import os
@@ -91,6 +97,7 @@ class AgentNode(NodeBase):
         self.K = scenario.time.ticks
         self.dt = scenario.time.dt_s
         self._meas: Measurement | None = None
+        self._own = _ROBOT(0.0, 0.0, 0.0, 0.0, 0.0)  # the state of the last measurement, as the law reads it
         self._nb_buf: dict[str, dict[int, NeighbourState]] = {j: {} for j in self.neighbours}
         self._nb_latest: dict[str, int] = {j: -1 for j in self.neighbours}
         self._ref_buf: dict[int, Reference] = {}
@@ -172,11 +179,12 @@ class AgentNode(NodeBase):
         if robot != self.robot_id or tick != self.k or self._meas is not None:
             self.reject(self.keys.measurement(self.robot_id), "unexpected", f"measurement for {robot} tick {tick} while at tick {self.k}")
             return
-        own = _ROBOT(*state)
+        own = _robot(state)
         if not self._started:  # the law starts from the robot's state now (fresh law state)
             self._law_state = self.law.init_state(own)
         self._started = True
         self._meas = msg
+        self._own = own
         if self._own_via_network or self._range is not None:
             self._own_buf[tick] = msg
             keep = tick - 10_000  # beyond any delay a run can use
@@ -205,7 +213,7 @@ class AgentNode(NodeBase):
         j, tick = msg.robot, msg.tick  # (each read of a struct's field is a lookup, compiled too)
         if self.free:  # keep the newest only
             if tick > self._nb_latest[j]:
-                self._nb_buf[j] = {tick: _NEIGHBOUR(_ROBOT(*msg.state), tick, msg.extra)}
+                self._nb_buf[j] = {tick: _NEIGHBOUR(_robot(msg.state), tick, msg.extra)}
                 self._nb_latest[j] = tick
             return
         early = self._early(tick)
@@ -214,7 +222,7 @@ class AgentNode(NodeBase):
         if tick <= self._nb_latest[j] or (tick > self.k + 1 and not early):
             self.reject(self.keys.shared(j), "unexpected", f"shared of {j} tick {tick} while at tick {self.k}")
             return
-        self._nb_buf[j][tick] = _NEIGHBOUR(_ROBOT(*msg.state), tick, msg.extra)
+        self._nb_buf[j][tick] = _NEIGHBOUR(_robot(msg.state), tick, msg.extra)
         self._nb_latest[j] = tick
         self._arrived(tick)
 
@@ -287,24 +295,24 @@ class AgentNode(NodeBase):
             if got_r is not None:
                 s, r = got_r
                 reference = ReferenceState.of(r.state, s)
-        own = m.state
+        own = self._own
         if self._own_via_network:
             got_o = newest_arrived(self._own_buf, self._link("measurement"), k, self._exact)
             # before the first one arrives, the robot knows where it started (constant history)
-            own = got_o[1].state if got_o is not None else min(self._own_buf.items())[1].state
+            own = _robot(got_o[1].state if got_o is not None else min(self._own_buf.items())[1].state)
         self._act(k, own, neighbours, reference)
         self._meas = None
         self.k = k + 1
         self._count_early(self.k)
 
-    def _act(self, k: int, own: tuple[float, ...], neighbours: dict[str, NeighbourState], reference: ReferenceState | None,
+    def _act(self, k: int, own: RobotState, neighbours: dict[str, NeighbourState], reference: ReferenceState | None,
              extra_telemetry: dict[str, float] | None = None) -> None:
         """Run the law on tick k's observation and publish the command."""
         motion = None
         if self.plan is not None:
             p = self.plan.state(k)
             motion = _MOTION(p[2], p[3], p[4], p[5], p[6], k)
-        obs = _OBSERVATION(k, k * self.dt, _ROBOT(*own), neighbours, reference, motion)
+        obs = _OBSERVATION(k, k * self.dt, own, neighbours, reference, motion)
         self._law_state, out = self.law.update(self._law_state, obs)
         telemetry = out.telemetry if extra_telemetry is None else {**out.telemetry, **extra_telemetry}
         self._pub_command.put(self.send(_COMMAND(self.robot_id, k, out.command, telemetry)))
@@ -316,7 +324,7 @@ class AgentNode(NodeBase):
         if msg.robot != self.robot_id or (self._started and k <= self.k):
             self.reject(self.keys.measurement(self.robot_id), "unexpected", f"measurement for {msg.robot} tick {k} after tick {self.k}")
             return
-        own = _ROBOT(*msg.state)
+        own = _robot(msg.state)
         if not self._started:
             self._law_state = self.law.init_state(own)
             self._started = True
@@ -329,7 +337,7 @@ class AgentNode(NodeBase):
             s, r = next(iter(self._ref_buf.items()))
             reference = ReferenceState.of(r.state, s)
             ages["age_reference"] = float(k - s)
-        self._act(k, msg.state, neighbours, reference, ages)
+        self._act(k, own, neighbours, reference, ages)
 
     def _count_early(self, nxt: int) -> None:
         """Count the inputs of tick ``nxt`` that came early (a neighbour one tick ahead)."""

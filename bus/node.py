@@ -100,13 +100,13 @@ class NodeBase:
 
         received = self.received
         lat = self.latency_ns.setdefault(kind, [])
-        decode = Decoder(kind, self.run_id, sender).decode
+        decoder = Decoder(kind, self.run_id, sender)  # (compiled, a direct call: no bound method)
 
         def on_payload(k: str, payload: bytes) -> None:
             now = _monotonic_ns()
             received[k] = received.get(k, 0) + 1
             try:
-                msg, sent_ns = decode(payload)
+                msg, sent_ns = decoder.decode(payload)
             except DecodeError as exc:
                 self.reject(k, exc.category, str(exc))
                 return

@@ -166,7 +166,7 @@ class FmuRobot:
         x, y, th, v, w = self._last
         return (x, y, th, v, w)
 
-    def step(self, u: tuple[float, float], t0: float, h: float) -> None:
+    def step(self, u: tuple[float, ...], t0: float, h: float) -> None:
         self._set(self.vr_in, [u[0], u[1]])
         if self._pending is not None and self.vr_displace is not None:
             self._set(self.vr_displace, list(self._pending))

@@ -14,14 +14,15 @@ class RobotBackend(Protocol):
     """One robot's dynamics, stepped by the plant.
 
     Implementers provide ``measure`` (x, y, theta, v, w of the front point) and ``step``,
-    which integrates over [t0, t0 + h] with ``u`` held; ``close`` releases resources.
+    which integrates over [t0, t0 + h] with ``u`` (the command's two numbers) held; ``close``
+    releases resources.
     """
 
     robot_id: str
 
     def measure(self) -> tuple[float, float, float, float, float]: ...
 
-    def step(self, u: tuple[float, float], t0: float, h: float) -> None: ...
+    def step(self, u: tuple[float, ...], t0: float, h: float) -> None: ...
 
     def displace(self, dx: float, dy: float, dtheta: float) -> None: ...
 
@@ -45,7 +46,7 @@ class KinematicRobot:
     def measure(self) -> tuple[float, float, float, float, float]:
         return (self.x, self.y, self.theta, self.v, self.w)
 
-    def step(self, u: tuple[float, float], t0: float, h: float) -> None:
+    def step(self, u: tuple[float, ...], t0: float, h: float) -> None:
         v, w = u
         self._v.level, self._w.level = v, w
         self.x, self.y, self.theta = rk4_unicycle(self.x, self.y, self.theta, self.d_m, t0, h, self.substeps, self._v, self._w)
@@ -70,9 +71,9 @@ class SingleIntegrator:
     def measure(self) -> tuple[float, float, float, float, float]:
         return (self.pos[0], self.pos[1], self.theta, self.u[0], self.u[1])
 
-    def step(self, u: tuple[float, float], t0: float, h: float) -> None:
+    def step(self, u: tuple[float, ...], t0: float, h: float) -> None:
         self.pos = (self.pos[0] + h * u[0], self.pos[1] + h * u[1])
-        self.u = u
+        self.u = (u[0], u[1])
 
     def displace(self, dx: float, dy: float, dtheta: float) -> None:
         self.pos = (self.pos[0] + dx, self.pos[1] + dy)
@@ -95,7 +96,7 @@ class DynamicRobot:
         x, y, th, v, w = self.state
         return (x, y, th, v, w)
 
-    def step(self, u: tuple[float, float], t0: float, h: float) -> None:
+    def step(self, u: tuple[float, ...], t0: float, h: float) -> None:
         self.state = integrate(dynamic(self.p, u[0], u[1]), t0, self.state, h, self.substeps)
 
     def displace(self, dx: float, dy: float, dtheta: float) -> None:

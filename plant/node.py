@@ -323,7 +323,7 @@ class PlantNode(NodeBase):
             return
         try:
             for b, u in zip(self._robots, us):
-                b.step((u[0], u[1]), t, self.dt)
+                b.step(u, t, self.dt)  # (two floats: the codec checks a command's length)
             self._begin_tick(k + 1)
         except PlantError as exc:
             self.abort(f"{exc} (the run stops at tick {k}; the trace up to it is kept)")

@@ -42,6 +42,15 @@ def test_value_is_the_closed_form_and_derivative_its_slope(kind: str) -> None:
     assert all(abs(p.value(t)) <= p.bound() + 1e-12 for t in TIMES)
 
 
+@pytest.mark.parametrize("kind", sorted(PROFILES))
+def test_a_curve_is_its_profile_bit_for_bit(kind: str) -> None:
+    """``Curve`` (its parameters read once into floats) and ``Profile`` (by name) are one formula."""
+    p = PROFILES[kind]
+    c = Curve(p.kind, p.params, p.steps)
+    assert [c.value(t) for t in TIMES] == [p.value(t) for t in TIMES]
+    assert [c.derivative(t) for t in TIMES] == [p.derivative(t) for t in TIMES]
+
+
 def test_the_plan_is_the_one_step_at_a_time_integration_bit_for_bit() -> None:
     """The generator (chunks of ticks, its own copy of the profiles) gives exactly what
     stepping the unicycle one tick at a time gives, and its states carry the profiles' own values."""

@@ -44,7 +44,9 @@ _COMMAND: Final = Command
 
 
 def _robot(s: tuple[Any, ...]) -> RobotState:
-    """A message's state (five floats: the codec checks the length) as the law reads it."""
+    """A message's state (five floats: the codec checks the length) as the law reads it:
+    ``RobotState.of``, here where it is compiled (agents/contract.py is not: its structs are
+    msgspec's), called on every measurement and neighbour state."""
     # (positional: cheaper than ``*s`` compiled; the items as objects, not unboxed and boxed again)
     return _ROBOT(s[0], s[1], s[2], s[3], s[4])
 

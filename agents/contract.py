@@ -2,11 +2,13 @@
 
 A law is a frozen dataclass holding its gains and this robot's geometry, built once by
 ``Law.build(scenario, robot_id)``. What it reads and returns are frozen structs (msgspec:
-built in C, which matters on the per-message path); ``replace(obj, field=value)`` gives a
-changed copy. Memory is explicit: ``init_state(own)`` returns the law's
-state and ``update(state, obs)`` returns the next state with the ``Output``. A law never
-sees anything but its ``Observation``: its own measurement, its neighbours' last-known
-shared states (with the tick they were measured), and the reference if it receives it.
+built in C, which matters on the per-message path; ``gc=False``: they hold numbers and the
+containers the agent makes for each tick, so no reference cycle can pass through one and the
+garbage collector need not track them); ``replace(obj, field=value)`` gives a changed copy.
+Memory is explicit: ``init_state(own)`` returns the law's state and ``update(state, obs)``
+returns the next state with the ``Output``. A law never sees anything but its
+``Observation``: its own measurement, its neighbours' last-known shared states (with the tick
+they were measured), and the reference if it receives it.
 
 Implementers provide:
     PARAMS: dict of parameter name -> default (None when required), read by the loader.
@@ -30,7 +32,7 @@ __all__ = ["Controller", "NeighbourState", "Observation", "Output", "ReferenceMo
            "Stateless", "replace"]
 
 
-class RobotState(msgspec.Struct, frozen=True):
+class RobotState(msgspec.Struct, frozen=True, gc=False):
     """Front-point pose (world frame, m, rad CCW) and the inputs applied (m/s, rad/s)."""
 
     x_m: float
@@ -47,7 +49,7 @@ class RobotState(msgspec.Struct, frozen=True):
         return (self.x_m, self.y_m, self.theta_rad, self.v_mps, self.w_radps)
 
 
-class NeighbourState(msgspec.Struct, frozen=True):
+class NeighbourState(msgspec.Struct, frozen=True, gc=False):
     """A neighbour's last-known shared state; its age at tick k is ``k - stamp_tick``."""
 
     state: RobotState
@@ -55,7 +57,7 @@ class NeighbourState(msgspec.Struct, frozen=True):
     extra: Mapping[str, float] = msgspec.field(default_factory=dict)
 
 
-class ReferenceState(msgspec.Struct, frozen=True):
+class ReferenceState(msgspec.Struct, frozen=True, gc=False):
     """The virtual leader: front point r0 = (x_m, y_m), heading, velocities, derivatives."""
 
     x_m: float
@@ -73,7 +75,7 @@ class ReferenceState(msgspec.Struct, frozen=True):
         return cls(values[0], values[1], values[2], values[3], values[4], values[5], values[6], stamp_tick)
 
 
-class ReferenceMotion(msgspec.Struct, frozen=True):
+class ReferenceMotion(msgspec.Struct, frozen=True, gc=False):
     """The reference's heading, velocities and derivatives, without its position."""
 
     theta_rad: float
@@ -84,7 +86,7 @@ class ReferenceMotion(msgspec.Struct, frozen=True):
     stamp_tick: int
 
 
-class Observation(msgspec.Struct, frozen=True):
+class Observation(msgspec.Struct, frozen=True, gc=False):
     """Everything a law may use at one tick."""
 
     tick: int
@@ -95,7 +97,7 @@ class Observation(msgspec.Struct, frozen=True):
     motion: ReferenceMotion | None = None
 
 
-class Output(msgspec.Struct, frozen=True):
+class Output(msgspec.Struct, frozen=True, gc=False):
     """The command (v, w) or wheel torques (tau_R, tau_L), and telemetry for the trace."""
 
     command: tuple[float, float]

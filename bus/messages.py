@@ -13,13 +13,18 @@ import msgspec
 
 SCHEMA_VERSION = 1
 
+# The lockstep kinds are ``gc=False``: they hold numbers, strings and tuples and dicts of those,
+# never an object that could lead back to them, so no reference cycle can pass through one and
+# the garbage collector need not track them (made and freed cheaper: they are every message of
+# every tick).
+
 # Lengths of the float vectors carried by each kind.
 STATE_LEN = 5  # x, y, theta, v, w
 REFERENCE_LEN = 7  # x0, y0, theta0, v0, w0, dv0/dt, dw0/dt
 COMMAND_LEN = 2
 
 
-class Measurement(msgspec.Struct, frozen=True):
+class Measurement(msgspec.Struct, frozen=True, gc=False):
     """plant -> agent: the robot's own state at ``tick``."""
 
     robot: str
@@ -28,7 +33,7 @@ class Measurement(msgspec.Struct, frozen=True):
     KIND: ClassVar[str] = "meas"
 
 
-class Shared(msgspec.Struct, frozen=True):
+class Shared(msgspec.Struct, frozen=True, gc=False):
     """agent -> neighbours: what the graph shares at ``tick`` (state and law variables)."""
 
     robot: str
@@ -38,7 +43,7 @@ class Shared(msgspec.Struct, frozen=True):
     KIND: ClassVar[str] = "shared"
 
 
-class Reference(msgspec.Struct, frozen=True):
+class Reference(msgspec.Struct, frozen=True, gc=False):
     """reference -> pinned agents: the virtual leader's full state at ``tick``."""
 
     tick: int
@@ -46,7 +51,7 @@ class Reference(msgspec.Struct, frozen=True):
     KIND: ClassVar[str] = "ref"
 
 
-class Command(msgspec.Struct, frozen=True):
+class Command(msgspec.Struct, frozen=True, gc=False):
     """agent -> plant: the command held over [t_k, t_k+1) and the telemetry of ``tick``."""
 
     robot: str
@@ -56,7 +61,7 @@ class Command(msgspec.Struct, frozen=True):
     KIND: ClassVar[str] = "cmd"
 
 
-class Clock(msgspec.Struct, frozen=True):
+class Clock(msgspec.Struct, frozen=True, gc=False):
     """plant -> reference: tick ``tick`` has started."""
 
     tick: int

@@ -67,6 +67,13 @@ def thread_names() -> list[str]:
     return sorted(names)
 
 
+class _Tally:
+    """The messages a subscription has delivered."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+
 @mypyc_attr(allow_interpreted_subclasses=True)  # compiled (setup.py); nodes of users' own may subclass it
 class NodeBase:
     """Shared plumbing of a node. Subclasses implement ``start`` and the protocol."""
@@ -79,7 +86,8 @@ class NodeBase:
         self.name = f"{role}/{ident}" if role != ident else role
         self.transport: Transport | None = None
         self.rejected: Counter[str] = Counter()
-        self.received: dict[str, int] = {}  # messages per key (a plain dict: cheaper than a Counter compiled)
+        self.received: dict[str, int] = {}  # messages per key of the keys counted by hand (info)
+        self._tallies: dict[str, _Tally] = {}  # messages per subscribed key, counted by its handler
         self.latency_ns: dict[str, list[int]] = {}  # one-way, per message kind (bounded)
         self.reject_examples: list[str] = []
         self.alive: set[tuple[str, str]] = set()
@@ -98,13 +106,13 @@ class NodeBase:
     ) -> None:
         assert self.transport is not None
 
-        received = self.received
+        tally = self._tallies.setdefault(key, _Tally())  # (its count is a native attribute: no dict per message)
         lat = self.latency_ns.setdefault(kind, [])
         decoder = Decoder(kind, self.run_id, sender)  # (compiled, a direct call: no bound method)
 
         def on_payload(k: str, payload: bytes) -> None:
             now = _monotonic_ns()
-            received[k] = received.get(k, 0) + 1
+            tally.n += 1
             try:
                 msg, sent_ns = decoder.decode(payload)
             except DecodeError as exc:
@@ -115,6 +123,14 @@ class NodeBase:
             handler(msg)
 
         self.transport.subscribe(key, on_payload)
+
+    def received_counts(self) -> dict[str, int]:
+        """Messages received per key (a key that had none is not listed)."""
+        counts = dict(self.received)
+        for key, tally in self._tallies.items():
+            if tally.n:
+                counts[key] = counts.get(key, 0) + tally.n
+        return counts
 
     def reject(self, key: str, category: str, why: str) -> None:
         """Count and log a message that is not used."""
@@ -179,7 +195,7 @@ class NodeBase:
             "host": socket.gethostname(),
             "subscriptions": t.subscriptions if t is not None else [],
             "publications": t.publications if t is not None else [],
-            "received": dict(self.received),
+            "received": self.received_counts(),
             "latency_ms": latency_summary(self.latency_ns) if final else {},
             "rejected": dict(self.rejected),
             "reject_examples": list(self.reject_examples),

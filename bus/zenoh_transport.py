@@ -26,7 +26,7 @@ from typing import Any, Final
 import zenoh
 
 from bus.cli import BusConfig
-from bus.transport import PayloadHandler, TokenHandler, TransportBase
+from bus.transport import PayloadHandler, Publisher, TokenHandler, TransportBase
 from formation.errors import BusError
 
 
@@ -142,28 +142,30 @@ _adopted: Final[set[int]] = set()
 _get_ident: Final = threading.get_ident  # C statics compiled: no module lookups per message
 
 
+class _LastThread:
+    """The thread the last callback ran on (the same one, message after message)."""
+
+    def __init__(self) -> None:
+        self.ident = 0
+
+
+_last: Final = _LastThread()  # (a callback compares a native int: no set lookup per message)
+
+
 def _adopt_thread() -> None:
     """Give zenoh's callback thread a Python thread state for good.
 
     zenoh's threads are not Python threads: without this, every callback creates a fresh
     thread state and deletes it on return (with its frame stack, allocated and freed each
     time), and the code runs with cold caches. Measured: +10-15 % ticks/s in the processes
-    layout (+20 % for the bare-zenoh floor, which does the same).
+    layout (+20 % for the bare-zenoh floor, which does the same). A callback calls this when
+    its thread is not the last one's.
     """
     ident = _get_ident()
     if ident not in _adopted:
         _adopted.add(ident)
         ctypes.pythonapi.PyGILState_Ensure()  # never released: the state lives as long as the thread
-
-
-class _Publisher:
-    __slots__ = ("_pub",)
-
-    def __init__(self, pub: Any) -> None:
-        self._pub = pub
-
-    def put(self, payload: bytes) -> None:
-        self._pub.put(payload)
+    _last.ident = ident
 
 
 class ZenohTransport(TransportBase):
@@ -188,7 +190,9 @@ class ZenohTransport(TransportBase):
     def zid(self) -> str:
         return str(self._session.zid())
 
-    def publisher(self, key: str) -> _Publisher:
+    def publisher(self, key: str) -> Publisher:
+        """zenoh's own publisher: its ``put(payload)`` is the ``Publisher`` contract (a wrapper
+        would cost a call per message)."""
         pub = self._session.declare_publisher(
             key,
             congestion_control=zenoh.CongestionControl.BLOCK,
@@ -197,7 +201,7 @@ class ZenohTransport(TransportBase):
         )
         self._entities.append(pub)
         self._publications.append(key)
-        return _Publisher(pub)
+        return pub  # type: ignore[no-any-return]
 
     @contextmanager
     def locked(self) -> Iterator[None]:
@@ -210,7 +214,7 @@ class ZenohTransport(TransportBase):
         exact = "*" not in key  # then every sample's key is this one: skip converting it
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if _get_ident() not in _adopted:
+            if _get_ident() != _last.ident:
                 _adopt_thread()
             data = sample.payload.to_bytes()
             acquire()
@@ -240,7 +244,7 @@ class ZenohTransport(TransportBase):
         activity = self._activity
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if _get_ident() not in _adopted:
+            if _get_ident() != _last.ident:
                 _adopt_thread()
             alive = sample.kind == zenoh.SampleKind.PUT
             with lock:

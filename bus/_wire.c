@@ -51,15 +51,27 @@ static inline int put_uint(Out *o, uint64_t n) {
     return 1;
 }
 
+/* msgpack's numbers are big-endian: on a little-endian host a double's 8 bytes are swapped */
+static inline uint64_t big_endian64(uint64_t u) {
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_BIG_ENDIAN__
+    return u;
+#elif defined(__GNUC__) || defined(__clang__)
+    return __builtin_bswap64(u);  /* one instruction */
+#else
+    uint64_t v = 0;
+    for (int i = 0; i < 8; i++, u >>= 8) v = (v << 8) | (u & 0xff);
+    return v;
+#endif
+}
 static inline int put_double(Out *o, PyObject *x) {
     if (!PyFloat_CheckExact(x) || !room(o, 9)) return 0;
     double d = PyFloat_AS_DOUBLE(x);
     uint64_t u;
     memcpy(&u, &d, 8);
-    char *p = o->p;
-    *p++ = (char)0xcb;
-    for (int s = 56; s >= 0; s -= 8) *p++ = (char)(u >> s);
-    o->p = p;
+    u = big_endian64(u);
+    *o->p = (char)0xcb;
+    memcpy(o->p + 1, &u, 8);
+    o->p += 9;
     return 1;
 }
 
@@ -162,8 +174,9 @@ static inline int get_uint(In *in, uint64_t *n) {  /* the unsigned forms only */
 
 static inline PyObject *get_double(In *in) {  /* a finite double, or NULL (no error set) */
     if (in->end - in->p < 9 || *in->p != 0xcb) return NULL;
-    uint64_t u = 0;
-    for (int i = 1; i < 9; i++) u = (u << 8) | in->p[i];
+    uint64_t u;
+    memcpy(&u, in->p + 1, 8);
+    u = big_endian64(u);
     double d;
     memcpy(&d, &u, 8);
     if (!isfinite(d)) return NULL;

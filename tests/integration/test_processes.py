@@ -70,8 +70,15 @@ def test_agents_receive_only_from_their_neighbours(tmp_path: Path) -> None:
         assert {k for k in info["subscriptions"] if not k.startswith("liveliness:")} == allowed
         for j in s.neighbours[rid]:
             assert info["received"][keys.shared(j)] == s.time.ticks + 1
+        assert info["received"][keys.measurement(rid)] == s.time.ticks + 1
+        assert info["received"][keys.control] == 1  # the end announcement
         assert not any("*" in k for k in info["subscriptions"] if not k.startswith("liveliness:"))
         assert set(info["publications"]) == {keys.shared(rid), keys.command(rid), keys.info("agent", rid)}
+    # what the plant counted: by its subscriptions (a command a tick from each robot) and by hand
+    # (each process's reports: when it is ready and when it is done)
+    plant = r.manifest["participants"]["plant"]["received"]
+    assert {rid: plant[keys.command(rid)] for rid in s.ids} == {rid: s.time.ticks + 1 for rid in s.ids}
+    assert {rid: plant[keys.info("agent", rid)] for rid in s.ids} == {rid: 2 for rid in s.ids}
 
 
 def test_sigkill_of_an_agent_stops_the_plant_within_a_second(start_layout) -> None:  # type: ignore[no-untyped-def]

@@ -86,8 +86,7 @@ class NodeBase:
         self.name = f"{role}/{ident}" if role != ident else role
         self.transport: Transport | None = None
         self.rejected: Counter[str] = Counter()
-        self.received: dict[str, int] = {}  # messages per key of the keys counted by hand (info)
-        self._tallies: dict[str, _Tally] = {}  # messages per subscribed key, counted by its handler
+        self._tallies: dict[str, _Tally] = {}  # messages received per key
         self.latency_ns: dict[str, list[int]] = {}  # one-way, per message kind (bounded)
         self.reject_examples: list[str] = []
         self.alive: set[tuple[str, str]] = set()
@@ -106,7 +105,7 @@ class NodeBase:
     ) -> None:
         assert self.transport is not None
 
-        tally = self._tallies.setdefault(key, _Tally())  # (its count is a native attribute: no dict per message)
+        tally = self._tally(key)  # (its count is a native attribute: no dict per message)
         lat = self.latency_ns.setdefault(kind, [])
         decoder = Decoder(kind, self.run_id, sender)  # (compiled, a direct call: no bound method)
 
@@ -124,13 +123,19 @@ class NodeBase:
 
         self.transport.subscribe(key, on_payload)
 
+    def _tally(self, key: str) -> _Tally:
+        tally = self._tallies.get(key)
+        if tally is None:
+            tally = self._tallies[key] = _Tally()
+        return tally
+
+    def count_received(self, key: str) -> None:
+        """Count a message on ``key`` that came by another way than ``subscribe``."""
+        self._tally(key).n += 1
+
     def received_counts(self) -> dict[str, int]:
         """Messages received per key (a key that had none is not listed)."""
-        counts = dict(self.received)
-        for key, tally in self._tallies.items():
-            if tally.n:
-                counts[key] = counts.get(key, 0) + tally.n
-        return counts
+        return {key: tally.n for key, tally in self._tallies.items() if tally.n}
 
     def reject(self, key: str, category: str, why: str) -> None:
         """Count and log a message that is not used."""

@@ -117,7 +117,7 @@ class PlantNode(NodeBase):
         self.watch_tokens()
 
     def _on_info_payload(self, key: str, payload: bytes) -> None:
-        self.received[key] = self.received.get(key, 0) + 1  # (info is not timed: it is not lockstep traffic)
+        self.count_received(key)  # (info is not timed: it is not lockstep traffic)
         parsed = self.keys.parse_info(key)
         if parsed is None:
             self.reject(key, "unexpected", "info on a key of no participant")

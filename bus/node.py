@@ -68,7 +68,7 @@ def thread_names() -> list[str]:
 
 
 class _Tally:
-    """The messages a subscription has delivered."""
+    """How many messages came on one key."""
 
     def __init__(self) -> None:
         self.n = 0

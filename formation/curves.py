@@ -73,6 +73,9 @@ _SINUSOID: Final = 1
 _EXP_RISE: Final = 2
 _STEPS: Final = 3
 _KINDS: Final = {"constant": _CONSTANT, "sinusoid": _SINUSOID, "exp_rise": _EXP_RISE}
+# the parameters each formula takes, in the order of a Curve's _a, _b, _c, _d
+_PARAMS: Final = {_CONSTANT: ("value",), _SINUSOID: ("offset", "amplitude", "omega_radps", "phase_rad"),
+                  _EXP_RISE: ("final", "tau_s"), _STEPS: ("base",)}
 
 
 class Curve:
@@ -80,14 +83,10 @@ class Curve:
 
     def __init__(self, kind: str, params: Mapping[str, float], steps: Sequence[Any]) -> None:
         self.kind = kind
-        self.params = dict(params)
         self.steps = tuple(steps)
         self._code = _KINDS.get(kind, _STEPS)
-        p = self.params
-        # (a, b, c, d): value; offset, amplitude, omega, phase; final, tau; base
-        names = {_CONSTANT: ("value",), _SINUSOID: ("offset", "amplitude", "omega_radps", "phase_rad"),
-                 _EXP_RISE: ("final", "tau_s"), _STEPS: ("base",)}[self._code]
-        a = [float(p[n]) for n in names] + [0.0] * (4 - len(names))
+        names = _PARAMS[self._code]
+        a = [float(params[n]) for n in names] + [0.0] * (4 - len(names))
         self._a, self._b, self._c, self._d = a[0], a[1], a[2], a[3]
 
     def value(self, t: float) -> float:

@@ -2,11 +2,12 @@
 
 The modules every message and every tick go through (``COMPILED``) are compiled to C by mypyc
 (part of mypy: the same type annotations the suite checks) when the machine has a C compiler
-and Python's headers. The compiled modules replace the Python ones at import; the sources stay
-next to them, and ``formation/fastpath.py`` falls back to them, saying why, when a source has
-changed since it was compiled (``pip install -e .`` compiles again) or when
-``FORMATION_PURE_PYTHON=1`` asks for it. Where compiling is impossible or fails, the install
-is the pure Python one: the same code and results, slower.
+and Python's headers, and the lockstep messages' codec ``bus/_wire.c`` is built beside them.
+Python imports a compiled module in place of its source; the entry points run the sources
+instead (``formation/message_path.py``), saying why, when a source has changed since it was
+compiled (``pip install -e .`` compiles again) or when ``FORMATION_PURE_PYTHON=1`` asks for it.
+Where compiling is impossible or fails, the install is the pure Python one: the same code and
+results, slower.
 
 ``FORMATION_PURE_PYTHON=1`` at install time skips compiling altogether.
 """
@@ -25,28 +26,31 @@ from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 HERE = Path(__file__).resolve().parent
-GROUP = "formation_fastpath"  # the name of the shared library of the compiled modules
+GROUP = "formation_message_path"  # the name of the shared library of the compiled modules
 
-# the message path: the transport's callbacks, the codec, the nodes, the link model, the
-# plant's dynamics and the reference plan (the control laws stay Python: users write their own)
+# the message path: the transport's callbacks, the codec, the nodes and their inbox, the link
+# model, the plant's dynamics and faults, the reference plan and the base's numerics (the
+# control laws stay Python: users write their own)
 COMPILED = [
     "bus/codec.py",
     "bus/node.py",
-    "bus/impair.py",
+    "bus/links.py",
+    "bus/inbox.py",
     "bus/zenoh_transport.py",
     "agents/node.py",
     "agents/reference.py",
     "plant/node.py",
+    "plant/faults.py",
     "plant/native.py",
     "plant/dynamics.py",
-    "formation/integrate.py",
-    "formation/geometry.py",
-    "formation/curves.py",
+    "primitives/integrate.py",
+    "primitives/geometry.py",
+    "primitives/profiles.py",
 ]
 
 
-# C written by hand: the lockstep messages' canonical msgpack (bus/codec.py falls back to its own
-# code for anything else, and wherever this is not built)
+# C written by hand: the lockstep messages' canonical msgpack (bus/codec.py checks anything else
+# in Python, and everything wherever this is not built)
 C_EXTENSIONS = {"bus._wire": "bus/_wire.c"}
 
 
@@ -64,28 +68,49 @@ def compiled_extensions() -> list:
         from mypyc.build import mypycify
 
         with contextlib.redirect_stdout(said):
-            exts = mypycify(["--explicit-package-bases", "--ignore-missing-imports", *COMPILED],
-                            opt_level="3", group_name=GROUP)
+            exts = mypycify(
+                ["--explicit-package-bases", "--ignore-missing-imports", *COMPILED],
+                opt_level="3",
+                group_name=GROUP,
+            )
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - mypyc missing or refusing: install the Python
         lines = [line for line in said.getvalue().splitlines() if line.strip()][:5]
         why = "; ".join(lines) or f"{type(exc).__name__}: {exc}"
-        print(f"formation-cosim: not compiling the message path ({why}); the pure Python code is installed",
-              file=sys.stderr)
+        print(
+            f"formation-cosim: not compiling the message path ({why}); the pure Python code is "
+            "installed",
+            file=sys.stderr,
+        )
         return []
     for ext in exts:
-        ext.optional = True  # no C compiler or headers: the Python code, which fastpath.py notices
+        ext.optional = (
+            True  # no C compiler or headers: the Python code, which message_path.py notices
+        )
         if sys.platform != "win32":
             # never fuse a * b + c into one rounding (GCC does on ARM by default): the compiled
             # arithmetic stays Python's, bit for bit, on every machine
-            ext.extra_compile_args = [*ext.extra_compile_args, "-ffp-contract=off"]  # (a list they share)
+            ext.extra_compile_args = [
+                *ext.extra_compile_args,
+                "-ffp-contract=off",
+            ]  # (a list they share)
     for name, src in C_EXTENSIONS.items():
-        exts.append(Extension(name, [src], optional=True, extra_compile_args=["-O2"] if sys.platform != "win32" else []))
+        exts.append(
+            Extension(
+                name,
+                [src],
+                optional=True,
+                extra_compile_args=["-O2"] if sys.platform != "win32" else [],
+            )
+        )
     return exts
 
 
 # the sources as they are compiled now (before anything can change them)
 HASHES = {_module(p): hashlib.sha256((HERE / p).read_bytes()).hexdigest() for p in COMPILED}
-C_HASHES = {name: hashlib.sha256((HERE / src).read_bytes()).hexdigest() for name, src in C_EXTENSIONS.items()}
+C_HASHES = {
+    name: hashlib.sha256((HERE / src).read_bytes()).hexdigest()
+    for name, src in C_EXTENSIONS.items()
+}
 
 
 class BuildExt(build_ext):
@@ -100,7 +125,9 @@ class BuildExt(build_ext):
             record = library.parent / "formation" / "_compiled.json"
             record.parent.mkdir(parents=True, exist_ok=True)
             built = {n: h for n, h in C_HASHES.items() if Path(self.get_ext_fullpath(n)).exists()}
-            record.write_text(json.dumps({"group": GROUP, "modules": HASHES, "c": built}, indent=1) + "\n")
+            record.write_text(
+                json.dumps({"group": GROUP, "modules": HASHES, "c": built}, indent=1) + "\n"
+            )
 
 
 os.chdir(HERE)  # mypyc names modules by their paths from here

@@ -1,18 +1,20 @@
 """Conformance checker for controller laws (in the manner of Gymnasium's ``check_env``).
 
-``check_controller(law, obs)`` raises ``AssertionError``-free ``ControllerCheckError`` with
-every failed property: the output is a pair of finite floats; the law does not mutate its
-inputs; it tolerates no neighbours and no reference; it is deterministic for equal inputs.
+``check_controller(law, obs)`` raises ``ControllerCheckError`` with every failed property: the
+output is a pair of finite floats; the law does not change its inputs (its state and its
+observation compare equal before and after ``update``, and a state that cannot be compared is a
+failure too); it tolerates no neighbours and no reference; it is deterministic for equal inputs.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from typing import Any
 
 from agents.contract import Observation, Output, replace
-from formation.errors import CosimError
+from primitives.errors import CosimError
 
 
 class ControllerCheckError(CosimError):
@@ -25,7 +27,9 @@ def _output_problems(out: Any, what: str) -> list[str]:
     if not isinstance(out, Output):
         return [f"{what}: update must return (state, Output), got {type(out).__name__}"]
     problems = []
-    if len(out.command) != 2 or not all(isinstance(x, float) and math.isfinite(x) for x in out.command):
+    if len(out.command) != 2 or not all(
+        isinstance(x, float) and math.isfinite(x) for x in out.command
+    ):
         problems.append(f"{what}: command must be two finite floats, got {out.command!r}")
     for k, v in out.telemetry.items():
         if not isinstance(k, str) or not isinstance(v, float) or not math.isfinite(v):
@@ -33,10 +37,51 @@ def _output_problems(out: Any, what: str) -> list[str]:
     return problems
 
 
+def _same(a: Any, b: Any) -> bool | None:
+    """Are ``a`` and ``b`` equal, element by element for numpy arrays and the containers that
+    hold them? None when they cannot be compared."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, float):
+        return a == b or (math.isnan(a) and math.isnan(b))  # (NaN is its own value here)
+    if hasattr(a, "shape") and hasattr(a, "dtype"):  # a numpy array
+        import numpy as np  # (only a law whose state holds arrays has numpy imported already)
+
+        try:
+            return bool(np.array_equal(a, b, equal_nan=True))
+        except TypeError:  # no NaN in this dtype
+            return bool(np.array_equal(a, b))
+    if isinstance(a, (tuple, list)):
+        if len(a) != len(b):
+            return False
+        results = [_same(x, y) for x, y in zip(a, b)]
+        return None if None in results else all(results)
+    if isinstance(a, dict):
+        if a.keys() != b.keys():
+            return False
+        results = [_same(a[k], b[k]) for k in a]
+        return None if None in results else all(results)
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        return _same(dataclasses.astuple(a), dataclasses.astuple(b))
+    try:
+        equal = a == b
+    except Exception:  # noqa: BLE001 - a user's type may raise anything from __eq__
+        return None
+    return equal if isinstance(equal, bool) else None
+
+
 def check_controller(law: Any, obs: Observation) -> None:
     """Check one law on one observation; raise ``ControllerCheckError`` listing every failure."""
     problems: list[str] = []
-    for attr in ("PARAMS", "uses_reference_motion", "init_state", "shared", "update"):
+    for attr in (
+        "PARAMS",
+        "uses_reference_motion",
+        "build",
+        "check",
+        "init_state",
+        "shared",
+        "update",
+    ):
         if not hasattr(law, attr):
             problems.append(f"missing {attr}")
     if problems:
@@ -45,26 +90,37 @@ def check_controller(law: Any, obs: Observation) -> None:
     state_copy = copy.deepcopy(state)
     obs_copy = copy.deepcopy(obs)
     shared = law.shared(state, obs.own)
-    if not all(isinstance(k, str) and isinstance(v, float) and math.isfinite(v) for k, v in dict(shared).items()):
+    if not all(
+        isinstance(k, str) and isinstance(v, float) and math.isfinite(v)
+        for k, v in dict(shared).items()
+    ):
         problems.append(f"shared() must map names to finite floats, got {shared!r}")
     _, out1 = law.update(state, obs)
     problems += _output_problems(out1, "update")
     if obs != obs_copy:
         problems.append("update mutated its observation")
-    try:
-        state_unchanged = state == state_copy
-    except Exception:  # noqa: BLE001 - numpy arrays compare elementwise
-        state_unchanged = True
-    if not state_unchanged:
+    unchanged = _same(state, state_copy)
+    if unchanged is None:
+        problems.append(
+            f"its state ({type(state).__name__}) cannot be compared with a copy of itself: "
+            "make it a value (numbers, tuples, frozen dataclasses, numpy arrays)"
+        )
+    elif not unchanged:
         problems.append("update mutated its input state (return a new state instead)")
     _, out2 = law.update(copy.deepcopy(state_copy), obs_copy)
-    if isinstance(out1, Output) and isinstance(out2, Output) and (out1.command != out2.command or dict(out1.telemetry) != dict(out2.telemetry)):
+    if (
+        isinstance(out1, Output)
+        and isinstance(out2, Output)
+        and (out1.command != out2.command or dict(out1.telemetry) != dict(out2.telemetry))
+    ):
         problems.append("update is not deterministic for equal inputs")
     alone = replace(obs, neighbours={}, reference=None, motion=None)
     try:
         _, out3 = law.update(law.init_state(obs.own), alone)
         problems += _output_problems(out3, "update with no neighbours and no reference")
     except Exception as exc:  # noqa: BLE001 - any crash is a finding
-        problems.append(f"update with no neighbours and no reference raised {type(exc).__name__}: {exc}")
+        problems.append(
+            f"update with no neighbours and no reference raised {type(exc).__name__}: {exc}"
+        )
     if problems:
         raise ControllerCheckError(problems)

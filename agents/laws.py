@@ -1,6 +1,7 @@
 """Chapter-3 distributed consensus formation laws (controllers.md §3), as pure functions.
 
-Model: the front point h_i = (x_i, y_i) of (2.2) is fully actuated, dh_i/dt = R(theta_i)[v_i; d w_i].
+Model: the front point h_i = (x_i, y_i) of (2.2) is fully actuated,
+dh_i/dt = R(theta_i)[v_i; d w_i].
 With xi_i = h_i - p_i (p_i the world-fixed pattern offset) the formation is the consensus
 xi_i -> r0. The consensus error is s_i = sum_j a_ij (xi_i - xi_j) + b_i (xi_i - r0).
 """
@@ -11,8 +12,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from agents.contract import Observation, Output, Stateless
-from formation.geometry import front_point_velocity, velocities_for_front_point
+from agents.contract import LawParams, Observation, Output, Stateless
+from primitives.geometry import front_point_velocity, velocities_for_front_point
 from scenarios.schema import Scenario
 
 
@@ -38,9 +39,8 @@ class _ConsensusGeometry:
 
 
 def _consensus_geometry(scenario: Scenario, robot_id: str) -> _ConsensusGeometry:
-    me = scenario.robot(robot_id)
     offsets = {r.id: r.offset or (0.0, 0.0) for r in scenario.robots}
-    d = me.params.get("d_m", 0.0)
+    d = LawParams(scenario, robot_id).physical("d_m", 0.0)
     ref_d = scenario.reference.d_m if scenario.reference is not None else d
     return _ConsensusGeometry(
         d_m=d,
@@ -97,13 +97,15 @@ class SmoothConsensus(Stateless):
 
     @classmethod
     def build(cls, scenario: Scenario, robot_id: str) -> SmoothConsensus:
-        p = scenario.robot(robot_id).controller.params
-        return cls(alpha=float(p["alpha"]), geo=_consensus_geometry(scenario, robot_id))
+        return cls(
+            alpha=LawParams(scenario, robot_id).number("alpha"),
+            geo=_consensus_geometry(scenario, robot_id),
+        )
 
     @classmethod
     def check(cls, scenario: Scenario, robot_id: str) -> list[str]:
         problems = _check_consensus(scenario, robot_id)
-        if scenario.robot(robot_id).controller.params["alpha"] <= 0:
+        if LawParams(scenario, robot_id).number("alpha") <= 0:
             problems.append("alpha must be > 0")
         return problems
 
@@ -138,21 +140,21 @@ class SignConsensus(Stateless):
 
     @classmethod
     def build(cls, scenario: Scenario, robot_id: str) -> SignConsensus:
-        p = scenario.robot(robot_id).controller.params
+        p = LawParams(scenario, robot_id)
         return cls(
-            alpha=float(p["alpha"]),
-            beta=float(p["beta"]),
-            epsilon_m=float(p["epsilon_m"]),
+            alpha=p.number("alpha"),
+            beta=p.number("beta"),
+            epsilon_m=p.number("epsilon_m"),
             geo=_consensus_geometry(scenario, robot_id),
         )
 
     @classmethod
     def check(cls, scenario: Scenario, robot_id: str) -> list[str]:
         problems = _check_consensus(scenario, robot_id)
-        p = scenario.robot(robot_id).controller.params
-        if p["alpha"] < 0 or p["beta"] <= 0:
+        p = LawParams(scenario, robot_id)
+        if p.number("alpha") < 0 or p.number("beta") <= 0:
             problems.append("alpha must be >= 0 and beta > 0")
-        if p["epsilon_m"] < 0:
+        if p.number("epsilon_m") < 0:
             problems.append("epsilon_m must be >= 0 (0 is the pure sign)")
         return problems
 
@@ -184,14 +186,18 @@ class LinearConsensus(Stateless):
 
     @classmethod
     def build(cls, scenario: Scenario, robot_id: str) -> LinearConsensus:
-        return cls(float(scenario.robot(robot_id).controller.params["gain"]), _consensus_geometry(scenario, robot_id))
+        return cls(
+            LawParams(scenario, robot_id).number("gain"), _consensus_geometry(scenario, robot_id)
+        )
 
     @classmethod
     def check(cls, scenario: Scenario, robot_id: str) -> list[str]:
         problems = []
         if scenario.robot(robot_id).model != "single_integrator":
-            problems.append("LinearConsensus drives single integrators: model must be 'single_integrator'")
-        if scenario.robot(robot_id).controller.params["gain"] <= 0:
+            problems.append(
+                "LinearConsensus drives single integrators: model must be 'single_integrator'"
+            )
+        if LawParams(scenario, robot_id).number("gain") <= 0:
             problems.append("gain must be > 0")
         return problems
 

@@ -21,12 +21,12 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
-from agents.contract import Observation, Output, RobotState, Stateless
+from agents.contract import LawParams, Observation, Output, RobotState, Stateless
 from agents.neuro import Shunting
-from formation.geometry import wrap_angle
-from scenarios.profiles import PROFILE, Profile
+from primitives.geometry import wrap_angle
+from primitives.profiles import PROFILE, Profile
 from scenarios.schema import Scenario
 
 
@@ -43,7 +43,9 @@ class Errors:
     ey_world: float
 
 
-def formation_errors(leader: RobotState, own: RobotState, L_d: float, psi_d: float, d: float) -> Errors:
+def formation_errors(
+    leader: RobotState, own: RobotState, L_d: float, psi_d: float, d: float
+) -> Errors:
     """(2.3)-(2.8), (2.12): desired point, actual separation and bearing, body-frame errors."""
     ti = leader.theta_rad
     ci, si = math.cos(ti), math.sin(ti)
@@ -55,10 +57,14 @@ def formation_errors(leader: RobotState, own: RobotState, L_d: float, psi_d: flo
     ly = leader.y_m - own.y_m - d * si
     L = math.hypot(lx, ly)
     psi = wrap_angle(math.atan2(ly, lx) - ti + math.pi)
-    return Errors(cj * dx + sj * dy, -sj * dx + cj * dy, wrap_angle(ti - own.theta_rad), L, psi, dx, dy)
+    return Errors(
+        cj * dx + sj * dy, -sj * dx + cj * dy, wrap_angle(ti - own.theta_rad), L, psi, dx, dy
+    )
 
 
-def auxiliary_rates(leader: RobotState, theta_d: float, L_d: float, psi_d: float, d: float) -> tuple[float, float]:
+def auxiliary_rates(
+    leader: RobotState, theta_d: float, L_d: float, psi_d: float, d: float
+) -> tuple[float, float]:
     """(v^d_j, w^d_j) of the auxiliary law (§2.6), from the leader's velocities and theta^d_j."""
     a = leader.v_mps - L_d * leader.w_radps * math.sin(psi_d)
     b = L_d * leader.w_radps * math.cos(psi_d)
@@ -67,12 +73,20 @@ def auxiliary_rates(leader: RobotState, theta_d: float, L_d: float, psi_d: float
     return a * c + b * s, (-a * s + b * c) / d
 
 
-def integrate_theta_d(leader: RobotState, theta_d: float, L_d: float, psi_d: float, d: float, h: float) -> float:
+def integrate_theta_d(
+    leader: RobotState, theta_d: float, L_d: float, psi_d: float, d: float, h: float
+) -> float:
     """theta^d_j after h seconds: RK4 of d(theta^d)/dt = w^d_j with the leader's (v, w) held
     over the step and its heading advancing at w (the leader's motion under the hold)."""
 
     def rate(t: float, th: float) -> float:
-        moved = RobotState(leader.x_m, leader.y_m, leader.theta_rad + leader.w_radps * t, leader.v_mps, leader.w_radps)
+        moved = RobotState(
+            leader.x_m,
+            leader.y_m,
+            leader.theta_rad + leader.w_radps * t,
+            leader.v_mps,
+            leader.w_radps,
+        )
         return auxiliary_rates(moved, th, L_d, psi_d, d)[1]
 
     k1 = rate(0.0, theta_d)
@@ -94,9 +108,9 @@ NEURON_PARAMS: Mapping[str, Any] = {"A": 5.0, "B": 5.0, "D": 5.0}
 
 
 def _check_follower(scenario: Scenario, robot_id: str) -> list[str]:
-    p = scenario.robot(robot_id).controller.params
+    p = LawParams(scenario, robot_id)
     problems = []
-    leader = p["leader"]
+    leader = p.text("leader")
     if leader not in scenario.ids:
         problems.append(f"leader {leader!r} is not a robot of this scenario")
     elif leader == robot_id:
@@ -105,13 +119,13 @@ def _check_follower(scenario: Scenario, robot_id: str) -> list[str]:
         problems.append(f"leader {leader!r} is not a graph neighbour of {robot_id} (add the edge)")
     if scenario.robot(robot_id).model != "kinematic":
         problems.append("a kinematic leader-follower law drives (v, w): model must be 'kinematic'")
-    if p["L_d_m"] <= 0:
+    if p.number("L_d_m") <= 0:
         problems.append("L_d_m must be > 0")
     for k in ("k1", "k2", "k3"):
-        if p[k] <= 0:
+        if p.number(k) <= 0:
             problems.append(f"{k} must be > 0")
     for k in ("A", "B", "D"):
-        if k in p and p[k] <= 0:
+        if k in p.values and p.number(k) <= 0:
             problems.append(f"{k} must be > 0")
     return problems
 
@@ -134,11 +148,16 @@ class _Follower:
 
     @classmethod
     def _args(cls, scenario: Scenario, robot_id: str) -> dict[str, Any]:
-        r = scenario.robot(robot_id)
-        p = r.controller.params
+        p = LawParams(scenario, robot_id)
         return {
-            "leader": p["leader"], "L_d": float(p["L_d_m"]), "psi_d": float(p["psi_d_rad"]), "d": float(r.params["d_m"]),
-            "k1": float(p["k1"]), "k2": float(p["k2"]), "k3": float(p["k3"]), "dt": scenario.time.dt_s,
+            "leader": p.text("leader"),
+            "L_d": p.number("L_d_m"),
+            "psi_d": p.number("psi_d_rad"),
+            "d": p.physical("d_m"),
+            "k1": p.number("k1"),
+            "k2": p.number("k2"),
+            "k3": p.number("k3"),
+            "dt": scenario.time.dt_s,
         }
 
     @classmethod
@@ -159,8 +178,12 @@ class _Follower:
 
 def _telemetry(e: Errors, L_d: float, psi_d: float, **extra: float) -> dict[str, float]:
     return {
-        "e_x": e.x_je, "e_y": e.y_je, "e_norm": math.hypot(e.x_je, e.y_je),
-        "L_err": e.L - L_d, "psi_err": wrap_angle(e.psi - psi_d), **extra,
+        "e_x": e.x_je,
+        "e_y": e.y_je,
+        "e_norm": math.hypot(e.x_je, e.y_je),
+        "L_err": e.L - L_d,
+        "psi_err": wrap_angle(e.psi - psi_d),
+        **extra,
     }
 
 
@@ -177,9 +200,16 @@ class NaiveBackstepping(_Follower):
             return None, Output((0.0, 0.0), {})
         e = formation_errors(ld, obs.own, self.L_d, self.psi_d, self.d)
         th = e.theta_ij
-        v = ld.v_mps * math.cos(th) - self.L_d * ld.w_radps * math.sin(self.psi_d + th) + self.k1 * e.x_je
+        v = (
+            ld.v_mps * math.cos(th)
+            - self.L_d * ld.w_radps * math.sin(self.psi_d + th)
+            + self.k1 * e.x_je
+        )
         w = ld.w_radps + self.k2 * ld.v_mps * e.y_je + self.k3 * math.sin(th)
-        return None, Output((v, w), _telemetry(e, self.L_d, self.psi_d, e_theta=th, theta_d=ld.theta_rad, w_d=ld.w_radps))
+        return None, Output(
+            (v, w),
+            _telemetry(e, self.L_d, self.psi_d, e_theta=th, theta_d=ld.theta_rad, w_d=ld.w_radps),
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -199,7 +229,9 @@ class Backstepping(_Follower):
     def init_state(self, own: RobotState) -> AuxState:
         return AuxState()
 
-    def _errors(self, st: AuxState, ld: RobotState, own: RobotState) -> tuple[float, Errors, float, float, float, float, float]:
+    def _errors(
+        self, st: AuxState, ld: RobotState, own: RobotState
+    ) -> tuple[float, Errors, float, float, float, float, float]:
         theta_d = ld.theta_rad if st.theta_d is None else st.theta_d  # theta^d_j(0) = theta_i(0)
         e = formation_errors(ld, own, self.L_d, self.psi_d, self.d)
         v_d, w_d = auxiliary_rates(ld, theta_d, self.L_d, self.psi_d, self.d)
@@ -216,7 +248,17 @@ class Backstepping(_Follower):
         v = v_d * math.cos(th) + self.k1 * x_bar
         w = w_d + self.k2 * v_d * y_bar + self.k3 * math.sin(th)
         nxt = AuxState(integrate_theta_d(ld, theta_d, self.L_d, self.psi_d, self.d, self.dt))
-        tel = _telemetry(e, self.L_d, self.psi_d, e_theta=th, theta_d=theta_d, v_d=v_d, w_d=w_d, x_bar=x_bar, y_bar=y_bar)
+        tel = _telemetry(
+            e,
+            self.L_d,
+            self.psi_d,
+            e_theta=th,
+            theta_d=theta_d,
+            v_d=v_d,
+            w_d=w_d,
+            x_bar=x_bar,
+            y_bar=y_bar,
+        )
         return nxt, Output((v, w), tel)
 
 
@@ -228,9 +270,12 @@ class BioBackstepping(Backstepping):
     neuron: Shunting = Shunting(5.0, 5.0, 5.0)  # noqa: RUF009 - frozen: one shared default is safe
 
     @classmethod
-    def build(cls, scenario: Scenario, robot_id: str) -> BioBackstepping:
-        p = scenario.robot(robot_id).controller.params
-        return cls(**cls._args(scenario, robot_id), neuron=Shunting(float(p["A"]), float(p["B"]), float(p["D"])))
+    def build(cls, scenario: Scenario, robot_id: str) -> Self:
+        p = LawParams(scenario, robot_id)
+        return cls(
+            **cls._args(scenario, robot_id),
+            neuron=Shunting(p.number("A"), p.number("B"), p.number("D")),
+        )
 
     def _inputs(self, v_d: float, y_bar: float, th: float, x_bar: float) -> tuple[float, float]:
         return x_bar, math.sin(th)
@@ -251,8 +296,19 @@ class BioBackstepping(Backstepping):
             self.neuron.step(state.V_x, in_x, self.dt),
             self.neuron.step(state.V_theta, in_theta, self.dt),
         )
-        tel = _telemetry(e, self.L_d, self.psi_d, e_theta=th, theta_d=theta_d, v_d=v_d, w_d=w_d, x_bar=x_bar, y_bar=y_bar,
-                         V_x=state.V_x, V_theta=state.V_theta)
+        tel = _telemetry(
+            e,
+            self.L_d,
+            self.psi_d,
+            e_theta=th,
+            theta_d=theta_d,
+            v_d=v_d,
+            w_d=w_d,
+            x_bar=x_bar,
+            y_bar=y_bar,
+            V_x=state.V_x,
+            V_theta=state.V_theta,
+        )
         return nxt, Output((v, w), tel)
 
 
@@ -260,11 +316,6 @@ class BioBackstepping(Backstepping):
 class Bio3Backstepping(BioBackstepping):
     """Variant "bio3": one neuron on z = (k2/k3) v^d y_bar + sin(theta_je); w = w^d + k3 V_theta.
     Numerically smooth and convergent; no Lyapunov proof (controllers.md §2.8)."""
-
-    @classmethod
-    def build(cls, scenario: Scenario, robot_id: str) -> Bio3Backstepping:
-        p = scenario.robot(robot_id).controller.params
-        return cls(**cls._args(scenario, robot_id), neuron=Shunting(float(p["A"]), float(p["B"]), float(p["D"])))
 
     def _inputs(self, v_d: float, y_bar: float, th: float, x_bar: float) -> tuple[float, float]:
         return x_bar, (self.k2 / self.k3) * v_d * y_bar + math.sin(th)
@@ -285,8 +336,8 @@ class VelocityProfile(Stateless):
 
     @classmethod
     def build(cls, scenario: Scenario, robot_id: str) -> VelocityProfile:
-        p = scenario.robot(robot_id).controller.params
-        return cls(p["v"], p["w"])
+        p = LawParams(scenario, robot_id)
+        return cls(p.profile("v"), p.profile("w"))
 
     @classmethod
     def check(cls, scenario: Scenario, robot_id: str) -> list[str]:

@@ -11,17 +11,16 @@ from collections.abc import Callable
 
 from bus.messages import Clock, Control, Reference
 from bus.node import NodeBase
-from formation.curves import Curve
-from formation.integrate import rk4_unicycle
+from bus.transport import Transport
+from primitives.integrate import rk4_unicycle
 from scenarios.schema import ReferenceSpec, Scenario
 
 
 class ReferenceGenerator:
     """The reference state at each tick, integrated forward on demand.
 
-    States are computed ``CHUNK`` ticks at a time (a warm loop costs a fraction of one
-    integration step per lockstep tick in a process that wakes for each message) and are
-    the same numbers one step at a time would give.
+    States are computed ``CHUNK`` ticks at a time, ahead of the ticks asked for (the same
+    numbers one step at a time would give).
     """
 
     CHUNK = 64
@@ -34,12 +33,9 @@ class ReferenceGenerator:
         self._pose: tuple[float, ...] = tuple(float(x) for x in spec.initial)
         self._base = 0  # the tick of _ahead[0]
         self._ahead: list[tuple[float, float, float, float, float, float, float]] = []
-        # compiled, a Curve's methods are native (a Profile's are interpreted calls)
-        self._v = Curve(spec.v.kind, spec.v.params, spec.v.steps)
-        self._w = Curve(spec.w.kind, spec.w.params, spec.w.steps)
 
     def state(self, k: int) -> tuple[float, float, float, float, float, float, float]:
-        """(x0, y0, theta0, v0, w0, dv0, dw0) at tick k (k must not go back before an earlier request)."""
+        """(x0, y0, theta0, v0, w0, dv0, dw0) at tick k (never before a tick asked for earlier)."""
         i = k - self._base
         if 0 <= i < len(self._ahead):
             return self._ahead[i]
@@ -52,7 +48,7 @@ class ReferenceGenerator:
         """Integrate up to tick k and keep ticks k .. k + CHUNK - 1."""
         d = self.spec.d_m
         dt = self.dt_s
-        v, w = self._v, self._w
+        v, w = self.spec.v, self.spec.w
         ahead = []
         while self._k < k + self.CHUNK:
             x, y, th = self._pose
@@ -79,7 +75,9 @@ class ReferenceNode(NodeBase):
         if scenario.reference is None:
             raise ValueError("this scenario has no [reference]")
         self.scenario = scenario
-        self.generator = ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
+        self.generator = ReferenceGenerator(
+            scenario.reference, scenario.time.dt_s, scenario.time.substeps
+        )
         self.pinned = scenario.graph.pinned
         if scenario.outages():  # a pinned robot may restart: say when its new process is known
             self.targets = frozenset(self.pinned)
@@ -88,12 +86,12 @@ class ReferenceNode(NodeBase):
         self._ready_sent = False
         self._started = False
 
-    def start(self, transport: object) -> None:
-        self.transport = transport  # type: ignore[assignment]
+    def start(self, transport: Transport) -> None:
+        self.transport = transport
         keys = self.keys
         self.subscribe(keys.clock, Clock.KIND, "plant", self._on_clock)
         self.subscribe(keys.control, Control.KIND, "plant", self._on_control)
-        self._pub_state = self.transport.publisher(keys.reference_state)  # type: ignore[union-attr]
+        self._pub_state = transport.publisher(keys.reference_state)
         self.open_info()
         self.declare_alive()
         self.watch_tokens()
@@ -128,7 +126,9 @@ class ReferenceNode(NodeBase):
     def on_deadline(self, now_s: float) -> None:
         if not self._started and now_s >= self._start_deadline:
             missing = _missing_text(self)
-            self.fail(f"the run did not start within {self.scenario.run.start_timeout_s:g} s ({missing})")
+            self.fail(
+                f"the run did not start within {self.scenario.run.start_timeout_s:g} s ({missing})"
+            )
 
 
 def _missing_text(node: NodeBase) -> str:

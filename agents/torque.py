@@ -12,7 +12,8 @@ robot and its neighbours). The velocity error is u~ = u_c - u.
 - ``NeuralTorque`` (5.60): tau_bar = W_hat^T sigma(V^T x) + K u~ + k_s sat(u~ / boundary),
   dW_hat/dt = F sigma u~^T (projected on ||W_hat||_F <= W_max), V fixed random.
 
-tau = B_bar^-1 tau_bar: tau_R = (r/2)(tau_bar_1 + tau_bar_2 / R), tau_L = (r/2)(tau_bar_1 - tau_bar_2 / R).
+tau = B_bar^-1 tau_bar: tau_R = (r/2)(tau_bar_1 + tau_bar_2 / R),
+                       tau_L = (r/2)(tau_bar_1 - tau_bar_2 / R).
 Only the geometry (d, r, R) comes from the robot; everything dynamic is estimated.
 """
 
@@ -24,7 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from agents.contract import Observation, Output, RobotState
+from agents.contract import LawParams, Observation, Output, RobotState
 from agents.laws import (
     _check_consensus,
     _consensus_geometry,
@@ -32,7 +33,7 @@ from agents.laws import (
     consensus_error,
     saturate,
 )
-from formation.geometry import front_point_velocity
+from primitives.geometry import front_point_velocity
 from scenarios.schema import Scenario
 
 
@@ -81,7 +82,9 @@ def kinematic_layer(geo: _ConsensusGeometry, alpha: float, obs: Observation) -> 
     return KinematicCommand(v_c, w_c, dv_c, dw_c)
 
 
-def regressor(a: tuple[float, float], b: tuple[float, float], w: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+def regressor(
+    a: tuple[float, float], b: tuple[float, float], w: float
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Y(a, b, w) with M_bar a + V_bar(w) b = Y theta, theta = (m, I0, m d)."""
     return (a[0], 0.0, -w * b[1]), (0.0, a[1], w * b[0])
 
@@ -92,23 +95,33 @@ def wheel_torques(tau_bar: tuple[float, float], r: float, R: float) -> tuple[flo
 
 TORQUE_PARAMS: Mapping[str, Any] = {"alpha": 1.0, "k_v": 20.0, "k_w": 20.0}
 ADAPTIVE_PARAMS: Mapping[str, Any] = {
-    "gamma": 2.0, "m_hat0": 5.0, "I0_hat0": 2.5, "md_hat0": 1.0,
-    "m_min": 1.0, "m_max": 50.0, "I0_min": 0.5, "I0_max": 20.0, "md_min": -5.0, "md_max": 5.0,
+    "gamma": 2.0,
+    "m_hat0": 5.0,
+    "I0_hat0": 2.5,
+    "md_hat0": 1.0,
+    "m_min": 1.0,
+    "m_max": 50.0,
+    "I0_min": 0.5,
+    "I0_max": 20.0,
+    "md_min": -5.0,
+    "md_max": 5.0,
 }
 ROBUST_PARAMS: Mapping[str, Any] = {"k_s": 2.0, "boundary": 0.01, "f_max": 5.0}
 
 
 def _check_torque(scenario: Scenario, robot_id: str) -> list[str]:
     problems = _check_consensus(scenario, robot_id, model="dynamic")
-    p = scenario.robot(robot_id).controller.params
+    p = LawParams(scenario, robot_id)
     for k in ("alpha", "k_v", "k_w"):
-        if p[k] <= 0:
+        if p.number(k) <= 0:
             problems.append(f"{k} must be > 0")
-    if "gamma" in p:
+    if "gamma" in p.values:
         for name in ("m", "I0", "md"):
-            lo, hi, x0 = p[f"{name}_min"], p[f"{name}_max"], p[f"{name}_hat0"]
+            lo, hi, x0 = p.number(f"{name}_min"), p.number(f"{name}_max"), p.number(f"{name}_hat0")
             if not lo <= x0 <= hi:
-                problems.append(f"{name}_hat0 = {x0:g} is outside its projection box [{lo:g}, {hi:g}]")
+                problems.append(
+                    f"{name}_hat0 = {x0:g} is outside its projection box [{lo:g}, {hi:g}]"
+                )
     return problems
 
 
@@ -125,11 +138,14 @@ class _TorqueBase:
 
     @classmethod
     def _base(cls, scenario: Scenario, robot_id: str) -> dict[str, Any]:
-        rb = scenario.robot(robot_id)
-        p = rb.controller.params
+        p = LawParams(scenario, robot_id)
         return {
-            "alpha": float(p["alpha"]), "K": (float(p["k_v"]), float(p["k_w"])), "geo": _consensus_geometry(scenario, robot_id),
-            "r": float(rb.params["wheel_radius_m"]), "R": float(rb.params["half_axle_m"]), "dt": scenario.time.dt_s,
+            "alpha": p.number("alpha"),
+            "K": (p.number("k_v"), p.number("k_w")),
+            "geo": _consensus_geometry(scenario, robot_id),
+            "r": p.physical("wheel_radius_m"),
+            "R": p.physical("half_axle_m"),
+            "dt": scenario.time.dt_s,
         }
 
     @classmethod
@@ -143,9 +159,24 @@ class _TorqueBase:
         kc = kinematic_layer(self.geo, self.alpha, obs)
         return kc, kc.v_c - obs.own.v_mps, kc.w_c - obs.own.w_radps
 
-    def _output(self, tau_bar: tuple[float, float], kc: KinematicCommand, ev: float, ew: float, extra: dict[str, float]) -> Output:
+    def _output(
+        self,
+        tau_bar: tuple[float, float],
+        kc: KinematicCommand,
+        ev: float,
+        ew: float,
+        extra: dict[str, float],
+    ) -> Output:
         tr, tl = wheel_torques(tau_bar, self.r, self.R)
-        tel = {"ut_v": ev, "ut_w": ew, "v_c": kc.v_c, "w_c": kc.w_c, "tau_r": tr, "tau_l": tl, **extra}
+        tel = {
+            "ut_v": ev,
+            "ut_w": ew,
+            "v_c": kc.v_c,
+            "w_c": kc.w_c,
+            "tau_r": tr,
+            "tau_l": tl,
+            **extra,
+        }
         return Output((tr, tl), tel)
 
 
@@ -166,12 +197,12 @@ class AdaptiveTorque(_TorqueBase):
 
     @classmethod
     def _adaptive(cls, scenario: Scenario, robot_id: str) -> dict[str, Any]:
-        p = scenario.robot(robot_id).controller.params
+        p = LawParams(scenario, robot_id)
         return {
-            "gamma": float(p["gamma"]),
-            "theta0": (float(p["m_hat0"]), float(p["I0_hat0"]), float(p["md_hat0"])),
-            "lo": (float(p["m_min"]), float(p["I0_min"]), float(p["md_min"])),
-            "hi": (float(p["m_max"]), float(p["I0_max"]), float(p["md_max"])),
+            "gamma": p.number("gamma"),
+            "theta0": (p.number("m_hat0"), p.number("I0_hat0"), p.number("md_hat0")),
+            "lo": (p.number("m_min"), p.number("I0_min"), p.number("md_min")),
+            "hi": (p.number("m_max"), p.number("I0_max"), p.number("md_max")),
         }
 
     @classmethod
@@ -181,13 +212,17 @@ class AdaptiveTorque(_TorqueBase):
     def init_state(self, own: RobotState) -> tuple[float, ...]:
         return self.theta0
 
-    def _rows(self, kc: KinematicCommand, obs: Observation) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    def _rows(
+        self, kc: KinematicCommand, obs: Observation
+    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
         return regressor((kc.dv_c, kc.dw_c), (kc.v_c, kc.w_c), obs.own.w_radps)
 
     def _robust(self, ev: float, ew: float) -> tuple[float, float]:
         return 0.0, 0.0
 
-    def update(self, state: tuple[float, ...], obs: Observation) -> tuple[tuple[float, ...], Output]:
+    def update(
+        self, state: tuple[float, ...], obs: Observation
+    ) -> tuple[tuple[float, ...], Output]:
         kc, ev, ew = self._errors(obs)
         y1, y2 = self._rows(kc, obs)
         rv, rw = self._robust(ev, ew)
@@ -196,7 +231,10 @@ class AdaptiveTorque(_TorqueBase):
             sum(a * b for a, b in zip(y2, state)) + self.K[1] * ew + rw,
         )
         g, h = self.gamma, self.dt
-        nxt = tuple(_project(th + h * g * (a * ev + b * ew), lo, hi) for th, a, b, lo, hi in zip(state, y1, y2, self.lo, self.hi))
+        nxt = tuple(
+            _project(th + h * g * (a * ev + b * ew), lo, hi)
+            for th, a, b, lo, hi in zip(state, y1, y2, self.lo, self.hi)
+        )
         names = ("m_hat", "I0_hat", "md_hat", "fv_v_hat", "fv_w_hat", "fc_v_hat", "fc_w_hat")
         return nxt, self._output(tau_bar, kc, ev, ew, dict(zip(names, state)))
 
@@ -212,15 +250,19 @@ class RobustAdaptiveTorque(AdaptiveTorque):
 
     @classmethod
     def build(cls, scenario: Scenario, robot_id: str) -> RobustAdaptiveTorque:
-        p = scenario.robot(robot_id).controller.params
+        p = LawParams(scenario, robot_id)
         a = cls._adaptive(scenario, robot_id)
-        f = float(p["f_max"])
+        f = p.number("f_max")
         a["theta0"] = (*a["theta0"], 0.0, 0.0, 0.0, 0.0)
         a["lo"] = (*a["lo"], 0.0, 0.0, 0.0, 0.0)
         a["hi"] = (*a["hi"], f, f, f, f)
-        return cls(**cls._base(scenario, robot_id), **a, k_s=float(p["k_s"]), boundary=float(p["boundary"]))
+        return cls(
+            **cls._base(scenario, robot_id), **a, k_s=p.number("k_s"), boundary=p.number("boundary")
+        )
 
-    def _rows(self, kc: KinematicCommand, obs: Observation) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    def _rows(
+        self, kc: KinematicCommand, obs: Observation
+    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
         y1, y2 = regressor((kc.dv_c, kc.dw_c), (kc.v_c, kc.w_c), obs.own.w_radps)
         v, w = obs.own.v_mps, obs.own.w_radps
         sv = 1.0 if v > 0 else -1.0 if v < 0 else 0.0
@@ -240,7 +282,14 @@ class NNState:
 class NeuralTorque(_TorqueBase):
     """(5.60): one hidden layer of logistic neurons with fixed random input weights."""
 
-    PARAMS: ClassVar[Mapping[str, Any]] = {**TORQUE_PARAMS, **ROBUST_PARAMS, "hidden": 10, "F": 50.0, "W_max": 100.0, "nn_seed": 0}
+    PARAMS: ClassVar[Mapping[str, Any]] = {
+        **TORQUE_PARAMS,
+        **ROBUST_PARAMS,
+        "hidden": 10,
+        "F": 50.0,
+        "W_max": 100.0,
+        "nn_seed": 0,
+    }
 
     k_s: float = 2.0
     boundary: float = 0.01
@@ -250,17 +299,25 @@ class NeuralTorque(_TorqueBase):
 
     @classmethod
     def build(cls, scenario: Scenario, robot_id: str) -> NeuralTorque:
-        p = scenario.robot(robot_id).controller.params
-        rnd = random.Random(f"{scenario.seed}/{int(p['nn_seed'])}/{robot_id}")  # fixed, per robot
-        V = tuple(tuple(rnd.gauss(0.0, 1.0) for _ in range(7)) for _ in range(int(p["hidden"])))
-        return cls(**cls._base(scenario, robot_id), k_s=float(p["k_s"]), boundary=float(p["boundary"]),
-                   F=float(p["F"]), W_max=float(p["W_max"]), V=V)
+        p = LawParams(scenario, robot_id)
+        rnd = random.Random(
+            f"{scenario.seed}/{p.integer('nn_seed')}/{robot_id}"
+        )  # fixed, per robot
+        V = tuple(tuple(rnd.gauss(0.0, 1.0) for _ in range(7)) for _ in range(p.integer("hidden")))
+        return cls(
+            **cls._base(scenario, robot_id),
+            k_s=p.number("k_s"),
+            boundary=p.number("boundary"),
+            F=p.number("F"),
+            W_max=p.number("W_max"),
+            V=V,
+        )
 
     @classmethod
     def check(cls, scenario: Scenario, robot_id: str) -> list[str]:
         problems = _check_torque(scenario, robot_id)
-        p = scenario.robot(robot_id).controller.params
-        if int(p["hidden"]) < 1 or p["F"] <= 0 or p["W_max"] <= 0:
+        p = LawParams(scenario, robot_id)
+        if p.integer("hidden") < 1 or p.number("F") <= 0 or p.number("W_max") <= 0:
             problems.append("hidden must be >= 1, F and W_max > 0")
         return problems
 
@@ -270,7 +327,10 @@ class NeuralTorque(_TorqueBase):
     def update(self, state: NNState, obs: Observation) -> tuple[NNState, Output]:
         kc, ev, ew = self._errors(obs)
         x = (1.0, obs.own.v_mps, obs.own.w_radps, kc.v_c, kc.w_c, kc.dv_c, kc.dw_c)
-        sig = [1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, sum(a * b for a, b in zip(row, x)))))) for row in self.V]
+        sig = [
+            1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, sum(a * b for a, b in zip(row, x))))))
+            for row in self.V
+        ]
         f1 = sum(s * w[0] for s, w in zip(sig, state.W))
         f2 = sum(s * w[1] for s, w in zip(sig, state.W))
         tau_bar = (

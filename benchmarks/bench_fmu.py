@@ -12,7 +12,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from formation.fastpath import STATUS
+from formation.message_path import choose
+
+MESSAGE_PATH = choose()  # an entry point: before the packages are imported
+
 from formation.launch import run_inprocess
 from plant.fmu import FmuRobot
 from scenarios import load_scenario
@@ -42,7 +45,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}; python {platform.python_version()}; message path {STATUS}")
+    print(
+        f"machine: {platform.machine()}; python {platform.python_version()}; message path "
+        f"{MESSAGE_PATH}"
+    )
     native = max(run("native") for _ in range(args.repeat))
     fmu = max(run("fmu") for _ in range(args.repeat))
     print(f"native robots: {native:8.0f} ticks/s ({1e6 / native:6.1f} us/tick)")

@@ -17,7 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from formation.fastpath import STATUS
+from formation.message_path import choose
+
+MESSAGE_PATH = choose()  # an entry point: before the packages are imported
+
 from formation.launch import run_inprocess
 from scenarios import graph as graphs
 from scenarios import load_scenario
@@ -45,14 +48,25 @@ def floor(scenario_name: str = "ch3_consensus") -> tuple[float, float]:
 
     def fr(t: float, r: np.ndarray) -> np.ndarray:
         v, w = ref.v.value(t), ref.w.value(t)
-        return np.array([v * math.cos(r[2]) - d * w * math.sin(r[2]), v * math.sin(r[2]) + d * w * math.cos(r[2]), w])
+        return np.array(
+            [
+                v * math.cos(r[2]) - d * w * math.sin(r[2]),
+                v * math.sin(r[2]) + d * w * math.cos(r[2]),
+                w,
+            ]
+        )
 
     r0 = np.array(ref.initial, dtype=float)
     t0 = time.perf_counter()
     for k in range(ticks + 1):
         t = k * dt
         v0, w0 = ref.v.value(t), ref.w.value(t)
-        rd = np.array([v0 * math.cos(r0[2]) - d * w0 * math.sin(r0[2]), v0 * math.sin(r0[2]) + d * w0 * math.cos(r0[2])])
+        rd = np.array(
+            [
+                v0 * math.cos(r0[2]) - d * w0 * math.sin(r0[2]),
+                v0 * math.sin(r0[2]) + d * w0 * math.cos(r0[2]),
+            ]
+        )
         xi = x[:, :2] - p
         sc = lap @ xi + b[:, None] * (xi - r0[:2])
         u = rd - alpha * sc
@@ -91,7 +105,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}, {platform.processor() or '?'}; python {platform.python_version()}; message path {STATUS}; numpy {np.__version__}")
+    print(
+        f"machine: {platform.machine()}, {platform.processor() or '?'}; python "
+        f"{platform.python_version()}; message path {MESSAGE_PATH}; numpy {np.__version__}"
+    )
     fl = max(floor()[0] for _ in range(args.repeat))
     ip = [inprocess() for _ in range(args.repeat)]
     best_total = max(x[0] for x in ip)

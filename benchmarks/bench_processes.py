@@ -5,7 +5,8 @@ barrier latency p50/p99 of ``formation run --layout processes`` (from the manife
 ticks/s of the floor (benchmarks/zenoh_floor.py: bare zenoh processes, the same links and
 the same plant->robot, robot->neighbours, robot->plant messages, no codec/law/trace).
 
-    python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 1000] [--repeat 3] [--stock-floor] [--codec-floor]
+    python benchmarks/bench_processes.py [--sizes 6 12 24 48] [--ticks 1000] [--repeat 3]
+                                         [--stock-floor] [--codec-floor]
 
 Each round runs ours, then each floor. A ratio is the median over the rounds of ours against
 the floor of the same round, with its range over the rounds: the machine's speed drifts by
@@ -35,11 +36,14 @@ import uuid
 from pathlib import Path
 from statistics import median
 
-import formation  # noqa: F401 - first (formation/fastpath.py): the code FORMATION_PURE_PYTHON asks for
+from formation.message_path import choose
+
+MESSAGE_PATH = choose()  # an entry point: before the packages are imported
+
 from bus.zenoh_transport import DEFAULT_RUNTIME
-from formation.fastpath import STATUS
 from formation.generate import ring_scenario
-from formation.processes import bus_plan, run_processes
+from formation.launcher import run_processes
+from formation.plans import bus_plan
 from scenarios import load_scenario
 from scenarios.loader import build_scenario
 from scenarios.schema import Scenario
@@ -47,8 +51,13 @@ from scenarios.schema import Scenario
 HERE = Path(__file__).resolve().parent
 
 
-def floor(scenario: Scenario, ticks: int, stock: bool = False, codec: bool = False,
-          wrap: dict[str, list[str]] | None = None) -> float:
+def floor(
+    scenario: Scenario,
+    ticks: int,
+    stock: bool = False,
+    codec: bool = False,
+    wrap: dict[str, list[str]] | None = None,
+) -> float:
     """Ticks/s of the bare zenoh floor for this scenario's graph and reference.
 
     The floor runs zenoh as the project's processes do (its runtime threads, a kept thread
@@ -58,8 +67,12 @@ def floor(scenario: Scenario, ticks: int, stock: bool = False, codec: bool = Fal
     and decodes every message with the project's codec (what the wire format costs). ``wrap``
     runs processes named as ours are (``plant``, ``agent-r5``, ``reference``) under a command."""
     wrap = wrap or {}
-    env = {**os.environ, "FLOOR_ADOPT": "0" if stock else "1", "FLOOR_BATCH": "0" if stock else "1",
-           "FLOOR_CODEC": "1" if codec else "0"}
+    env = {
+        **os.environ,
+        "FLOOR_ADOPT": "0" if stock else "1",
+        "FLOOR_BATCH": "0" if stock else "1",
+        "FLOOR_CODEC": "1" if codec else "0",
+    }
     if stock:
         env.pop("ZENOH_RUNTIME", None)
     else:
@@ -73,19 +86,57 @@ def floor(scenario: Scenario, ticks: int, stock: bool = False, codec: bool = Fal
         bc = plan[f"agent-{r}"]
         nb = [index[j] for j in scenario.neighbours[r]]
         pinned = scenario.is_pinned(r)
-        procs.append(subprocess.Popen([
-            *wrap.get(f"agent-{r}", []), sys.executable, str(HERE / "zenoh_floor.py"), "robot", str(index[r]), bc.listen[0], json.dumps(list(bc.connect)),
-            json.dumps(nb), prefix, "1" if pinned else "0",
-        ], stderr=subprocess.DEVNULL, env=env))
+        procs.append(
+            subprocess.Popen(
+                [
+                    *wrap.get(f"agent-{r}", []),
+                    sys.executable,
+                    str(HERE / "zenoh_floor.py"),
+                    "robot",
+                    str(index[r]),
+                    bc.listen[0],
+                    json.dumps(list(bc.connect)),
+                    json.dumps(nb),
+                    prefix,
+                    "1" if pinned else "0",
+                ],
+                stderr=subprocess.DEVNULL,
+                env=env,
+            )
+        )
     bc = plan["reference"]
-    procs.append(subprocess.Popen([
-        *wrap.get("reference", []), sys.executable, str(HERE / "zenoh_floor.py"), "reference", bc.listen[0], json.dumps(list(bc.connect)), prefix,
-        json.dumps([index[r] for r in scenario.graph.pinned]),
-    ], env=env))
+    procs.append(
+        subprocess.Popen(
+            [
+                *wrap.get("reference", []),
+                sys.executable,
+                str(HERE / "zenoh_floor.py"),
+                "reference",
+                bc.listen[0],
+                json.dumps(list(bc.connect)),
+                prefix,
+                json.dumps([index[r] for r in scenario.graph.pinned]),
+            ],
+            env=env,
+        )
+    )
     bc = plan["plant"]
     out = subprocess.run(
-        [*wrap.get("plant", []), sys.executable, str(HERE / "zenoh_floor.py"), "plant", str(len(ids)), str(ticks), bc.listen[0], json.dumps(list(bc.connect)), prefix],
-        capture_output=True, text=True, timeout=900, env=env,
+        [
+            *wrap.get("plant", []),
+            sys.executable,
+            str(HERE / "zenoh_floor.py"),
+            "plant",
+            str(len(ids)),
+            str(ticks),
+            bc.listen[0],
+            json.dumps(list(bc.connect)),
+            prefix,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
     )
     for p in procs:
         try:
@@ -105,33 +156,65 @@ def ours(scenario: Scenario) -> dict[str, float]:
     if not r.ok:
         raise RuntimeError(r.error)
     t = r.manifest["timings"]
-    return {"ticks_per_s": t["ticks_per_s"], "p50_ms": t["barrier_ms"]["p50"], "p99_ms": t["barrier_ms"]["p99"],
-            "start_s": t["start_wait_s"], "overhead_s": total - t["wall_s"]}
+    return {
+        "ticks_per_s": t["ticks_per_s"],
+        "p50_ms": t["barrier_ms"]["p50"],
+        "p99_ms": t["barrier_ms"]["p99"],
+        "start_s": t["start_wait_s"],
+        "overhead_s": total - t["wall_s"],
+    }
 
 
 def versus(ours_rates: list[float], floor_rates: list[float]) -> str:
     """The floor's median rate, and ours against it: the median of the ratios of each round's
     runs (one after the other, so the machine's drift hits both alike) and their range."""
     ratios = sorted(o / f for o, f in zip(ours_rates, floor_rates))
-    return f"{median(floor_rates):>11.0f}{f'{median(ratios):.0%} ({ratios[0]:.0%}-{ratios[-1]:.0%})':>17}"
+    ratio = f"{median(ratios):.0%} ({ratios[0]:.0%}-{ratios[-1]:.0%})"
+    return f"{median(floor_rates):>11.0f}{ratio:>17}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sizes", type=int, nargs="*", default=[6, 12, 24, 48])
     ap.add_argument("--ticks", type=int, default=1000)
-    ap.add_argument("--repeat", type=int, default=3, help="rounds (ours, then each floor); medians are shown")
-    ap.add_argument("--stock-floor", action="store_true", help="also run the floor with zenoh as it comes (default runtime, plain callbacks)")
-    ap.add_argument("--codec-floor", action="store_true", help="also run the floor with our payloads, encoded and decoded by our codec")
+    ap.add_argument(
+        "--repeat", type=int, default=3, help="rounds (ours, then each floor); medians are shown"
+    )
+    ap.add_argument(
+        "--stock-floor",
+        action="store_true",
+        help="also run the floor with zenoh as it comes (default runtime, plain callbacks)",
+    )
+    ap.add_argument(
+        "--codec-floor",
+        action="store_true",
+        help="also run the floor with our payloads, encoded and decoded by our codec",
+    )
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; message path {STATUS}; median of {args.repeat}")
-    cases: list[tuple[str, Scenario]] = [("ch3_consensus (6)", load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]))]
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores; python "
+        f"{platform.python_version()}; message path {MESSAGE_PATH}; median of {args.repeat}"
+    )
+    cases: list[tuple[str, Scenario]] = [
+        (
+            "ch3_consensus (6)",
+            load_scenario("ch3_consensus", [f"time.duration_s={args.ticks * 0.01:g}"]),
+        )
+    ]
     for n in args.sizes:
-        cases.append((f"ring_{n}", build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}")))
+        cases.append(
+            (
+                f"ring_{n}",
+                build_scenario(ring_scenario(n, duration_s=args.ticks * 0.01), f"ring_{n}"),
+            )
+        )
     more_head = f"{'stock t/s':>11}{'ratio (range)':>17}" if args.stock_floor else ""
     more_head += f"{'codec t/s':>11}{'ratio (range)':>17}" if args.codec_floor else ""
-    print(f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'floor t/s':>11}{'ratio (range)':>17}{'us/msg':>9}"
-          f"{'start s':>9}{'+ s':>7}{more_head}")
+    print(
+        f"{'scenario':<20}{'msgs/tick':>10}{'ours t/s':>10}{'p50 ms':>9}{'p99 ms':>9}"
+        f"{'floor t/s':>11}{'ratio (range)':>17}{'us/msg':>9}"
+        f"{'start s':>9}{'+ s':>7}{more_head}"
+    )
     for name, sc in cases:
         n = len(sc.robots)
         msgs = 3 * n + 2  # measurement, shared and command per robot; clock and reference state
@@ -144,17 +227,27 @@ def main() -> None:
                 floors["stock"].append(floor(sc, sc.time.ticks, stock=True))
             if args.codec_floor:
                 floors["codec"].append(floor(sc, sc.time.ticks, codec=True))
-            print(f"  {name}, round {len(runs)}: ours {runs[-1]['ticks_per_s']:.0f} ticks/s, "
-                  + ", ".join(f"{k} {v[-1]:.0f}" for k, v in floors.items() if v), file=sys.stderr, flush=True)
+            print(
+                f"  {name}, round {len(runs)}: ours {runs[-1]['ticks_per_s']:.0f} ticks/s, "
+                + ", ".join(f"{k} {v[-1]:.0f}" for k, v in floors.items() if v),
+                file=sys.stderr,
+                flush=True,
+            )
         rates = [r["ticks_per_s"] for r in runs]
 
         o = sorted(runs, key=lambda r: r["ticks_per_s"])[len(runs) // 2]
         per_msg = 1e6 / (o["ticks_per_s"] * msgs)
-        more = "".join(versus(rates, floors[k]) for k in ("stock", "codec") if floors[k])  # the floors asked for
+        more = "".join(
+            versus(rates, floors[k]) for k in ("stock", "codec") if floors[k]
+        )  # the floors asked for
         start = median([r["start_s"] for r in runs])
         extra = median([r["overhead_s"] for r in runs])
-        print(f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}{versus(rates, floors['floor'])}"
-              f"{per_msg:>9.0f}{start:>9.2f}{extra:>7.2f}{more}", flush=True)
+        print(
+            f"{name:<20}{msgs:>10}{o['ticks_per_s']:>10.0f}{o['p50_ms']:>9.2f}{o['p99_ms']:>9.2f}"
+            f"{versus(rates, floors['floor'])}"
+            f"{per_msg:>9.0f}{start:>9.2f}{extra:>7.2f}{more}",
+            flush=True,
+        )
         time.sleep(0.5)
 
 

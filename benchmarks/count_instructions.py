@@ -8,7 +8,8 @@ difference of the two totals over the difference of the ticks is that process's 
 per tick, start-up and shut-down cancelled. The controller measured is r5 (not pinned: one
 measurement, its neighbours' shared states, two puts per tick).
 
-    python benchmarks/count_instructions.py [--size 24] [--ticks 200] [--roles agent plant] [--kinds ours]
+    python benchmarks/count_instructions.py [--size 24] [--ticks 200] [--roles agent plant]
+                                            [--kinds ours]
 
 Needs valgrind (Debian's package). Open an output with ``callgrind_annotate`` (``--keep DIR``
 keeps them) to see where the instructions go, function by function. About a minute per run of
@@ -24,11 +25,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench_processes import floor  # (first: it imports formation, whose fastpath picks the code)
+from bench_processes import MESSAGE_PATH, floor  # (first: it chooses the message path)
 
-from formation.fastpath import STATUS
 from formation.generate import ring_scenario
-from formation.processes import run_processes
+from formation.launcher import run_processes
 from scenarios.loader import build_scenario
 from scenarios.schema import Scenario
 
@@ -38,7 +38,10 @@ KINDS = ("ours", "codec floor", "floor")
 
 def scenario(n: int, ticks: int) -> Scenario:
     raw = ring_scenario(n, duration_s=ticks * 0.01)
-    raw["run"] = {"start_timeout_s": 300.0, "tick_timeout_s": 60.0}  # a process under valgrind is ~50x slower
+    raw["run"] = {
+        "start_timeout_s": 300.0,
+        "tick_timeout_s": 60.0,
+    }  # a process under valgrind is ~50x slower
     return build_scenario(raw, f"ring_{n}")
 
 
@@ -52,7 +55,14 @@ def total(path: Path) -> int:
 def count(kind: str, role: str, n: int, ticks: int, out: Path) -> int:
     """Instructions of ``role``'s process over a run of ``ticks`` ticks of ``kind``."""
     path = out / f"{kind}-{role}-{ticks}.callgrind"
-    wrap = {VICTIM[role]: ["valgrind", "--tool=callgrind", "--dump-instr=no", f"--callgrind-out-file={path}"]}
+    wrap = {
+        VICTIM[role]: [
+            "valgrind",
+            "--tool=callgrind",
+            "--dump-instr=no",
+            f"--callgrind-out-file={path}",
+        ]
+    }
     sc = scenario(n, ticks)
     if kind == "ours":
         with tempfile.TemporaryDirectory() as tmp:
@@ -65,13 +75,27 @@ def count(kind: str, role: str, n: int, ticks: int, out: Path) -> int:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--size", type=int, default=24, help="robots of the ring (at least 6)")
-    ap.add_argument("--ticks", type=int, default=200, help="the shorter run; the longer one is three times as long")
+    ap.add_argument(
+        "--ticks",
+        type=int,
+        default=200,
+        help="the shorter run; the longer one is three times as long",
+    )
     ap.add_argument("--roles", nargs="+", choices=sorted(VICTIM), default=["agent", "plant"])
-    ap.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS),
-                    help="what to count (the floors do not change with this project's code)")
-    ap.add_argument("--keep", type=Path, default=None, help="keep the callgrind outputs in this directory")
+    ap.add_argument(
+        "--kinds",
+        nargs="+",
+        choices=KINDS,
+        default=list(KINDS),
+        help="what to count (the floors do not change with this project's code)",
+    )
+    ap.add_argument(
+        "--keep", type=Path, default=None, help="keep the callgrind outputs in this directory"
+    )
     args = ap.parse_args()
     if shutil.which("valgrind") is None:
         sys.exit("count_instructions: needs valgrind (apt install valgrind)")
@@ -79,13 +103,18 @@ def main() -> None:
         sys.exit("count_instructions: --size must be at least 6 (r5 must not be pinned)")
     out = args.keep or Path(tempfile.mkdtemp(prefix="callgrind-"))
     out.mkdir(parents=True, exist_ok=True)
-    print(f"ring of {args.size}, message path {STATUS}; instructions per tick, runs of {args.ticks} and {3 * args.ticks} ticks")
+    print(
+        f"ring of {args.size}, message path {MESSAGE_PATH}; instructions per tick, runs of "
+        f"{args.ticks} and {3 * args.ticks} ticks"
+    )
     kinds = [k for k in KINDS if k in args.kinds]
     print(f"{'process':<22}" + "".join(f"{k:>14}" for k in kinds))
     for role in args.roles:
         row = []
         for kind in kinds:
-            short, long = (count(kind, role, args.size, t, out) for t in (args.ticks, 3 * args.ticks))
+            short, long = (
+                count(kind, role, args.size, t, out) for t in (args.ticks, 3 * args.ticks)
+            )
             row.append((long - short) / (2 * args.ticks))
         print(f"{VICTIM[role]:<22}" + "".join(f"{x:>14.0f}" for x in row), flush=True)
     if args.keep is None:

@@ -38,9 +38,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bench_processes import floor, ours
+from bench_processes import MESSAGE_PATH, floor, ours  # (first: it chooses the message path)
 
-from formation.fastpath import STATUS
 from formation.generate import ring_scenario
 from scenarios import load_scenario
 from scenarios.loader import build_scenario
@@ -77,10 +76,10 @@ def component(dso: str) -> str:
 
 
 def role_of(cmdline: list[str]) -> str | None:
-    """The role of one of the run's processes (ours: ``-m formation.cli ROLE``; the floor:
+    """The role of one of the run's processes (ours: ``-m formation ROLE``; the floor:
     ``zenoh_floor.py ROLE``), None for anything else."""
     for i, arg in enumerate(cmdline):
-        if arg == "formation.cli" and i + 1 < len(cmdline):
+        if arg == "formation" and i + 1 < len(cmdline):
             return cmdline[i + 1]
         if arg.endswith("zenoh_floor.py") and i + 1 < len(cmdline):
             return "agent" if cmdline[i + 1] == "robot" else cmdline[i + 1]
@@ -102,7 +101,9 @@ def children() -> dict[int, str]:
             continue
         try:
             ppid = int(stat(name)[1])
-            cmdline = Path(f"/proc/{name}/cmdline").read_bytes().decode(errors="replace").split("\0")
+            cmdline = (
+                Path(f"/proc/{name}/cmdline").read_bytes().decode(errors="replace").split("\0")
+            )
         except OSError:
             continue
         role = role_of(cmdline)
@@ -127,10 +128,14 @@ def perf_usable() -> str | None:
     """None if perf can sample here, else why not."""
     if shutil.which("perf") is None:
         return "perf is not installed (apt install linux-perf, or linux-tools for this kernel)"
-    probe = subprocess.run(["perf", "record", "-e", "cpu-clock", "-o", "/dev/null", "-q", "--", "true"],
-                           capture_output=True, text=True)
+    probe = subprocess.run(
+        ["perf", "record", "-e", "cpu-clock", "-o", "/dev/null", "-q", "--", "true"],
+        capture_output=True,
+        text=True,
+    )
     if probe.returncode != 0:
-        return f"perf cannot sample here: {probe.stderr.strip().splitlines()[-1] if probe.stderr.strip() else probe.returncode}"
+        said = probe.stderr.strip()
+        return f"perf cannot sample here: {said.splitlines()[-1] if said else probe.returncode}"
     return None
 
 
@@ -140,10 +145,31 @@ def perf_samples(pids: dict[int, str], window_s: float) -> Counter[str]:
     samples: Counter[str] = Counter()
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp) / "perf.data"
-        subprocess.run(["perf", "record", "-e", "cpu-clock", "-c", str(PERIOD_NS), "-q", "-o", str(data),
-                        "-a", "--", "sleep", str(window_s)], check=True, capture_output=True)
-        script = subprocess.run(["perf", "script", "-i", str(data), "-F", "pid,ip,dso"],
-                                check=True, capture_output=True, text=True).stdout
+        subprocess.run(
+            [
+                "perf",
+                "record",
+                "-e",
+                "cpu-clock",
+                "-c",
+                str(PERIOD_NS),
+                "-q",
+                "-o",
+                str(data),
+                "-a",
+                "--",
+                "sleep",
+                str(window_s),
+            ],
+            check=True,
+            capture_output=True,
+        )
+        script = subprocess.run(
+            ["perf", "script", "-i", str(data), "-F", "pid,ip,dso"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
     for line in script.splitlines():
         parts = line.split(None, 2)  # pid, address, (shared object)
         if len(parts) == 3 and parts[0].isdigit() and int(parts[0]) in pids:
@@ -163,8 +189,12 @@ def cpu_per_role(pids: dict[int, str], window_s: float) -> dict[str, float]:
     return per_role
 
 
-def during(run: Callable[[], float], warmup_s: float, window_s: float,
-           measure: Callable[[dict[int, str], float], Any]) -> tuple[float, dict[int, str], Any]:
+def during(
+    run: Callable[[], float],
+    warmup_s: float,
+    window_s: float,
+    measure: Callable[[dict[int, str], float], Any],
+) -> tuple[float, dict[int, str], Any]:
     """Start ``run`` (which returns its ticks/s) in a thread, and ``measure`` its processes for
     the window after the warm-up; the run's rate, its processes and what was measured."""
     result: dict[str, float] = {}
@@ -182,8 +212,10 @@ def during(run: Callable[[], float], warmup_s: float, window_s: float,
     pids = children()
     if not pids or not th.is_alive():
         th.join()
-        raise SystemExit(f"the run ended (or never started) within the {warmup_s:g} s warm-up: raise --ticks"
-                         + (f" ({failure[0]})" if failure else ""))
+        raise SystemExit(
+            f"the run ended (or never started) within the {warmup_s:g} s warm-up: raise --ticks"
+            + (f" ({failure[0]})" if failure else "")
+        )
     got = measure(pids, window_s)
     ended_early = not th.is_alive()
     th.join()
@@ -198,11 +230,19 @@ class Profile:
     """A run without perf (its rate; CPU per tick per role, µs) and, when perf can sample, one
     with it (the shares of components, applied to the first run's CPU per tick)."""
 
-    def __init__(self, rate: float, window_s: float, per_role: dict[str, float], counts: dict[str, int],
-                 samples: Counter[str] | None) -> None:
+    def __init__(
+        self,
+        rate: float,
+        window_s: float,
+        per_role: dict[str, float],
+        counts: dict[str, int],
+        samples: Counter[str] | None,
+    ) -> None:
         ticks = rate * window_s
         self.rate = rate
-        self.role_us = {r: c / ticks * 1e6 for r, c in per_role.items()}  # all processes of the role
+        self.role_us = {
+            r: c / ticks * 1e6 for r, c in per_role.items()
+        }  # all processes of the role
         self.role_each_us = {r: self.role_us[r] / counts[r] for r in self.role_us}
         total = sum(self.role_us.values())
         n = sum(samples.values()) if samples else 0
@@ -220,17 +260,41 @@ def median(xs: list[float]) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--size", type=int, default=0, help="robots of a generated ring; 0: the chapter-3 scenario")
-    ap.add_argument("--ticks", type=int, default=None, help="length of each run (default 72000 / N ticks: 12000 for six robots)")
-    ap.add_argument("--warmup", type=float, default=3.0, help="seconds from the launch to the window (past the start barrier)")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--size", type=int, default=0, help="robots of a generated ring; 0: the chapter-3 scenario"
+    )
+    ap.add_argument(
+        "--ticks",
+        type=int,
+        default=None,
+        help="length of each run (default 72000 / N ticks: 12000 for six robots)",
+    )
+    ap.add_argument(
+        "--warmup",
+        type=float,
+        default=3.0,
+        help="seconds from the launch to the window (past the start barrier)",
+    )
     ap.add_argument("--window", type=float, default=5.0, help="seconds sampled")
-    ap.add_argument("--repeat", type=int, default=3, help="runs of each, interleaved; medians shown")
-    ap.add_argument("--codec-floor", action="store_true", help="also profile the floor with our codec (FLOOR_CODEC=1)")
+    ap.add_argument(
+        "--repeat", type=int, default=3, help="runs of each, interleaved; medians shown"
+    )
+    ap.add_argument(
+        "--codec-floor",
+        action="store_true",
+        help="also profile the floor with our codec (FLOOR_CODEC=1)",
+    )
     args = ap.parse_args()
     if args.ticks is None:
         args.ticks = 72000 // max(args.size, 6)
-    problems = [f"--{k} must be > 0" for k in ("ticks", "warmup", "window", "repeat") if getattr(args, k) <= 0]
+    problems = [
+        f"--{k} must be > 0"
+        for k in ("ticks", "warmup", "window", "repeat")
+        if getattr(args, k) <= 0
+    ]
     if args.size < 0 or args.size == 1:
         problems.append("--size must be 0 (the chapter-3 scenario) or at least 2")
     if problems:
@@ -239,8 +303,11 @@ def main() -> None:
     if why_not:
         print(f"{why_not}: per-role CPU from /proc only", file=sys.stderr)
     duration_s = args.ticks * 0.01  # both scenarios tick every 10 ms
-    sc: Scenario = (build_scenario(ring_scenario(args.size, duration_s=duration_s), f"ring_{args.size}") if args.size
-                    else load_scenario("ch3_consensus", [f"time.duration_s={duration_s:g}"]))
+    sc: Scenario = (
+        build_scenario(ring_scenario(args.size, duration_s=duration_s), f"ring_{args.size}")
+        if args.size
+        else load_scenario("ch3_consensus", [f"time.duration_s={duration_s:g}"])
+    )
     kinds: dict[str, Callable[[], float]] = {
         "ours": lambda: ours(sc)["ticks_per_s"],
         "floor": lambda: floor(sc, sc.time.ticks),
@@ -252,29 +319,50 @@ def main() -> None:
         for name, run in kinds.items():
             runs[name].append(profile(run, args.warmup, args.window, why_not is None))
     name = f"ring of {args.size}" if args.size else "ch3_consensus (6 robots)"
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}; message path {STATUS}; {name}; "
-          f"medians of {args.repeat}, {args.window:g} s windows")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores; python "
+        f"{platform.python_version()}; message path {MESSAGE_PATH}; {name}; "
+        f"medians of {args.repeat}, {args.window:g} s windows"
+    )
     cols = list(kinds)
     rates = {k: median([p.rate for p in runs[k]]) for k in cols}
-    print("ticks/s: " + ", ".join(f"{k} {rates[k]:.0f}" for k in cols) + f"; ours/floor {rates['ours'] / rates['floor']:.0%}")
+    print(
+        "ticks/s: "
+        + ", ".join(f"{k} {rates[k]:.0f}" for k in cols)
+        + f"; ours/floor {rates['ours'] / rates['floor']:.0%}"
+    )
 
-    def table(title: str, rows: list[str], cell: Callable[[Profile, str], float], total: bool = True) -> None:
+    def table(
+        title: str, rows: list[str], cell: Callable[[Profile, str], float], total: bool = True
+    ) -> None:
         print(f"\n{title:<28}" + "".join(f"{k:>13}" for k in cols) + f"{'ours - floor':>14}")
         totals = dict.fromkeys(cols, 0.0)
         for row in rows:
             vals = {k: median([cell(p, row) for p in runs[k]]) for k in cols}
             for k in cols:
                 totals[k] += vals[k]
-            print(f"  {row:<26}" + "".join(f"{vals[k]:>13.0f}" for k in cols) + f"{vals['ours'] - vals['floor']:>+14.0f}")
+            print(
+                f"  {row:<26}"
+                + "".join(f"{vals[k]:>13.0f}" for k in cols)
+                + f"{vals['ours'] - vals['floor']:>+14.0f}"
+            )
         if total and len(rows) > 1:
-            print(f"  {'all':<26}" + "".join(f"{totals[k]:>13.0f}" for k in cols) + f"{totals['ours'] - totals['floor']:>+14.0f}")
+            print(
+                f"  {'all':<26}"
+                + "".join(f"{totals[k]:>13.0f}" for k in cols)
+                + f"{totals['ours'] - totals['floor']:>+14.0f}"
+            )
 
     roles = sorted({r for k in cols for p in runs[k] for r in p.role_us})
-    table("CPU µs per tick, per process", roles, lambda p, r: p.role_each_us.get(r, 0.0), total=False)
+    table(
+        "CPU µs per tick, per process", roles, lambda p, r: p.role_each_us.get(r, 0.0), total=False
+    )
     table("CPU µs per tick, all of role", roles, lambda p, r: p.role_us.get(r, 0.0))
     if why_not is None:
-        comps = sorted({c for k in cols for p in runs[k] for c in p.component_us},
-                       key=lambda c: -median([p.component_us.get(c, 0.0) for p in runs["ours"]]))
+        comps = sorted(
+            {c for k in cols for p in runs[k] for c in p.component_us},
+            key=lambda c: -median([p.component_us.get(c, 0.0) for p in runs["ours"]]),
+        )
         table("CPU µs per tick, by component", comps, lambda p, c: p.component_us.get(c, 0.0))
 
 

@@ -26,6 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from formation.message_path import choose
+
+MESSAGE_PATH = choose()  # an entry point: before the packages are imported
+
 from formation.launch import run_inprocess
 from formation.metrics import consensus_errors, message_ages
 from formation.realnet import realnet_problems, run_realnet
@@ -35,13 +39,19 @@ from scenarios import load_scenario
 GRID = [(0.0, 0.0), (5.0, 0.0), (5.0, 0.01), (5.0, 0.05), (20.0, 0.0), (20.0, 0.01)]
 
 
-def model_overrides(scenario_ids: list[str], pinned: list[str], d_ms: float, p: float, dt_s: float) -> list[str]:
+def model_overrides(
+    scenario_ids: list[str], pinned: list[str], d_ms: float, p: float, dt_s: float
+) -> list[str]:
     two = int(round(2 * d_ms / 1e3 / dt_s))
     p2 = 1 - (1 - p) ** 2
     links = [f"{{from='plant', to='{r}', delay={two}, loss={p2:.6g}}}" for r in scenario_ids]
     links += [f"{{from='reference', to='{r}', delay=1, loss={p:.6g}}}" for r in pinned]
-    return [f"network.delay={two + 1}", f"network.loss={p2:.6g}", "network.own_via_network=true",
-            "network.links=[" + ", ".join(links) + "]"]
+    return [
+        f"network.delay={two + 1}",
+        f"network.loss={p2:.6g}",
+        "network.own_via_network=true",
+        "network.links=[" + ", ".join(links) + "]",
+    ]
 
 
 def model_ages(tr: Trace) -> dict[str, dict[str, float]]:
@@ -60,10 +70,23 @@ def model_ages(tr: Trace) -> dict[str, dict[str, float]]:
         k = np.arange(ticks)
         ok = newest >= 0
         age = (k - newest)[ok].astype(float)
-        name = "command" if stream == "measurement" else "reference" if stream == "reference" else "neighbours"
+        name = (
+            "command"
+            if stream == "measurement"
+            else "reference"
+            if stream == "reference"
+            else "neighbours"
+        )
         groups[name].extend(age)
-    return {n: {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(np.max(a))}
-            for n, a in groups.items() if a}
+    return {
+        n: {
+            "p50": float(np.percentile(a, 50)),
+            "p99": float(np.percentile(a, 99)),
+            "max": float(np.max(a)),
+        }
+        for n, a in groups.items()
+        if a
+    }
 
 
 def errors(tr: Trace) -> tuple[float, float]:
@@ -84,26 +107,48 @@ def main() -> int:
         print("cannot run: " + "; ".join(problems), file=sys.stderr)
         return 2
     out = a.out or Path(tempfile.mkdtemp(prefix="realnet-"))
-    print(f"machine: {platform.machine()}, {platform.python_version()}; ch3_consensus, {a.duration:g} s, dt = 10 ms; runs in {out}")
-    head = ("| D ms | loss | real: command age | model | real: neighbour age | model | real: pattern err mean/last (m) "
-            "| model | packets dropped |")
+    print(
+        f"machine: {platform.machine()}, {platform.python_version()}; ch3_consensus, "
+        f"{a.duration:g} s, dt = 10 ms; runs in {out}"
+    )
+    head = (
+        "| D ms | loss | real: command age | model | real: neighbour age | model | real: pattern "
+        "err mean/last (m) "
+        "| model | packets dropped |"
+    )
     print(head)
     print("|" + "---|" * 9)
     for d_ms, p in GRID:
         base = load_scenario("ch3_consensus", [f"time.duration_s={a.duration}"])
-        real = run_realnet(load_scenario("ch3_consensus", [f"time.duration_s={a.duration}", "run.clock=wall"]),
-                           out / f"real-{d_ms:g}-{p:g}", d_ms, p, seed=1)
-        sets = [f"time.duration_s={a.duration}"] + (model_overrides(list(base.ids), list(base.graph.pinned), d_ms, p, base.time.dt_s)
-                                                    if (d_ms, p) != (0.0, 0.0) else ["network.delay=1"])
+        real = run_realnet(
+            load_scenario("ch3_consensus", [f"time.duration_s={a.duration}", "run.clock=wall"]),
+            out / f"real-{d_ms:g}-{p:g}",
+            d_ms,
+            p,
+            seed=1,
+        )
+        sets = [f"time.duration_s={a.duration}"] + (
+            model_overrides(list(base.ids), list(base.graph.pinned), d_ms, p, base.time.dt_s)
+            if (d_ms, p) != (0.0, 0.0)
+            else ["network.delay=1"]
+        )
         model = run_inprocess(load_scenario("ch3_consensus", sets), out / f"model-{d_ms:g}-{p:g}")
         rt, mt = Trace.load(real.run_dir), Trace.load(model.run_dir)
         ra, ma = message_ages(rt), model_ages(mt)
         re, me = errors(rt), errors(mt)
         dropped = real.manifest.get("network_emulator", {}).get("dropped", 0)
         status = "" if real.ok else f" (real run: {real.error})"
-        print(f"| {d_ms:g} | {p:g} | {fmt(ra.get('command'))} | {fmt(ma.get('command'))} | {fmt(ra.get('neighbours'))} "
-              f"| {fmt(ma.get('neighbours'))} | {re[0]:.3g} / {re[1]:.3g} | {me[0]:.3g} / {me[1]:.3g} | {dropped}{status} |", flush=True)
-    print("ages: p50/p99/max in ticks of 10 ms; the model's command age is its own-measurement delay (the loop delay)")
+        print(
+            f"| {d_ms:g} | {p:g} | {fmt(ra.get('command'))} | {fmt(ma.get('command'))} | "
+            f"{fmt(ra.get('neighbours'))} "
+            f"| {fmt(ma.get('neighbours'))} | {re[0]:.3g} / {re[1]:.3g} | {me[0]:.3g} / "
+            f"{me[1]:.3g} | {dropped}{status} |",
+            flush=True,
+        )
+    print(
+        "ages: p50/p99/max in ticks of 10 ms; the model's command age is its own-measurement delay "
+        "(the loop delay)"
+    )
     return 0
 
 

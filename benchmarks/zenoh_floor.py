@@ -39,9 +39,10 @@ CODEC = os.environ.get("FLOOR_CODEC", "0") == "1"
 _adopted: set[int] = set()
 
 if CODEC:  # the wire format's own cost: every payload encoded and decoded by the project's codec
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
-    import formation  # noqa: F401 - first, as every entry point: the codec compiled or not as ours runs it
-    from bus.codec import Decoder, encode
+    from formation.message_path import choose
+
+    choose()  # first, as every entry point: the codec compiled or not, as ours runs it
+    from bus.codec import Decoder, Encoder
     from bus.messages import Clock, Command, Measurement, Reference, Shared
 
     RUN = "ch3_consensus"  # a run id of the length ours have
@@ -55,14 +56,22 @@ if CODEC:  # the wire format's own cost: every payload encoded and decoded by th
         "clock": lambda who: Clock(7),
     }
 
+    _ENCODERS: dict[str, Encoder] = {}  # one per sender, as each of our nodes has
+
     def payload(kind: str, sender: str) -> bytes:
         """A message of ``kind`` from ``sender``, built and encoded (as each of ours is)."""
-        return encode(_MESSAGES[kind](sender), RUN, sender)
+        encoder = _ENCODERS.get(sender)
+        if encoder is None:
+            encoder = _ENCODERS[sender] = Encoder(RUN, sender)
+        return encoder.encode(_MESSAGES[kind](sender))
 
-    _DECODE = {kind: Decoder(kind, RUN, None).decode for kind in ("meas", "shared", "cmd", "ref", "clock")}
+    _DECODE = {
+        kind: Decoder(kind, RUN, None).decode for kind in ("meas", "shared", "cmd", "ref", "clock")
+    }
 
     def received(sample: zenoh.Sample, kind: str) -> None:
         _DECODE[kind](sample.payload.to_bytes())
+
 
 # otherwise bytes of the size ours have, sent as they are and not looked at
 MEAS = b"m" * 80
@@ -75,6 +84,7 @@ CLOCK = b"k" * 40
 def callback(fn: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback:
     """A zenoh callback handler; like the project's transport, it keeps a Python thread state
     on zenoh's thread (else every callback builds and drops one)."""
+
     def run(sample: zenoh.Sample) -> None:
         if ADOPT and threading.get_ident() not in _adopted:
             _adopted.add(threading.get_ident())
@@ -129,7 +139,11 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
                 start_tick()
 
     subs = [s.declare_subscriber(f"{prefix}/r{i}/cmd", callback(on_cmd)) for i in range(n)]
-    subs.append(s.declare_subscriber(f"{prefix}/ref", callback((lambda sample: on_cmd(sample, "ref")) if CODEC else on_cmd)))
+    subs.append(
+        s.declare_subscriber(
+            f"{prefix}/ref", callback((lambda sample: on_cmd(sample, "ref")) if CODEC else on_cmd)
+        )
+    )
     alive = set()
     ready = threading.Event()
 
@@ -149,16 +163,30 @@ def plant(n: int, ticks: int, listen: str, connect: list[str], prefix: str) -> N
         start_tick()
     while not done.wait(30):  # a tick takes milliseconds: 30 s without one is a stall, not a rate
         if k[0] == last[0]:
-            sys.exit(f"floor plant: stalled at tick {k[0]} of {ticks} ({got[0]} of {expected} inputs in)")
+            sys.exit(
+                f"floor plant: stalled at tick {k[0]} of {ticks} ({got[0]} of {expected} inputs in)"
+            )
         last[0] = k[0]
     wall = time.perf_counter() - t0[0]
-    print(json.dumps({"ticks": ticks, "wall_s": wall, "ticks_per_s": ticks / wall, "cpu_s": time.process_time()}), flush=True)
+    print(
+        json.dumps(
+            {
+                "ticks": ticks,
+                "wall_s": wall,
+                "ticks_per_s": ticks / wall,
+                "cpu_s": time.process_time(),
+            }
+        ),
+        flush=True,
+    )
     for x in (*subs, lsub, tok):
         x.undeclare()
     s.close()
 
 
-def announce_and_wait(s: zenoh.Session, prefix: str, name: str, partners: set[str]) -> tuple[list, threading.Event]:
+def announce_and_wait(
+    s: zenoh.Session, prefix: str, name: str, partners: set[str]
+) -> tuple[list, threading.Event]:
     """Declare alive (after the subscriptions), wait until every partner (the processes this
     one puts to) is seen alive, so that their subscriptions are known; then declare ready.
     The event is set when the plant goes."""
@@ -184,12 +212,14 @@ def announce_and_wait(s: zenoh.Session, prefix: str, name: str, partners: set[st
 
 
 def batch() -> None:
-    """SCHED_BATCH, as formation.processes.yield_on_wakeup sets it (before the session)."""
+    """SCHED_BATCH, as formation.roles.yield_on_wakeup sets it (before the session)."""
     if BATCH:
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 
 
-def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix: str, pinned: bool) -> None:
+def robot(
+    i: int, listen: str, connect: list[str], neighbours: list[int], prefix: str, pinned: bool
+) -> None:
     batch()
     s = session(listen, connect)
     lock = threading.Lock()
@@ -227,8 +257,15 @@ def robot(i: int, listen: str, connect: list[str], neighbours: list[int], prefix
     subs = [s.declare_subscriber(f"{prefix}/r{i}/meas", callback(on_meas))]
     subs += [s.declare_subscriber(f"{prefix}/r{j}/shared", callback(on_shared)) for j in neighbours]
     if pinned:
-        subs.append(s.declare_subscriber(f"{prefix}/ref", callback((lambda sample: on_shared(sample, "ref")) if CODEC else on_shared)))
-    entities, stop = announce_and_wait(s, prefix, f"r{i}", {"plant", *(f"r{j}" for j in neighbours)})
+        subs.append(
+            s.declare_subscriber(
+                f"{prefix}/ref",
+                callback((lambda sample: on_shared(sample, "ref")) if CODEC else on_shared),
+            )
+        )
+    entities, stop = announce_and_wait(
+        s, prefix, f"r{i}", {"plant", *(f"r{j}" for j in neighbours)}
+    )
     stop.wait(600)
     print(json.dumps({"robot": i, "cpu_s": time.process_time()}), file=sys.stderr, flush=True)
     for x in (*subs, *entities):
@@ -247,7 +284,9 @@ def reference(listen: str, connect: list[str], prefix: str, pinned: list[int]) -
         ref.put(payload("ref", "reference") if CODEC else REF)
 
     sub = s.declare_subscriber(f"{prefix}/clock", callback(on_clock))
-    entities, stop = announce_and_wait(s, prefix, "reference", {"plant", *(f"r{j}" for j in pinned)})
+    entities, stop = announce_and_wait(
+        s, prefix, "reference", {"plant", *(f"r{j}" for j in pinned)}
+    )
     stop.wait(600)
     for x in (sub, *entities):
         x.undeclare()
@@ -264,5 +303,10 @@ if __name__ == "__main__":
         reference(sys.argv[2], json.loads(sys.argv[3]), sys.argv[4], json.loads(sys.argv[5]))
     else:
         i = int(sys.argv[2])
-        listen, connect, nb, prefix = sys.argv[3], json.loads(sys.argv[4]), json.loads(sys.argv[5]), sys.argv[6]
+        listen, connect, nb, prefix = (
+            sys.argv[3],
+            json.loads(sys.argv[4]),
+            json.loads(sys.argv[5]),
+            sys.argv[6],
+        )
         robot(i, listen, connect, nb, prefix, sys.argv[7] == "1")

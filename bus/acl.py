@@ -1,7 +1,7 @@
 """Access-control rules for a run, generated from its scenario (issue 8, item 5).
 
 Every process of a run is a zenoh user (``plant``, ``reference``, ``agent-<id>``; see
-``formation.processes.router_plan``). ``permissions`` says, from the graph, which keys each may
+``formation.security.process_names``). ``permissions`` says, from the graph, which keys each may
 publish and subscribe to; ``access_control`` turns that into the ``access_control`` section of the
 router's zenoh config, deny by default. The router is the one enforcement point: every other
 process is its client, so a message that the rules do not allow never leaves the router.
@@ -49,8 +49,17 @@ def permissions(scenario: Any, keys: Keys) -> dict[str, Permissions]:
         return (keys.alive(role, ident), keys.ready(role, ident), keys.sees(ident, "*"))
 
     out["plant"] = Permissions(
-        put=(*(keys.measurement(r) for r in ids), *((keys.clock,) if has_ref else ()), keys.control, keys.info("plant", "plant")),
-        sub=(*(keys.command(r) for r in ids), *((keys.reference_state,) if has_ref else ()), keys.info_all),
+        put=(
+            *(keys.measurement(r) for r in ids),
+            *((keys.clock,) if has_ref else ()),
+            keys.control,
+            keys.info("plant", "plant"),
+        ),
+        sub=(
+            *(keys.command(r) for r in ids),
+            *((keys.reference_state,) if has_ref else ()),
+            keys.info_all,
+        ),
         tokens=tokens("plant", "plant"),
     )
     if has_ref:
@@ -73,31 +82,57 @@ def permissions(scenario: Any, keys: Keys) -> dict[str, Permissions]:
     return out
 
 
-def access_control(perms: dict[str, Permissions], keys: Keys, usernames: bool = True, cert_common_names: bool = False) -> dict[str, Any]:
+def access_control(
+    perms: dict[str, Permissions],
+    keys: Keys,
+    usernames: bool = True,
+    cert_common_names: bool = False,
+) -> dict[str, Any]:
     """The router's ``access_control`` config section: deny by default, allow what ``perms`` say.
 
     A process is known by its name: as its usrpwd user name, and/or (``cert_common_names``) as
     the common name of its TLS client certificate (mutual TLS). With both, both must match.
     """
     if not (usernames or cert_common_names):
-        raise ValueError("access control needs a way to name processes: usernames and/or certificate common names")
+        raise ValueError(
+            "access control needs a way to name processes: usernames and/or certificate common "
+            "names"
+        )
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
 
     def rule(rid: str, flows: list[str], messages: list[str], key_exprs: tuple[str, ...]) -> str:
-        rules.append({"id": rid, "permission": "allow", "flows": flows, "messages": messages, "key_exprs": list(key_exprs)})
+        rules.append(
+            {
+                "id": rid,
+                "permission": "allow",
+                "flows": flows,
+                "messages": messages,
+                "key_exprs": list(key_exprs),
+            }
+        )
         return rid
 
     for name, p in perms.items():
         ids = [
             rule(f"{name}/publish", ["ingress"], ["put"], p.put),
-            # the plant subscribes to every info key with one wildcard: a publisher of one must see it
-            rule(f"{name}/learn-subscribers", ["egress"], ["declare_subscriber"], (*p.put, keys.info_all)),
+            # the plant subscribes to every info key with one wildcard: a publisher must see it
+            rule(
+                f"{name}/learn-subscribers",
+                ["egress"],
+                ["declare_subscriber"],
+                (*p.put, keys.info_all),
+            ),
             rule(f"{name}/subscribe", ["ingress"], ["declare_subscriber"], p.sub),
             rule(f"{name}/receive", ["egress"], ["put"], p.sub),
             rule(f"{name}/tokens", ["ingress"], ["liveliness_token"], p.tokens),
-            rule(f"{name}/watch", ["ingress", "egress"], ["declare_liveliness_subscriber", "liveliness_query", "liveliness_token", "reply"], (keys.tokens_all,)),
+            rule(
+                f"{name}/watch",
+                ["ingress", "egress"],
+                ["declare_liveliness_subscriber", "liveliness_query", "liveliness_token", "reply"],
+                (keys.tokens_all,),
+            ),
         ]
         subject: dict[str, Any] = {"id": name}
         if usernames:
@@ -106,4 +141,10 @@ def access_control(perms: dict[str, Permissions], keys: Keys, usernames: bool = 
             subject["cert_common_names"] = [name]
         subjects.append(subject)
         policies.append({"id": name, "rules": ids, "subjects": [name]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }

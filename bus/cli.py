@@ -1,4 +1,4 @@
-"""The one place that maps command-line flags to a bus configuration.
+"""The one place that maps command-line flags to a bus configuration (``bus.config``).
 
 ``add_bus_arguments(parser)`` adds ``--mode --connect --listen --zenoh-config --lease-ms
 --gossip/--no-gossip``; ``bus_config_from_args(args)`` returns a ``BusConfig``. The transport
@@ -9,88 +9,93 @@ Multicast scouting is always off unless a zenoh config file turns it on.
 from __future__ import annotations
 
 import argparse
+import json
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
-MODES = ("peer", "client", "router")
-
-
-@dataclass(frozen=True, slots=True)
-class BusConfig:
-    """How one process joins the bus.
-
-    Attributes:
-        mode: zenoh mode: ``peer`` (default, no router), ``client`` (to a router), ``router``.
-        connect: endpoints to connect to, e.g. ``tcp/127.0.0.1:7447``.
-        listen: endpoints to listen on.
-        config_file: a zenoh JSON5 config file applied first (flags override it).
-        lease_ms: transport lease; a hung peer is declared gone after about this long.
-        gossip: peer discovery through connected peers (a full mesh); off for explicit links.
-        user, password: zenoh usrpwd authentication, when the router or peers require it.
-    """
-
-    mode: str = "peer"
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-    config_file: Path | None = None
-    lease_ms: int | None = None
-    gossip: bool = True
-    user: str | None = None
-    password: str | None = None
-    auth_file: Path | None = None  # router: "user:password" lines it accepts
-    acl_file: Path | None = None  # router: a JSON file holding zenoh's access_control section
-    tls_ca: Path | None = None  # TLS: the CA certificate that signed the other side's certificate
-    tls_cert: Path | None = None  # TLS: this process's certificate (PEM); with a CA, mutual TLS
-    tls_key: Path | None = None  # TLS: its private key (PEM)
-
-    def to_args(self) -> list[str]:
-        """The flags that reproduce this configuration (for launching child processes)."""
-        out = ["--mode", self.mode]
-        for e in self.connect:
-            out += ["--connect", e]
-        for e in self.listen:
-            out += ["--listen", e]
-        if self.config_file is not None:
-            out += ["--zenoh-config", str(self.config_file)]
-        if self.lease_ms is not None:
-            out += ["--lease-ms", str(self.lease_ms)]
-        out.append("--gossip" if self.gossip else "--no-gossip")
-        if self.user is not None and self.password is not None:
-            out += ["--user", self.user, "--password", self.password]
-        if self.auth_file is not None:
-            out += ["--auth-file", str(self.auth_file)]
-        if self.acl_file is not None:
-            out += ["--acl-file", str(self.acl_file)]
-        for flag, value in (("--tls-ca", self.tls_ca), ("--tls-cert", self.tls_cert), ("--tls-key", self.tls_key)):
-            if value is not None:
-                out += [flag, str(value)]
-        return out
+from bus.config import MODES, BusConfig
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("bus (zenoh)")
-    g.add_argument("--mode", choices=MODES, default=os.environ.get("FORMATION_ZENOH_MODE", "peer"),
-                   help="zenoh mode (default: peer; client to use a router)")
-    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to connect to, e.g. tcp/192.168.1.5:7447 (repeatable)")
-    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    g.add_argument("--zenoh-config", type=Path, default=os.environ.get("ZENOH_CONFIG"),
-                   help="zenoh JSON5 config file (default: $ZENOH_CONFIG); flags override it")
-    g.add_argument("--lease-ms", type=int, default=None, help="transport lease in ms (default: zenoh's, 10 s)")
-    g.add_argument("--gossip", dest="gossip", action="store_true", default=True,
-                   help="discover the other peers through the connected ones (default)")
-    g.add_argument("--no-gossip", dest="gossip", action="store_false",
-                   help="only the links given by --connect/--listen")
-    g.add_argument("--user", default=os.environ.get("FORMATION_ZENOH_USER"), help="zenoh user (usrpwd auth)")
-    g.add_argument("--password", default=os.environ.get("FORMATION_ZENOH_PASSWORD"), help="zenoh password (usrpwd auth)")
-    g.add_argument("--auth-file", type=Path, default=None, help="router: a file of user:password lines it accepts (usrpwd auth)")
-    g.add_argument("--tls-ca", type=Path, default=None, help="TLS (tls/HOST:PORT endpoints): CA certificate (PEM) to verify the other side")
-    g.add_argument("--tls-cert", type=Path, default=None, help="TLS: this process's certificate (PEM); with --tls-ca, mutual TLS")
-    g.add_argument("--tls-key", type=Path, default=None, help="TLS: this process's private key (PEM)")
-    g.add_argument("--acl-file", type=Path, default=None,
-                   help="router: access-control rules, a JSON file as written by `formation secure` (zenoh's access_control section)")
+    g.add_argument(
+        "--mode",
+        choices=MODES,
+        default=os.environ.get("FORMATION_ZENOH_MODE", "peer"),
+        help="zenoh mode (default: peer; client to use a router)",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/192.168.1.5:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--zenoh-config",
+        type=Path,
+        default=os.environ.get("ZENOH_CONFIG"),
+        help="zenoh JSON5 config file (default: $ZENOH_CONFIG); flags override it",
+    )
+    g.add_argument(
+        "--lease-ms", type=int, default=None, help="transport lease in ms (default: zenoh's, 10 s)"
+    )
+    g.add_argument(
+        "--gossip",
+        dest="gossip",
+        action="store_true",
+        default=True,
+        help="discover the other peers through the connected ones (default)",
+    )
+    g.add_argument(
+        "--no-gossip",
+        dest="gossip",
+        action="store_false",
+        help="only the links given by --connect/--listen",
+    )
+    g.add_argument(
+        "--user", default=os.environ.get("FORMATION_ZENOH_USER"), help="zenoh user (usrpwd auth)"
+    )
+    g.add_argument(
+        "--password",
+        default=os.environ.get("FORMATION_ZENOH_PASSWORD"),
+        help="zenoh password (usrpwd auth)",
+    )
+    g.add_argument(
+        "--auth-file",
+        type=Path,
+        default=None,
+        help="router: a file of user:password lines it accepts (usrpwd auth)",
+    )
+    g.add_argument(
+        "--tls-ca",
+        type=Path,
+        default=None,
+        help="TLS (tls/HOST:PORT endpoints): CA certificate (PEM) to verify the other side",
+    )
+    g.add_argument(
+        "--tls-cert",
+        type=Path,
+        default=None,
+        help="TLS: this process's certificate (PEM); with --tls-ca, mutual TLS",
+    )
+    g.add_argument(
+        "--tls-key", type=Path, default=None, help="TLS: this process's private key (PEM)"
+    )
+    g.add_argument(
+        "--acl-file",
+        type=Path,
+        default=None,
+        help="router: access-control rules, a JSON file as written by `formation secure` (zenoh's "
+        "access_control section)",
+    )
 
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
@@ -109,7 +114,11 @@ def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
         problems.append(f"--auth-file {args.auth_file}: no such file")
     if args.acl_file is not None:
         problems.extend(acl_file_problems(Path(args.acl_file)))
-    for flag, value in (("--tls-ca", args.tls_ca), ("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
+    for flag, value in (
+        ("--tls-ca", args.tls_ca),
+        ("--tls-cert", args.tls_cert),
+        ("--tls-key", args.tls_key),
+    ):
         if value is not None and not Path(value).is_file():
             problems.append(f"{flag} {value}: no such file")
     if (args.tls_cert is None) != (args.tls_key is None):
@@ -135,8 +144,6 @@ def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
 
 def acl_file_problems(path: Path) -> list[str]:
     """What is wrong with an access-control file (empty list if nothing)."""
-    import json
-
     try:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
@@ -145,5 +152,9 @@ def acl_file_problems(path: Path) -> list[str]:
         return [f"--acl-file {path}: not a JSON file ({exc})"]
     if not isinstance(doc, dict):
         return [f"--acl-file {path}: expected a JSON object (zenoh's access_control section)"]
-    missing = [k for k in ("enabled", "default_permission", "rules", "subjects", "policies") if k not in doc]
+    missing = [
+        k
+        for k in ("enabled", "default_permission", "rules", "subjects", "policies")
+        if k not in doc
+    ]
     return [f"--acl-file {path}: missing {', '.join(missing)}"] if missing else []

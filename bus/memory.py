@@ -54,7 +54,9 @@ class InMemoryBus:
                 self._queue.append(partial(_deliver, sub, key, payload))
         matching = self._pattern_cache.get(key)
         if matching is None:
-            matching = self._pattern_cache[key] = [s for s in self._pattern_subs if key_matches(s.key, key)]
+            matching = self._pattern_cache[key] = [
+                s for s in self._pattern_subs if key_matches(s.key, key)
+            ]
         for sub in matching:
             if not sub.owner.closed:
                 self._queue.append(partial(_deliver, sub, key, payload))

@@ -15,8 +15,7 @@ SCHEMA_VERSION = 1
 
 # The lockstep kinds are ``gc=False``: they hold numbers, strings and tuples and dicts of those,
 # never an object that could lead back to them, so no reference cycle can pass through one and
-# the garbage collector need not track them (made and freed cheaper: they are every message of
-# every tick).
+# the garbage collector need not track them (they are every message of every tick).
 
 # Lengths of the float vectors carried by each kind.
 STATE_LEN = 5  # x, y, theta, v, w
@@ -76,6 +75,7 @@ class Control(msgspec.Struct, frozen=True):
     event: str
     reason: str = ""
     KIND: ClassVar[str] = "control"
+    EVENTS: ClassVar[tuple[str, ...]] = ("end", "abort", "kill")
 
 
 class Info(msgspec.Struct, frozen=True):

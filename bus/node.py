@@ -14,24 +14,27 @@ import socket
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any, Final
+from typing import Any
 
 from mypy_extensions import mypyc_attr
 
-from bus.codec import Decoder, encode, latency_summary
+from bus.codec import Decoder, Encoder, latency_summary
 from bus.keys import Keys
 from bus.messages import Info, Message
 from bus.transport import Publisher, Transport
-from formation.errors import DecodeError
+from primitives.errors import DecodeError
 
 log = logging.getLogger("formation.bus")
 
-MAX_EXAMPLES: Final = 5
-MAX_LATENCY_SAMPLES: Final = 200_000
-_monotonic_ns: Final = time.monotonic_ns  # a C static compiled, not a module attribute per message
+MAX_EXAMPLES = 5  # rejected messages quoted in the manifest
+MAX_LATENCY_SAMPLES = 200_000  # one-way latency samples kept per kind
 
 
-_POLICIES = {getattr(os, f"SCHED_{n}"): n.lower() for n in ("OTHER", "BATCH", "IDLE", "FIFO", "RR") if hasattr(os, f"SCHED_{n}")}
+_POLICIES = {
+    getattr(os, f"SCHED_{n}"): n.lower()
+    for n in ("OTHER", "BATCH", "IDLE", "FIFO", "RR")
+    if hasattr(os, f"SCHED_{n}")
+}
 
 
 def _thread_ids() -> list[str]:
@@ -68,13 +71,13 @@ def thread_names() -> list[str]:
 
 
 class _Tally:
-    """How many messages came on one key."""
+    """How many messages came on one key (a subscription's handler counts into its own)."""
 
     def __init__(self) -> None:
         self.n = 0
 
 
-@mypyc_attr(allow_interpreted_subclasses=True)  # compiled (setup.py); nodes of users' own may subclass it
+@mypyc_attr(allow_interpreted_subclasses=True)  # (compiled: nodes of users' own may subclass it)
 class NodeBase:
     """Shared plumbing of a node. Subclasses implement ``start`` and the protocol."""
 
@@ -98,6 +101,7 @@ class NodeBase:
         self._finished = False
         self.error: str | None = None
         self._info_pub: Publisher | None = None
+        self._encoder = Encoder(run_id, ident)
 
     # --- receiving -----------------------------------------------------------------
     def subscribe(
@@ -105,12 +109,12 @@ class NodeBase:
     ) -> None:
         assert self.transport is not None
 
-        tally = self._tally(key)  # (its count is a native attribute: no dict per message)
+        tally = self._tally(key)
         lat = self.latency_ns.setdefault(kind, [])
-        decoder = Decoder(kind, self.run_id, sender)  # (compiled, a direct call: no bound method)
+        decoder = Decoder(kind, self.run_id, sender)
 
         def on_payload(k: str, payload: bytes) -> None:
-            now = _monotonic_ns()
+            now = time.monotonic_ns()
             tally.n += 1
             try:
                 msg, sent_ns = decoder.decode(payload)
@@ -158,7 +162,12 @@ class NodeBase:
                 self.on_sees(seen[0], seen[1], present)
             return
         kind, role, ident = parsed
-        if kind == "alive" and role == "agent" and ident in self.targets and self.transport is not None:
+        if (
+            kind == "alive"
+            and role == "agent"
+            and ident in self.targets
+            and self.transport is not None
+        ):
             # alive is declared after the robot's subscriptions: it now knows them
             sees = self.keys.sees(self.ident, ident)
             if present:
@@ -216,7 +225,8 @@ class NodeBase:
             self._info_pub.put(self.send(Info(self.role, self.ident, self.info(final))))
 
     def send(self, msg: Message) -> bytes:
-        return encode(msg, self.run_id, self.ident)
+        """``msg`` encoded as this node sends it."""
+        return self._encoder.encode(msg)
 
     # --- waking the main loop -------------------------------------------------------
     @property

@@ -21,13 +21,13 @@ import os
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any, Final
+from typing import Any
 
 import zenoh
 
-from bus.cli import BusConfig
+from bus.config import BusConfig
 from bus.transport import PayloadHandler, Publisher, TokenHandler, TransportBase
-from formation.errors import BusError
+from primitives.errors import BusError
 
 
 def zenoh_config(bc: BusConfig) -> zenoh.Config:
@@ -36,6 +36,7 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
         conf = zenoh.Config.from_file(str(bc.config_file)) if bc.config_file else zenoh.Config()
     except Exception as exc:  # noqa: BLE001 - zenoh raises ZError; anything here is a bad file
         raise BusError(f"zenoh config {bc.config_file}: {exc}") from None
+
     def put(key: str, value: Any) -> None:
         try:
             conf.insert_json5(key, json.dumps(value))
@@ -62,7 +63,10 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
         if bc.mode == "client" or bc.config_file is None:
             # processes start in any order: dial a peer that is not listening yet again soon
             # (zenoh's default waits 1 s, then 2 s, 4 s), so a run starts when the last one is up
-            put("connect/retry", {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 1.5})
+            put(
+                "connect/retry",
+                {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 1.5},
+            )
     if bc.listen:
         put("listen/endpoints", list(bc.listen))
     if bc.lease_ms is not None:
@@ -78,7 +82,9 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
         side = "listen" if bc.listen else "connect"
         put(f"transport/link/tls/{side}_certificate", str(bc.tls_cert))
         put(f"transport/link/tls/{side}_private_key", str(bc.tls_key))
-        if bc.tls_ca is not None:  # both sides verify each other (the router names clients by certificate)
+        if (
+            bc.tls_ca is not None
+        ):  # both sides verify each other (the router names clients by certificate)
             put("transport/link/tls/enable_mtls", True)
     if bc.acl_file is not None:
         try:
@@ -89,14 +95,14 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
 
 
 # zenoh's acceptor and network runtimes own the sockets of the links they open: by default a
-# message wakes their thread (an epoll wake-up), which wakes the rx thread that decodes it and
-# runs the handler. Handed over to the rx runtime, one thread reads and handles: a context
-# switch less per message, which on a machine with fewer cores than processes is much of a
-# message's cost (chapter 3, six robots: 347 -> 395 ticks/s, medians of 5 alternating runs;
-# rings of 12 and 24 robots: +31 % and +12 %). The transmit runtime keeps its own thread:
-# handed over as well, a client session's traffic never left, and a peer session that another
-# joined mid-run could stall the run (a third of the trials of the foreign-session test).
-DEFAULT_RUNTIME = "(rx: (worker_threads: 1), tx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
+# message wakes their thread, which wakes the rx thread that decodes it and runs the handler.
+# Handed over to the rx runtime, one thread reads and handles: a context switch less per
+# message, which on a machine with fewer cores than processes is much of a message's cost. The
+# transmit runtime keeps its own thread: handed over as well, a client session's traffic never
+# left, and a peer session that another joined mid-run could stall the run.
+DEFAULT_RUNTIME = (
+    "(rx: (worker_threads: 1), tx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
+)
 
 
 def _open_session(conf: zenoh.Config) -> zenoh.Session:
@@ -128,7 +134,9 @@ def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
     try:
         session = _open_session(conf)
     except Exception as exc:  # noqa: BLE001 - ZError: port in use, bad endpoint
-        raise BusError(f"cannot start the zenoh router (listen {list(config.listen)}): {exc}") from None
+        raise BusError(
+            f"cannot start the zenoh router (listen {list(config.listen)}): {exc}"
+        ) from None
     try:
         if ready is not None:
             ready()
@@ -138,34 +146,23 @@ def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
         session.close()
 
 
-_adopted: Final[set[int]] = set()
-_get_ident: Final = threading.get_ident  # C statics compiled: no module lookups per message
-
-
-class _LastThread:
-    """The thread the last callback ran on (the same one, message after message)."""
-
-    def __init__(self) -> None:
-        self.ident = 0
-
-
-_last: Final = _LastThread()  # (a callback compares a native int: no set lookup per message)
+_adopted: set[int] = set()
 
 
 def _adopt_thread() -> None:
-    """Give zenoh's callback thread a Python thread state for good.
+    """Give the zenoh thread this runs on a Python thread state for the rest of its life.
 
-    zenoh's threads are not Python threads: without this, every callback creates a fresh
-    thread state and deletes it on return (with its frame stack, allocated and freed each
-    time), and the code runs with cold caches. Measured: +10-15 % ticks/s in the processes
-    layout (+20 % for the bare-zenoh floor, which does the same). A callback calls this when
-    its thread is not the last one's.
+    zenoh's threads are not Python threads: without this, every callback makes a fresh thread
+    state and deletes it on return (with its frame stack), which costs more than many a handler.
+    The state is made once per thread (``PyGILState_Ensure``, counted so that each callback's own
+    acquire and release leave it in place) and is never released: zenoh's runtime keeps its few
+    threads for the life of the process, and the interpreter frees every thread state at exit.
+    Callbacks never run after their session is closed. (Measured in docs/performance.md.)
     """
-    ident = _get_ident()
+    ident = threading.get_ident()
     if ident not in _adopted:
         _adopted.add(ident)
-        ctypes.pythonapi.PyGILState_Ensure()  # never released: the state lives as long as the thread
-    _last.ident = ident
+        ctypes.pythonapi.PyGILState_Ensure()
 
 
 class ZenohTransport(TransportBase):
@@ -177,7 +174,10 @@ class ZenohTransport(TransportBase):
         except BusError:
             raise
         except Exception as exc:  # noqa: BLE001 - ZError from open (bad endpoint, port in use)
-            raise BusError(f"cannot open a zenoh session ({config.mode}, listen {list(config.listen)}, connect {list(config.connect)}): {exc}") from None
+            raise BusError(
+                f"cannot open a zenoh session ({config.mode}, listen {list(config.listen)}, "
+                f"connect {list(config.connect)}): {exc}"
+            ) from None
         self._lock = threading.RLock()
         self._activity = threading.Event()
         self._entities: list[Any] = []
@@ -214,8 +214,7 @@ class ZenohTransport(TransportBase):
         exact = "*" not in key  # then every sample's key is this one: skip converting it
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if _get_ident() != _last.ident:
-                _adopt_thread()
+            _adopt_thread()
             data = sample.payload.to_bytes()
             acquire()
             try:
@@ -224,7 +223,9 @@ class ZenohTransport(TransportBase):
             finally:
                 release()
 
-        sub = self._session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+        sub = self._session.declare_subscriber(
+            key, zenoh.handlers.Callback(on_sample, indirect=False)
+        )
         self._entities.append(sub)
         self._subscriptions.append(key)
 
@@ -244,8 +245,7 @@ class ZenohTransport(TransportBase):
         activity = self._activity
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if _get_ident() != _last.ident:
-                _adopt_thread()
+            _adopt_thread()
             alive = sample.kind == zenoh.SampleKind.PUT
             with lock:
                 if not self.closed:

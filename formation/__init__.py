@@ -1,11 +1,45 @@
-"""formation-cosim: the launcher, the command line and the analysis of runs.
+"""formation-cosim's application: the ``formation`` command, the layouts of a run, sweeps,
+reports and exports. Nothing else of the project imports it.
 
-Also home to the few numeric helpers that agents and plant share (``geometry``,
-``integrate``) and to the error hierarchy (``errors``). Those modules import
-nothing but the standard library and numpy, so the run-time packages may depend
-on them without depending on the application layer.
+Its Python API is loaded on first use (``from formation import run_inprocess``), so that
+importing the package runs nothing: the entry points first choose which code runs the message
+path (``formation.message_path.choose``), then import the rest.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-from formation import fastpath as _fastpath  # noqa: F401 - first: which code the message path runs
+# name -> the module that defines it
+_API = {
+    "RunResult": "formation.launch",
+    "run_inprocess": "formation.launch",
+    "run_processes": "formation.launcher",
+    "run_sweep": "formation.sweep",
+    "summarize": "formation.metrics",
+    "report": "formation.report",
+    "export_csv": "formation.export",
+    "export_parquet": "formation.export",
+    "ring_scenario": "formation.generate",
+}
+__all__ = [
+    "RunResult",
+    "export_csv",
+    "export_parquet",
+    "report",
+    "ring_scenario",
+    "run_inprocess",
+    "run_processes",
+    "run_sweep",
+    "summarize",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _API.get(name)
+    if module is None:
+        raise AttributeError(f"module 'formation' has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)

@@ -17,40 +17,85 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bus.cli import add_bus_arguments, bus_config_from_args
-from formation.errors import CosimError, ScenarioError, TraceError
+from primitives.errors import CosimError, ScenarioError, TraceError
+
+if TYPE_CHECKING:
+    from bus.config import BusConfig
+    from scenarios.schema import Scenario
 
 log = logging.getLogger("formation")
 
 
 def _add_scenario(p: argparse.ArgumentParser, optional: bool = False) -> None:
     if optional:
-        p.add_argument("scenario", nargs="?", default=None, help="scenario file or shipped name (default: ch3_consensus)")
+        p.add_argument(
+            "scenario",
+            nargs="?",
+            default=None,
+            help="scenario file or shipped name (default: ch3_consensus)",
+        )
     else:
         p.add_argument("scenario", help="scenario file, or the name of one shipped in scenarios/")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario value, e.g. --set controller.alpha=2 (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value, e.g. --set controller.alpha=2 (repeatable)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="formation", description="Co-simulation of distributed formation control of wheeled robots.")
-    parser.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    parser = argparse.ArgumentParser(
+        prog="formation",
+        description="Co-simulation of distributed formation control of wheeled robots.",
+    )
+    parser.add_argument(
+        "--log-level", default="warning", choices=["debug", "info", "warning", "error"]
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="run a scenario and write its run directory")
     _add_scenario(p, optional=True)
-    p.add_argument("--layout", choices=["processes", "inprocess"], default="processes",
-                   help="processes: one OS process per robot over zenoh (default); inprocess: one process, in-memory bus")
-    p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
+    p.add_argument(
+        "--layout",
+        choices=["processes", "inprocess"],
+        default="processes",
+        help="processes: one OS process per robot over zenoh (default); inprocess: one process, "
+        "in-memory bus",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run directory (default: runs/<scenario>-<time>-<id>)",
+    )
     p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
-    p.add_argument("--router", action="store_true", help="processes layout through a zenoh router (clients), as across hosts")
-    p.add_argument("--auth", action="store_true",
-                   help="implies --router: the router admits only per-process usrpwd credentials and enforces the graph's access-control rules")
-    p.add_argument("--tls", type=Path, default=None, metavar="DIR",
-                   help="implies --router: mutual TLS with your certificates in DIR: ca.pem, and NAME.pem/NAME.key for "
-                        "router, plant, reference, agent-<id> (with --auth, the rules also check each certificate's common name)")
+    p.add_argument(
+        "--router",
+        action="store_true",
+        help="processes layout through a zenoh router (clients), as across hosts",
+    )
+    p.add_argument(
+        "--auth",
+        action="store_true",
+        help="implies --router: the router admits only per-process usrpwd credentials and enforces "
+        "the graph's access-control rules",
+    )
+    p.add_argument(
+        "--tls",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="implies --router: mutual TLS with your certificates in DIR: ca.pem, and "
+        "NAME.pem/NAME.key for "
+        "router, plant, reference, agent-<id> (with --auth, the rules also check each "
+        "certificate's common name)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
     for role, helptext in (
@@ -60,51 +105,118 @@ def build_parser() -> argparse.ArgumentParser:
     ):
         p = sub.add_parser(role, help=helptext)
         _add_scenario(p)
-        p.add_argument("--run-id", default=None, help="the run's id; every process of a run uses the same (default: the scenario name)")
+        p.add_argument(
+            "--run-id",
+            default=None,
+            help="the run's id; every process of a run uses the same (default: the scenario name)",
+        )
         if role == "agent":
             p.add_argument("--robot", required=True, help="the robot this process controls")
         if role == "plant":
-            p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
+            p.add_argument(
+                "--out",
+                type=Path,
+                default=None,
+                help="run directory (default: runs/<scenario>-<time>-<id>)",
+            )
             p.add_argument("--quiet", action="store_true", help="no progress line")
-            p.add_argument("--start-timeout", type=float, default=None, help="seconds to wait for every participant")
+            p.add_argument(
+                "--start-timeout",
+                type=float,
+                default=None,
+                help="seconds to wait for every participant",
+            )
         add_bus_arguments(p)
 
     p = sub.add_parser("router", help="run a zenoh router (for containers and several hosts)")
     add_bus_arguments(p)
 
-    p = sub.add_parser("realnet", help="run over a real network with real delay and loss (namespaces and an emulated link per robot; root)")
+    p = sub.add_parser(
+        "realnet",
+        help="run over a real network with real delay and loss (namespaces and an emulated link "
+        "per robot; root)",
+    )
     _add_scenario(p, optional=True)
-    p.add_argument("--delay-ms", type=float, default=20.0, help="one-way delay of each robot's link, each direction (default 20)")
-    p.add_argument("--loss", type=float, default=0.0, help="packet loss probability of each link, each direction (default 0)")
+    p.add_argument(
+        "--delay-ms",
+        type=float,
+        default=20.0,
+        help="one-way delay of each robot's link, each direction (default 20)",
+    )
+    p.add_argument(
+        "--loss",
+        type=float,
+        default=0.0,
+        help="packet loss probability of each link, each direction (default 0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the emulator's packet drops")
-    p.add_argument("--lockstep", action="store_true",
-                   help="keep the scenario's lockstep clock (the result is then the deterministic one; default: free-running)")
-    p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<scenario>-<time>-<id>)")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="keep the scenario's lockstep clock (the result is then the deterministic one; "
+        "default: free-running)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run directory (default: runs/<scenario>-<time>-<id>)",
+    )
     p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
 
-    p = sub.add_parser("secure", help="write a router's credentials (one user per process) and the graph's access-control rules")
+    p = sub.add_parser(
+        "secure",
+        help="write a router's credentials (one user per process) and the graph's access-control "
+        "rules",
+    )
     _add_scenario(p)
-    p.add_argument("--out", type=Path, required=True, help="directory for `credentials` (mode 0600) and `acl.json`")
-    p.add_argument("--run-id", default=None, help="rules for this run's keys only (default: any run)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="directory for `credentials` (mode 0600) and `acl.json`",
+    )
+    p.add_argument(
+        "--run-id", default=None, help="rules for this run's keys only (default: any run)"
+    )
 
     p = sub.add_parser("compose", help="write the docker-compose file of a scenario")
     _add_scenario(p)
     p.add_argument("--out", type=Path, default=None, help="file to write (default: print)")
 
-    p = sub.add_parser("check", help="validate a scenario; print it resolved with the graph spectra")
+    p = sub.add_parser(
+        "check", help="validate a scenario; print it resolved with the graph spectra"
+    )
     _add_scenario(p)
 
     p = sub.add_parser("report", help="write figures and summary of one or more runs")
     p.add_argument("run_dirs", nargs="+", type=Path)
-    p.add_argument("--out", type=Path, default=None, help="write here instead of into each run directory")
+    p.add_argument(
+        "--out", type=Path, default=None, help="write here instead of into each run directory"
+    )
 
-    p = sub.add_parser("sweep", help="run a scenario over a grid of overrides and seeds; tables and plots")
+    p = sub.add_parser(
+        "sweep", help="run a scenario over a grid of overrides and seeds; tables and plots"
+    )
     _add_scenario(p)
-    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...", help="a swept key and its values (repeatable)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="a swept key and its values (repeatable)",
+    )
     p.add_argument("--seeds", type=int, default=None, help="run each grid point with seeds 0..N-1")
-    p.add_argument("--out", type=Path, default=None, help="sweep directory (default: runs/sweep-<scenario>-<time>)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="sweep directory (default: runs/sweep-<scenario>-<time>)",
+    )
     p.add_argument("--layout", choices=["inprocess", "processes"], default="inprocess")
-    p.add_argument("--workers", type=int, default=None, help="parallel runs (default: the number of cores)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="parallel runs (default: the number of cores)"
+    )
 
     p = sub.add_parser("export", help="export a trace as CSV and/or Parquet")
     p.add_argument("run_dir", type=Path)
@@ -124,7 +236,10 @@ def cmd_check(args: argparse.Namespace) -> int:
     if scenario.graph.pinned:
         print("eigenvalues of L + B: " + " ".join(f"{x:.4f}" for x in sp.h))
         print(f"lambda_min(L + B) = {sp.lambda_min_h:.4f}")
-    print(f"{scenario.source}: OK ({len(scenario.robots)} robots, {scenario.time.ticks} ticks of {scenario.time.dt_s:g} s)")
+    print(
+        f"{scenario.source}: OK ({len(scenario.robots)} robots, {scenario.time.ticks} ticks of "
+        f"{scenario.time.dt_s:g} s)"
+    )
     return 0
 
 
@@ -135,20 +250,33 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario, args.overrides)
     if args.tls is not None:
-        from formation.processes import tls_problems
+        from formation.security import tls_problems
 
         if problems := tls_problems(scenario, args.tls):
             raise ScenarioError(problems, f"--tls {args.tls}")
     run_id = new_run_id()
     run_dir = args.out or default_run_dir(scenario, run_id)
     progress = Progress(scenario.time.dt_s, enabled=not args.quiet)
-    print(f"running {scenario.name} ({len(scenario.robots)} robots, {scenario.time.ticks} ticks), layout {args.layout}, into {run_dir}", file=sys.stderr)
+    print(
+        f"running {scenario.name} ({len(scenario.robots)} robots, {scenario.time.ticks} ticks), "
+        f"layout {args.layout}, into {run_dir}",
+        file=sys.stderr,
+    )
     if args.layout == "inprocess":
         result = run_inprocess(scenario, run_dir, progress=progress, run_id=run_id)
     else:
-        from formation.processes import run_processes
+        from formation.launcher import run_processes
 
-        result = run_processes(scenario, run_dir, progress=progress, run_id=run_id, quiet=args.quiet, router=args.router, auth=args.auth, tls_dir=args.tls)
+        result = run_processes(
+            scenario,
+            run_dir,
+            progress=progress,
+            run_id=run_id,
+            quiet=args.quiet,
+            router=args.router,
+            auth=args.auth,
+            tls_dir=args.tls,
+        )
     return _after_run(result, args)
 
 
@@ -182,7 +310,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from formation.processes import router_main
+    from formation.roles import router_main
 
     try:
         bus = bus_config_from_args(args)
@@ -205,21 +333,31 @@ def cmd_realnet(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, overrides)
     run_dir = args.out or default_run_dir(scenario, new_run_id())
     clock = "lockstep" if not scenario.run.free_running else "free-running"
-    print(f"running {scenario.name} ({len(scenario.robots)} robots, {clock}) over links of {args.delay_ms:g} ms and "
-          f"{args.loss:g} loss, into {run_dir}", file=sys.stderr)
+    print(
+        f"running {scenario.name} ({len(scenario.robots)} robots, {clock}) over links of "
+        f"{args.delay_ms:g} ms and "
+        f"{args.loss:g} loss, into {run_dir}",
+        file=sys.stderr,
+    )
     result = run_realnet(scenario, run_dir, args.delay_ms, args.loss, args.seed)
     return _after_run(result, args)
 
 
 def cmd_secure(args: argparse.Namespace) -> int:
-    from formation.processes import ACL_FILE, CREDENTIALS_FILE, write_security
+    from formation.security import ACL_FILE, CREDENTIALS_FILE, write_security
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
     creds = write_security(scenario, args.out, args.run_id)
     print(f"wrote {args.out / CREDENTIALS_FILE} ({len(creds)} users) and {args.out / ACL_FILE}")
-    print(f"router:  formation router --listen tcp/0.0.0.0:7447 --auth-file {args.out / CREDENTIALS_FILE} --acl-file {args.out / ACL_FILE}")
-    print("each process: --mode client --connect tcp/ROUTER_HOST:7447 --user NAME --password PASSWORD (its line of the credentials file)")
+    print(
+        "router:  formation router --listen tcp/0.0.0.0:7447 --auth-file "
+        f"{args.out / CREDENTIALS_FILE} --acl-file {args.out / ACL_FILE}"
+    )
+    print(
+        "each process: --mode client --connect tcp/ROUTER_HOST:7447 --user NAME --password "
+        "PASSWORD (its line of the credentials file)"
+    )
     return 0
 
 
@@ -249,7 +387,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ScenarioError([f"--seeds must be >= 1 (got {args.seeds})"], "sweep")
     base = load_scenario(args.scenario, args.overrides)
     out = args.out or Path(base.output.dir) / f"sweep-{base.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
-    res = run_sweep(args.scenario, args.grid, args.seeds, out, args.overrides, args.layout, args.workers)
+    res = run_sweep(
+        args.scenario, args.grid, args.seeds, out, args.overrides, args.layout, args.workers
+    )
     print((out / "summary.md").read_text())
     failed = sum(r["status"] != "ok" for r in res["rows"])
     print(f"{len(res['rows'])} runs ({failed} failed); tables and figures in {out}")
@@ -275,7 +415,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
-def _role_setup(args: argparse.Namespace) -> tuple[object, str, object]:
+def _role_setup(args: argparse.Namespace) -> tuple[Scenario, str, BusConfig]:
+    """The scenario, run id and bus configuration of a process of a run, from its flags."""
     from scenarios import load_scenario
 
     overrides = list(args.overrides)
@@ -291,39 +432,64 @@ def _role_setup(args: argparse.Namespace) -> tuple[object, str, object]:
 
 def cmd_plant(args: argparse.Namespace) -> int:
     from formation.launch import default_run_dir
-    from formation.processes import plant_main
     from formation.progress import Progress
+    from formation.roles import plant_main
 
     scenario, run_id, bus = _role_setup(args)
-    run_dir = args.out or default_run_dir(scenario, run_id)  # type: ignore[arg-type]
-    progress = Progress(scenario.time.dt_s, enabled=not args.quiet)  # type: ignore[attr-defined]
+    run_dir = args.out or default_run_dir(scenario, run_id)
+    progress = Progress(scenario.time.dt_s, enabled=not args.quiet)
     if not args.quiet:
-        print(f"plant of {scenario.name} (run {run_id}) writing {run_dir}; waiting for {len(scenario.robots)} agents", file=sys.stderr)  # type: ignore[attr-defined]
-    return plant_main(scenario, run_dir, run_id, bus, progress)  # type: ignore[arg-type]
+        print(
+            f"plant of {scenario.name} (run {run_id}) writing {run_dir}; waiting for "
+            f"{len(scenario.robots)} agents",
+            file=sys.stderr,
+        )
+    return plant_main(scenario, run_dir, run_id, bus, progress)
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    from formation.processes import agent_main
+    from formation.roles import agent_main
 
     scenario, run_id, bus = _role_setup(args)
-    if args.robot not in scenario.ids:  # type: ignore[attr-defined]
-        raise ScenarioError([f"--robot {args.robot!r}: no such robot (robots: {', '.join(scenario.ids)})"], str(args.scenario))  # type: ignore[attr-defined]
-    return agent_main(scenario, args.robot, run_id, bus)  # type: ignore[arg-type]
+    if args.robot not in scenario.ids:
+        raise ScenarioError(
+            [f"--robot {args.robot!r}: no such robot (robots: {', '.join(scenario.ids)})"],
+            str(args.scenario),
+        )
+    return agent_main(scenario, args.robot, run_id, bus)
 
 
 def cmd_reference(args: argparse.Namespace) -> int:
-    from formation.processes import reference_main
+    from formation.roles import reference_main
 
     scenario, run_id, bus = _role_setup(args)
-    if scenario.reference is None:  # type: ignore[attr-defined]
-        raise ScenarioError(["this scenario has no [reference]: there is no reference process to run"], str(args.scenario))
-    return reference_main(scenario, run_id, bus)  # type: ignore[arg-type]
+    if scenario.reference is None:
+        raise ScenarioError(
+            ["this scenario has no [reference]: there is no reference process to run"],
+            str(args.scenario),
+        )
+    return reference_main(scenario, run_id, bus)
 
 
-COMMANDS = {"plant": cmd_plant, "agent": cmd_agent, "reference": cmd_reference, "run": cmd_run, "router": cmd_router, "secure": cmd_secure, "realnet": cmd_realnet, "compose": cmd_compose, "sweep": cmd_sweep, "check": cmd_check, "report": cmd_report, "export": cmd_export}
+COMMANDS = {
+    "plant": cmd_plant,
+    "agent": cmd_agent,
+    "reference": cmd_reference,
+    "run": cmd_run,
+    "router": cmd_router,
+    "secure": cmd_secure,
+    "realnet": cmd_realnet,
+    "compose": cmd_compose,
+    "sweep": cmd_sweep,
+    "check": cmd_check,
+    "report": cmd_report,
+    "export": cmd_export,
+}
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def run(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run the command; its exit status. (``formation.__main__`` calls it once
+    the message path is chosen.)"""
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
@@ -341,7 +507,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"formation {args.command}: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

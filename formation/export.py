@@ -22,7 +22,16 @@ def export_csv(trace: Trace, path: Path) -> int:
             if writer is None:
                 writer = csv.DictWriter(f, fieldnames=list(row))
                 writer.writeheader()
-            writer.writerow({k: ("" if isinstance(v, float) and math.isnan(v) else (repr(float(v)) if isinstance(v, float) else v)) for k, v in row.items()})
+            writer.writerow(
+                {
+                    k: (
+                        ""
+                        if isinstance(v, float) and math.isnan(v)
+                        else (repr(float(v)) if isinstance(v, float) else v)
+                    )
+                    for k, v in row.items()
+                }
+            )
             rows += 1
     return rows
 

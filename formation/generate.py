@@ -11,7 +11,9 @@ import math
 from typing import Any
 
 
-def ring_scenario(n: int, duration_s: float = 5.0, dt_s: float = 0.01, radius_m: float | None = None) -> dict[str, Any]:
+def ring_scenario(
+    n: int, duration_s: float = 5.0, dt_s: float = 0.01, radius_m: float | None = None
+) -> dict[str, Any]:
     if n < 3:
         raise ValueError("a ring needs at least 3 robots")
     radius = radius_m if radius_m is not None else max(2.0, 0.35 * n)
@@ -19,11 +21,17 @@ def ring_scenario(n: int, duration_s: float = 5.0, dt_s: float = 0.01, radius_m:
     for i in range(n):
         a = 2 * math.pi * i / n
         ox, oy = radius * math.cos(a), radius * math.sin(a)
-        robots.append({
-            "id": f"r{i + 1}",
-            "initial": [ox - 0.5 + 0.1 * math.sin(3.1 * i), oy + 0.1 * math.cos(1.7 * i), 0.2 * math.sin(i)],
-            "offset": [ox, oy],
-        })
+        robots.append(
+            {
+                "id": f"r{i + 1}",
+                "initial": [
+                    ox - 0.5 + 0.1 * math.sin(3.1 * i),
+                    oy + 0.1 * math.cos(1.7 * i),
+                    0.2 * math.sin(i),
+                ],
+                "offset": [ox, oy],
+            }
+        )
     edges = []
     for i in range(n):
         for step in (1, 2):

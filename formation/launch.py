@@ -1,4 +1,5 @@
-"""Layouts of a run. ``run_inprocess``: every node in this process over the in-memory bus.
+"""The in-process layout (``run_inprocess``: every node in this process over the in-memory
+bus), and what every layout writes: the plant with its trace, the manifest.
 
 Every layout writes the same run directory::
 
@@ -24,10 +25,10 @@ from agents.node import AgentNode
 from agents.reference import ReferenceNode
 from bus.keys import run_prefix
 from bus.memory import InMemoryBus
-from formation.errors import RunError, ScenarioError
-from plant.native import make_backend
+from plant.backend import make_backend
 from plant.node import PlantNode, ProgressFn
 from plant.trace import STATE_FIELDS, TRACE_FILE, TraceWriter
+from primitives.errors import RunError, ScenarioError
 from scenarios.schema import Scenario
 
 MANIFEST_FILE = "manifest.json"
@@ -87,10 +88,18 @@ def make_plant(
 def versions() -> dict[str, str]:
     from importlib import metadata  # (only the plant writes them: not imported by every process)
 
-    from formation.fastpath import STATUS
+    from formation.message_path import status
 
-    out = {"python": platform.python_version(), "message_path": STATUS}
-    for dist in ("formation-cosim", "numpy", "scipy", "msgpack", "msgspec", "eclipse-zenoh", "fmpy"):
+    out = {"python": platform.python_version(), "message_path": status()}
+    for dist in (
+        "formation-cosim",
+        "numpy",
+        "scipy",
+        "msgpack",
+        "msgspec",
+        "eclipse-zenoh",
+        "fmpy",
+    ):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
@@ -127,7 +136,9 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     return data
 
 
-def plant_manifest(plant: PlantNode, scenario: Scenario, layout: str, run_id: str, prefix: str) -> dict[str, Any]:
+def plant_manifest(
+    plant: PlantNode, scenario: Scenario, layout: str, run_id: str, prefix: str
+) -> dict[str, Any]:
     """What the plant knows of a run, for the manifest."""
     participants = dict(plant.infos)
     participants["plant"] = plant.info(final=True)
@@ -153,8 +164,11 @@ def plant_manifest(plant: PlantNode, scenario: Scenario, layout: str, run_id: st
         "deterministic": not scenario.run.free_running,
         "clock": scenario.run.clock,
         "versions": versions(),
-        "timings": {**plant.timings(), **({"late_ticks": plant.overruns} if plant.free else {})},
-        "rejoins": plant.rejoins,  # restarted controllers: the tick they joined at, the wall-clock wait
+        "timings": {
+            **plant.timings(),
+            **({"late_ticks": plant.times.late_ticks} if plant.free else {}),
+        },
+        "rejoins": plant.rejoins,  # restarted controllers: the tick they joined at, after what wait
         "rejected_messages": rejected,
         # real one-way latency of the bus (monotonic clock; meaningful on one host), per kind,
         # beside the simulated network effects of the scenario (which never depend on it)
@@ -172,7 +186,10 @@ def run_inprocess(
 ) -> RunResult:
     """Run every node in this process through the in-memory transport (same messages)."""
     if scenario.run.free_running:
-        raise ScenarioError(["run.clock = 'wall' (free-running) needs real processes: use the processes layout"], scenario.source)
+        raise ScenarioError(
+            ["run.clock = 'wall' (free-running) needs real processes: use the processes layout"],
+            scenario.source,
+        )
     run_id = run_id or new_run_id()
     prefix = run_prefix(run_id)
     run_dir = run_dir or default_run_dir(scenario, run_id)
@@ -214,7 +231,9 @@ def run_inprocess(
         if not plant.finished:
             failed = [f"{n.name}: {n.error}" for n in nodes if n.error]
             waiting = f"tick {plant.k}" if plant.phase == "running" else plant.phase
-            plant.abort("the run stalled at " + waiting + (" (" + "; ".join(failed) + ")" if failed else ""))
+            plant.abort(
+                "the run stalled at " + waiting + (" (" + "; ".join(failed) + ")" if failed else "")
+            )
         elif plant.status == "ok":
             failed = [f"{n.name}: {n.error}" for n in nodes if n.error]
             if failed:

@@ -97,16 +97,20 @@ def lambda_min_h(scenario: Mapping[str, Any]) -> float:
 
 
 def velocity_error(trace: Trace) -> FloatArray:
-    """max over robots of ||u~||_inf = max(|u~_v|, |u~_w|), the velocity tracking error (ch. 4-5)."""
+    """Velocity tracking error (ch. 4-5): max over robots of ||u~||_inf = max(|u~_v|, |u~_w|)."""
     tel = trace.telemetry
-    return np.asarray(np.nanmax(np.maximum(np.abs(tel["ut_v"]), np.abs(tel["ut_w"])), axis=1), dtype=np.float64)
+    return np.asarray(
+        np.nanmax(np.maximum(np.abs(tel["ut_v"]), np.abs(tel["ut_w"])), axis=1), dtype=np.float64
+    )
 
 
 def disagreement(trace: Trace) -> FloatArray:
     """max_i ||(h_i - p_i) - mean_j (h_j - p_j)||: zero at consensus (on the pattern if any)."""
     p = offsets(trace)
     xi = trace.state[:, :, :2] - (p[None] if p is not None else 0.0)
-    return np.asarray(np.linalg.norm(xi - xi.mean(axis=1, keepdims=True), axis=2).max(axis=1), dtype=np.float64)
+    return np.asarray(
+        np.linalg.norm(xi - xi.mean(axis=1, keepdims=True), axis=2).max(axis=1), dtype=np.float64
+    )
 
 
 def sweep_metrics(summary: dict[str, Any]) -> dict[str, float]:
@@ -148,22 +152,32 @@ def follower_summary(trace: Trace, threshold_m: float = 0.02) -> dict[str, Any]:
         }
         if math.isfinite(first_event):
             after = t >= first_event
-            out[rid][f"recovery_s<{threshold_m:g}"] = settling_time(t[after], col[after], threshold_m) - first_event
+            out[rid][f"recovery_s<{threshold_m:g}"] = (
+                settling_time(t[after], col[after], threshold_m) - first_event
+            )
     return out
 
 
 def message_ages(trace: Trace) -> dict[str, dict[str, float]]:
     """Free-running runs: how old (in ticks) the inputs were when used, p50/p99/max: the
     command the plant applied, the neighbours' states and the reference the controllers used."""
-    groups = {"command": [a for k, a in trace.telemetry.items() if k == "cmd_age_ticks"],
-              "neighbours": [a for k, a in trace.telemetry.items() if k.startswith("age_") and k != "age_reference"],
-              "reference": [a for k, a in trace.telemetry.items() if k == "age_reference"]}
+    groups = {
+        "command": [a for k, a in trace.telemetry.items() if k == "cmd_age_ticks"],
+        "neighbours": [
+            a for k, a in trace.telemetry.items() if k.startswith("age_") and k != "age_reference"
+        ],
+        "reference": [a for k, a in trace.telemetry.items() if k == "age_reference"],
+    }
     out = {}
     for name, cols in groups.items():
         flat = np.concatenate([c.ravel() for c in cols]) if cols else np.zeros(0)
         flat = flat[~np.isnan(flat)]
         if len(flat):
-            out[name] = {"p50": float(np.percentile(flat, 50)), "p99": float(np.percentile(flat, 99)), "max": float(flat.max())}
+            out[name] = {
+                "p50": float(np.percentile(flat, 50)),
+                "p99": float(np.percentile(flat, 99)),
+                "max": float(flat.max()),
+            }
     return out
 
 
@@ -177,7 +191,9 @@ def summarize(trace: Trace) -> dict[str, Any]:
         "duration_s": float(t[-1]) if len(t) else 0.0,
         "peak_abs_v_mps": float(np.abs(trace.state[:, :, 3]).max()) if len(t) else math.nan,
         "peak_abs_w_radps": float(np.abs(trace.state[:, :, 4]).max()) if len(t) else math.nan,
-        "peak_abs_command": [float(x) for x in np.abs(trace.command).max(axis=(0, 1))] if len(t) else [],
+        "peak_abs_command": [float(x) for x in np.abs(trace.command).max(axis=(0, 1))]
+        if len(t)
+        else [],
     }
     if trace.note:
         out["trace_note"] = trace.note
@@ -212,9 +228,7 @@ def summarize(trace: Trace) -> dict[str, Any]:
     out["final"] = {k: float(errs[k][-1]) for k in THRESHOLDS}
     late = t >= 0.75 * t[-1]
     out["max_last_quarter"] = {k: float(errs[k][late].max()) for k in THRESHOLDS}
-    out["settling_s"] = {
-        f"{k}<{v:g}": settling_time(t, errs[k], v) for k, v in THRESHOLDS.items()
-    }
+    out["settling_s"] = {f"{k}<{v:g}": settling_time(t, errs[k], v) for k, v in THRESHOLDS.items()}
     lam = lambda_min_h(trace.scenario)
     out["lambda_min_h"] = lam
     out["decay_rate_2_15s"] = decay_rate(t, errs["pattern_m"])

@@ -91,7 +91,10 @@ class Emulator:
             fh, fs = open_tun(h), open_tun(s)
             self._fds[fh] = Direction(fs)
             self._fds[fs] = Direction(fh)
-            for dev, where, mine, peer in ((h, self.hub, hub_address(i), spoke_address(i)), (s, ns, spoke_address(i), hub_address(i))):
+            for dev, where, mine, peer in (
+                (h, self.hub, hub_address(i), spoke_address(i)),
+                (s, ns, spoke_address(i), hub_address(i)),
+            ):
                 ip("link", "set", dev, "netns", where)
                 ip("-n", where, "addr", "add", mine, "peer", peer, "dev", dev)
                 ip("-n", where, "link", "set", dev, "up")
@@ -130,7 +133,10 @@ class Emulator:
                     pass  # the interface went down: the packet is lost, as on a wire
 
     def counters(self) -> dict[str, int]:
-        return {"forwarded": sum(d.forwarded for d in self._fds.values()), "dropped": sum(d.dropped for d in self._fds.values())}
+        return {
+            "forwarded": sum(d.forwarded for d in self._fds.values()),
+            "dropped": sum(d.dropped for d in self._fds.values()),
+        }
 
     def close(self) -> None:
         for fd in self._fds:
@@ -151,11 +157,20 @@ def link_problems(delay_ms: float, loss: float) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m formation.netemu", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m formation.netemu", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("--hub", required=True, help="the hub's network namespace")
     p.add_argument("--spokes", required=True, help="comma-separated namespaces, robot 1 first")
-    p.add_argument("--delay-ms", type=float, default=0.0, help="one-way delay of every link, each direction")
-    p.add_argument("--loss", type=float, default=0.0, help="probability that a packet is dropped, each direction")
+    p.add_argument(
+        "--delay-ms", type=float, default=0.0, help="one-way delay of every link, each direction"
+    )
+    p.add_argument(
+        "--loss",
+        type=float,
+        default=0.0,
+        help="probability that a packet is dropped, each direction",
+    )
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     if problems := link_problems(a.delay_ms, a.loss):

@@ -10,7 +10,9 @@ from typing import TextIO
 class Progress:
     """Redraws one line on a terminal; prints a line every few seconds elsewhere."""
 
-    def __init__(self, dt_s: float, label: str = "", stream: TextIO | None = None, enabled: bool = True) -> None:
+    def __init__(
+        self, dt_s: float, label: str = "", stream: TextIO | None = None, enabled: bool = True
+    ) -> None:
         self.dt_s = dt_s
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
@@ -22,7 +24,8 @@ class Progress:
         if not self.enabled:
             return
         pct = 100.0 * k / max(last, 1)
-        text = f"{self.label}tick {k}/{last} ({pct:5.1f} %)  t = {k * self.dt_s:8.2f} s  {rate:8.0f} ticks/s"
+        t = k * self.dt_s
+        text = f"{self.label}tick {k}/{last} ({pct:5.1f} %)  t = {t:8.2f} s  {rate:8.0f} ticks/s"
         if self.tty:
             self.stream.write("\r" + text + ("\n" if k >= last else ""))
             self.stream.flush()

@@ -22,10 +22,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Self
 
-from formation.errors import CosimError
 from formation.launch import RunResult, new_run_id, write_manifest
+from formation.launcher import process_specs, supervise, write_scenario_files
 from formation.netemu import hub_address, ip
-from formation.processes import process_specs, router_plan, supervise, write_scenario_files
+from formation.plans import router_plan
+from primitives.errors import CosimError
 from scenarios.schema import Scenario
 
 ROUTER_PORT = 7447
@@ -67,7 +68,12 @@ class Namespaces:
 
 
 def run_realnet(
-    scenario: Scenario, run_dir: Path, delay_ms: float, loss: float, seed: int = 0, quiet: bool = True
+    scenario: Scenario,
+    run_dir: Path,
+    delay_ms: float,
+    loss: float,
+    seed: int = 0,
+    quiet: bool = True,
 ) -> RunResult:
     """Run ``scenario`` with every robot behind its own emulated link of ``delay_ms`` one-way
     delay and ``loss`` packet loss (each direction)."""
@@ -78,19 +84,38 @@ def run_realnet(
     scenario_file = write_scenario_files(scenario, run_dir)
     with Namespaces(len(scenario.ids)) as ns:
         emu = subprocess.Popen(
-            [sys.executable, "-m", "formation.netemu", "--hub", ns.hub, "--spokes", ",".join(ns.spokes),
-             "--delay-ms", str(delay_ms), "--loss", str(loss), "--seed", str(seed)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            [
+                sys.executable,
+                "-m",
+                "formation.netemu",
+                "--hub",
+                ns.hub,
+                "--spokes",
+                ",".join(ns.spokes),
+                "--delay-ms",
+                str(delay_ms),
+                "--loss",
+                str(loss),
+                "--seed",
+                str(seed),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         try:
             line = emu.stdout.readline().strip() if emu.stdout else ""
             if line != "ready":
                 emu.kill()
-                raise CosimError(f"the network emulator did not start: {line} {emu.communicate()[1].strip()}")
+                raise CosimError(
+                    f"the network emulator did not start: {line} {emu.communicate()[1].strip()}"
+                )
             plan = router_plan(scenario, host="127.0.0.1", port=ROUTER_PORT)
             plan["router"] = replace(plan["router"], listen=(f"tcp/0.0.0.0:{ROUTER_PORT}",))
             for i, r in enumerate(scenario.ids, start=1):
-                plan[f"agent-{r}"] = replace(plan[f"agent-{r}"], connect=(f"tcp/{hub_address(i)}:{ROUTER_PORT}",))
+                plan[f"agent-{r}"] = replace(
+                    plan[f"agent-{r}"], connect=(f"tcp/{hub_address(i)}:{ROUTER_PORT}",)
+                )
             specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet=quiet)
             where = {f"agent-{r}": ns.spokes[i] for i, r in enumerate(scenario.ids)}
             for sp in specs:
@@ -104,7 +129,12 @@ def run_realnet(
     for ln in out.splitlines():
         if ln.startswith("{"):
             counters = json.loads(ln)
-    result.manifest["network_emulator"] = {"delay_ms": delay_ms, "loss": loss, "seed": seed, **counters,
-                                           "topology": "hub (router, plant, reference) and one namespace per robot, one link each"}
+    result.manifest["network_emulator"] = {
+        "delay_ms": delay_ms,
+        "loss": loss,
+        "seed": seed,
+        **counters,
+        "topology": "hub (router, plant, reference) and one namespace per robot, one link each",
+    }
     write_manifest(run_dir, result.manifest)
     return result

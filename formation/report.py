@@ -7,8 +7,8 @@ Chapter-3-style runs (a reference and a pattern) get:
 - fig3_7_headings.png: w_i - w0 and theta_i - theta0;
 - errors.png: pattern, centroid, heading errors on a log scale.
 Chapter-2-style runs (leader-follower telemetry) get:
-- fig2_3_7_trajectories.png: the paths, the leader's thick, with formation snapshots (Figs. 2.3, 2.7);
-- fig2_4_11_tracking_errors.png: e_x, e_y, e_theta and ||p^d - p|| of each follower (Figs. 2.4, 2.11);
+- fig2_3_7_trajectories.png: the paths (the leader's thick), formation snapshots (Figs. 2.3, 2.7);
+- fig2_4_11_tracking_errors.png: e_x, e_y, e_theta, ||p^d - p|| of each follower (Figs. 2.4, 2.11);
 - fig2_5_10_velocities.png: v and w of every robot (Figs. 2.5, 2.10);
 - fig2_6_9_reference_turn_rate.png: w^d_j against the leader's w, and w^d_j - w_L (Figs. 2.6, 2.9).
 Every run gets velocities.png (v and w of every robot). With several runs, ``compare_*.png``
@@ -69,7 +69,13 @@ def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
             ax.plot([a[0], b[0]], [a[1], b[1]], color="0.6", lw=0.6)
         ax.plot(h[i, :, 0], h[i, :, 1], "o", ms=4, color="C3")
         ax.plot(ref[i, 0], ref[i, 1], "k*", ms=8)
-        ax.annotate(f"{t[i]:.0f} s", (ref[i, 0], ref[i, 1]), textcoords="offset points", xytext=(4, 6), fontsize=8)
+        ax.annotate(
+            f"{t[i]:.0f} s",
+            (ref[i, 0], ref[i, 1]),
+            textcoords="offset points",
+            xytext=(4, 6),
+            fontsize=8,
+        )
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -183,7 +189,13 @@ def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Pa
             a, b = trace.state[i, i_lead], trace.state[i, j]
             ax.plot([a[0], b[0]], [a[1], b[1]], color="0.55", lw=0.7)
         ax.plot(trace.state[i, :, 0], trace.state[i, :, 1], "o", ms=3.5, color="C3")
-        ax.annotate(f"{t[i]:.0f} s", trace.state[i, lead, :2], textcoords="offset points", xytext=(4, 6), fontsize=8)
+        ax.annotate(
+            f"{t[i]:.0f} s",
+            trace.state[i, lead, :2],
+            textcoords="offset points",
+            xytext=(4, 6),
+            fontsize=8,
+        )
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -267,9 +279,24 @@ def figures_torque(trace: Trace, out: Path, label: str = "") -> list[Path]:
     axes[0].legend(fontsize=7, ncol=3)
     axes[0].set_title(f"{label}wheel torques")
     written.append(_save(fig, out / "torques.png"))
-    names = [n for n in ("m_hat", "I0_hat", "md_hat", "fv_v_hat", "fv_w_hat", "fc_v_hat", "fc_w_hat", "W_norm") if n in tel]
+    names = [
+        n
+        for n in (
+            "m_hat",
+            "I0_hat",
+            "md_hat",
+            "fv_v_hat",
+            "fv_w_hat",
+            "fc_v_hat",
+            "fc_w_hat",
+            "W_norm",
+        )
+        if n in tel
+    ]
     if names:
-        fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.8 * len(names) + 1), sharex=True, squeeze=False)
+        fig, axes = plt.subplots(
+            len(names), 1, figsize=(8, 1.8 * len(names) + 1), sharex=True, squeeze=False
+        )
         for ax, n in zip(axes[:, 0], names):
             for j in range(len(trace.robots)):
                 ax.plot(t, tel[n][:, j], lw=0.8)
@@ -304,16 +331,26 @@ def _save(fig: Any, path: Path) -> Path:
 
 def summary_table(summary: dict[str, Any]) -> str:
     """A short plain-text table of the summary."""
-    lines = [f"run of {summary.get('scenario')}: {summary.get('ticks')} ticks, {summary.get('duration_s'):g} s"
-             + ("" if summary.get("complete") else "  (INCOMPLETE)")]
+    lines = [
+        f"run of {summary.get('scenario')}: {summary.get('ticks')} ticks, "
+        f"{summary.get('duration_s'):g} s" + ("" if summary.get("complete") else "  (INCOMPLETE)")
+    ]
     if "settling_s" in summary:
         lines.append(f"  {'error':<18}{'initial':>12}{'final':>12}{'settling':>12}")
         for (key, thr), (_, ts) in zip(
-            (("pattern_m", "2 cm"), ("centroid_m", "1 cm"), ("heading_rad", "0.01 rad"), ("turn_rate_radps", "0.01 rad/s")),
+            (
+                ("pattern_m", "2 cm"),
+                ("centroid_m", "1 cm"),
+                ("heading_rad", "0.01 rad"),
+                ("turn_rate_radps", "0.01 rad/s"),
+            ),
             summary["settling_s"].items(),
         ):
             tsx = "never" if not math.isfinite(ts) else f"{ts:.2f} s"
-            lines.append(f"  {key:<18}{summary['initial'][key]:>12.4g}{summary['final'][key]:>12.3g}{tsx:>12}  (< {thr})")
+            lines.append(
+                f"  {key:<18}{summary['initial'][key]:>12.4g}{summary['final'][key]:>12.3g}"
+                f"{tsx:>12}  (< {thr})"
+            )
         rate = summary.get("decay_rate_2_15s", math.nan)
         lam = summary.get("alpha_lambda_min_h")
         extra = f" (alpha*lambda_min(L+B) = {lam:.4f})" if lam is not None else ""
@@ -322,17 +359,34 @@ def summary_table(summary: dict[str, Any]) -> str:
         settle = next(v for k, v in f.items() if k.startswith("settling_s"))
         rec = next((v for k, v in f.items() if k.startswith("recovery_s")), None)
         tx = "never" if not math.isfinite(settle) else f"{settle:.2f} s"
-        rx = "" if rec is None else ("  recovery never" if not math.isfinite(rec) else f"  recovery {rec:.2f} s")
+        rx = (
+            ""
+            if rec is None
+            else ("  recovery never" if not math.isfinite(rec) else f"  recovery {rec:.2f} s")
+        )
         u0 = ", ".join(f"{x:.2f}" for x in f["initial_command"])
-        lines.append(f"  follower {rid:<4} ||p^d - p|| < 2 cm at {tx:>8}{rx}; final {f['final_m']:.2g} m; initial (v, w) = ({u0}); peak |w| {f['peak_abs_w_radps']:.2f}")
+        lines.append(
+            f"  follower {rid:<4} ||p^d - p|| < 2 cm at {tx:>8}{rx}; final {f['final_m']:.2g} m; "
+            f"initial (v, w) = ({u0}); peak |w| {f['peak_abs_w_radps']:.2f}"
+        )
     ve = summary.get("velocity_error")
     if ve:
         s = ve["settling_s<0.01"]
-        lines.append(f"  velocity error |u~|_inf: {ve['initial']:.3g} at t = 0, < 0.01 from {'never' if not math.isfinite(s) else f'{s:.2f} s'};"
-                     f" last third |u~_v| <= {ve['max_abs_ut_v_last_third']:.2g}, |u~_w| <= {ve['max_abs_ut_w_last_third']:.2g}; peak torque {ve['peak_abs_torque_nm']:.3g} N m")
-    lines.append(f"  peak |v| = {summary.get('peak_abs_v_mps', math.nan):.3g} m/s, peak |w| = {summary.get('peak_abs_w_radps', math.nan):.3g} rad/s")
+        lines.append(
+            f"  velocity error |u~|_inf: {ve['initial']:.3g} at t = 0, < 0.01 from "
+            f"{'never' if not math.isfinite(s) else f'{s:.2f} s'};"
+            f" last third |u~_v| <= {ve['max_abs_ut_v_last_third']:.2g}, |u~_w| <= "
+            f"{ve['max_abs_ut_w_last_third']:.2g}; peak torque {ve['peak_abs_torque_nm']:.3g} N m"
+        )
+    lines.append(
+        f"  peak |v| = {summary.get('peak_abs_v_mps', math.nan):.3g} m/s, peak |w| = "
+        f"{summary.get('peak_abs_w_radps', math.nan):.3g} rad/s"
+    )
     for name, a in summary.get("message_age_ticks", {}).items():
-        lines.append(f"  free-running: age of {name} when used: p50 {a['p50']:g}, p99 {a['p99']:g}, max {a['max']:g} ticks")
+        lines.append(
+            f"  free-running: age of {name} when used: p50 {a['p50']:g}, p99 {a['p99']:g}, max "
+            f"{a['max']:g} ticks"
+        )
     if summary.get("trace_note"):
         lines.append(f"  note: {summary['trace_note']}")
     if summary.get("aborted"):
@@ -340,7 +394,9 @@ def summary_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def report(run_dirs: Sequence[Path], out: Path | None = None) -> tuple[list[dict[str, Any]], list[Path]]:
+def report(
+    run_dirs: Sequence[Path], out: Path | None = None
+) -> tuple[list[dict[str, Any]], list[Path]]:
     """Write summary.json and figures for each run (into its own directory, or ``out``)."""
     summaries = []
     written: list[Path] = []

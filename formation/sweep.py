@@ -1,6 +1,7 @@
 """``formation sweep``: a scenario over a grid of overrides and seeds.
 
-    formation sweep ch3_consensus --grid network.delay=0,1,2,5,10 --grid network.loss=0,0.1,0.3 --seeds 3
+    formation sweep ch3_consensus --grid network.delay=0,1,2,5,10 --grid network.loss=0,0.1,0.3 \\
+        --seeds 3
 
 Each run is an ordinary run directory under OUT/runs/ (resumable: a run with a summary is not
 run again). OUT/results.csv has one row per run (grid values, seed, metrics); OUT/summary.csv
@@ -25,9 +26,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from formation.errors import ScenarioError
+from primitives.errors import ScenarioError
 
-MAIN_METRICS = ("pattern_m_max_last_quarter", "centroid_m_max_last_quarter", "settling_pattern_m_s", "disagreement_final")
+MAIN_METRICS = (
+    "pattern_m_max_last_quarter",
+    "centroid_m_max_last_quarter",
+    "settling_pattern_m_s",
+    "disagreement_final",
+)
 
 
 def parse_grid(items: Sequence[str]) -> list[tuple[str, list[str]]]:
@@ -87,17 +93,28 @@ def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
     if summary_file.exists():
         summary = json.loads(summary_file.read_text())
         if summary.get("complete"):
-            return {"run_dir": run_dir, "metrics": sweep_metrics(summary), "status": "ok", "cached": True}
+            return {
+                "run_dir": run_dir,
+                "metrics": sweep_metrics(summary),
+                "status": "ok",
+                "cached": True,
+            }
     scenario = load_scenario(scenario_arg, overrides)
     if layout == "processes":
-        from formation.processes import run_processes
+        from formation.launcher import run_processes
 
         result = run_processes(scenario, out, quiet=True)
     else:
         result = run_inprocess(scenario, out)
     summary = summarize(Trace.load(out))
     summary_file.write_text(json.dumps(summary, indent=2) + "\n")
-    return {"run_dir": run_dir, "metrics": sweep_metrics(summary), "status": result.status, "error": result.error, "cached": False}
+    return {
+        "run_dir": run_dir,
+        "metrics": sweep_metrics(summary),
+        "status": result.status,
+        "error": result.error,
+        "cached": False,
+    }
 
 
 def run_sweep(
@@ -116,7 +133,9 @@ def run_sweep(
     grid = parse_grid(grid_items)
     pts = points(grid, seeds)
     problems = []
-    for p in pts[: max(1, len(pts) // max(1, seeds or 1))] if seeds else pts:  # validate each grid point once
+    for p in (
+        pts[: max(1, len(pts) // max(1, seeds or 1))] if seeds else pts
+    ):  # validate each grid point once
         try:
             load_scenario(scenario_arg, [*base_overrides, *p.overrides])
         except ScenarioError as exc:
@@ -124,7 +143,10 @@ def run_sweep(
     if problems:
         raise ScenarioError(sorted(set(problems)), str(scenario_arg))
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(str(scenario_arg), [*base_overrides, *p.overrides], str(out / "runs" / p.slug), layout) for p in pts]
+    jobs = [
+        (str(scenario_arg), [*base_overrides, *p.overrides], str(out / "runs" / p.slug), layout)
+        for p in pts
+    ]
     workers = workers or (1 if layout == "processes" else max(1, os.cpu_count() or 1))
     results: list[dict[str, Any]] = [{}] * len(jobs)
     t0 = time.monotonic()
@@ -137,7 +159,10 @@ def run_sweep(
             if progress:
                 el = time.monotonic() - t0
                 eta = el / done * (len(jobs) - done)
-                sys.stderr.write(f"\rsweep: {done}/{len(jobs)} runs ({100 * done / len(jobs):3.0f} %), {el:5.0f} s elapsed, about {eta:4.0f} s left ")
+                sys.stderr.write(
+                    f"\rsweep: {done}/{len(jobs)} runs ({100 * done / len(jobs):3.0f} %), "
+                    f"{el:5.0f} s elapsed, about {eta:4.0f} s left "
+                )
                 sys.stderr.flush()
     if progress:
         sys.stderr.write("\n")
@@ -177,20 +202,30 @@ def summarize_points(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> lis
             vals = np.array([float(r.get(m, math.nan)) for r in rs])
             finite = vals[np.isfinite(vals)]
             row[f"{m}_mean"] = float(finite.mean()) if len(finite) else math.nan
-            row[f"{m}_std"] = float(finite.std()) if len(finite) > 1 else 0.0 if len(finite) else math.nan
+            row[f"{m}_std"] = (
+                float(finite.std()) if len(finite) > 1 else 0.0 if len(finite) else math.nan
+            )
             row[f"{m}_never"] = int(len(vals) - len(finite))
         out.append(row)
     return out
 
 
-def write_tables(out: Path, rows: Sequence[dict[str, Any]], summary: Sequence[dict[str, Any]], keys: Sequence[str]) -> None:
+def write_tables(
+    out: Path,
+    rows: Sequence[dict[str, Any]],
+    summary: Sequence[dict[str, Any]],
+    keys: Sequence[str],
+) -> None:
     for name, data in (("results.csv", rows), ("summary.csv", summary)):
         with open(out / name, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(data[0]))
             w.writeheader()
             w.writerows(data)
     shown = [m for m in MAIN_METRICS if f"{m}_mean" in summary[0]]
-    lines = ["| " + " | ".join([*keys, "runs", *shown]) + " |", "|" + "---|" * (len(keys) + 1 + len(shown))]
+    lines = [
+        "| " + " | ".join([*keys, "runs", *shown]) + " |",
+        "|" + "---|" * (len(keys) + 1 + len(shown)),
+    ]
     for r in summary:
         cells = [str(r[k]) for k in keys] + [str(r["runs"])]
         for m in shown:
@@ -203,7 +238,9 @@ def write_tables(out: Path, rows: Sequence[dict[str, Any]], summary: Sequence[di
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
-def plot_sweep(out: Path, summary: Sequence[dict[str, Any]], grid: Sequence[tuple[str, list[str]]]) -> list[Path]:
+def plot_sweep(
+    out: Path, summary: Sequence[dict[str, Any]], grid: Sequence[tuple[str, list[str]]]
+) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -213,9 +250,13 @@ def plot_sweep(out: Path, summary: Sequence[dict[str, Any]], grid: Sequence[tupl
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     written = []
-    shown = [m for m in MAIN_METRICS if f"{m}_mean" in summary[0] and any(math.isfinite(r[f"{m}_mean"]) for r in summary)]
+    shown = [
+        m
+        for m in MAIN_METRICS
+        if f"{m}_mean" in summary[0] and any(math.isfinite(r[f"{m}_mean"]) for r in summary)
+    ]
     if len(grid) == 1:
-        (k, vs), = grid
+        ((k, vs),) = grid
         x = np.arange(len(vs))
         for m in shown:
             fig, ax = plt.subplots(figsize=(7, 4))
@@ -248,7 +289,15 @@ def plot_sweep(out: Path, summary: Sequence[dict[str, Any]], grid: Sequence[tupl
             ax.set_xlabel(k1)
             ax.set_ylabel(k2)
             for (i, j), val in np.ndenumerate(z):
-                ax.text(j, i, "n/a" if not math.isfinite(val) else f"{val:.2g}", ha="center", va="center", color="w", fontsize=8)
+                ax.text(
+                    j,
+                    i,
+                    "n/a" if not math.isfinite(val) else f"{val:.2g}",
+                    ha="center",
+                    va="center",
+                    color="w",
+                    fontsize=8,
+                )
             fig.colorbar(im, ax=ax, label=("log10 " if data is not z else "") + m)
             ax.set_title(f"{m} (mean over seeds)")
             fig.tight_layout()

@@ -38,14 +38,22 @@ class DynamicParams:
     @classmethod
     def of(cls, p: Mapping[str, float]) -> DynamicParams:
         return cls(
-            p["mass_kg"], p["inertia_kgm2"], p["wheel_radius_m"], p["half_axle_m"], p["d_m"],
-            (p["friction_viscous_v"], p["friction_viscous_w"]), (p["friction_coulomb_v"], p["friction_coulomb_w"]),
-            (p["disturbance_v_nm"], p["disturbance_w_nm"]), (p["disturbance_v_omega_radps"], p["disturbance_w_omega_radps"]),
+            p["mass_kg"],
+            p["inertia_kgm2"],
+            p["wheel_radius_m"],
+            p["half_axle_m"],
+            p["d_m"],
+            (p["friction_viscous_v"], p["friction_viscous_w"]),
+            (p["friction_coulomb_v"], p["friction_coulomb_w"]),
+            (p["disturbance_v_nm"], p["disturbance_w_nm"]),
+            (p["disturbance_v_omega_radps"], p["disturbance_w_omega_radps"]),
         )
 
 
 def disturbance(p: DynamicParams, t: float) -> tuple[float, float]:
-    return p.dist_amp[0] * math.sin(p.dist_omega[0] * t), p.dist_amp[1] * math.cos(p.dist_omega[1] * t)
+    return p.dist_amp[0] * math.sin(p.dist_omega[0] * t), p.dist_amp[1] * math.cos(
+        p.dist_omega[1] * t
+    )
 
 
 def friction(p: DynamicParams, v: float, w: float) -> tuple[float, float]:
@@ -55,7 +63,9 @@ def friction(p: DynamicParams, v: float, w: float) -> tuple[float, float]:
     )
 
 
-def dynamic(p: DynamicParams, tau_r: float, tau_l: float) -> Callable[[float, tuple[float, ...]], tuple[float, ...]]:
+def dynamic(
+    p: DynamicParams, tau_r: float, tau_l: float
+) -> Callable[[float, tuple[float, ...]], tuple[float, ...]]:
     """f(t, state) with the wheel torques held."""
     force = (tau_r + tau_l) / p.r
     torque = p.R * (tau_r - tau_l) / p.r

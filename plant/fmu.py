@@ -18,10 +18,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from formation.errors import FmuCallError, PlantError, ScenarioError
+from primitives.errors import FmuCallError, PlantError, ScenarioError
 from scenarios.schema import RobotSpec
 
-ROLES = {"inputs": ("u1", "u2"), "outputs": ("x", "y", "theta", "v", "w"), "initial": ("x", "y", "theta", "v", "w")}
+ROLES = {
+    "inputs": ("u1", "u2"),
+    "outputs": ("x", "y", "theta", "v", "w"),
+    "initial": ("x", "y", "theta", "v", "w"),
+}
 
 
 def fmu_path(spec: RobotSpec) -> Path:
@@ -63,9 +67,14 @@ def check_fmu(spec: RobotSpec) -> list[str]:
         return [f"{where}.fmu: {path.name} is not a readable FMU ({type(exc).__name__}: {exc})"]
     problems = []
     if md.fmiVersion not in ("2.0", "3.0"):
-        problems.append(f"{where}.fmu: FMI {md.fmiVersion} is not supported (2.0 or 3.0 co-simulation)")
+        problems.append(
+            f"{where}.fmu: FMI {md.fmiVersion} is not supported (2.0 or 3.0 co-simulation)"
+        )
     if md.coSimulation is None:
-        problems.append(f"{where}.fmu: {path.name} has no co-simulation interface (model exchange only is not supported)")
+        problems.append(
+            f"{where}.fmu: {path.name} has no co-simulation interface (model exchange only is not "
+            "supported)"
+        )
     variables = {v.name: v for v in md.modelVariables}
     mapping = resolve_mapping(spec)
     for section, roles in ROLES.items():
@@ -73,22 +82,40 @@ def check_fmu(spec: RobotSpec) -> list[str]:
         for role in roles:
             if role not in entries:
                 problems.append(f"{where}.fmu_map.{section}.{role}: not mapped")
-    wanted = {"inputs": ("input",), "outputs": ("output",), "initial": ("parameter", "input"), "parameters": ("parameter",),
-              "substeps": ("parameter",), "displace": ("input",)}
+    wanted = {
+        "inputs": ("input",),
+        "outputs": ("output",),
+        "initial": ("parameter", "input"),
+        "parameters": ("parameter",),
+        "substeps": ("parameter",),
+        "displace": ("input",),
+    }
     for section, entries in mapping.items():
         if section not in wanted:
-            problems.append(f"{where}.fmu_map.{section}: unknown section (inputs, outputs, initial, parameters, substeps, displace)")
+            problems.append(
+                f"{where}.fmu_map.{section}: unknown section (inputs, outputs, initial, "
+                "parameters, substeps, displace)"
+            )
             continue
         for role, name in entries.items():
             v = variables.get(name)
             if v is None:
-                problems.append(f"{where}.fmu_map.{section}.{role}: {path.name} has no variable {name!r}")
+                problems.append(
+                    f"{where}.fmu_map.{section}.{role}: {path.name} has no variable {name!r}"
+                )
             elif v.type not in ("Real", "Float64"):
-                problems.append(f"{where}.fmu_map.{section}.{role}: {name!r} is {v.type}, not Real (Float64)")
+                problems.append(
+                    f"{where}.fmu_map.{section}.{role}: {name!r} is {v.type}, not Real (Float64)"
+                )
             elif v.causality not in wanted[section]:
-                problems.append(f"{where}.fmu_map.{section}.{role}: {name!r} has causality {v.causality!r}, not {' or '.join(wanted[section])}")
+                problems.append(
+                    f"{where}.fmu_map.{section}.{role}: {name!r} has causality {v.causality!r}, "
+                    f"not {' or '.join(wanted[section])}"
+                )
             if section == "parameters" and role not in spec.params:
-                problems.append(f"{where}.fmu_map.parameters.{role}: not a parameter of model {spec.model!r}")
+                problems.append(
+                    f"{where}.fmu_map.parameters.{role}: not a parameter of model {spec.model!r}"
+                )
     return problems
 
 
@@ -110,12 +137,21 @@ class FmuRobot:
         self.vr_in = [vr[m["inputs"][r]] for r in ROLES["inputs"]]
         self.vr_out = [vr[m["outputs"][r]] for r in ROLES["outputs"]]
         disp = m.get("displace", {})
-        self.vr_displace = [vr[disp[r]] for r in ("dx", "dy", "dtheta")] if all(r in disp for r in ("dx", "dy", "dtheta")) else None
+        self.vr_displace = (
+            [vr[disp[r]] for r in ("dx", "dy", "dtheta")]
+            if all(r in disp for r in ("dx", "dy", "dtheta"))
+            else None
+        )
         self._pending: tuple[float, float, float] | None = None
         self.tick = 0
         self.fmu: Any = None
         cs = self.md.coSimulation
-        kwargs = {"guid": self.md.guid, "unzipDirectory": self._dir, "modelIdentifier": cs.modelIdentifier, "instanceName": spec.id}
+        kwargs = {
+            "guid": self.md.guid,
+            "unzipDirectory": self._dir,
+            "modelIdentifier": cs.modelIdentifier,
+            "instanceName": spec.id,
+        }
         if self.md.fmiVersion == "3.0":
             from fmpy.fmi3 import FMU3Slave
 
@@ -150,11 +186,18 @@ class FmuRobot:
             return getattr(self.fmu, name)(*args, **kwargs)
         except FMICallException as exc:
             raise FmuCallError(
-                f"robot {self.robot_id}: FMU {self.path.name}: {exc.function} returned status {exc.status} at tick {self.tick}",
-                function=str(exc.function), status=str(exc.status),
+                f"robot {self.robot_id}: FMU {self.path.name}: {exc.function} returned status "
+                f"{exc.status} at tick {self.tick}",
+                function=str(exc.function),
+                status=str(exc.status),
             ) from None
         except OSError as exc:
-            raise FmuCallError(f"robot {self.robot_id}: FMU {self.path.name}: {name} failed at tick {self.tick}: {exc}", function=name, status="error") from None
+            raise FmuCallError(
+                f"robot {self.robot_id}: FMU {self.path.name}: {name} failed at tick {self.tick}: "
+                f"{exc}",
+                function=name,
+                status="error",
+            ) from None
 
     def _set(self, refs: list[int], values: list[float]) -> None:
         self._call("setFloat64" if self.md.fmiVersion == "3.0" else "setReal", refs, values)
@@ -179,7 +222,10 @@ class FmuRobot:
         """Move the robot: the FMU adds it to its pose at the start of its next step (the plant
         measures the displaced pose now, as it does for native robots)."""
         if self.vr_displace is None:
-            raise PlantError(f"robot {self.robot_id}: its FMU {self.path.name} has no displacement inputs (map fmu_map.displace dx, dy, dtheta)")
+            raise PlantError(
+                f"robot {self.robot_id}: its FMU {self.path.name} has no displacement inputs (map "
+                "fmu_map.displace dx, dy, dtheta)"
+            )
         x, y, th, v, w = self._last
         self._last = (x + dx, y + dy, th + dtheta, v, w)
         self._pending = (dx, dy, dtheta)

@@ -17,7 +17,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from formation.errors import PlantError
+from primitives.errors import PlantError
 
 SRC = Path(__file__).resolve().parent / "fmu_src" / "robot.c"
 
@@ -102,10 +102,19 @@ BUILTIN_MAP: dict[str, dict[str, dict[str, str]]] = {
     "dynamic": {
         "inputs": {"u1": "tau_r", "u2": "tau_l"},
         "parameters": {
-            "d_m": "d", "mass_kg": "m", "inertia_kgm2": "I0", "wheel_radius_m": "r", "half_axle_m": "R",
-            "friction_viscous_v": "fv_v", "friction_viscous_w": "fv_w", "friction_coulomb_v": "fc_v",
-            "friction_coulomb_w": "fc_w", "disturbance_v_nm": "dist_v", "disturbance_v_omega_radps": "dist_v_omega",
-            "disturbance_w_nm": "dist_w", "disturbance_w_omega_radps": "dist_w_omega",
+            "d_m": "d",
+            "mass_kg": "m",
+            "inertia_kgm2": "I0",
+            "wheel_radius_m": "r",
+            "half_axle_m": "R",
+            "friction_viscous_v": "fv_v",
+            "friction_viscous_w": "fv_w",
+            "friction_coulomb_v": "fc_v",
+            "friction_coulomb_w": "fc_w",
+            "disturbance_v_nm": "dist_v",
+            "disturbance_v_omega_radps": "dist_v_omega",
+            "disturbance_w_nm": "dist_w",
+            "disturbance_w_omega_radps": "dist_w_omega",
         },
     },
 }
@@ -121,10 +130,13 @@ def model_description(model: str, guid: str) -> str:
     units = sorted({v.unit for v in MODELS[model] if v.unit})
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
-        (f'<fmiModelDescription fmiVersion="2.0" modelName="{ident}" guid="{{{guid}}}" '
-         f'description="formation-cosim {model} robot model" generationTool="formation-cosim" '
-         'variableNamingConvention="flat" numberOfEventIndicators="0">'),
-        f'  <CoSimulation modelIdentifier="{ident}" canHandleVariableCommunicationStepSize="true" canBeInstantiatedOnlyOncePerProcess="false"/>',
+        (
+            f'<fmiModelDescription fmiVersion="2.0" modelName="{ident}" guid="{{{guid}}}" '
+            f'description="formation-cosim {model} robot model" generationTool="formation-cosim" '
+            'variableNamingConvention="flat" numberOfEventIndicators="0">'
+        ),
+        f'  <CoSimulation modelIdentifier="{ident}" canHandleVariableCommunicationStepSize="true" '
+        + 'canBeInstantiatedOnlyOncePerProcess="false"/>',
         "  <UnitDefinitions>",
         *[f'    <Unit name="{u}"/>' for u in units],
         "  </UnitDefinitions>",
@@ -135,11 +147,23 @@ def model_description(model: str, guid: str) -> str:
         unit = f' unit="{v.unit}"' if v.unit else ""
         if v.causality == "output":
             outputs.append(i)
-            lines.append(f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="output" variability="continuous" initial="calculated" description="{v.description}"><Real{unit}/></ScalarVariable>')
+            lines.append(
+                f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="output" '
+                'variability="continuous" initial="calculated" '
+                f'description="{v.description}"><Real{unit}/></ScalarVariable>'
+            )
         elif v.causality == "input":
-            lines.append(f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="input" variability="continuous" description="{v.description}"><Real start="{v.start}"{unit}/></ScalarVariable>')
+            lines.append(
+                f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="input" '
+                f'variability="continuous" description="{v.description}"><Real '
+                f'start="{v.start}"{unit}/></ScalarVariable>'
+            )
         else:
-            lines.append(f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="parameter" variability="fixed" initial="exact" description="{v.description}"><Real start="{v.start}"{unit}/></ScalarVariable>')
+            lines.append(
+                f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" '
+                'causality="parameter" variability="fixed" initial="exact" '
+                f'description="{v.description}"><Real start="{v.start}"{unit}/></ScalarVariable>'
+            )
     lines += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>"]
     lines += [f'      <Unknown index="{i}" dependencies=""/>' for i in outputs]
     lines += ["    </Outputs>", "    <InitialUnknowns>"]
@@ -149,7 +173,9 @@ def model_description(model: str, guid: str) -> str:
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("FORMATION_FMU_CACHE", Path.home() / ".cache" / "formation-cosim" / "fmus"))
+    return Path(
+        os.environ.get("FORMATION_FMU_CACHE", Path.home() / ".cache" / "formation-cosim" / "fmus")
+    )
 
 
 def builtin_fmu(model: str) -> Path:
@@ -160,7 +186,9 @@ def builtin_fmu(model: str) -> Path:
         raise PlantError(f"no builtin FMU for model {model!r} (builtins: {', '.join(MODELS)})")
     src = SRC.read_bytes()
     header = SRC.parent / "unicycle_rk4.h"
-    digest = hashlib.sha256(src + header.read_bytes() + model_description(model, "0").encode() + b"1").hexdigest()[:16]
+    digest = hashlib.sha256(
+        src + header.read_bytes() + model_description(model, "0").encode() + b"1"
+    ).hexdigest()[:16]
     out = cache_dir() / digest / f"formation_{model}.fmu"
     if out.exists():
         return out
@@ -173,16 +201,37 @@ def builtin_fmu(model: str) -> Path:
     ident = f"formation_{model}"
     with tempfile.TemporaryDirectory() as tmp:
         so = Path(tmp) / f"{ident}.so"
-        macro = {"kinematic": "-DMODEL_KINEMATIC", "single_integrator": "-DMODEL_SINGLE"}.get(model, "-DMODEL_DYNAMIC")
-        cmd = [gcc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=default", macro,
-               f"-I{headers}", f"-I{SRC.parent}", "-DFMI2_FUNCTION_PREFIX=", str(SRC), "-o", str(so), "-lm"]
+        macro = {"kinematic": "-DMODEL_KINEMATIC", "single_integrator": "-DMODEL_SINGLE"}.get(
+            model, "-DMODEL_DYNAMIC"
+        )
+        cmd = [
+            gcc,
+            "-shared",
+            "-fPIC",
+            "-O2",
+            "-ffp-contract=off",
+            "-fvisibility=default",
+            macro,
+            f"-I{headers}",
+            f"-I{SRC.parent}",
+            "-DFMI2_FUNCTION_PREFIX=",
+            str(SRC),
+            "-o",
+            str(so),
+            "-lm",
+        ]
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
             raise PlantError(f"gcc failed building the {model} FMU:\n{res.stderr}")
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp_fmu = out.with_suffix(f".{uuid.uuid4().hex[:6]}.tmp")
         with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("modelDescription.xml", model_description(model, str(uuid.uuid5(uuid.NAMESPACE_URL, "formation/" + model + digest))))
+            z.writestr(
+                "modelDescription.xml",
+                model_description(
+                    model, str(uuid.uuid5(uuid.NAMESPACE_URL, "formation/" + model + digest))
+                ),
+            )
             z.write(so, f"binaries/linux64/{ident}.so")
             z.write(SRC, "sources/robot.c")
             z.write(header, "sources/unicycle_rk4.h")
@@ -203,7 +252,8 @@ _FMI3_STEP = """    Model* m = (Model*)instance;
     if (m->dx != 0.0 || m->dy != 0.0 || m->dtheta != 0.0) {
         m->x += m->dx; m->y += m->dy; m->theta += m->dtheta; m->dx = m->dy = m->dtheta = 0.0;
     }
-    unicycle_rk4(&m->x, &m->y, &m->theta, m->v_cmd, m->w_cmd, m->d, communicationStepSize, (int)m->substeps);
+    unicycle_rk4(&m->x, &m->y, &m->theta, m->v_cmd, m->w_cmd, m->d, communicationStepSize,
+                 (int)m->substeps);
     m->v = m->v_cmd; m->w = m->w_cmd;
     *eventHandlingNeeded = fmi3False; *terminateSimulation = fmi3False; *earlyReturn = fmi3False;
     *lastSuccessfulTime = currentCommunicationPoint + communicationStepSize;
@@ -224,7 +274,11 @@ def builtin_fmu3_kinematic() -> Path:
     )
 
     header = SRC.parent / "unicycle_rk4.h"
-    src_key = (_FMI3_INIT + _FMI3_STEP + repr([(v.name, v.causality, v.start) for v in MODELS["kinematic"]])).encode() + header.read_bytes()
+    src_key = (
+        _FMI3_INIT
+        + _FMI3_STEP
+        + repr([(v.name, v.causality, v.start) for v in MODELS["kinematic"]])
+    ).encode() + header.read_bytes()
     digest = hashlib.sha256(src_key + fmpy.__version__.encode()).hexdigest()[:16]
     out = cache_dir() / digest / "formation_kinematic3.fmu"
     if out.exists():
@@ -239,11 +293,26 @@ def builtin_fmu3_kinematic() -> Path:
     md.instantiationToken = str(uuid.uuid5(uuid.NAMESPACE_URL, "formation/kinematic3/" + digest))
     md.coSimulation = CoSimulation(modelIdentifier=ident)
     md.defaultExperiment = DefaultExperiment(startTime="0.0", stopTime="1.0", stepSize="0.01")
-    variables = [ModelVariable(name="time", valueReference=0, type="Float64", causality="independent", variability="continuous", description="time")]
+    variables = [
+        ModelVariable(
+            name="time",
+            valueReference=0,
+            type="Float64",
+            causality="independent",
+            variability="continuous",
+            description="time",
+        )
+    ]
     for i, v in enumerate(MODELS["kinematic"], start=1):
-        mv = ModelVariable(name=v.name, valueReference=i, type="Float64", causality=v.causality,
-                           variability="fixed" if v.causality == "parameter" else "continuous",
-                           description=v.description, start=None if v.causality == "output" else str(v.start))
+        mv = ModelVariable(
+            name=v.name,
+            valueReference=i,
+            type="Float64",
+            causality=v.causality,
+            variability="fixed" if v.causality == "parameter" else "continuous",
+            description=v.description,
+            start=None if v.causality == "output" else str(v.start),
+        )
         variables.append(mv)
         if v.causality == "output":
             md.outputs.append(Unknown(variable=mv))
@@ -253,8 +322,11 @@ def builtin_fmu3_kinematic() -> Path:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates)), trim_blocks=True)
     xml = env.get_template("modelDescription.xml").render(modelDescription=md)
     c = env.get_template("model.c").render(modelDescription=md, fmpyVersion=fmpy.__version__)
-    c = c.replace('#include <string.h>', '#include <string.h>\n#include "unicycle_rk4.h"', 1)
-    init_old = "fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {\n    UNUSED(instance);\n    return fmi3OK;\n}"
+    c = c.replace("#include <string.h>", '#include <string.h>\n#include "unicycle_rk4.h"', 1)
+    init_old = (
+        "fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {\n"
+        "    UNUSED(instance);\n    return fmi3OK;\n}"
+    )
     if init_old not in c:
         raise PlantError("fmpy's FMI 3.0 template changed: cannot build the FMI 3.0 robot FMU")
     c = c.replace(init_old, _FMI3_INIT)
@@ -268,8 +340,23 @@ def builtin_fmu3_kinematic() -> Path:
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "model.c").write_text(c)
         so = Path(tmp) / f"{ident}.so"
-        res = subprocess.run([gcc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", f"-I{Path(fmpy.__file__).resolve().parent / 'c-code'}", f"-I{SRC.parent}",
-                              str(Path(tmp) / "model.c"), "-o", str(so), "-lm"], capture_output=True, text=True)
+        res = subprocess.run(
+            [
+                gcc,
+                "-shared",
+                "-fPIC",
+                "-O2",
+                "-ffp-contract=off",
+                f"-I{Path(fmpy.__file__).resolve().parent / 'c-code'}",
+                f"-I{SRC.parent}",
+                str(Path(tmp) / "model.c"),
+                "-o",
+                str(so),
+                "-lm",
+            ],
+            capture_output=True,
+            text=True,
+        )
         if res.returncode != 0:
             raise PlantError(f"gcc failed building the FMI 3.0 FMU:\n{res.stderr}")
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -1,45 +1,25 @@
-"""Native (Python) robot backends: one object per robot, integrated over each tick."""
+"""Native robot models: one object per robot, integrated over each tick (``plant.backend``)."""
 
 from __future__ import annotations
 
-from typing import Protocol
-
-from formation.curves import Held
-from formation.integrate import integrate, rk4_unicycle
 from plant.dynamics import DynamicParams, dynamic
+from primitives.integrate import integrate, rk4_unicycle
+from primitives.profiles import Held
 from scenarios.schema import RobotSpec
 
 
-class RobotBackend(Protocol):
-    """One robot's dynamics, stepped by the plant.
-
-    Implementers provide ``measure`` (x, y, theta, v, w of the front point) and ``step``,
-    which integrates over [t0, t0 + h] with ``u`` (the command's two numbers) held; ``close``
-    releases resources.
-    """
-
-    robot_id: str
-
-    def measure(self) -> tuple[float, float, float, float, float]: ...
-
-    def step(self, u: tuple[float, ...], t0: float, h: float) -> None: ...
-
-    def displace(self, dx: float, dy: float, dtheta: float) -> None: ...
-
-    def close(self) -> None: ...
-
-
 class KinematicRobot:
-    """(2.2) with (v, w) as input; the measured velocity is the one applied last.
-
-    The pose and velocity are plain float attributes (compiled: unboxed, not a tuple's objects
-    read back at every step)."""
+    """(2.2) with (v, w) as input; the measured velocity is the one applied last."""
 
     def __init__(self, spec: RobotSpec, substeps: int) -> None:
         self.robot_id = spec.id
         self.d_m = spec.params["d_m"]
         self.substeps = substeps
-        self.x, self.y, self.theta = (float(spec.initial[0]), float(spec.initial[1]), float(spec.initial[2]))
+        self.x, self.y, self.theta = (
+            float(spec.initial[0]),
+            float(spec.initial[1]),
+            float(spec.initial[2]),
+        )
         self.v, self.w = (float(spec.initial_velocity[0]), float(spec.initial_velocity[1]))
         self._v, self._w = Held(), Held()  # the command over the step
 
@@ -49,7 +29,9 @@ class KinematicRobot:
     def step(self, u: tuple[float, ...], t0: float, h: float) -> None:
         v, w = u
         self._v.level, self._w.level = v, w
-        self.x, self.y, self.theta = rk4_unicycle(self.x, self.y, self.theta, self.d_m, t0, h, self.substeps, self._v, self._w)
+        self.x, self.y, self.theta = rk4_unicycle(
+            self.x, self.y, self.theta, self.d_m, t0, h, self.substeps, self._v, self._w
+        )
         self.v, self.w = v, w
 
     def displace(self, dx: float, dy: float, dtheta: float) -> None:
@@ -66,7 +48,10 @@ class SingleIntegrator:
         self.robot_id = spec.id
         self.pos = (float(spec.initial[0]), float(spec.initial[1]))
         self.theta = float(spec.initial[2])
-        self.u: tuple[float, float] = (float(spec.initial_velocity[0]), float(spec.initial_velocity[1]))
+        self.u: tuple[float, float] = (
+            float(spec.initial_velocity[0]),
+            float(spec.initial_velocity[1]),
+        )
 
     def measure(self) -> tuple[float, float, float, float, float]:
         return (self.pos[0], self.pos[1], self.theta, self.u[0], self.u[1])
@@ -90,7 +75,11 @@ class DynamicRobot:
         self.robot_id = spec.id
         self.p = DynamicParams.of(spec.params)
         self.substeps = substeps
-        self.state: tuple[float, ...] = (*map(float, spec.initial), float(spec.initial_velocity[0]), float(spec.initial_velocity[1]))
+        self.state: tuple[float, ...] = (
+            *map(float, spec.initial),
+            float(spec.initial_velocity[0]),
+            float(spec.initial_velocity[1]),
+        )
 
     def measure(self) -> tuple[float, float, float, float, float]:
         x, y, th, v, w = self.state
@@ -105,18 +94,3 @@ class DynamicRobot:
 
     def close(self) -> None:
         pass
-
-
-def make_backend(spec: RobotSpec, substeps: int) -> RobotBackend:
-    """The backend a robot spec asks for."""
-    if spec.backend == "native" and spec.model == "kinematic":
-        return KinematicRobot(spec, substeps)
-    if spec.backend == "native" and spec.model == "single_integrator":
-        return SingleIntegrator(spec, substeps)
-    if spec.backend == "native" and spec.model == "dynamic":
-        return DynamicRobot(spec, substeps)
-    if spec.backend == "fmu":
-        from plant.fmu import FmuRobot
-
-        return FmuRobot(spec, substeps)
-    raise ValueError(f"robot {spec.id}: no backend for model {spec.model!r} on {spec.backend!r}")

@@ -10,7 +10,8 @@ File ``trace.msgpack`` in the run directory is a sequence of msgpack maps:
 - ``end``: how the run ended (``ok`` or ``aborted`` with the reason).
 
 The writer flushes every ``flush_every`` ticks (10) and on every other record, so a killed
-process loses at most the last few ticks; the reader returns every complete record before a truncated tail and says so.
+process loses at most the last few ticks; the reader returns every complete record before a
+truncated tail and says so.
 Read it with ``Trace.load(run_dir)``.
 """
 
@@ -25,7 +26,7 @@ from typing import IO, TYPE_CHECKING, Any
 import msgpack
 import msgspec
 
-from formation.errors import TraceError
+from primitives.errors import TraceError
 
 if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processes that write one
     import numpy as np
@@ -80,17 +81,29 @@ class TraceWriter:
         reference: Sequence[float] | None,
     ) -> None:
         try:
-            data = _encode_tick({"type": "tick", "k": k, "t": t, "x": states, "u": commands, "tel": telemetry, "ref": reference})
-        except TypeError:  # numbers of a type msgspec does not take (numpy's, from a backend): as msgpack takes them
-            data = self._packer.pack({
-                "type": "tick",
-                "k": k,
-                "t": t,
-                "x": [list(s) for s in states],
-                "u": [list(u) for u in commands],
-                "tel": [dict(m) for m in telemetry],
-                "ref": None if reference is None else list(reference),
-            })
+            data = _encode_tick(
+                {
+                    "type": "tick",
+                    "k": k,
+                    "t": t,
+                    "x": states,
+                    "u": commands,
+                    "tel": telemetry,
+                    "ref": reference,
+                }
+            )
+        except TypeError:  # numbers msgspec does not take (numpy's, from a backend): msgpack's way
+            data = self._packer.pack(
+                {
+                    "type": "tick",
+                    "k": k,
+                    "t": t,
+                    "x": [list(s) for s in states],
+                    "u": [list(u) for u in commands],
+                    "tel": [dict(m) for m in telemetry],
+                    "ref": None if reference is None else list(reference),
+                }
+            )
         self._write_bytes(data, flush=False)
 
     def event(self, k: int, robot: str, kind: str, data: Mapping[str, Any]) -> None:
@@ -138,7 +151,9 @@ def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
     if not records or records[0].get("type") != "header" or records[0].get("format") != FORMAT:
         raise TraceError(f"{path}: not a formation trace (no header record)")
     if records[0].get("version") != VERSION:
-        raise TraceError(f"{path}: trace version {records[0].get('version')!r}, this reader reads {VERSION}")
+        raise TraceError(
+            f"{path}: trace version {records[0].get('version')!r}, this reader reads {VERSION}"
+        )
     return records, note
 
 
@@ -207,9 +222,14 @@ class Trace:
             t = np.array([r["t"] for r in ticks], dtype=np.float64)
             state = np.array([r["x"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 5)
             command = np.array([r["u"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 2)
-            has_ref = any(r.get("ref") is not None for r in ticks)  # (free-running: maybe not at tick 0)
+            has_ref = any(
+                r.get("ref") is not None for r in ticks
+            )  # (free-running: maybe not at tick 0)
             reference = (
-                np.array([r["ref"] if r.get("ref") is not None else [math.nan] * 7 for r in ticks], dtype=np.float64).reshape(len(ticks), 7)
+                np.array(
+                    [r["ref"] if r.get("ref") is not None else [math.nan] * 7 for r in ticks],
+                    dtype=np.float64,
+                ).reshape(len(ticks), 7)
                 if has_ref
                 else None
             )
@@ -235,7 +255,9 @@ class Trace:
         events = [r for r in records if r.get("type") == "event"]
         links = [row for r in records if r.get("type") == "link" for row in r.get("rows", [])]
         end = next((r for r in records if r.get("type") == "end"), None)
-        return cls(header, robots, k, t, state, command, reference, telemetry, events, links, end, note)
+        return cls(
+            header, robots, k, t, state, command, reference, telemetry, events, links, end, note
+        )
 
     def rows(self) -> Iterator[dict[str, Any]]:
         """One dict per tick and robot (then the reference), for tables."""
@@ -247,8 +269,13 @@ class Trace:
                     "tick": int(self.tick[i]),
                     "t": float(self.t[i]),
                     "robot": rid,
-                    "x": x[0], "y": x[1], "theta": x[2], "v": x[3], "w": x[4],
-                    "u1": u[0], "u2": u[1],
+                    "x": x[0],
+                    "y": x[1],
+                    "theta": x[2],
+                    "v": x[3],
+                    "w": x[4],
+                    "u1": u[0],
+                    "u2": u[1],
                 }
                 for name, arr in self.telemetry.items():
                     row[name] = arr[i, j]
@@ -256,9 +283,16 @@ class Trace:
             if self.reference is not None:
                 r = self.reference[i]
                 yield {
-                    "tick": int(self.tick[i]), "t": float(self.t[i]), "robot": "reference",
-                    "x": r[0], "y": r[1], "theta": r[2], "v": r[3], "w": r[4],
-                    "u1": math.nan, "u2": math.nan,
+                    "tick": int(self.tick[i]),
+                    "t": float(self.t[i]),
+                    "robot": "reference",
+                    "x": r[0],
+                    "y": r[1],
+                    "theta": r[2],
+                    "v": r[3],
+                    "w": r[4],
+                    "u1": math.nan,
+                    "u2": math.nan,
                     **{name: math.nan for name in self.telemetry},
                 }
 

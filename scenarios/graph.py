@@ -67,7 +67,9 @@ def components(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[lis
     return out
 
 
-def unpinned_components(ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]) -> list[list[str]]:
+def unpinned_components(
+    ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]
+) -> list[list[str]]:
     """The components with no pinned robot: L + B is positive definite (lambda_min(L+B) > 0)
     exactly when there are none."""
     chosen = set(pinned)
@@ -90,7 +92,9 @@ class GraphSpectra:
         return self.h[-1] if self.h else 0.0
 
 
-def spectra(ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]) -> GraphSpectra:
+def spectra(
+    ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]
+) -> GraphSpectra:
     """Eigenvalues of L and of L + B (symmetric, so real)."""
     import numpy as np
 

@@ -2,18 +2,19 @@
 
 Files are TOML (see ``scenarios/*.toml``); ``scenarios.loader.load_scenario`` turns one into a
 ``Scenario`` or raises a ``ScenarioError`` that lists every problem. A default is defined here
-and nowhere else.
+and nowhere else (the network's in ``bus.links``, the profiles' in ``primitives.profiles``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
-from bus.impair import NetworkSpec
+from bus.links import NetworkSpec
+from primitives.profiles import Profile
 from scenarios.graph import neighbours as graph_neighbours
-from scenarios.profiles import Profile
+from scenarios.network import network_to_dict
 
 # Robot models and their physical parameters, with defaults (None: required).
 MODEL_PARAMS: Mapping[str, Mapping[str, float | None]] = {
@@ -24,20 +25,36 @@ MODEL_PARAMS: Mapping[str, Mapping[str, float | None]] = {
     "single_integrator": {},
     # §4.2 / §5.2: wheel torques as inputs; friction and a bounded disturbance (0 by default)
     "dynamic": {
-        "d_m": 0.2, "wheel_radius_m": 0.05, "half_axle_m": 0.5,
-        "mass_kg": 10.0, "inertia_kgm2": 5.0,
-        "friction_viscous_v": 0.0, "friction_viscous_w": 0.0,
-        "friction_coulomb_v": 0.0, "friction_coulomb_w": 0.0,
-        "disturbance_v_nm": 0.0, "disturbance_v_omega_radps": 0.0,
-        "disturbance_w_nm": 0.0, "disturbance_w_omega_radps": 0.0,
+        "d_m": 0.2,
+        "wheel_radius_m": 0.05,
+        "half_axle_m": 0.5,
+        "mass_kg": 10.0,
+        "inertia_kgm2": 5.0,
+        "friction_viscous_v": 0.0,
+        "friction_viscous_w": 0.0,
+        "friction_coulomb_v": 0.0,
+        "friction_coulomb_w": 0.0,
+        "disturbance_v_nm": 0.0,
+        "disturbance_v_omega_radps": 0.0,
+        "disturbance_w_nm": 0.0,
+        "disturbance_w_omega_radps": 0.0,
     },
 }
 # What only the plant knows (never given to a controller): the true dynamics.
-PLANT_ONLY_PARAMS = frozenset({
-    "mass_kg", "inertia_kgm2", "friction_viscous_v", "friction_viscous_w", "friction_coulomb_v",
-    "friction_coulomb_w", "disturbance_v_nm", "disturbance_v_omega_radps", "disturbance_w_nm",
-    "disturbance_w_omega_radps",
-})
+PLANT_ONLY_PARAMS = frozenset(
+    {
+        "mass_kg",
+        "inertia_kgm2",
+        "friction_viscous_v",
+        "friction_viscous_w",
+        "friction_coulomb_v",
+        "friction_coulomb_w",
+        "disturbance_v_nm",
+        "disturbance_v_omega_radps",
+        "disturbance_w_nm",
+        "disturbance_w_omega_radps",
+    }
+)
 BACKENDS = ("native", "fmu")
 
 RUN_DEFAULTS: Mapping[str, Any] = {
@@ -217,16 +234,27 @@ class Scenario:
     def link_cuts(self) -> list[tuple[str, str, int, int | None]]:
         """Scheduled cuts: (sender, receiver, from tick, until tick or None)."""
         dt = self.time.dt_s
-        return [(e.peer, e.robot, e.tick(dt), e.until_tick(dt)) for e in self.events if e.kind == "cut_link"]
+        return [
+            (e.peer, e.robot, e.tick(dt), e.until_tick(dt))
+            for e in self.events
+            if e.kind == "cut_link"
+        ]
 
     def outages(self) -> list[Outage]:
         """Planned controller outages (``kill_agent`` events), in time order."""
         dt = self.time.dt_s
-        return [Outage(e.robot, e.tick(dt), e.until_tick(dt), e.policy or "zero") for e in self.events if e.kind == "kill_agent"]
+        return [
+            Outage(e.robot, e.tick(dt), e.until_tick(dt), e.policy or "zero")
+            for e in self.events
+            if e.kind == "kill_agent"
+        ]
 
     def start_ticks(self, robot_id: str) -> tuple[int, ...]:
         """The ticks at which a controller process of ``robot_id`` may start: 0 and each restart."""
-        return (0, *(o.until for o in self.outages() if o.robot == robot_id and o.until is not None))
+        return (
+            0,
+            *(o.until for o in self.outages() if o.robot == robot_id and o.until is not None),
+        )
 
     @property
     def network_is_perfect(self) -> bool:
@@ -234,10 +262,9 @@ class Scenario:
 
     def agent_view(self) -> Scenario:
         """The scenario as controllers may see it: every plant-only parameter removed."""
-        from dataclasses import replace
-
         robots = tuple(
-            replace(r, params={k: v for k, v in r.params.items() if k not in PLANT_ONLY_PARAMS}) for r in self.robots
+            replace(r, params={k: v for k, v in r.params.items() if k not in PLANT_ONLY_PARAMS})
+            for r in self.robots
         )
         return replace(self, robots=robots, raw={})
 
@@ -272,7 +299,10 @@ class Scenario:
                 "model": r.model,
                 "backend": r.backend,
                 **dict(r.params),
-                "controller": {"law": r.controller.law, **{k: _plain(v) for k, v in r.controller.params.items()}},
+                "controller": {
+                    "law": r.controller.law,
+                    **{k: _plain(v) for k, v in r.controller.params.items()},
+                },
                 "initial_velocity": list(r.initial_velocity),
             }
             if r.offset is not None:
@@ -283,11 +313,17 @@ class Scenario:
                     rd["fmu_map"] = {k: dict(v) for k, v in r.fmu_map.items()}
             out["robots"].append(rd)
         if not self.network.perfect or self.network.missing != "hold":
-            out["network"] = self.network.to_dict()
+            out["network"] = network_to_dict(self.network)
         if self.events:
             out["events"] = [
-                {"kind": e.kind, "at_s": e.at_s, "robot": e.robot, **({"from": e.peer} if e.peer else {}),
-                 **({"policy": e.policy} if e.policy else {}), **e.params}
+                {
+                    "kind": e.kind,
+                    "at_s": e.at_s,
+                    "robot": e.robot,
+                    **({"from": e.peer} if e.peer else {}),
+                    **({"policy": e.policy} if e.policy else {}),
+                    **e.params,
+                }
                 for e in self.events
             ]
         if self.reference is not None:

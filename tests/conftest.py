@@ -1,15 +1,23 @@
-"""Shared fixtures: scenario runs over the in-memory bus, each run once per test session."""
+"""Shared fixtures: scenario runs over the in-memory bus, each run once per test session.
+
+The suite is an entry point: it chooses which code runs the message path (the compiled modules
+where they are those of the sources) before anything else of the project is imported.
+"""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
 
+from formation.message_path import choose
+
+choose()  # (first: the rest imports the packages)
+
 import pytest
 from hypothesis import settings
 
-from formation.launch import RunResult, run_inprocess
-from plant.trace import Trace
+from formation import RunResult, run_inprocess
+from plant import Trace
 from scenarios import load_scenario
 
 RunFn = Callable[..., tuple[RunResult, Trace]]
@@ -25,7 +33,9 @@ if os.environ.get("CI"):
 def _run_cache(tmp_path_factory: pytest.TempPathFactory) -> RunFn:
     cache: dict[tuple[str, tuple[str, ...]], tuple[RunResult, Trace]] = {}
 
-    def run(name: str, overrides: Sequence[str] = (), fresh: bool = False) -> tuple[RunResult, Trace]:
+    def run(
+        name: str, overrides: Sequence[str] = (), fresh: bool = False
+    ) -> tuple[RunResult, Trace]:
         key = (name, tuple(overrides))
         if fresh or key not in cache:
             out = tmp_path_factory.mktemp("run")

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from formation.errors import ScenarioError
 from formation.launch import run_inprocess
 from plant.fmus import builtin_fmu
 from plant.trace import Trace
+from primitives.errors import ScenarioError
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.fmu
@@ -30,7 +30,9 @@ def test_builtin_fmus_are_valid(model: str) -> None:
     path = builtin_fmu(model)
     assert validate_fmu(str(path)) == []
     fmutool = shutil.which("fmutool") or str(Path(__import__("sys").executable).parent / "fmutool")
-    out = subprocess.run([fmutool, "-input", str(path), "-check"], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [fmutool, "-input", str(path), "-check"], capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0, out.stderr
     text = out.stdout + out.stderr
     assert "compliant with FMI-2.0" in text and "No semantic error" in text
@@ -38,8 +40,12 @@ def test_builtin_fmus_are_valid(model: str) -> None:
         assert "sources/robot.c" in z.namelist()  # reproducible from the shipped source
 
 
-@pytest.mark.parametrize(("scenario", "duration"), [("ch3_consensus", "10"), ("ch4_adaptive", "2"), ("ch5_robust", "1")])
-def test_fmu_robots_give_the_native_trace_bit_for_bit(tmp_path: Path, scenario: str, duration: str) -> None:
+@pytest.mark.parametrize(
+    ("scenario", "duration"), [("ch3_consensus", "10"), ("ch4_adaptive", "2"), ("ch5_robust", "1")]
+)
+def test_fmu_robots_give_the_native_trace_bit_for_bit(
+    tmp_path: Path, scenario: str, duration: str
+) -> None:
     over = [f"time.duration_s={duration}"]
     a = run_inprocess(load_scenario(scenario, over), tmp_path / "native")
     b = run_inprocess(load_scenario(scenario, [*over, 'robot.backend="fmu"']), tmp_path / "fmu")
@@ -52,12 +58,21 @@ def test_mixed_fleet(tmp_path: Path) -> None:
     b = run_inprocess(load_scenario("ch3_consensus", over), tmp_path / "mixed")
     a = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=5"]), tmp_path / "native")
     assert same(Trace.load(a.run_dir), Trace.load(b.run_dir))
-    assert [r["backend"] for r in Trace.load(b.run_dir).scenario["robots"]] == ["fmu", "native", "native", "fmu", "native", "native"]
+    assert [r["backend"] for r in Trace.load(b.run_dir).scenario["robots"]] == [
+        "fmu",
+        "native",
+        "native",
+        "fmu",
+        "native",
+        "native",
+    ]
 
 
-@pytest.mark.parametrize(("name", "duration"), [("ch3_consensus", "2"), ("ch2_five", "30.1"), ("ch4_adaptive", "0.5")])
+@pytest.mark.parametrize(
+    ("name", "duration"), [("ch3_consensus", "2"), ("ch2_five", "30.1"), ("ch4_adaptive", "0.5")]
+)
 def test_fmu_robots_in_the_processes_layout(tmp_path: Path, name: str, duration: str) -> None:
-    from formation.processes import run_processes
+    from formation.launcher import run_processes
 
     s = load_scenario(name, [f"time.duration_s={duration}", 'robot.backend="fmu"'])
     p = run_processes(s, tmp_path / "p", quiet=True)
@@ -75,7 +90,11 @@ def model_exchange_only(tmp_path: Path) -> Path:
                 text = data.decode()
                 start = text.index("<CoSimulation")
                 end = text.index("/>", start) + 2
-                data = (text[:start] + '<ModelExchange modelIdentifier="formation_kinematic"/>' + text[end:]).encode()
+                data = (
+                    text[:start]
+                    + '<ModelExchange modelIdentifier="formation_kinematic"/>'
+                    + text[end:]
+                ).encode()
             zout.writestr(item, data)
     return out
 
@@ -84,13 +103,20 @@ def test_bad_fmus_are_reported_all_at_once(tmp_path: Path) -> None:
     corrupt = tmp_path / "corrupt.fmu"
     corrupt.write_bytes(b"this is not a zip file")
     me = model_exchange_only(tmp_path)
-    s = load_scenario("ch3_consensus", [
-        "time.duration_s=1",
-        'robots.r1.backend="fmu"', f'robots.r1.fmu="{tmp_path / "missing.fmu"}"',
-        'robots.r2.backend="fmu"', f'robots.r2.fmu="{corrupt}"',
-        'robots.r3.backend="fmu"', f'robots.r3.fmu="{me}"',
-        'robots.r4.backend="fmu"', 'robots.r4.fmu_map={outputs = {x = "x_pos"}, inputs = {u1 = "theta"}}',
-    ])
+    s = load_scenario(
+        "ch3_consensus",
+        [
+            "time.duration_s=1",
+            'robots.r1.backend="fmu"',
+            f'robots.r1.fmu="{tmp_path / "missing.fmu"}"',
+            'robots.r2.backend="fmu"',
+            f'robots.r2.fmu="{corrupt}"',
+            'robots.r3.backend="fmu"',
+            f'robots.r3.fmu="{me}"',
+            'robots.r4.backend="fmu"',
+            'robots.r4.fmu_map={outputs = {x = "x_pos"}, inputs = {u1 = "theta"}}',
+        ],
+    )
     with pytest.raises(ScenarioError) as info:
         run_inprocess(s, tmp_path / "bad")
     joined = "\n".join(info.value.problems)
@@ -106,14 +132,21 @@ def test_a_failing_do_step_stops_the_run_naming_robot_and_tick(tmp_path: Path) -
     # and the first state to overflow makes that FMU's doStep return fmi2Error
     import re
 
-    s = load_scenario("ch4_adaptive", ["time.duration_s=1", 'robot.backend="fmu"', "robots.r3.mass_kg=1e-300"])
+    s = load_scenario(
+        "ch4_adaptive", ["time.duration_s=1", 'robot.backend="fmu"', "robots.r3.mass_kg=1e-300"]
+    )
     r = run_inprocess(s, tmp_path / "fail")
     assert not r.ok
-    m = re.search(r"robot (r\d): FMU formation_dynamic\.fmu: fmi2DoStep returned status 3 at tick (\d+)", r.error or "")
+    m = re.search(
+        r"robot (r\d): FMU formation_dynamic\.fmu: fmi2DoStep returned status 3 at tick (\d+)",
+        r.error or "",
+    )
     assert m, r.error
     k = int(m.group(2))
     tr = Trace.load(tmp_path / "fail")
-    assert len(tr.t) == k + 1 and tr.end is not None and tr.end["status"] == "aborted"  # readable up to it
+    assert (
+        len(tr.t) == k + 1 and tr.end is not None and tr.end["status"] == "aborted"
+    )  # readable up to it
 
 
 @pytest.mark.parametrize("name", [p.stem for p in __import__("scenarios").shipped_scenarios()])
@@ -143,10 +176,24 @@ def test_fmu_without_displacement_inputs_is_named(tmp_path: Path) -> None:
                     text = text[:a] + text[b:]
                 data = text.encode()
             zout.writestr(item, data)
-    s = load_scenario("ch2_five", ["time.duration_s=30.02", 'robots.F1.backend="fmu"', f'robots.F1.fmu="{no_disp}"',
-                                   'robots.F1.fmu_map={inputs = {u1 = "v_cmd", u2 = "w_cmd"}, outputs = {x = "x", y = "y", theta = "theta", v = "v", w = "w"}, initial = {x = "x0", y = "y0", theta = "theta0", v = "v0", w = "w0"}, parameters = {d_m = "d"}}'])
+    s = load_scenario(
+        "ch2_five",
+        [
+            "time.duration_s=30.02",
+            'robots.F1.backend="fmu"',
+            f'robots.F1.fmu="{no_disp}"',
+            (
+                'robots.F1.fmu_map={inputs = {u1 = "v_cmd", u2 = "w_cmd"}, '
+                'outputs = {x = "x", y = "y", theta = "theta", v = "v", w = "w"}, '
+                'initial = {x = "x0", y = "y0", theta = "theta0", v = "v0", w = "w0"}, '
+                'parameters = {d_m = "d"}}'
+            ),
+        ],
+    )
     r = run_inprocess(s, tmp_path / "r")
-    assert not r.ok and "robot F1: its FMU no_displace.fmu has no displacement inputs" in (r.error or "")
+    assert not r.ok and "robot F1: its FMU no_displace.fmu has no displacement inputs" in (
+        r.error or ""
+    )
     assert len(Trace.load(tmp_path / "r").t) == 3000  # stopped at the event's tick, trace kept
 
 
@@ -161,17 +208,30 @@ def test_the_project_fmu_runs_inside_fmucontainer(tmp_path: Path) -> None:
     rows += [f"OUTPUT;formation_kinematic.fmu;{p};;{p}" for p in ("x", "y", "theta")]
     (tmp_path / "robot.csv").write_text("\n".join(rows) + "\n")
     exe = shutil.which("fmucontainer") or str(Path(sys.executable).parent / "fmucontainer")
-    out = subprocess.run([exe, "-container", "robot.csv:0.01", "-fmu-directory", str(tmp_path), "-auto-parameter"],
-                         capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    out = subprocess.run(
+        [exe, "-container", "robot.csv:0.01", "-fmu-directory", str(tmp_path), "-auto-parameter"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=300,
+    )
     container = tmp_path / "robot.fmu"
     assert out.returncode == 0 and container.exists(), out.stdout + out.stderr
     inner = "formation_kinematic"
     fmu_map = (
-        '{inputs = {u1 = "v_cmd", u2 = "w_cmd"}, outputs = {x = "x", y = "y", theta = "theta", v = "v", w = "w"}, '
-        f'initial = {{x = "{inner}.x0", y = "{inner}.y0", theta = "{inner}.theta0", v = "{inner}.v0", w = "{inner}.w0"}}, '
-        f'parameters = {{d_m = "{inner}.d"}}, substeps = {{substeps = "{inner}.substeps"}}, displace = {{dx = "dx", dy = "dy", dtheta = "dtheta"}}}}'
+        '{inputs = {u1 = "v_cmd", u2 = "w_cmd"}, outputs = {x = "x", y = "y", theta = "theta", v = '
+        '"v", w = "w"}, '
+        f'initial = {{x = "{inner}.x0", y = "{inner}.y0", theta = "{inner}.theta0", '
+        f'v = "{inner}.v0", w = "{inner}.w0"}}, '
+        f'parameters = {{d_m = "{inner}.d"}}, substeps = {{substeps = "{inner}.substeps"}}, '
+        f'displace = {{dx = "dx", dy = "dy", dtheta = "dtheta"}}}}'
     )
-    over = ["time.duration_s=3", 'robots.r1.backend="fmu"', f'robots.r1.fmu="{container}"', f"robots.r1.fmu_map={fmu_map}"]
+    over = [
+        "time.duration_s=3",
+        'robots.r1.backend="fmu"',
+        f'robots.r1.fmu="{container}"',
+        f"robots.r1.fmu_map={fmu_map}",
+    ]
     b = run_inprocess(load_scenario("ch3_consensus", over), tmp_path / "container")
     a = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=3"]), tmp_path / "native")
     assert b.ok, b.error
@@ -179,7 +239,7 @@ def test_the_project_fmu_runs_inside_fmucontainer(tmp_path: Path) -> None:
 
 
 def test_fmi_3_co_simulation(tmp_path: Path) -> None:
-    """FMI 3.0 through fmpy's FMU3Slave: the kinematic robot built from fmpy's FMI 3.0 C template."""
+    """FMI 3.0 through fmpy's FMU3Slave: the kinematic robot from fmpy's FMI 3.0 C template."""
     from fmpy.model_description import read_model_description
     from fmpy.validation import validate_fmu
 

@@ -8,7 +8,8 @@ import pytest
 from harness import Layout
 
 from formation.launch import new_run_id
-from formation.processes import bus_plan, launch, process_specs, router_plan, write_scenario_files
+from formation.launcher import launch, process_specs, write_scenario_files
+from formation.plans import bus_plan, router_plan
 from scenarios.schema import Scenario
 
 
@@ -16,8 +17,14 @@ from scenarios.schema import Scenario
 def start_layout(tmp_path: Path):  # type: ignore[no-untyped-def]
     started: list[Layout] = []
 
-    def start(scenario: Scenario, delays: dict[str, float] | None = None, skip: tuple[str, ...] = (), lease_ms: int | None = None,
-              router: bool = False, auth: bool = False) -> Layout:
+    def start(
+        scenario: Scenario,
+        delays: dict[str, float] | None = None,
+        skip: tuple[str, ...] = (),
+        lease_ms: int | None = None,
+        router: bool = False,
+        auth: bool = False,
+    ) -> Layout:
         """The launcher's processes, peers wired along the graph (or clients of a router; with
         ``auth``, per-process credentials and the graph's access-control rules at the router)."""
         run_id = new_run_id()
@@ -25,11 +32,17 @@ def start_layout(tmp_path: Path):  # type: ignore[no-untyped-def]
         run_dir.mkdir()
         sf = write_scenario_files(scenario, run_dir)
         if router or auth:
-            # the rules of `formation secure` (keys of any run); `formation run --auth` pins the run's
-            plan = router_plan(scenario, lease_ms=lease_ms, auth_dir=run_dir if auth else None, run_id=None)
+            # the rules of `formation secure` (any run); `formation run --auth` pins the run's
+            plan = router_plan(
+                scenario, lease_ms=lease_ms, auth_dir=run_dir if auth else None, run_id=None
+            )
         else:
             plan = bus_plan(scenario, lease_ms=lease_ms)
-        specs = [s for s in process_specs(sf, scenario, run_dir, run_id, plan, quiet=True) if s.name not in skip]
+        specs = [
+            s
+            for s in process_specs(sf, scenario, run_dir, run_id, plan, quiet=True)
+            if s.name not in skip
+        ]
         for s in specs:
             s.delay_s = (delays or {}).get(s.name, 0.0)
         layout = Layout(run_dir, run_id, launch(specs), plan)

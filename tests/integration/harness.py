@@ -51,8 +51,6 @@ class Layout:
         return json.loads((self.run_dir / "manifest.json").read_text())
 
 
-
-
 def free_port() -> int:
     """A TCP port free on 127.0.0.1 now."""
     import socket
@@ -83,11 +81,40 @@ def make_certs(out: Path, names: list[str], ca_name: str = "formation-test-ca") 
     def ssl(*args: str) -> None:
         subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=out)
 
-    ssl("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", f"/CN={ca_name}")
-    (out / "leaf.ext").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\n"
-                                  "extendedKeyUsage=serverAuth,clientAuth\n")
+    ssl(
+        "req",
+        "-x509",
+        *ec,
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "2",
+        "-subj",
+        f"/CN={ca_name}",
+    )
+    (out / "leaf.ext").write_text(
+        "subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\n"
+        "extendedKeyUsage=serverAuth,clientAuth\n"
+    )
     for n in names:
         ssl("req", "-new", *ec, "-keyout", f"{n}.key", "-out", f"{n}.csr", "-subj", f"/CN={n}")
-        ssl("x509", "-req", "-in", f"{n}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-days", "2",
-            "-out", f"{n}.pem", "-extfile", "leaf.ext")
+        ssl(
+            "x509",
+            "-req",
+            "-in",
+            f"{n}.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-days",
+            "2",
+            "-out",
+            f"{n}.pem",
+            "-extfile",
+            "leaf.ext",
+        )
     return out

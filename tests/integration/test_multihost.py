@@ -18,14 +18,9 @@ from pathlib import Path
 import pytest
 
 from formation.launch import new_run_id, run_inprocess
-from formation.processes import (
-    StopFlag,
-    launch,
-    process_specs,
-    router_plan,
-    wait_all,
-    write_scenario_files,
-)
+from formation.launcher import launch, process_specs, wait_all, write_scenario_files
+from formation.plans import router_plan
+from formation.roles import StopFlag
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.integration
@@ -53,7 +48,9 @@ def hosts() -> Iterator[tuple[str, list[str]]]:
             ip("netns", "exec", ns, "ip", "link", "set", "eth0", "up")
             ip("netns", "exec", ns, "ip", "link", "set", "lo", "up")
     except subprocess.CalledProcessError as exc:
-        pytest.skip(f"cannot make network namespaces here: {exc.stderr.decode(errors='replace').strip()}")
+        pytest.skip(
+            f"cannot make network namespaces here: {exc.stderr.decode(errors='replace').strip()}"
+        )
     try:
         yield subnet, names
     finally:
@@ -62,7 +59,9 @@ def hosts() -> Iterator[tuple[str, list[str]]]:
         subprocess.run(["ip", "link", "del", f"br-{tag}"], capture_output=True)
 
 
-def test_hosts_in_namespaces_through_a_router_give_the_inprocess_trace(hosts, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_hosts_in_namespaces_through_a_router_give_the_inprocess_trace(
+    hosts, tmp_path: Path
+) -> None:  # type: ignore[no-untyped-def]
     subnet, names = hosts
     s = load_scenario("ch3_consensus", ["time.duration_s=2"])
     run_dir = tmp_path / "multi"
@@ -77,7 +76,9 @@ def test_hosts_in_namespaces_through_a_router_give_the_inprocess_trace(hosts, tm
         sp.prefix = ["ip", "netns", "exec", host_of[sp.name]]
     procs = launch(specs)
     codes = wait_all(procs, StopFlag())
-    logs = {sp.name: (run_dir / "logs" / f"{sp.name}.log").read_text(errors="replace") for sp in specs}
+    logs = {
+        sp.name: (run_dir / "logs" / f"{sp.name}.log").read_text(errors="replace") for sp in specs
+    }
     assert all(c == 0 for c in codes.values()), (codes, logs)
     ref = run_inprocess(s, tmp_path / "i")
     assert (run_dir / "trace.msgpack").read_bytes() == (ref.run_dir / "trace.msgpack").read_bytes()

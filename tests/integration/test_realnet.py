@@ -41,7 +41,9 @@ def test_lockstep_over_a_slow_lossy_network_gives_the_deterministic_trace(tmp_pa
     r = run_realnet(s, tmp_path / "rn", delay_ms=5, loss=0.02)
     assert r.ok, r.error
     assert r.manifest["network_emulator"]["dropped"] > 0  # packets were really lost (and resent)
-    assert (tmp_path / "rn" / "trace.msgpack").read_bytes() == (run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack").read_bytes()
+    assert (tmp_path / "rn" / "trace.msgpack").read_bytes() == (
+        run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack"
+    ).read_bytes()
 
 
 def test_free_running_sees_the_link_delay_and_tcp_stalls_under_loss(tmp_path: Path) -> None:
@@ -64,7 +66,11 @@ def test_free_running_sees_the_link_delay_and_tcp_stalls_under_loss(tmp_path: Pa
 
 
 def test_the_command_names_bad_flags() -> None:
-    p = subprocess.run([sys.executable, "-m", "formation.cli", "realnet", "--delay-ms", "-1", "--loss", "1.5"],
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [sys.executable, "-m", "formation", "realnet", "--delay-ms", "-1", "--loss", "1.5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 2
     assert "--delay-ms must be >= 0" in p.stderr and "--loss must be in [0, 1)" in p.stderr

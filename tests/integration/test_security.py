@@ -14,13 +14,13 @@ import pytest
 import zenoh
 from harness import free_port, make_certs, same_trace, wait_until
 
-from bus.cli import BusConfig
 from bus.codec import encode
+from bus.config import BusConfig
 from bus.keys import Keys, run_prefix
 from bus.messages import Command, Measurement
 from bus.zenoh_transport import ZenohTransport, zenoh_config
 from formation.launch import run_inprocess
-from formation.processes import run_processes
+from formation.launcher import run_processes
 from plant.trace import Trace
 from scenarios import load_scenario
 
@@ -31,12 +31,18 @@ def test_an_authenticated_run_is_unaffected(tmp_path: Path) -> None:
     s = load_scenario("ch3_consensus", ["time.duration_s=1"])
     r = run_processes(s, tmp_path / "a", quiet=True, router=True, auth=True)
     assert r.ok, r.error
-    assert (tmp_path / "a" / "credentials").stat().st_mode & 0o077 == 0  # readable by the owner only
-    assert (tmp_path / "a" / "trace.msgpack").read_bytes() == (run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack").read_bytes()
+    assert (
+        tmp_path / "a" / "credentials"
+    ).stat().st_mode & 0o077 == 0  # readable by the owner only
+    assert (tmp_path / "a" / "trace.msgpack").read_bytes() == (
+        run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack"
+    ).read_bytes()
 
 
 def try_open(endpoint: str, user: str | None, password: str | None) -> bool:
-    return try_open_config(BusConfig(mode="client", connect=(endpoint,), user=user, password=password))
+    return try_open_config(
+        BusConfig(mode="client", connect=(endpoint,), user=user, password=password)
+    )
 
 
 def try_open_config(bc: BusConfig) -> bool:
@@ -55,8 +61,20 @@ def test_a_session_without_the_credentials_cannot_join(tmp_path: Path) -> None:
     creds = tmp_path / "credentials"
     creds.write_text("agent-r1:s3cret\n")
     port = free_port()
-    router = subprocess.Popen([sys.executable, "-m", "formation.cli", "router", "--listen", f"tcp/127.0.0.1:{port}", "--auth-file", str(creds)],
-                              stderr=subprocess.PIPE, text=True)
+    router = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "formation",
+            "router",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--auth-file",
+            str(creds),
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         ep = f"tcp/127.0.0.1:{port}"
         end = time.monotonic() + 20
@@ -76,7 +94,9 @@ def credentials(run_dir: Path) -> dict[str, str]:
     return dict(line.split(":", 1) for line in (run_dir / "credentials").read_text().splitlines())
 
 
-def test_access_control_stops_a_compromised_agent_at_the_graph(start_layout, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_access_control_stops_a_compromised_agent_at_the_graph(
+    start_layout, tmp_path: Path
+) -> None:  # type: ignore[no-untyped-def]
     """A rogue holding agent r1's credentials (a compromised robot) reads what r1's graph
     neighbours share, and nothing else; its forged commands for r2 never reach the plant; the
     run's trace is the clean one."""
@@ -85,10 +105,18 @@ def test_access_control_stops_a_compromised_agent_at_the_graph(start_layout, tmp
     keys = Keys(run_prefix(lay.run_id))
     assert "r2" in s.neighbours["r1"] and "r3" not in s.neighbours["r1"]
     pw = credentials(lay.run_dir)["agent-r1"]
-    rogue = ZenohTransport(BusConfig(mode="client", connect=lay.plan["plant"].connect, user="agent-r1", password=pw))
+    rogue = ZenohTransport(
+        BusConfig(mode="client", connect=lay.plan["plant"].connect, user="agent-r1", password=pw)
+    )
     got: Counter[str] = Counter()
     try:
-        for key in (keys.shared("r2"), keys.shared("r3"), keys.measurement("r2"), keys.reference_state, keys.measurement("r1")):
+        for key in (
+            keys.shared("r2"),
+            keys.shared("r3"),
+            keys.measurement("r2"),
+            keys.reference_state,
+            keys.measurement("r1"),
+        ):
             rogue.subscribe(key, lambda k, data: got.update([k]))
         wait_until(lambda: got[keys.shared("r2")] > 0, 60, "the run to start")
         forge = rogue.publisher(keys.command("r2"))
@@ -111,10 +139,16 @@ def test_access_control_stops_a_compromised_agent_at_the_graph(start_layout, tmp
     assert got[keys.shared("r3")] == got[keys.measurement("r2")] == 0, got
     m = lay.manifest()
     ticks = len(Trace.load(lay.run_dir).t)
-    assert m["participants"]["plant"]["received"][keys.command("r2")] == ticks  # r2's own, none forged
-    assert m["rejected_messages"] == {} or sum(m["rejected_messages"].values()) == 0, m["rejected_messages"]
+    assert (
+        m["participants"]["plant"]["received"][keys.command("r2")] == ticks
+    )  # r2's own, none forged
+    assert m["rejected_messages"] == {} or sum(m["rejected_messages"].values()) == 0, m[
+        "rejected_messages"
+    ]
     assert sum(m["participants"]["agent/r3"]["rejected"].values()) == 0
-    assert same_trace(Trace.load(lay.run_dir), Trace.load(run_inprocess(s, tmp_path / "clean").run_dir))
+    assert same_trace(
+        Trace.load(lay.run_dir), Trace.load(run_inprocess(s, tmp_path / "clean").run_dir)
+    )
 
 
 def test_the_generated_rules_cover_exactly_what_each_process_declares(tmp_path: Path) -> None:
@@ -127,13 +161,22 @@ def test_the_generated_rules_cover_exactly_what_each_process_declares(tmp_path: 
     assert r.ok, r.error
     keys = Keys(run_prefix(r.manifest["run_id"]))
     perms = permissions(s, keys)
-    assert set(r.manifest["participants"]) == {"plant", "reference/reference", *(f"agent/{i}" for i in s.ids)}
+    assert set(r.manifest["participants"]) == {
+        "plant",
+        "reference/reference",
+        *(f"agent/{i}" for i in s.ids),
+    }
     for part, info in r.manifest["participants"].items():
         role, _, ident = part.partition("/")
-        p = perms["plant" if role == "plant" else "reference" if role == "reference" else f"agent-{ident}"]
+        p = perms[
+            "plant" if role == "plant" else "reference" if role == "reference" else f"agent-{ident}"
+        ]
         subs = [k for k in info["subscriptions"] if not k.startswith("liveliness:")]
         assert set(subs) <= set(p.sub), (part, set(subs) - set(p.sub))
-        assert set(info["publications"]) <= set(p.put), (part, set(info["publications"]) - set(p.put))
+        assert set(info["publications"]) <= set(p.put), (
+            part,
+            set(info["publications"]) - set(p.put),
+        )
     for r_id, nbs in s.neighbours.items():
         shared = {k for k in perms[f"agent-{r_id}"].sub if k.endswith("/shared")}
         assert shared == {keys.shared(j) for j in nbs}
@@ -142,7 +185,7 @@ def test_the_generated_rules_cover_exactly_what_each_process_declares(tmp_path: 
 def test_a_mutual_tls_run_is_unaffected_and_shuts_out_foreign_certificates(tmp_path: Path) -> None:
     """`formation run --auth --tls DIR` with the user's certificates: the trace is the clean one;
     a session with a certificate from another CA, or none, cannot join the router."""
-    from formation.processes import process_names
+    from formation.security import process_names
 
     s = load_scenario("ch3_consensus", ["time.duration_s=1"])
     certs = make_certs(tmp_path / "certs", ["router", *process_names(s)])
@@ -150,19 +193,42 @@ def test_a_mutual_tls_run_is_unaffected_and_shuts_out_foreign_certificates(tmp_p
     port = free_port()
     r = run_processes(s, tmp_path / "a", quiet=True, auth=True, tls_dir=certs, router_port=port)
     assert r.ok, r.error
-    assert same_trace(Trace.load(tmp_path / "a"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir))
+    assert same_trace(
+        Trace.load(tmp_path / "a"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir)
+    )
     acl = json.loads((tmp_path / "a" / "acl.json").read_text())
     assert {"usernames": ["agent-r1"], "cert_common_names": ["agent-r1"]}.items() <= next(
-        x for x in acl["subjects"] if x["id"] == "agent-r1").items()
+        x for x in acl["subjects"] if x["id"] == "agent-r1"
+    ).items()
 
-    router = subprocess.Popen([sys.executable, "-m", "formation.cli", "router", "--listen", f"tls/127.0.0.1:{port}",
-                               "--tls-ca", str(certs / "ca.pem"), "--tls-cert", str(certs / "router.pem"), "--tls-key", str(certs / "router.key")],
-                              stderr=subprocess.PIPE, text=True)
+    router = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "formation",
+            "router",
+            "--listen",
+            f"tls/127.0.0.1:{port}",
+            "--tls-ca",
+            str(certs / "ca.pem"),
+            "--tls-cert",
+            str(certs / "router.pem"),
+            "--tls-key",
+            str(certs / "router.key"),
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     ep = f"tls/127.0.0.1:{port}"
 
     def joins(cert_dir: Path | None) -> bool:
-        bc = BusConfig(mode="client", connect=(ep,), tls_ca=certs / "ca.pem",
-                       tls_cert=cert_dir / "agent-r1.pem" if cert_dir else None, tls_key=cert_dir / "agent-r1.key" if cert_dir else None)
+        bc = BusConfig(
+            mode="client",
+            connect=(ep,),
+            tls_ca=certs / "ca.pem",
+            tls_cert=cert_dir / "agent-r1.pem" if cert_dir else None,
+            tls_key=cert_dir / "agent-r1.key" if cert_dir else None,
+        )
         return try_open_config(bc)
 
     try:
@@ -186,4 +252,6 @@ def test_a_restarted_pinned_controller_rejoins_through_the_router_rules(tmp_path
     r = run_processes(s, tmp_path / "a", quiet=True, auth=True)
     assert r.ok, r.error
     assert [(x["robot"], x["tick"]) for x in r.manifest["rejoins"]] == [("r1", 150)]
-    assert (tmp_path / "a" / "trace.msgpack").read_bytes() == (run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack").read_bytes()
+    assert (tmp_path / "a" / "trace.msgpack").read_bytes() == (
+        run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack"
+    ).read_bytes()

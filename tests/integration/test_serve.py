@@ -18,11 +18,11 @@ from typing import Any
 
 import pytest
 
-from bus.cli import BusConfig
+from bus.config import BusConfig
 from bus.node import NodeBase
 from bus.zenoh_transport import ZenohTransport
-from formation import processes
-from formation.processes import StopFlag, serve
+from formation import roles
+from formation.roles import StopFlag, serve
 
 PROMPT_S = 0.5  # "at once": well under the 30 s sleep
 RUNTIME_BEFORE = os.environ.get("ZENOH_RUNTIME")  # read at collection, before any session opens
@@ -55,7 +55,7 @@ class Waiter(NodeBase):
 def pair(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[ZenohTransport, ZenohTransport]]:
     from harness import free_port
 
-    monkeypatch.setattr(processes, "POLL_S", 30.0)
+    monkeypatch.setattr(roles, "POLL_S", 30.0)
     ep = f"tcp/127.0.0.1:{free_port()}"
     a = ZenohTransport(BusConfig(mode="peer", listen=(ep,), gossip=False))
     b = ZenohTransport(BusConfig(mode="peer", connect=(ep,), gossip=False))
@@ -66,13 +66,17 @@ def pair(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[ZenohTransport, Zeno
         a.close()
 
 
-def test_a_node_that_finishes_in_a_handler_ends_the_loop_at_once(pair: tuple[ZenohTransport, ZenohTransport]) -> None:
+def test_a_node_that_finishes_in_a_handler_ends_the_loop_at_once(
+    pair: tuple[ZenohTransport, ZenohTransport],
+) -> None:
     served, sender = pair
     node = Waiter()
     pub = sender.publisher("p/test/go")
     halt = threading.Event()
 
-    def keep_sending() -> None:  # until the subscriber is known to the sender (a put before is lost)
+    def keep_sending() -> (
+        None
+    ):  # until the subscriber is known to the sender (a put before is lost)
         while not halt.is_set():
             pub.put(b"go")
             halt.wait(0.05)
@@ -121,12 +125,14 @@ def test_a_stop_signal_ends_the_loop_at_once(pair: tuple[ZenohTransport, ZenohTr
     assert sent and returned - sent[0] < PROMPT_S, returned - sent[0]
 
 
-def test_a_stop_signal_ends_the_wait_for_the_plant_to_go_at_once(pair: tuple[ZenohTransport, ZenohTransport]) -> None:
+def test_a_stop_signal_ends_the_wait_for_the_plant_to_go_at_once(
+    pair: tuple[ZenohTransport, ZenohTransport],
+) -> None:
     """After a good run a controller waits up to ``LINGER_S`` (3 s) for the plant to go; a
     stop signal (Ctrl-C) ends that wait too."""
     served, _ = pair
     with sigterm_soon() as (stop, sent):
-        processes.linger(served, lambda: False, stop)  # the plant never goes
+        roles.linger(served, lambda: False, stop)  # the plant never goes
         returned = time.monotonic()
     assert sent and returned - sent[0] < PROMPT_S, returned - sent[0]
 
@@ -137,13 +143,17 @@ def test_the_plant_wakes_the_loop_when_its_next_deadline_moves_earlier(tmp_path:
     from formation.launch import make_plant
     from scenarios import load_scenario
 
-    plant = make_plant(load_scenario("ch3_consensus", ["time.duration_s=0.1"]), "run", "p", tmp_path, None)
+    plant = make_plant(
+        load_scenario("ch3_consensus", ["time.duration_s=0.1"]), "run", "p", tmp_path, None
+    )
     woken: list[float | None] = []
     plant.transport = SimpleNamespace(wake=lambda: woken.append(plant.next_deadline()))  # type: ignore[assignment]
     try:
         start = plant.next_deadline()
         assert start is not None
-        plant._set_deadline(start + 5.0)  # later: the loop wakes at the earlier one and reads it then
+        plant._set_deadline(
+            start + 5.0
+        )  # later: the loop wakes at the earlier one and reads it then
         assert woken == []
         plant._set_deadline(start - 1.0)
         assert woken == [start - 1.0]
@@ -151,7 +161,9 @@ def test_the_plant_wakes_the_loop_when_its_next_deadline_moves_earlier(tmp_path:
         plant.close()
 
 
-def test_opening_sessions_leaves_zenoh_runtime_to_the_processes_this_one_starts(pair: tuple[ZenohTransport, ZenohTransport]) -> None:
+def test_opening_sessions_leaves_zenoh_runtime_to_the_processes_this_one_starts(
+    pair: tuple[ZenohTransport, ZenohTransport],
+) -> None:
     """The transport sets zenoh's threads for its own session only: what a user sets in
     ZENOH_RUNTIME reaches the processes a test or the launcher starts, nothing else does."""
     assert os.environ.get("ZENOH_RUNTIME") == RUNTIME_BEFORE

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from bus.codec import decode, encode
 from bus.messages import Clock, Command, Control, Info, Measurement, Reference, Shared
-from formation.errors import DecodeError
+from primitives.errors import DecodeError
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 ticks = st.integers(0, 2**40)
@@ -25,37 +25,54 @@ def test_measurement_round_trip(robot: str, k: int, s: tuple[float, ...]) -> Non
     msg = Measurement(robot, k, s)
     out = decode(encode(msg, "run1", "plant"), Measurement.KIND, "run1", "plant")
     assert out == msg
-    assert all(math.copysign(1, a) == math.copysign(1, b) for a, b in zip(out.state, s))  # -0.0 kept
+    assert all(
+        math.copysign(1, a) == math.copysign(1, b) for a, b in zip(out.state, s)
+    )  # -0.0 kept
 
 
 @settings(max_examples=300)
 @given(ident, ticks, st.tuples(*[finite] * 5), names)
-def test_shared_round_trip(robot: str, k: int, s: tuple[float, ...], extra: dict[str, float]) -> None:
+def test_shared_round_trip(
+    robot: str, k: int, s: tuple[float, ...], extra: dict[str, float]
+) -> None:
     msg = Shared(robot, k, s, extra)
     assert decode(encode(msg, "r", robot), Shared.KIND, "r", robot) == msg
 
 
 @settings(max_examples=300)
 @given(ident, ticks, st.tuples(finite, finite), names)
-def test_command_round_trip(robot: str, k: int, u: tuple[float, ...], tel: dict[str, float]) -> None:
+def test_command_round_trip(
+    robot: str, k: int, u: tuple[float, ...], tel: dict[str, float]
+) -> None:
     msg = Command(robot, k, u, tel)
     assert decode(encode(msg, "r", robot), Command.KIND, "r", robot) == msg
 
 
 @given(ticks, st.tuples(*[finite] * 7))
 def test_reference_clock_control_round_trip(k: int, s: tuple[float, ...]) -> None:
-    assert decode(encode(Reference(k, s), "r", "reference"), Reference.KIND, "r", "reference") == Reference(k, s)
+    assert decode(
+        encode(Reference(k, s), "r", "reference"), Reference.KIND, "r", "reference"
+    ) == Reference(k, s)
     assert decode(encode(Clock(k), "r", "plant"), Clock.KIND, "r", "plant") == Clock(k)
     c = Control(k, "abort", "why")
     assert decode(encode(c, "r", "plant"), Control.KIND, "r", "plant") == c
 
 
 @given(ident, ticks, st.tuples(*[finite] * 7), names)
-def test_every_kind_is_written_as_msgpack_writes_its_envelope(who: str, k: int, s: tuple[float, ...], extra: dict[str, float]) -> None:
+def test_every_kind_is_written_as_msgpack_writes_its_envelope(
+    who: str, k: int, s: tuple[float, ...], extra: dict[str, float]
+) -> None:
     """Encoded by msgspec or by msgpack, a payload is the bytes msgpack's Packer writes for the
     envelope [schema, kind, run, sender, tick, body, sent_ns] (floats as doubles)."""
-    msgs = [Measurement(who, k, s[:5]), Shared(who, k, s[:5], extra), Command(who, k, s[:2], extra),
-            Reference(k, s), Clock(k), Control(k, "end", ""), Info("agent", who, {"n": 1})]
+    msgs = [
+        Measurement(who, k, s[:5]),
+        Shared(who, k, s[:5], extra),
+        Command(who, k, s[:2], extra),
+        Reference(k, s),
+        Clock(k),
+        Control(k, "end", ""),
+        Info("agent", who, {"n": 1}),
+    ]
     for msg in msgs:
         payload = encode(msg, "run", who)
         envelope = msgpack.unpackb(payload)
@@ -64,9 +81,15 @@ def test_every_kind_is_written_as_msgpack_writes_its_envelope(who: str, k: int, 
 
 
 @settings(max_examples=200)
-@given(ident, ticks, st.lists(st.integers(-1000, 1000) | finite, min_size=5, max_size=5),
-       st.dictionaries(st.text(min_size=1, max_size=5), st.integers(-9, 9) | finite, max_size=4))
-def test_numbers_go_out_as_doubles_whatever_their_type(who: str, k: int, s: list[float], tel: dict[str, float]) -> None:
+@given(
+    ident,
+    ticks,
+    st.lists(st.integers(-1000, 1000) | finite, min_size=5, max_size=5),
+    st.dictionaries(st.text(min_size=1, max_size=5), st.integers(-9, 9) | finite, max_size=4),
+)
+def test_numbers_go_out_as_doubles_whatever_their_type(
+    who: str, k: int, s: list[float], tel: dict[str, float]
+) -> None:
     """States, commands and telemetry may come from a law as ints, lists, numpy numbers or other
     mappings: the payload is the one of their float values, doubles on the wire."""
     from types import MappingProxyType
@@ -81,12 +104,22 @@ def test_numbers_go_out_as_doubles_whatever_their_type(who: str, k: int, s: list
 
     for state in (tuple(s), list(s), tuple(np.float64(x) for x in s), np.array(floats)):
         for extra in (tel, MappingProxyType(tel), named):
-            got = [body(Measurement(who, k, state)), body(Shared(who, k, state, extra)),  # type: ignore[arg-type]
-                   body(Command(who, k, state[:2], extra)), body(Reference(k, tuple(state) + (0, 1)))]  # type: ignore[arg-type]
-            assert got == [body(Measurement(who, k, floats)), body(Shared(who, k, floats, named)),
-                           body(Command(who, k, floats[:2], named)), body(Reference(k, floats + (0.0, 1.0)))]
+            got = [
+                body(Measurement(who, k, state)),
+                body(Shared(who, k, state, extra)),  # type: ignore[arg-type]
+                body(Command(who, k, state[:2], extra)),
+                body(Reference(k, tuple(state) + (0, 1))),
+            ]  # type: ignore[arg-type]
+            assert got == [
+                body(Measurement(who, k, floats)),
+                body(Shared(who, k, floats, named)),
+                body(Command(who, k, floats[:2], named)),
+                body(Reference(k, floats + (0.0, 1.0))),
+            ]
             raw = msgpack.unpackb(encode(Shared(who, k, state, extra), "run", who))[5]  # type: ignore[arg-type]
-            assert all(type(x) is float for x in raw[0]) and all(type(v) is float for v in raw[1].values())
+            assert all(type(x) is float for x in raw[0]) and all(
+                type(v) is float for v in raw[1].values()
+            )
 
 
 def good() -> bytes:
@@ -107,7 +140,10 @@ def good() -> bytes:
         (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0, float("inf")], {}], 0]), "malformed"),
         (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0], {}], 0]), "malformed"),
         (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0, "x"], {}], 0]), "malformed"),
-        (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0, 2.0], {"e": float("nan")}], 0]), "malformed"),
+        (
+            msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0, 2.0], {"e": float("nan")}], 0]),
+            "malformed",
+        ),
         (msgpack.packb([1, "cmd", "run", "r1", True, [[1.0, 2.0], {}], 0]), "malformed"),
         (msgpack.packb([1, "cmd", "run", "r1", 3, [[1.0, 2.0], {}], 1.5]), "malformed"),
     ],
@@ -142,4 +178,7 @@ def test_latency_percentiles_are_numpys() -> None:
         got = latency_summary({"k": xs})["k"]
         a = np.asarray(xs, dtype=np.float64) / 1e6
         assert got["n"] == n and got["max"] == a.max()
-        assert abs(got["p50"] - np.percentile(a, 50)) < 1e-12 and abs(got["p99"] - np.percentile(a, 99)) < 1e-12
+        assert (
+            abs(got["p50"] - np.percentile(a, 50)) < 1e-12
+            and abs(got["p99"] - np.percentile(a, 99)) < 1e-12
+        )

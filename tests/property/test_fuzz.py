@@ -12,18 +12,37 @@ import msgpack
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.codec import _decode_checked, decode, decode_timed
-from formation.errors import DecodeError, ScenarioError
+from bus.codec import Decoder, decode, decode_checked
+from primitives.errors import DecodeError, ScenarioError
 from scenarios.loader import build_scenario
 
 KINDS = ("meas", "shared", "cmd", "ref", "clock", "control", "info")
-scalars = st.one_of(st.none(), st.booleans(), st.integers(-10, 10**6), st.floats(allow_nan=True), st.text(max_size=8))
-values = st.recursive(scalars, lambda c: st.one_of(st.lists(c, max_size=4), st.dictionaries(st.text(max_size=6), c, max_size=4)), max_leaves=12)
+scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-10, 10**6),
+    st.floats(allow_nan=True),
+    st.text(max_size=8),
+)
+values = st.recursive(
+    scalars,
+    lambda c: st.one_of(
+        st.lists(c, max_size=4), st.dictionaries(st.text(max_size=6), c, max_size=4)
+    ),
+    max_leaves=12,
+)
 
 
 @settings(max_examples=3_000, suppress_health_check=[HealthCheck.too_slow], deadline=None)
-@given(st.one_of(st.binary(max_size=120), values.map(lambda v: msgpack.packb(v, use_bin_type=True)),
-                 st.lists(values, min_size=7, max_size=7).map(lambda v: msgpack.packb([1, *v[1:]], use_bin_type=True))))
+@given(
+    st.one_of(
+        st.binary(max_size=120),
+        values.map(lambda v: msgpack.packb(v, use_bin_type=True)),
+        st.lists(values, min_size=7, max_size=7).map(
+            lambda v: msgpack.packb([1, *v[1:]], use_bin_type=True)
+        ),
+    )
+)
 def test_decoders_never_crash(payload: bytes) -> None:
     for kind in KINDS:
         try:
@@ -51,43 +70,86 @@ def _mutate(obj: object, path: list[int], value: object) -> object:
         i = path[0] % (len(obj) + 1)
         if i == len(obj):  # one element more
             return [*obj, value]
-        return [*obj[:i], _mutate(obj[i], path[1:], value), *obj[i + 1:]]
+        return [*obj[:i], _mutate(obj[i], path[1:], value), *obj[i + 1 :]]
     if isinstance(obj, dict) and obj:
         k = sorted(obj)[path[0] % len(obj)]
         return {**obj, k: _mutate(obj[k], path[1:], value)}
     return value
 
 
-mutants = st.tuples(st.sampled_from(sorted(_templates())), st.lists(st.integers(0, 8), max_size=4),
-                    st.one_of(scalars, st.lists(scalars, max_size=6), st.sampled_from([2**63, 2**64 - 1, -(2**63), 1e308, -0.0])),
-                    st.sampled_from([None, "r1", "plant", "reference"]), st.booleans())
+mutants = st.tuples(
+    st.sampled_from(sorted(_templates())),
+    st.lists(st.integers(0, 8), max_size=4),
+    st.one_of(
+        scalars,
+        st.lists(scalars, max_size=6),
+        st.sampled_from([2**63, 2**64 - 1, -(2**63), 1e308, -0.0]),
+    ),
+    st.sampled_from([None, "r1", "plant", "reference"]),
+    st.booleans(),
+)
 
 
 @settings(max_examples=5_000, suppress_health_check=[HealthCheck.too_slow], deadline=None)
 @given(mutants)
 def test_fast_and_checked_decoders_agree(case: tuple) -> None:  # type: ignore[type-arg]
-    """The msgspec path and the Python checks accept the same payloads, with equal results."""
+    """The fast decoder (bus._wire, where it is built) and the checked one accept the same
+    payloads, with equal results."""
     kind, path, value, sender, keep = case
     obj = _templates()[kind] if keep else _mutate(_templates()[kind], path, value)
     payload = msgpack.packb(obj, use_bin_type=True)
     for want in (kind, "shared", "cmd"):
         try:
-            slow = _decode_checked(payload, want, "run", sender)
+            slow = decode_checked(payload, want, "run", sender)
         except DecodeError:
             slow = None
         try:
-            fast = decode_timed(payload, want, "run", sender)
+            fast = Decoder(want, "run", sender).decode(payload)
         except DecodeError:
             fast = None
         assert fast == slow, (obj, want, sender)
 
 
-KEYS = ["name", "seed", "time", "robots", "graph", "reference", "controller", "robot", "network", "events", "run", "output",
-        "dt_s", "duration_s", "substeps", "edges", "pinned", "id", "initial", "offset", "law", "alpha", "v", "w", "profile",
-        "delay", "loss", "model", "backend", "at_s", "kind", "robot", "value"]
+KEYS = [
+    "name",
+    "seed",
+    "time",
+    "robots",
+    "graph",
+    "reference",
+    "controller",
+    "robot",
+    "network",
+    "events",
+    "run",
+    "output",
+    "dt_s",
+    "duration_s",
+    "substeps",
+    "edges",
+    "pinned",
+    "id",
+    "initial",
+    "offset",
+    "law",
+    "alpha",
+    "v",
+    "w",
+    "profile",
+    "delay",
+    "loss",
+    "model",
+    "backend",
+    "at_s",
+    "kind",
+    "robot",
+    "value",
+]
 trees = st.recursive(
     scalars,
-    lambda c: st.one_of(st.lists(c, max_size=4), st.dictionaries(st.sampled_from(KEYS), c, max_size=5)),
+    lambda c: st.one_of(
+        st.lists(c, max_size=4), st.dictionaries(st.sampled_from(KEYS), c, max_size=5)
+    ),
     max_leaves=20,
 )
 

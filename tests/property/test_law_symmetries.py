@@ -27,15 +27,26 @@ def world(data: st.DataObject) -> tuple[_ConsensusGeometry, Observation]:
     n = data.draw(st.integers(0, 4))
     own = RobotState(data.draw(coord), data.draw(coord), data.draw(angle), 0.0, 0.0)
     offs = {f"n{i}": (data.draw(coord), data.draw(coord)) for i in range(n)}
-    nbs = {j: NeighbourState(RobotState(data.draw(coord), data.draw(coord), data.draw(angle), 0.0, 0.0), 0) for j in offs}
+    nbs = {
+        j: NeighbourState(
+            RobotState(data.draw(coord), data.draw(coord), data.draw(angle), 0.0, 0.0), 0
+        )
+        for j in offs
+    }
     th0 = data.draw(angle)
-    ref = ReferenceState(data.draw(coord), data.draw(coord), th0, data.draw(coord), data.draw(coord), 0.0, 0.0, 0)
+    ref = ReferenceState(
+        data.draw(coord), data.draw(coord), th0, data.draw(coord), data.draw(coord), 0.0, 0.0, 0
+    )
     motion = ReferenceMotion(th0, ref.v_mps, ref.w_radps, 0.0, 0.0, 0)
-    geo = _ConsensusGeometry(0.2, (data.draw(coord), data.draw(coord)), offs, data.draw(st.booleans()), 0.2)
+    geo = _ConsensusGeometry(
+        0.2, (data.draw(coord), data.draw(coord)), offs, data.draw(st.booleans()), 0.2
+    )
     return geo, Observation(0, 0.0, own, nbs, ref, motion)
 
 
-def moved(geo: _ConsensusGeometry, obs: Observation, phi: float, dx: float, dy: float) -> tuple[_ConsensusGeometry, Observation]:
+def moved(
+    geo: _ConsensusGeometry, obs: Observation, phi: float, dx: float, dy: float
+) -> tuple[_ConsensusGeometry, Observation]:
     def pose(s: RobotState) -> RobotState:
         x, y = rot(phi, s.x_m, s.y_m)
         return RobotState(x + dx, y + dy, s.theta_rad + phi, s.v_mps, s.w_radps)
@@ -44,7 +55,9 @@ def moved(geo: _ConsensusGeometry, obs: Observation, phi: float, dx: float, dy: 
     assert r is not None and obs.motion is not None
     rx, ry = rot(phi, r.x_m, r.y_m)
     ref = ReferenceState(rx + dx, ry + dy, r.theta_rad + phi, r.v_mps, r.w_radps, 0.0, 0.0, 0)
-    motion = ReferenceMotion(obs.motion.theta_rad + phi, obs.motion.v_mps, obs.motion.w_radps, 0.0, 0.0, 0)
+    motion = ReferenceMotion(
+        obs.motion.theta_rad + phi, obs.motion.v_mps, obs.motion.w_radps, 0.0, 0.0, 0
+    )
     geo2 = _ConsensusGeometry(
         geo.d_m,
         rot(phi, *geo.offset),
@@ -62,7 +75,9 @@ def close(a: tuple[float, float], b: tuple[float, float]) -> bool:
 
 @settings(max_examples=200, deadline=None)
 @given(st.data(), angle, coord, coord)
-def test_smooth_consensus_is_invariant_under_rigid_motions(data: st.DataObject, phi: float, dx: float, dy: float) -> None:
+def test_smooth_consensus_is_invariant_under_rigid_motions(
+    data: st.DataObject, phi: float, dx: float, dy: float
+) -> None:
     geo, obs = world(data)
     alpha = data.draw(st.floats(0.1, 5))
     a = SmoothConsensus(alpha, geo).update(None, obs)[1].command

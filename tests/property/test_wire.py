@@ -1,5 +1,6 @@
-"""bus/_wire.c against the codec's Python path: the same bytes out, the same payloads accepted,
-equal messages back; and the canonical payloads (ours) do take the C path."""
+"""The fast decoder (bus/_wire.c) against the checked one (``decode_checked``), and the C
+encoder against msgspec's: the same bytes out, the same payloads accepted, equal messages back,
+for every lockstep kind; and the canonical payloads (ours) do take the C path."""
 
 from __future__ import annotations
 
@@ -13,17 +14,22 @@ from hypothesis import strategies as st
 
 from bus import codec
 from bus.messages import SCHEMA_VERSION, Clock, Command, Measurement, Reference, Shared
-from formation import fastpath
-from formation.errors import DecodeError
+from formation import message_path
+from primitives.errors import DecodeError
 
 if codec._WIRE is None:
-    pytest.skip(f"bus._wire is not built here (message path: {fastpath.STATUS})", allow_module_level=True)
+    pytest.skip(
+        f"bus._wire is not in use here (message path: {message_path.status()})",
+        allow_module_level=True,
+    )
 WIRE: Any = codec._WIRE
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 numbers = finite | st.integers(-5, 5) | st.just(math.inf) | st.just(math.nan)  # some not canonical
 # every msgpack length form of an unsigned int, around each boundary
-ticks = st.sampled_from([0, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63, 2**64 - 1]) | st.integers(0, 2**64 - 1)
+ticks = st.sampled_from(
+    [0, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63, 2**64 - 1]
+) | st.integers(0, 2**64 - 1)
 idents = st.text(min_size=0, max_size=40)  # (non-ASCII, empty and 32+ bytes among them)
 keys = st.text(min_size=0, max_size=90)
 named = st.dictionaries(keys, finite, max_size=18) | st.dictionaries(keys, numbers, max_size=4)
@@ -48,22 +54,30 @@ def messages(draw: st.DrawFn) -> tuple[Any, str, Any, Any, Any]:
     tick = draw(ticks)
     if kind == "meas":
         robot, state = draw(idents), draw(st.tuples(*[finite] * 5) | st.tuples(*[numbers] * 5))
-        return Measurement(robot, tick, state), kind, (0, robot, state), [robot, list(state)], _canonical(state) and len(robot.encode()) < 256
+        return (
+            Measurement(robot, tick, state),
+            kind,
+            (WIRE.MEAS, robot, state),
+            [robot, list(state)],
+            _canonical(state) and len(robot.encode()) < 256,
+        )
     if kind in ("shared", "cmd"):
         n = 5 if kind == "shared" else 2
         xs, d = draw(st.tuples(*[finite] * n) | st.tuples(*[numbers] * n)), draw(named)
         msg = Shared("s", tick, xs, d) if kind == "shared" else Command("s", tick, xs, d)
         ok = _canonical(xs) and _canonical(list(d.values())) and _short_keys(d)
-        return msg, kind, (1, xs, d), [list(xs), d], ok
+        return msg, kind, (WIRE.PAIR, xs, d), [list(xs), d], ok
     if kind == "ref":
         xs = draw(st.tuples(*[finite] * 7))
-        return Reference(tick, xs), kind, (2, xs, None), list(xs), True
-    return Clock(tick), kind, (3, None, None), None, True
+        return Reference(tick, xs), kind, (WIRE.VEC, xs, None), list(xs), True
+    return Clock(tick), kind, (WIRE.CLOCK, None, None), None, True
 
 
 @settings(max_examples=800)
 @given(messages(), idents, idents, st.integers(0, 2**64 - 1))
-def test_c_writes_the_bytes_msgspec_writes_or_leaves_it_to_the_codec(m: Any, run: str, sender: str, ns: int) -> None:
+def test_c_writes_the_bytes_msgspec_writes_or_leaves_it_to_the_codec(
+    m: Any, run: str, sender: str, ns: int
+) -> None:
     msg, kind, (layout, a, b), body, canonical = m
     header = b"\x97" + msgspec.msgpack.encode((SCHEMA_VERSION, kind, run, sender))[1:]
     out = WIRE.encode(header, msg.tick, layout, a, b, ns)
@@ -74,7 +88,8 @@ def test_c_writes_the_bytes_msgspec_writes_or_leaves_it_to_the_codec(m: Any, run
     # and whichever path took it, the codec's payload decodes to the message
     if canonical:
         assert codec.decode(codec.encode(msg, run, sender), kind, run, sender) == (
-            msg if kind in ("meas", "ref", "clock") else type(msg)(sender, msg.tick, a, b))
+            msg if kind in ("meas", "ref", "clock") else type(msg)(sender, msg.tick, a, b)
+        )
 
 
 _LAYOUTS = dict(codec._WIRE_KINDS)
@@ -86,7 +101,7 @@ def _both(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Any,
     prefix = b"\x97" + msgspec.msgpack.encode((SCHEMA_VERSION, kind, run))[1:]
     c = WIRE.decode(payload, layout, n, prefix, sender, cls)
     try:
-        py: Any = codec._decode_python(payload, kind, run, sender)
+        py: Any = codec.decode_checked(payload, kind, run, sender)
     except DecodeError as exc:
         py = exc
     return c, py
@@ -104,7 +119,9 @@ def _same(c: Any, py: Any) -> None:
 
 @settings(max_examples=800)
 @given(messages(), idents, st.integers(0, 2**64 - 1), st.data())
-def test_c_accepts_what_the_codec_accepts_and_returns_the_same(m: Any, run: str, ns: int, data: st.DataObject) -> None:
+def test_c_accepts_what_the_codec_accepts_and_returns_the_same(
+    m: Any, run: str, ns: int, data: st.DataObject
+) -> None:
     msg, kind, _, body, canonical = m
     sender = "r1"
     payload = _python_payload(kind, run, sender, msg.tick, body, ns)
@@ -119,7 +136,7 @@ def test_c_accepts_what_the_codec_accepts_and_returns_the_same(m: Any, run: str,
     _same(*_both(payload, other, run, sender))  # another kind
     # damaged: a byte changed, cut short, something after it
     i = data.draw(st.integers(0, len(payload) - 1))
-    flipped = payload[:i] + bytes([data.draw(st.integers(0, 255))]) + payload[i + 1:]
+    flipped = payload[:i] + bytes([data.draw(st.integers(0, 255))]) + payload[i + 1 :]
     for bad in (flipped, payload[:i], payload + b"\x00"):
         _same(*_both(bad, kind, run, sender))
 
@@ -133,14 +150,23 @@ def test_c_never_accepts_garbage_the_codec_rejects(data: bytes, kind: str) -> No
 
 def test_the_nodes_payloads_take_the_c_path() -> None:
     """What our senders write (floats from the laws, empty or short telemetry) is canonical."""
-    msgs = [Measurement("r1", 12, (1.0, 2.0, 0.5, 0.0, -0.0)), Shared("r1", 12, (1.0, 2.0, 0.5, 0.0, 0.1), {}),
-            Command("r1", 12, (0.1, -0.2), {"s_x": 0.5, "e_theta": -1e-9}), Reference(12, (0.0,) * 7), Clock(12)]
+    msgs = [
+        Measurement("r1", 12, (1.0, 2.0, 0.5, 0.0, -0.0)),
+        Shared("r1", 12, (1.0, 2.0, 0.5, 0.0, 0.1), {}),
+        Command("r1", 12, (0.1, -0.2), {"s_x": 0.5, "e_theta": -1e-9}),
+        Reference(12, (0.0,) * 7),
+        Clock(12),
+    ]
     for msg in msgs:
         layout, n, cls = codec._WIRE_KINDS[msg.KIND]
         payload = codec.encode(msg, "ch3-x", "r1")
-        got = WIRE.decode(payload, layout, n, codec.Decoder(msg.KIND, "ch3-x", "r1")._prefix, "r1", cls)
+        got = WIRE.decode(
+            payload, layout, n, codec.Decoder(msg.KIND, "ch3-x", "r1")._prefix, "r1", cls
+        )
         assert got is not None and got[0] == msg
-        assert payload == _python_payload(msg.KIND, "ch3-x", "r1", msg.tick, msgspec.msgpack.decode(payload)[5], got[1])
+        assert payload == _python_payload(
+            msg.KIND, "ch3-x", "r1", msg.tick, msgspec.msgpack.decode(payload)[5], got[1]
+        )
 
 
 def test_bad_arguments_are_errors_not_crashes() -> None:
@@ -158,18 +184,18 @@ def test_the_longest_canonical_payload_takes_the_c_path() -> None:
     telemetry = {f"{i:x}" + "k" * 254: float(i) for i in range(15)}  # 15 keys of 255 bytes
     msg = Command(sender, 2**64 - 1, (1.5, -2.5), telemetry)
     header = b"\x97" + msgspec.msgpack.encode((SCHEMA_VERSION, "cmd", run, sender))[1:]
-    out = WIRE.encode(header, msg.tick, 1, msg.u, telemetry, 2**64 - 1)
+    out = WIRE.encode(header, msg.tick, WIRE.PAIR, msg.u, telemetry, 2**64 - 1)
     assert out == _python_payload("cmd", run, sender, msg.tick, [list(msg.u), telemetry], 2**64 - 1)
     c, py = _both(out, "cmd", run, sender)
     assert c is not None and c == py == (msg, 2**64 - 1)
 
 
-def test_the_codec_and_the_c_name_the_same_layouts() -> None:
-    assert (codec._MEAS_BODY, codec._PAIR_BODY, codec._VEC_BODY, codec._NIL_BODY) == (WIRE.MEAS, WIRE.PAIR, WIRE.VEC, WIRE.CLOCK)
-
-
 @settings(max_examples=200)
-@given(st.lists(st.text(alphabet="abcr0123456789_é", min_size=0, max_size=34), min_size=1, max_size=300))
+@given(
+    st.lists(
+        st.text(alphabet="abcr0123456789_é", min_size=0, max_size=34), min_size=1, max_size=300
+    )
+)
 def test_strings_kept_between_messages_are_always_the_ones_sent(names: list[str]) -> None:
     """The C keeps short ASCII strings between messages (robot ids, telemetry names): whatever
     the order, collisions and lengths, every message still carries exactly its own."""

@@ -46,14 +46,20 @@ def test_scenario_a_naive_law_keeps_an_error_in_turns_and_2_25_does_not(run_scen
     for lo, hi in ((30, 38), (60, 70)):  # the steady parts of the two turns
         assert np.abs(aux.telemetry["L_err"][window(aux, lo, hi), ja]).max() < 1e-3
         assert np.abs(aux.telemetry["psi_err"][window(aux, lo, hi), ja]).max() < 1e-3
-    assert np.abs(naive.telemetry["L_err"][window(naive, 60, 70), jn]).max() == pytest.approx(0.31, abs=0.02)
-    assert np.abs(naive.telemetry["psi_err"][window(naive, 30, 38), jn]).max() == pytest.approx(0.42, abs=0.02)
+    assert np.abs(naive.telemetry["L_err"][window(naive, 60, 70), jn]).max() == pytest.approx(
+        0.31, abs=0.02
+    )
+    assert np.abs(naive.telemetry["psi_err"][window(naive, 30, 38), jn]).max() == pytest.approx(
+        0.42, abs=0.02
+    )
     # w^d of (2.25) converges to the leader's w after each turn transient
     wl = aux.state[:, aux.column("L"), 4]
     dw = np.abs(aux.telemetry["w_d"][:, ja] - wl)
     assert dw[window(aux, 30, 38)].max() == pytest.approx(3e-2, abs=1e-2)
     assert dw[window(aux, 60, 70)].max() < 1e-9
-    theta_gap = aux.telemetry["theta_d"][aux.t == 38.0, ja] - aux.state[aux.t == 38.0, aux.column("L"), 2]
+    theta_gap = (
+        aux.telemetry["theta_d"][aux.t == 38.0, ja] - aux.state[aux.t == 38.0, aux.column("L"), 2]
+    )
     assert theta_gap[0] == pytest.approx(-0.731, abs=0.01)
 
 
@@ -84,12 +90,16 @@ def test_scenario_b_disturbance_jumps(run_scenario) -> None:  # type: ignore[no-
     for tr in (bs, bio, b3):
         assert [ev["k"] for ev in tr.events] == [k] and tr.events[0]["robot"] == "F1"
         j = tr.column("F1")
-        assert tr.state[k, j, 0] - tr.state[k - 1, j, 0] == pytest.approx(0.4 + tr.state[k, j, 3] * 0.01 * np.cos(tr.state[k - 1, j, 2]), abs=0.01)
+        assert tr.state[k, j, 0] - tr.state[k - 1, j, 0] == pytest.approx(
+            0.4 + tr.state[k, j, 3] * 0.01 * np.cos(tr.state[k - 1, j, 2]), abs=0.01
+        )
     j = bs.column("F1")
     assert np.allclose(bs.command[k, j] - bs.command[k - 1, j], (0.13, 0.79), atol=0.02)
     j = bio.column("F1")
     d_bio = bio.command[k, j] - bio.command[k - 1, j]
-    assert abs(d_bio[0]) < 1e-3 and d_bio[1] == pytest.approx(0.79, abs=0.02)  # delta v = 0 (neurons)
+    assert abs(d_bio[0]) < 1e-3 and d_bio[1] == pytest.approx(
+        0.79, abs=0.02
+    )  # delta v = 0 (neurons)
     j = b3.column("F1")
     assert np.abs(b3.command[k, j] - b3.command[k - 1, j]).max() < 1e-3  # bio3: no jump at all
 
@@ -107,6 +117,11 @@ def test_scenario_b_settling_and_recovery_times(run_scenario, case: str) -> None
     _, tr = run_scenario("ch2_five", BIO3) if case == "bio3" else run_scenario(case)
     fs = follower_summary(tr)
     for f, target in zip(FOLLOWERS, TABLE[case]):
-        assert within(fs[f]["settling_s<0.02"], target, 0.15), (case, f, fs[f]["settling_s<0.02"], target)
+        assert within(fs[f]["settling_s<0.02"], target, 0.15), (
+            case,
+            f,
+            fs[f]["settling_s<0.02"],
+            target,
+        )
     assert within(fs["F1"]["recovery_s<0.02"], RECOVERY[case], 0.15)
     assert max(fs[f]["max_last_quarter_m"] for f in FOLLOWERS) < 1e-3  # 50-60 s: no error left

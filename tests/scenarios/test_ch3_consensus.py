@@ -90,7 +90,9 @@ def test_same_seed_same_trace_bit_for_bit(run_scenario) -> None:  # type: ignore
     assert a.reference.tobytes() == b.reference.tobytes()
     for k in a.telemetry:
         assert a.telemetry[k].tobytes() == b.telemetry[k].tobytes()
-    assert (r1.run_dir / "trace.msgpack").read_bytes() == (r2.run_dir / "trace.msgpack").read_bytes()
+    assert (r1.run_dir / "trace.msgpack").read_bytes() == (
+        r2.run_dir / "trace.msgpack"
+    ).read_bytes()
 
 
 def test_summary_reports_the_same_numbers(run_scenario) -> None:  # type: ignore[no-untyped-def]

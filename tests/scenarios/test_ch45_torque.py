@@ -15,7 +15,15 @@ def within(x: float, target: float, rel: float = 0.15) -> bool:
     return abs(x - target) <= rel * target
 
 
-def check(tr, ut_settle: float, ut_late: tuple[float, float], pattern_settle: float, pattern_late: float, heading_late: float, peak: float):  # type: ignore[no-untyped-def]
+def check(
+    tr,
+    ut_settle: float,
+    ut_late: tuple[float, float],
+    pattern_settle: float,
+    pattern_late: float,
+    heading_late: float,
+    peak: float,
+):  # type: ignore[no-untyped-def]
     t = tr.t
     late = t > 20
     ut = velocity_error(tr)
@@ -40,18 +48,24 @@ def test_adaptive_computed_torque_4_4(run_scenario) -> None:  # type: ignore[no-
     assert end == pytest.approx([4.06, 5.25, -0.01], abs=0.05)
 
 
-def test_adaptive_law_lyapunov_function_is_non_increasing_and_estimates_stay_in_the_box(run_scenario) -> None:  # type: ignore[no-untyped-def]
+def test_adaptive_law_lyapunov_function_is_non_increasing_and_estimates_stay_in_the_box(
+    run_scenario,
+) -> None:  # type: ignore[no-untyped-def]
     _, tr = run_scenario("ch4_adaptive")
     tel = tr.telemetry
     gamma = 2.0
     V = 0.5 * (TRUE["m"] * tel["ut_v"] ** 2 + TRUE["I0"] * tel["ut_w"] ** 2) + 0.5 / gamma * (
-        (tel["m_hat"] - TRUE["m"]) ** 2 + (tel["I0_hat"] - TRUE["I0"]) ** 2 + (tel["md_hat"] - TRUE["md"]) ** 2
+        (tel["m_hat"] - TRUE["m"]) ** 2
+        + (tel["I0_hat"] - TRUE["I0"]) ** 2
+        + (tel["md_hat"] - TRUE["md"]) ** 2
     )
     rises = np.diff(V, axis=0)
     assert (rises <= 1e-5 * V[0]).all()  # non-increasing up to the hold's O(dt^2)
     assert (V[-1] < V[0]).all()
     kinetic = 0.5 * (TRUE["m"] * tel["ut_v"] ** 2 + TRUE["I0"] * tel["ut_w"] ** 2)
-    assert kinetic[-1].max() < 1e-3 * kinetic[0].max()  # u~ -> 0; the estimate error need not (no PE)
+    assert (
+        kinetic[-1].max() < 1e-3 * kinetic[0].max()
+    )  # u~ -> 0; the estimate error need not (no PE)
     for k, lo, hi in (("m_hat", 1, 50), ("I0_hat", 0.5, 20), ("md_hat", -5, 5)):
         assert tel[k].min() >= lo and tel[k].max() <= hi
 
@@ -65,7 +79,9 @@ def test_neural_network_5_60(run_scenario) -> None:  # type: ignore[no-untyped-d
     _, tr = run_scenario("ch5_nn")
     check(tr, 5.9, (4.0e-3, 2.7e-3 * 1.1), 14.8, 4.9e-3, 1.2e-3, 21.0)
     assert np.abs(tr.command[tr.t > 5]).max() < 0.1
-    assert np.isfinite(tr.telemetry["W_norm"]).all() and tr.telemetry["W_norm"].max() <= 100.0 * (1 + 1e-12)  # projected
+    assert np.isfinite(tr.telemetry["W_norm"]).all() and tr.telemetry["W_norm"].max() <= 100.0 * (
+        1 + 1e-12
+    )  # projected
 
 
 def test_no_true_parameter_reaches_an_agent() -> None:

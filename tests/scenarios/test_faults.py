@@ -13,11 +13,17 @@ def test_cut_link_loses_exactly_the_scheduled_messages_and_recovers(run_scenario
     rows = [r for r in tr.links if r[0] == "r2" and r[1] == "r1"]
     lost = [r[2] for r in rows if r[3] == -1]
     assert lost == list(range(1000, 1500))
-    assert all(r[3] == r[2] for r in tr.links if not (r[0] == "r2" and r[1] == "r1" and 1000 <= r[2] < 1500))
+    assert all(
+        r[3] == r[2]
+        for r in tr.links
+        if not (r[0] == "r2" and r[1] == "r1" and 1000 <= r[2] < 1500)
+    )
     assert [e["kind"] for e in tr.events] == ["cut_link"] and tr.events[0]["from"] == "r1"
     _, clean = run_scenario("ch3_consensus", ["time.duration_s=30"])
     assert tr.state[:1000].tobytes() == clean.state[:1000].tobytes()  # identical before the cut
-    assert not np.array_equal(tr.state[1001:1500], clean.state[1001:1500])  # r2 holds r1's last state
+    assert not np.array_equal(
+        tr.state[1001:1500], clean.state[1001:1500]
+    )  # r2 holds r1's last state
     e = consensus_errors(tr)["pattern_m"]
     assert e[-1] < 0.02 * 3  # the formation recovers after the link is restored
 
@@ -31,7 +37,9 @@ def test_a_biased_sensor_shifts_the_formation_and_the_trace_keeps_the_truth(run_
     # r3 believes it is 0.5 m further in x: its true position settles about 0.5 m short of its slot
     off = tr.state[-1, j, 0] - clean.state[-1, j, 0]
     assert -0.6 < off < -0.1
-    assert consensus_errors(tr)["pattern_m"][-1] > 0.05  # the trace records the true (biased) formation
+    assert (
+        consensus_errors(tr)["pattern_m"][-1] > 0.05
+    )  # the trace records the true (biased) formation
 
 
 def test_a_frozen_sensor_repeats_its_last_reading(run_scenario) -> None:  # type: ignore[no-untyped-def]
@@ -52,10 +60,15 @@ def test_a_killed_controller_stops_its_robot_and_a_restarted_one_rejoins(run_sce
     j = tr.column("r3")
     assert tr.state[:1001].tobytes() == clean.state[:1001].tobytes()  # identical up to the kill
     assert np.all(tr.command[1000:1500, j] == 0.0)  # policy "zero": the robot stands still
-    assert np.all(tr.state[1000:1501, j, :3] == tr.state[1000, j, :3])  # the pose stays where it was
+    assert np.all(
+        tr.state[1000:1501, j, :3] == tr.state[1000, j, :3]
+    )  # the pose stays where it was
     assert np.all(np.isnan(tr.telemetry["s_x"][1000:1500, j]))  # no controller, no telemetry
     assert not np.isnan(tr.telemetry["s_x"][1500, j])
-    assert [(e["kind"], e["k"], e["robot"]) for e in tr.events] == [("kill_agent", 1000, "r3"), ("rejoined", 1500, "r3")]
+    assert [(e["kind"], e["k"], e["robot"]) for e in tr.events] == [
+        ("kill_agent", 1000, "r3"),
+        ("rejoined", 1500, "r3"),
+    ]
     nb = tr.column("r2")  # a neighbour of r3 held r3's last shared state: its commands differ
     assert not np.array_equal(tr.command[1001:1500, nb], clean.command[1001:1500, nb])
     e = consensus_errors(tr)["pattern_m"]

@@ -43,7 +43,15 @@ def test_bernoulli_loss_dropping_the_term_scales_the_gain(run_scenario) -> None:
     for p in (0.3, 0.6):
         rates = []
         for seed in range(6):
-            _, tr = run_scenario("ring6_consensus", [f"network.loss={p}", 'network.missing="drop"', f"seed={seed}", "time.duration_s=33"])
+            _, tr = run_scenario(
+                "ring6_consensus",
+                [
+                    f"network.loss={p}",
+                    'network.missing="drop"',
+                    f"seed={seed}",
+                    "time.duration_s=33",
+                ],
+            )
             rates.append(decay_rate(tr.t, disagreement(tr), 3, 30))
             lost = np.mean([row[3] == -1 for row in tr.links])
             assert abs(lost - p) < 0.03  # every drop is in the trace, at the configured rate
@@ -53,7 +61,10 @@ def test_bernoulli_loss_dropping_the_term_scales_the_gain(run_scenario) -> None:
 
 
 def test_delays_are_recorded_per_message(run_scenario) -> None:  # type: ignore[no-untyped-def]
-    _, tr = run_scenario("ring6_consensus", ["network.delay={model='uniform', min_ticks=1, max_ticks=4}", "time.duration_s=3.3"])
+    _, tr = run_scenario(
+        "ring6_consensus",
+        ["network.delay={model='uniform', min_ticks=1, max_ticks=4}", "time.duration_s=3.3"],
+    )
     rows = tr.links
     assert len(rows) == 101 * 12  # every tick, every directed edge of the ring
     delays = {row[3] - row[2] for row in rows}
@@ -61,15 +72,31 @@ def test_delays_are_recorded_per_message(run_scenario) -> None:  # type: ignore[
 
 
 def test_chapter_3_formation_error_grows_with_the_delay(tmp_path: Path) -> None:
-    res = run_sweep("ch3_consensus", ["network.delay=0,1,2,5,10"], None, tmp_path / "sweep", ["time.duration_s=30"], progress=False)
+    res = run_sweep(
+        "ch3_consensus",
+        ["network.delay=0,1,2,5,10"],
+        None,
+        tmp_path / "sweep",
+        ["time.duration_s=30"],
+        progress=False,
+    )
     errors = [float(r["pattern_m_max_last_quarter_mean"]) for r in res["summary"]]
     assert all(b > a for a, b in itertools.pairwise(errors)), errors
     assert errors[0] < 0.01 and errors[-1] > 1.0
     for f in ("results.csv", "summary.csv", "summary.md"):
         assert (tmp_path / "sweep" / f).stat().st_size > 100
     assert (tmp_path / "sweep" / "figures" / "curve_pattern_m_max_last_quarter.png").exists()
-    again = run_sweep("ch3_consensus", ["network.delay=0,1,2,5,10"], None, tmp_path / "sweep", ["time.duration_s=30"], progress=False)
-    assert [r["pattern_m_max_last_quarter_mean"] for r in again["summary"]] == errors  # resumed: same numbers
+    again = run_sweep(
+        "ch3_consensus",
+        ["network.delay=0,1,2,5,10"],
+        None,
+        tmp_path / "sweep",
+        ["time.duration_s=30"],
+        progress=False,
+    )
+    assert [
+        r["pattern_m_max_last_quarter_mean"] for r in again["summary"]
+    ] == errors  # resumed: same numbers
 
 
 def test_range_limit_is_a_disk_graph(run_scenario) -> None:  # type: ignore[no-untyped-def]
@@ -82,4 +109,7 @@ def test_range_limit_is_a_disk_graph(run_scenario) -> None:  # type: ignore[no-u
     assert e[-1] < 0.1
     _, short = run_scenario("ch3_consensus", ["network.range_m=3.0", "time.duration_s=5"])
     late = {(row[0], row[1]) for row in short.links if row[3] == -1 and row[2] == 500}
-    assert ("r1", "r4") in late and ("r2", "r5") in late  # opposite vertices, 4 m apart: cut for good
+    assert ("r1", "r4") in late and (
+        "r2",
+        "r5",
+    ) in late  # opposite vertices, 4 m apart: cut for good

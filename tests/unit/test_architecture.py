@@ -1,80 +1,159 @@
-"""Dependency rules: the numeric cores import no I/O; agents and plant never import each other;
-only bus/zenoh_transport.py imports zenoh."""
+"""The layout's rules, checked on the source: which package may import which, no import
+cycles, importing changes nothing, the numeric cores import no I/O, only the transport imports
+zenoh, and a controller process imports neither numpy nor the plant.
+
+    formation                 the application: imported by nothing of the project
+    agents     plant          never each other
+    scenarios
+    bus
+    primitives                imports nothing of the project
+"""
 
 from __future__ import annotations
 
 import ast
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-CORE_MODULES = ("formation.curves", "formation.errors", "formation.geometry", "formation.integrate", "formation.stats")
+PACKAGES = ("primitives", "bus", "scenarios", "plant", "agents", "formation")
+ALLOWED = {  # package -> the packages of the project it may import (itself included)
+    "primitives": {"primitives"},
+    "bus": {"primitives", "bus"},
+    "scenarios": {"primitives", "bus", "scenarios"},
+    "plant": {"primitives", "bus", "scenarios", "plant"},
+    "agents": {"primitives", "bus", "scenarios", "agents"},
+    "formation": set(PACKAGES),
+}
+NUMERIC_CORES = (
+    "agents/laws.py",
+    "agents/contract.py",
+    "agents/leader_follower.py",
+    "agents/torque.py",
+    "agents/neuro.py",
+    "plant/dynamics.py",
+    *(f"primitives/{p.name}" for p in (ROOT / "primitives").glob("*.py")),
+)
+IO = {"zenoh", "fmpy", "matplotlib", "argparse", "msgpack", "socket", "subprocess", "pyarrow", "os"}
 
 
-def imports(path: Path) -> set[str]:
+def modules() -> dict[str, Path]:
+    """Every module of the project's packages, by dotted name."""
+    out = {}
+    for pkg in PACKAGES:
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            name = ".".join(f.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+            out[name] = f
+    return out
+
+
+def imports(path: Path, top_level_only: bool = False) -> set[str]:
+    """The absolute modules ``path`` imports (anywhere in it, or at its top level only)."""
     tree = ast.parse(path.read_text())
+    nodes = tree.body if top_level_only else list(ast.walk(tree))
     out: set[str] = set()
-    for node in ast.walk(tree):
+    for node in nodes:
         if isinstance(node, ast.Import):
             out |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             out.add(node.module)
+            out |= {f"{node.module}.{a.name}" for a in node.names}
     return out
 
 
-def files(pkg: str) -> list[Path]:
-    return sorted((ROOT / pkg).rglob("*.py"))
+def project(name: str) -> str | None:
+    """The package of the project ``name`` belongs to (None for other libraries)."""
+    top = name.split(".")[0]
+    return top if top in PACKAGES else None
 
 
-def test_agents_and_plant_never_import_each_other() -> None:
-    for f in files("agents"):
-        assert not any(m == "plant" or m.startswith("plant.") for m in imports(f)), f
-    for f in files("plant"):
-        assert not any(m == "agents" or m.startswith("agents.") for m in imports(f)), f
+def test_each_package_imports_only_the_packages_below_it() -> None:
+    wrong = []
+    for name, path in modules().items():
+        pkg = name.split(".")[0]
+        for m in imports(path):
+            other = project(m)
+            if other is not None and other not in ALLOWED[pkg]:
+                wrong.append(f"{path.relative_to(ROOT)} imports {m}")
+    assert not wrong, "\n".join(wrong)
 
 
-def test_runtime_packages_use_only_the_core_of_formation() -> None:
-    for pkg in ("agents", "plant", "bus", "scenarios"):
-        for f in files(pkg):
-            for m in imports(f):
-                if m == "formation" or m.startswith("formation."):
-                    assert m in CORE_MODULES, (f, m)
+def test_no_import_cycle() -> None:
+    mods = modules()
+    graph = {
+        name: {m for m in imports(path, top_level_only=True) if m in mods and m != name}
+        for name, path in mods.items()
+    }
+    done: set[str] = set()
+
+    def visit(name: str, stack: list[str]) -> None:
+        if name in stack:
+            raise AssertionError(
+                "import cycle: " + " -> ".join([*stack[stack.index(name) :], name])
+            )
+        if name in done:
+            return
+        for m in sorted(graph[name]):
+            visit(m, [*stack, name])
+        done.add(name)
+
+    for name in sorted(mods):
+        visit(name, [])
+
+
+def test_importing_any_module_changes_nothing() -> None:
+    """No hook installed, no environment written, nothing printed: the entry points choose."""
+    code = (
+        "import importlib, io, json, os, sys, contextlib\n"
+        "before = (list(sys.meta_path), dict(os.environ))\n"
+        "out = io.StringIO()\n"
+        "with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):\n"
+        f"    for name in {sorted(modules())!r}:\n"
+        "        if name != 'formation.__main__':\n"
+        "            importlib.import_module(name)\n"
+        "print(json.dumps([sys.meta_path == before[0], dict(os.environ) == before[1], "
+        "out.getvalue()]))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True
+    )
+    same_hooks, same_env, printed = json.loads(out.stdout.strip().splitlines()[-1])
+    assert same_hooks and same_env and printed == ""
 
 
 def test_numeric_cores_import_no_io() -> None:
-    banned = {"zenoh", "fmpy", "matplotlib", "argparse", "msgpack", "socket", "subprocess"}
-    for name in ("agents/laws.py", "agents/contract.py", "formation/geometry.py", "formation/integrate.py",
-                 "formation/curves.py"):
+    for name in NUMERIC_CORES:
         mods = {m.split(".")[0] for m in imports(ROOT / name)}
-        assert not mods & banned, (name, mods & banned)
+        assert not mods & IO, (name, mods & IO)
 
 
 def test_only_the_transport_imports_zenoh() -> None:
-    for pkg in ("agents", "plant", "bus", "scenarios", "formation"):
-        for f in files(pkg):
-            if f.name == "zenoh_transport.py":
-                continue
-            assert "zenoh" not in {m.split(".")[0] for m in imports(f)}, f
+    for name, path in modules().items():
+        if name != "bus.zenoh_transport":
+            assert "zenoh" not in {m.split(".")[0] for m in imports(path)}, path
 
 
 def test_a_consensus_controller_process_imports_neither_numpy_nor_the_plant() -> None:
-    """Every robot is a process: what one imports is paid N times at start (numpy alone was
-    ~40 % of an agent's start-up CPU and ~11 MB of its memory; the plant's side and the
-    launcher's, which formation.processes used to import for every role, ~15 % of its imports)."""
-    import subprocess
-    import sys
-
+    """Every robot is a process: what one imports is paid N times at start (numpy alone is
+    much of an agent's start-up), and a controller has no business with the plant's code."""
     code = (
         "import sys\n"
-        "import formation.cli, formation.processes, bus.zenoh_transport\n"
-        "from agents.node import AgentNode\n"
-        "from agents.reference import ReferenceNode\n"
+        "from formation.message_path import choose\n"
+        "choose()\n"
+        "import formation.cli, formation.roles, bus.zenoh_transport\n"
+        "from agents import AgentNode, ReferenceNode\n"
         "from bus.codec import latency_summary\n"
         "from scenarios import load_scenario\n"
         "s = load_scenario('ch3_consensus').agent_view()\n"
-        "nodes = [AgentNode(s, r, 'run', 'p') for r in s.ids]\n"
+        "nodes = [AgentNode(s, r, 'run', 'p') for r in s.ids] + [ReferenceNode(s, 'run', 'p')]\n"
         "latency_summary({'shared': [1000, 2000, 4000]})\n"
-        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'scipy', 'matplotlib', 'fmpy', 'plant')\n"
-        "             or m in ('formation.launch', 'bus.memory')))\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'scipy', "
+        "'matplotlib', 'fmpy', 'plant')\n"
+        "             or m in ('formation.launch', 'formation.launcher')))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True
+    )
     assert out.stdout.strip() == "[]", out.stdout[:500]

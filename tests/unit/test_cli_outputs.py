@@ -12,12 +12,23 @@ import pyarrow.parquet as pq
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "formation.cli", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "formation", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_run_report_export(tmp_path: Path) -> None:
     out = tmp_path / "r"
-    p = run("run", "ch3_consensus", "--layout", "inprocess", "--out", str(out), "--set", "time.duration_s=3")
+    p = run(
+        "run",
+        "ch3_consensus",
+        "--layout",
+        "inprocess",
+        "--out",
+        str(out),
+        "--set",
+        "time.duration_s=3",
+    )
     assert p.returncode == 0, p.stderr
     assert "pattern_m" in p.stdout and "decay rate" in p.stdout
     assert "ticks/s" in p.stderr  # progress
@@ -29,7 +40,14 @@ def test_run_report_export(tmp_path: Path) -> None:
     assert summary["ticks"] == 301
     for fig in ("fig3_4_trajectories", "fig3_5_x", "fig3_6_y", "fig3_7_headings", "velocities"):
         assert (out / "figures" / f"{fig}.png").stat().st_size > 10_000
-    p = run("export", str(out), "--csv", str(tmp_path / "t.csv"), "--parquet", str(tmp_path / "t.parquet"))
+    p = run(
+        "export",
+        str(out),
+        "--csv",
+        str(tmp_path / "t.csv"),
+        "--parquet",
+        str(tmp_path / "t.parquet"),
+    )
     assert p.returncode == 0, p.stderr
     with open(tmp_path / "t.csv") as f:
         rows = list(csv.DictReader(f))
@@ -57,31 +75,74 @@ def test_bad_security_inputs_are_named_all_at_once(tmp_path: Path) -> None:
     (tmp_path / "certs" / "ca.pem").write_text("x")
     p = run("run", "ch3_consensus", "--tls", str(tmp_path / "certs"), "--set", "time.duration_s=1")
     assert p.returncode == 2
-    assert "missing router.pem" in p.stderr and "missing agent-r6.key" in p.stderr and "missing ca.pem" not in p.stderr
+    assert (
+        "missing router.pem" in p.stderr
+        and "missing agent-r6.key" in p.stderr
+        and "missing ca.pem" not in p.stderr
+    )
     bad = tmp_path / "acl.json"
     bad.write_text("{not json")
-    p = run("router", "--acl-file", str(bad), "--tls-cert", str(tmp_path / "nope.pem"), "--listen", "tcp/127.0.0.1:1")
+    p = run(
+        "router",
+        "--acl-file",
+        str(bad),
+        "--tls-cert",
+        str(tmp_path / "nope.pem"),
+        "--listen",
+        "tcp/127.0.0.1:1",
+    )
     assert p.returncode == 2
     assert "--acl-file" in p.stderr and "not a JSON file" in p.stderr
-    assert "--tls-cert" in p.stderr and "no such file" in p.stderr and "--tls-cert and --tls-key go together" in p.stderr
+    assert (
+        "--tls-cert" in p.stderr
+        and "no such file" in p.stderr
+        and "--tls-cert and --tls-key go together" in p.stderr
+    )
 
 
 def test_formation_secure_writes_private_credentials_and_the_graph_rules(tmp_path: Path) -> None:
     p = run("secure", "ch3_consensus", "--out", str(tmp_path / "sec"))
     assert p.returncode == 0, p.stderr
-    creds = dict(line.split(":") for line in (tmp_path / "sec" / "credentials").read_text().splitlines())
+    creds = dict(
+        line.split(":") for line in (tmp_path / "sec" / "credentials").read_text().splitlines()
+    )
     assert set(creds) == {"plant", "reference", *(f"agent-r{i}" for i in range(1, 7))}
     assert len(set(creds.values())) == len(creds)  # one password each
     assert (tmp_path / "sec" / "credentials").stat().st_mode & 0o077 == 0
     acl = json.loads((tmp_path / "sec" / "acl.json").read_text())
     assert acl["default_permission"] == "deny"
     receive = {r["id"]: r["key_exprs"] for r in acl["rules"]}["agent-r6/receive"]
-    assert sorted(receive) == sorted(["formation/*/robot/r6/measurement", "formation/*/robot/r1/shared",
-                                      "formation/*/robot/r5/shared", "formation/*/control"])  # r6: neighbours r1, r5; not pinned
+    assert sorted(receive) == sorted(
+        [
+            "formation/*/robot/r6/measurement",
+            "formation/*/robot/r1/shared",
+            "formation/*/robot/r5/shared",
+            "formation/*/control",
+        ]
+    )  # r6: neighbours r1, r5; not pinned
 
 
 def test_the_link_emulator_names_bad_flags() -> None:
-    p = subprocess.run([sys.executable, "-m", "formation.netemu", "--hub", "h", "--spokes", "a", "--delay-ms", "-5", "--loss", "1"],
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "formation.netemu",
+            "--hub",
+            "h",
+            "--spokes",
+            "a",
+            "--delay-ms",
+            "-5",
+            "--loss",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 2
-    assert "--delay-ms must be >= 0 (got -5.0)" in p.stderr and "--loss must be in [0, 1) (got 1.0)" in p.stderr
+    assert (
+        "--delay-ms must be >= 0 (got -5.0)" in p.stderr
+        and "--loss must be in [0, 1) (got 1.0)" in p.stderr
+    )

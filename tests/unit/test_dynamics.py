@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from agents.torque import regressor, wheel_torques
-from formation.integrate import integrate
 from plant.dynamics import DynamicParams, dynamic, kinetic_energy
+from primitives.integrate import integrate
 
 P = DynamicParams(m=10.0, I0=5.0, r=0.05, R=0.5, d=0.2)
 
@@ -39,7 +39,9 @@ def test_linear_parametrisation() -> None:
         a = (rnd.uniform(-3, 3), rnd.uniform(-3, 3))
         b = (rnd.uniform(-3, 3), rnd.uniform(-3, 3))
         w = rnd.uniform(-3, 3)
-        lhs = np.diag([P.m, P.I0]) @ np.array(a) + np.array([[0, -P.m * P.d * w], [P.m * P.d * w, 0]]) @ np.array(b)
+        lhs = np.diag([P.m, P.I0]) @ np.array(a) + np.array(
+            [[0, -P.m * P.d * w], [P.m * P.d * w, 0]]
+        ) @ np.array(b)
         assert np.allclose(np.array(regressor(a, b, w)) @ theta, lhs)
 
 

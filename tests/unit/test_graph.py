@@ -7,7 +7,17 @@ import numpy as np
 from scenarios import graph as graphs
 
 IDS = ["1", "2", "3", "4", "5", "6"]
-EDGES = [("1", "2"), ("1", "4"), ("1", "6"), ("2", "3"), ("2", "5"), ("3", "4"), ("3", "5"), ("4", "5"), ("5", "6")]
+EDGES = [
+    ("1", "2"),
+    ("1", "4"),
+    ("1", "6"),
+    ("2", "3"),
+    ("2", "5"),
+    ("3", "4"),
+    ("3", "5"),
+    ("4", "5"),
+    ("5", "6"),
+]
 
 
 def test_laplacian_of_example_1_5() -> None:
@@ -45,8 +55,13 @@ def test_pinning_coverage_agrees_with_the_spectrum_of_h() -> None:
         edges = [e for e in pairs if rng.random() < 0.3]
         pinned = rng.sample(ids, rng.randrange(0, 4))
         blind = graphs.unpinned_components(ids, edges, pinned)
-        assert (not blind) == (graphs.spectra(ids, edges, pinned).lambda_min_h > 1e-9), (edges, pinned)
+        assert (not blind) == (graphs.spectra(ids, edges, pinned).lambda_min_h > 1e-9), (
+            edges,
+            pinned,
+        )
         comps = graphs.components(ids, edges)
         assert sorted(r for c in comps for r in c) == sorted(ids)
         # the multiplicity of L's zero eigenvalue is the number of components
-        assert sum(abs(x) < 1e-9 for x in graphs.spectra(ids, edges, pinned).laplacian) == len(comps)
+        assert sum(abs(x) < 1e-9 for x in graphs.spectra(ids, edges, pinned).laplacian) == len(
+            comps
+        )

@@ -37,7 +37,10 @@ def test_smooth_consensus_at_formation_tracks_reference_velocity() -> None:
     offs = {r.id: r.offset for r in s.robots}
     theta = 0.3
     own = RobotState(r0[0] + offs["r1"][0], r0[1] + offs["r1"][1], theta, 0.0, 0.0)
-    nbs = {j: NeighbourState(RobotState(r0[0] + offs[j][0], r0[1] + offs[j][1], 0.0, 0.0, 0.0), 0) for j in s.neighbours["r1"]}
+    nbs = {
+        j: NeighbourState(RobotState(r0[0] + offs[j][0], r0[1] + offs[j][1], 0.0, 0.0, 0.0), 0)
+        for j in s.neighbours["r1"]
+    }
     ref = ReferenceState(r0[0], r0[1], theta, 1.0, 0.0, 0.0, 0.0, 0)
     motion = ReferenceMotion(theta, 1.0, 0.0, 0.0, 0.0, 0)
     _, out = law.update(None, Observation(0, 0.0, own, nbs, ref, motion))

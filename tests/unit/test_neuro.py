@@ -15,7 +15,9 @@ inputs = st.floats(-50.0, 50.0)
 
 @settings(max_examples=300)
 @given(pos, pos, pos, st.lists(inputs, min_size=1, max_size=50), st.floats(1e-4, 1.0))
-def test_state_stays_within_minus_d_and_b(a: float, b: float, d: float, es: list[float], h: float) -> None:
+def test_state_stays_within_minus_d_and_b(
+    a: float, b: float, d: float, es: list[float], h: float
+) -> None:
     n = Shunting(a, b, d)
     v = 0.0
     for e in es:
@@ -30,7 +32,9 @@ def test_zero_input_gives_zero_response(a: float, b: float, d: float, h: float) 
 
 @settings(max_examples=300)
 @given(pos, pos, pos, inputs, inputs, st.floats(-1, 1), st.floats(1e-3, 1.0))
-def test_monotone_in_its_input(a: float, b: float, d: float, e1: float, e2: float, v0: float, h: float) -> None:
+def test_monotone_in_its_input(
+    a: float, b: float, d: float, e1: float, e2: float, v0: float, h: float
+) -> None:
     n = Shunting(a, b, d)
     v0 = v0 * min(b, d)
     lo, hi = sorted((e1, e2))

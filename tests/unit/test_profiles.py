@@ -7,14 +7,15 @@ import math
 import pytest
 
 from agents.reference import ReferenceGenerator
-from formation.curves import Curve, Held
-from formation.integrate import rk4_unicycle
-from scenarios.profiles import Profile, Step
+from primitives.integrate import rk4_unicycle
+from primitives.profiles import Held, Profile, Step
 from scenarios.schema import ReferenceSpec
 
 PROFILES = {
     "constant": Profile("constant", {"value": 0.75}),
-    "sinusoid": Profile("sinusoid", {"offset": 0.2, "amplitude": 0.5, "omega_radps": 0.3, "phase_rad": 0.4}),
+    "sinusoid": Profile(
+        "sinusoid", {"offset": 0.2, "amplitude": 0.5, "omega_radps": 0.3, "phase_rad": 0.4}
+    ),
     "exp_rise": Profile("exp_rise", {"final": 1.5, "tau_s": 2.0}),
     "steps": Profile("steps", {"base": 0.1}, (Step(2.0, 0.5, 1.0), Step(6.0, -0.3, 0.5))),
 }
@@ -28,7 +29,11 @@ def closed_form(kind: str, t: float) -> float:
         return 0.2 + 0.5 * math.sin(0.3 * t + 0.4)
     if kind == "exp_rise":
         return 1.5 * (1.0 - math.exp(-t / 2.0))
-    return 0.1 + 0.5 * (1 + math.tanh((t - 2.0) / 1.0)) / 2 - 0.3 * (1 + math.tanh((t - 6.0) / 0.5)) / 2
+    return (
+        0.1
+        + 0.5 * (1 + math.tanh((t - 2.0) / 1.0)) / 2
+        - 0.3 * (1 + math.tanh((t - 6.0) / 0.5)) / 2
+    )
 
 
 @pytest.mark.parametrize("kind", sorted(PROFILES))
@@ -42,28 +47,38 @@ def test_value_is_the_closed_form_and_derivative_its_slope(kind: str) -> None:
     assert all(abs(p.value(t)) <= p.bound() + 1e-12 for t in TIMES)
 
 
-@pytest.mark.parametrize("kind", sorted(PROFILES))
-def test_a_curve_is_its_profile_bit_for_bit(kind: str) -> None:
-    """``Curve`` (its parameters read once into floats) and ``Profile`` (by name) are one formula."""
-    p = PROFILES[kind]
-    c = Curve(p.kind, p.params, p.steps)
-    assert [c.value(t) for t in TIMES] == [p.value(t) for t in TIMES]
-    assert [c.derivative(t) for t in TIMES] == [p.derivative(t) for t in TIMES]
+def test_a_profile_needs_a_known_kind_and_its_parameters() -> None:
+    with pytest.raises(ValueError, match="unknown profile 'ramp'"):
+        Profile("ramp", {"value": 1.0})
+    with pytest.raises(ValueError, match="needs omega_radps"):
+        Profile("sinusoid", {"amplitude": 1.0})
+    assert Profile("sinusoid", {"amplitude": 1.0, "omega_radps": 2.0}).params == {
+        "offset": 0.0,
+        "amplitude": 1.0,
+        "omega_radps": 2.0,
+        "phase_rad": 0.0,
+    }
+
+
+def test_a_profile_round_trips_through_its_table() -> None:
+    for p in PROFILES.values():
+        d = p.to_dict()
+        steps = tuple(Step(**s) for s in d.pop("steps", []))
+        assert Profile(d.pop("profile"), d, steps) == p
 
 
 def test_the_plan_is_the_one_step_at_a_time_integration_bit_for_bit() -> None:
-    """The generator (chunks of ticks, its own copy of the profiles) gives exactly what
-    stepping the unicycle one tick at a time gives, and its states carry the profiles' own values."""
+    """The generator (chunks of ticks) gives exactly what stepping the unicycle one tick at a
+    time gives, and its states carry the profiles' own values."""
     v, w = PROFILES["sinusoid"], PROFILES["steps"]
-    cv, cw = Curve(v.kind, v.params, v.steps), Curve(w.kind, w.params, w.steps)
     spec = ReferenceSpec((0.5, -1.0, 0.3), v, w, 0.2)
     dt, substeps = 0.01, 2
     gen = ReferenceGenerator(spec, dt, substeps)
     x, y, th = 0.5, -1.0, 0.3
-    for k in range(3 * gen.CHUNK + 5):  # (on the instance: compiled, CHUNK is an attribute)
+    for k in range(3 * gen.CHUNK + 5):  # (CHUNK read on the instance)
         t = k * dt
         assert gen.state(k) == (x, y, th, v.value(t), w.value(t), v.derivative(t), w.derivative(t))
-        x, y, th = rk4_unicycle(x, y, th, 0.2, t, dt, substeps, cv, cw)
+        x, y, th = rk4_unicycle(x, y, th, 0.2, t, dt, substeps, v, w)
     with pytest.raises(ValueError, match="after tick"):
         gen.state(0)
 
@@ -74,5 +89,7 @@ def test_a_held_input_is_its_level_at_every_time() -> None:
     h.level = -1.25
     assert h.value(0.0) == -1.25
     # a held command integrates as the constant profile of the same value does, bit for bit
-    c = Curve("constant", {"value": -1.25}, ())
-    assert rk4_unicycle(0.1, 0.2, 0.3, 0.2, 0.0, 0.01, 3, h, h) == rk4_unicycle(0.1, 0.2, 0.3, 0.2, 0.0, 0.01, 3, c, c)
+    c = Profile("constant", {"value": -1.25})
+    assert rk4_unicycle(0.1, 0.2, 0.3, 0.2, 0.0, 0.01, 3, h, h) == rk4_unicycle(
+        0.1, 0.2, 0.3, 0.2, 0.0, 0.01, 3, c, c
+    )

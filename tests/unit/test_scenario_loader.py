@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from formation.errors import ScenarioError
+from primitives.errors import ScenarioError
 from scenarios import load_scenario, shipped_scenarios
 from scenarios.loader import scenario_from_dict
 
@@ -114,14 +114,20 @@ def test_missing_file() -> None:
 
 
 def test_set_override_applies() -> None:
-    s = load_scenario("ch3_consensus", ["controller.alpha=2", "time.duration_s=5", "robots.r2.initial=[0.0, 0.0, 0.5]"])
+    s = load_scenario(
+        "ch3_consensus",
+        ["controller.alpha=2", "time.duration_s=5", "robots.r2.initial=[0.0, 0.0, 0.5]"],
+    )
     assert all(r.controller.params["alpha"] == 2.0 for r in s.robots)
     assert s.time.ticks == 500
     assert s.robot("r2").initial == (0.0, 0.0, 0.5)
 
 
 def test_bad_set_overrides_are_all_reported() -> None:
-    probs = problems_of("ch3_consensus", ("time.dt_s=-3", "nokey", "robots.r42.initial=[0,0,0]", "controller.alpha=fast"))
+    probs = problems_of(
+        "ch3_consensus",
+        ("time.dt_s=-3", "nokey", "robots.r42.initial=[0,0,0]", "controller.alpha=fast"),
+    )
     joined = "\n".join(probs)
     assert "time.dt_s: must be > 0" in joined
     assert "--set 'nokey': expected dotted.key=value" in joined
@@ -146,32 +152,56 @@ def test_resolved_dict_round_trips() -> None:
 
 
 def test_check_command_prints_spectra_or_problems(tmp_path: Path) -> None:
-    ok = subprocess.run([sys.executable, "-m", "formation.cli", "check", "ch3_consensus"], capture_output=True, text=True)
+    ok = subprocess.run(
+        [sys.executable, "-m", "formation", "check", "ch3_consensus"],
+        capture_output=True,
+        text=True,
+    )
     assert ok.returncode == 0, ok.stderr
     assert "lambda_min(L + B) = 0.2679" in ok.stdout
     p = write_variant(tmp_path, "dt_s = 0.01", "dt_s = 0")
-    bad = subprocess.run([sys.executable, "-m", "formation.cli", "check", str(p), "--set", "controller.alpha=x"], capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, "-m", "formation", "check", str(p), "--set", "controller.alpha=x"],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2
-    assert "time.dt_s: must be > 0" in bad.stderr and "controller.alpha: must be a number" in bad.stderr
+    assert (
+        "time.dt_s: must be > 0" in bad.stderr
+        and "controller.alpha: must be a number" in bad.stderr
+    )
 
 
 def test_events_are_validated_all_at_once() -> None:
-    probs = problems_of("ch2_five", (
-        ("events=[{kind = 'displace', at_s = 30.005, robot = 'F1'}, {kind = 'teleport', at_s = 1.0, robot = 'F1'},"
-         " {kind = 'displace', at_s = 99.0, robot = 'F9', dz_m = 1.0}]"),
-    ))
+    probs = problems_of(
+        "ch2_five",
+        (
+            (
+                "events=[{kind = 'displace', at_s = 30.005, robot = 'F1'}, {kind = 'teleport', "
+                "at_s = 1.0, robot = 'F1'},"
+                " {kind = 'displace', at_s = 99.0, robot = 'F9', dz_m = 1.0}]"
+            ),
+        ),
+    )
     joined = "\n".join(probs)
-    assert "events[0].at_s: must fall on a tick of dt_s = 0.01 s (got 30.005)" in joined
-    assert "events[1].kind: must be one of displace, cut_link, bias_sensor, freeze_sensor, kill_agent (got 'teleport')" in joined
+    assert "events[0].at_s: must fall on a tick of dt_s = 0.01 s (got 30.005 s" in joined
+    assert (
+        "events[1].kind: must be one of displace, cut_link, bias_sensor, freeze_sensor, kill_agent "
+        "(got 'teleport')" in joined
+    )
     assert "events[2].robot: unknown robot 'F9'" in joined
     assert "events[2].at_s: is after the end of the run" in joined
     assert "events[2].dz_m: unknown key" in joined
 
 
 def test_follower_must_follow_a_neighbour() -> None:
-    probs = problems_of("ch2_five", ("robots.F3.controller.leader=F2", "robots.F4.controller.leader=F4"))
+    probs = problems_of(
+        "ch2_five", ("robots.F3.controller.leader=F2", "robots.F4.controller.leader=F4")
+    )
     joined = "\n".join(probs)
-    assert "robots.F3.controller: leader 'F2' is not a graph neighbour of F3 (add the edge)" in joined
+    assert (
+        "robots.F3.controller: leader 'F2' is not a graph neighbour of F3 (add the edge)" in joined
+    )
     assert "robots.F4.controller: a robot cannot follow itself" in joined
 
 
@@ -181,46 +211,66 @@ def test_profile_parameters_are_checked() -> None:
 
 
 def test_network_section_problems_all_at_once() -> None:
-    probs = problems_of("ch3_consensus", (
-        "network.delay={model='uniform', max_ticks=-1}", "network.loss=1.5", "network.missing=skip",
-        "network.links=[{from='r1', to='r9', delay_s=0.015}]", "network.jitter=3",
-    ))
+    probs = problems_of(
+        "ch3_consensus",
+        (
+            "network.delay={model='uniform', max_ticks=-1}",
+            "network.loss=1.5",
+            "network.missing=skip",
+            "network.links=[{from='r1', to='r9', delay_s=0.015}]",
+            "network.jitter=3",
+        ),
+    )
     joined = "\n".join(probs)
     assert "network.delay: max_ticks: must be a whole number of ticks >= 0 (got -1)" in joined
     assert "network.loss: must be a probability in [0, 1] (got 1.5)" in joined
     assert "network.missing: must be one of hold, drop (got 'skip')" in joined
     assert "network.links[0].to: unknown participant 'r9'" in joined
-    assert "network.links[0].delay_s: must be a whole number of ticks of 0.01 s" in joined
+    assert "network.links[0].delay_s: must fall on a tick of dt_s = 0.01 s" in joined
     assert "network.jitter: unknown key" in joined
 
 
 def test_controller_outages_are_validated_all_at_once() -> None:
-    probs = problems_of("ch3_consensus", (
-        ("events=[{kind='kill_agent', at_s=0.0, robot='r1'}, {kind='kill_agent', at_s=5.0, until_s=5.0, robot='r3', policy='coast'},"
-         " {kind='kill_agent', at_s=10.0, until_s=20.0, robot='r2'}, {kind='kill_agent', at_s=15.0, until_s=25.0, robot='r5'},"
-         " {kind='kill_agent', at_s=30.0, until_s=90.0, robot='r6', from='r1'}]"),
-    ))
+    probs = problems_of(
+        "ch3_consensus",
+        (
+            (
+                "events=[{kind='kill_agent', at_s=0.0, robot='r1'}, {kind='kill_agent', at_s=5.0, "
+                "until_s=5.0, robot='r3', policy='coast'},"
+                " {kind='kill_agent', at_s=10.0, until_s=20.0, robot='r2'}, {kind='kill_agent', "
+                "at_s=15.0, until_s=25.0, robot='r5'},"
+                " {kind='kill_agent', at_s=30.0, until_s=90.0, robot='r6', from='r1'}]"
+            ),
+        ),
+    )
     joined = "\n".join(probs)
     assert "events[0].at_s: must be after the start" in joined
     assert "events[1].until_s: the restart must come after the kill" in joined
     assert "events[1].policy: must be one of zero, hold (got 'coast')" in joined
-    assert "events[3]: controller outage overlaps that of events[2] (neighbours r2 and r5)" in joined
+    assert (
+        "events[3]: controller outage overlaps that of events[2] (neighbours r2 and r5)" in joined
+    )
     assert "events[4].until_s: is after the end of the run" in joined
     assert "events[4].from: unknown key" in joined
 
 
 def test_free_running_rejects_what_needs_lockstep() -> None:
-    probs = problems_of("ch3_consensus", ("run.clock=wall", "network.delay=2",
-                                          "events=[{kind='kill_agent', at_s=1.0, robot='r1'}]"))
+    probs = problems_of(
+        "ch3_consensus",
+        ("run.clock=wall", "network.delay=2", "events=[{kind='kill_agent', at_s=1.0, robot='r1'}]"),
+    )
     joined = "\n".join(probs)
     assert "network: simulated network effects need run.clock = 'lockstep'" in joined
     assert "events[0].kind: kill_agent needs run.clock = 'lockstep'" in joined
-    assert any("run.clock: must be one of lockstep, wall" in p for p in problems_of("ch3_consensus", ("run.clock=fast",)))
+    assert any(
+        "run.clock: must be one of lockstep, wall" in p
+        for p in problems_of("ch3_consensus", ("run.clock=fast",))
+    )
 
 
 def test_free_running_is_for_real_processes() -> None:
-    from formation.errors import ScenarioError
     from formation.launch import run_inprocess
+    from primitives.errors import ScenarioError
 
     with pytest.raises(ScenarioError, match="needs real processes"):
         run_inprocess(load_scenario("ch3_consensus", ["run.clock=wall", "time.duration_s=1"]))

@@ -13,17 +13,24 @@ import msgpack
 import numpy as np
 import pytest
 
-from formation.errors import TraceError
 from plant.trace import TRACE_FILE, Trace, TraceWriter
+from primitives.errors import TraceError
 
 
-def test_a_tick_record_is_what_msgpack_writes_for_it_whatever_the_number_and_map_types(tmp_path: Path) -> None:
+def test_a_tick_record_is_what_msgpack_writes_for_it_whatever_the_number_and_map_types(
+    tmp_path: Path,
+) -> None:
     """The writer encodes tick records with msgspec (tuples and dicts as they come) and falls
     back to msgpack for types msgspec does not take (numpy numbers, other mappings): the bytes
     are msgpack's for the same record as lists and dicts either way."""
     from types import MappingProxyType
 
-    state, u, tel, ref = (1.5, -2.0, 0.25, 1.0, 0.0), (0.5, 0.125), {"s_x": 0.25, "s_y": -1.0}, (0.0,) * 7
+    state, u, tel, ref = (
+        (1.5, -2.0, 0.25, 1.0, 0.0),
+        (0.5, 0.125),
+        {"s_x": 0.25, "s_y": -1.0},
+        (0.0,) * 7,
+    )
     cases = [
         ([state, state], [u, u], [tel, {}], ref),
         ([tuple(np.float64(x) for x in state)], [np.array(u)], [MappingProxyType(tel)], None),
@@ -34,10 +41,19 @@ def test_a_tick_record_is_what_msgpack_writes_for_it_whatever_the_number_and_map
         header = path.read_bytes()
         w.tick(3, 0.03, states, cmds, tels, r)
         w.close()
-        expected = msgpack.packb({"type": "tick", "k": 3, "t": 0.03, "x": [list(map(float, s)) for s in states],
-                                  "u": [list(map(float, c)) for c in cmds], "tel": [dict(m) for m in tels],
-                                  "ref": None if r is None else list(r)}, use_bin_type=True)
-        assert path.read_bytes()[len(header):] == expected, i
+        expected = msgpack.packb(
+            {
+                "type": "tick",
+                "k": 3,
+                "t": 0.03,
+                "x": [list(map(float, s)) for s in states],
+                "u": [list(map(float, c)) for c in cmds],
+                "tel": [dict(m) for m in tels],
+                "ref": None if r is None else list(r),
+            },
+            use_bin_type=True,
+        )
+        assert path.read_bytes()[len(header) :] == expected, i
         tr = Trace.load(path)
         assert tr.state[0, 0].tolist() == list(state) and tr.command[0, 0].tolist() == list(u)
 
@@ -78,7 +94,19 @@ def test_not_a_trace(tmp_path: Path) -> None:
 def test_sigkill_mid_run_leaves_a_readable_trace(tmp_path: Path) -> None:
     out = tmp_path / "killed"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "formation.cli", "run", "ch3_consensus", "--layout", "inprocess", "--out", str(out), "--quiet", "--no-report"],
+        [
+            sys.executable,
+            "-m",
+            "formation",
+            "run",
+            "ch3_consensus",
+            "--layout",
+            "inprocess",
+            "--out",
+            str(out),
+            "--quiet",
+            "--no-report",
+        ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )

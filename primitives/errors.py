@@ -5,7 +5,7 @@
     CosimError
     ├── ScenarioError(CosimError, ValueError)   bad scenario file, unknown key, bad range, bad --set
     ├── BusError(CosimError)                    transport and protocol failures
-    │   ├── BusTimeout(BusError, TimeoutError)  a participant missing at start, a tick deadline missed
+    │   ├── BusTimeout(BusError, TimeoutError)  missing at start, or a tick deadline missed
     │   └── DecodeError(BusError, ValueError)   a malformed or unexpected message (counted, ignored)
     ├── PlantError(CosimError)                  the plant could not step a robot
     │   └── FmuCallError(PlantError)            an FMI call failed: .function, .status

@@ -1,7 +1,7 @@
-"""Fixed-step integration of small ODEs on tuples of floats.
+"""Fixed-step RK4 integration of small ODEs on tuples of floats.
 
-The plant and the reference generator integrate over one tick with the input held
-constant (zero-order hold); the same function serves both.
+The plant integrates each robot over one tick with its command held (zero-order hold); the
+reference generator integrates the virtual leader with its velocity profiles.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from formation.curves import Curve
+from primitives.profiles import Profile
 
 State = tuple[float, ...]
 Derivative = Callable[[float, State], Sequence[float]]
@@ -50,16 +50,13 @@ def rk4_unicycle(
     t0: float,
     h: float,
     substeps: int,
-    v_of_t: Curve,
-    w_of_t: Curve,
+    v_of_t: Profile,
+    w_of_t: Profile,
 ) -> tuple[float, float, float]:
     """RK4 of the front-point unicycle (2.2) over [t0, t0 + h], inputs as functions of time.
 
-    The same arithmetic as ``integrate`` on ``(x, y, theta)``, written out for speed: the plant
-    (inputs held: ``Held``) and the reference (its profiles) both step with it. The inputs are
-    ``Curve`` objects rather than any callable: compiled, their ``value`` is a direct call.
-    ``math.cos`` and ``math.sin`` are called by their names: compiled, that is C's on a double
-    (through a local alias it was a Python call, boxing its argument and its result).
+    The same arithmetic as ``integrate`` on ``(x, y, theta)``, on plain floats: the plant (its
+    commands held: ``Held``) and the reference (its velocity profiles) both step with it.
     """
     step = h / substeps
     half = 0.5 * step

@@ -1,0 +1,113 @@
+"""What a node has received of each source it listens to, and what the link model lets it use.
+
+A source is a stream of messages from one sender (a neighbour's shared state, the reference, a
+robot's commands), each tagged with its sending tick. The inbox keeps them by sending tick, with
+the source's link (``bus.links``):
+
+- in lockstep a node waits until every source it expects has a message of the current tick k
+  (``latest(source) >= k``), then takes from each the newest message usable at k (``newest``):
+  hold-last, or, with ``exact`` (the ``drop`` policy), only one sent at k and arrived by then;
+- free-running, a source keeps its newest message only (``keep_newest``), whatever its age.
+
+The agent holds its neighbours' states and the reference in inboxes; the plant its robots'
+commands and the reference.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+from typing import Generic, TypeVar
+
+from bus.links import PERFECT, Link
+
+T = TypeVar("T")
+
+
+def newest_usable(
+    buffer: dict[int, T], link: Link, tick: int, exact: bool = False
+) -> tuple[int, T] | None:
+    """The newest message of ``buffer`` (sending tick -> message) usable at ``tick``, pruning
+    the older ones. With ``exact`` only a message sent at ``tick`` and arrived by then counts."""
+    if not buffer:
+        return None
+    if link is PERFECT:
+        m = buffer.get(tick)
+        if m is not None:
+            for s in [s for s in buffer if s < tick]:
+                del buffer[s]
+            return tick, m
+    if exact:
+        m = buffer.get(tick)
+        for s in [s for s in buffer if s < tick]:
+            del buffer[s]
+        a = link.arrival(tick) if m is not None else None
+        return (tick, m) if m is not None and a is not None and a <= tick else None
+    best: int | None = None
+    for s in sorted(buffer, reverse=True):
+        if s > tick:
+            continue
+        a = link.arrival(s)
+        if a is not None and a <= tick:
+            best = s
+            break
+    if best is None:
+        return None
+    for s in [s for s in buffer if s < best]:
+        del buffer[s]
+    return best, buffer[best]
+
+
+class Inbox(Generic[T]):
+    """The messages of a fixed set of sources, by sending tick, and each source's link."""
+
+    def __init__(self, sources: Iterable[str], links: Mapping[str, Link] | None = None) -> None:
+        self.sources = tuple(sources)
+        self._links: dict[str, Link] = {s: (links or {}).get(s, PERFECT) for s in self.sources}
+        self._buffers: dict[str, dict[int, T]] = {s: {} for s in self.sources}
+        self._latest: dict[str, int] = dict.fromkeys(self.sources, -1)
+
+    def latest(self, source: str) -> int:
+        """The sending tick of the newest message kept from ``source`` (-1 before the first)."""
+        return self._latest[source]
+
+    def holds(self, source: str, tick: int) -> bool:
+        """Is a message of ``source`` sent at ``tick`` kept?"""
+        return tick in self._buffers[source]
+
+    def add(self, source: str, tick: int, msg: T, first: int, last: int) -> bool:
+        """Keep ``msg``, sent at ``tick``, if it is newer than the source's latest and within
+        ``first <= tick <= last``; False (kept not) otherwise: the caller counts it unexpected."""
+        if tick <= self._latest[source] or tick < first or tick > last:
+            return False
+        self._buffers[source][tick] = msg
+        self._latest[source] = tick
+        return True
+
+    def newest(self, source: str, tick: int, exact: bool = False) -> tuple[int, T] | None:
+        """The newest message of ``source`` usable at ``tick`` (``newest_usable``)."""
+        return newest_usable(self._buffers[source], self._links[source], tick, exact)
+
+    def discard(self, source: str, unusable: Callable[[int, T], bool]) -> None:
+        """Drop the messages of ``source`` for which ``unusable(sent tick, message)``."""
+        buffer = self._buffers[source]
+        for s in [s for s, m in buffer.items() if unusable(s, m)]:
+            del buffer[s]
+
+    def forget_before(self, tick: int) -> None:
+        """Drop every message sent before ``tick`` (a restarted node starts there)."""
+        for source, buffer in self._buffers.items():
+            self._buffers[source] = {s: m for s, m in buffer.items() if s >= tick}
+
+    def keep_newest(self, source: str, tick: int, msg: T) -> bool:
+        """Free-running: keep ``msg`` as the source's only message if it is newer; False if not."""
+        if tick <= self._latest[source]:
+            return False
+        self._buffers[source] = {tick: msg}
+        self._latest[source] = tick
+        return True
+
+    def kept(self, source: str) -> tuple[int, T] | None:
+        """Free-running: the message kept of ``source``, with its sending tick, if any."""
+        for s, m in self._buffers[source].items():
+            return s, m
+        return None

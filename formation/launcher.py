@@ -1,0 +1,327 @@
+"""The launcher of the processes layout (``formation run``): one OS process per role.
+
+It writes the resolved scenario into the run directory (and a copy without what only the
+plant may know, for the others), starts every process (``python -m formation ROLE ...``: a new
+interpreter, no session open in the launcher) with the bus plan of ``formation.plans``, restarts
+the controllers the fault plan restarts, shows the plant's progress, collects exit codes and
+completes the manifest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bus.config import BusConfig
+from formation.launch import RunResult, new_run_id, read_manifest, write_manifest
+from formation.plans import bus_plan, router_plan
+from formation.roles import StopFlag
+from scenarios.schema import Scenario
+
+SCENARIO_FILE = "scenario.json"
+
+
+AGENT_SCENARIO_FILE = "scenario-agents.json"  # the same without what only the plant may know
+
+
+@dataclass
+class ProcessSpec:
+    """One process of the layout: its name, role and arguments."""
+
+    name: str
+    role: str
+    args: list[str]
+    log: Path | None = None
+    delay_s: float = 0.0
+    extra_env: dict[str, str] = field(default_factory=dict)
+    prefix: list[str] = field(default_factory=list)  # e.g. ["ip", "netns", "exec", "host1"]
+
+
+def write_scenario_files(scenario: Scenario, run_dir: Path) -> Path:
+    """The resolved scenario for the plant, and a copy without plant-only values for the others."""
+    path = run_dir / SCENARIO_FILE
+    path.write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
+    (run_dir / AGENT_SCENARIO_FILE).write_text(
+        json.dumps(scenario.agent_view().to_dict(), indent=2) + "\n"
+    )
+    return path
+
+
+def process_specs(
+    scenario_file: Path,
+    scenario: Scenario,
+    run_dir: Path,
+    run_id: str,
+    plan: dict[str, BusConfig],
+    quiet: bool,
+) -> list[ProcessSpec]:
+    agents_file = scenario_file.parent / AGENT_SCENARIO_FILE
+    if not agents_file.exists():
+        agents_file = scenario_file
+    specs = [
+        ProcessSpec(
+            "plant",
+            "plant",
+            [
+                "plant",
+                str(scenario_file),
+                "--run-id",
+                run_id,
+                "--out",
+                str(run_dir),
+                *(["--quiet"] if quiet else []),
+                *plan["plant"].to_args(),
+            ],
+        )
+    ]
+    common = [str(agents_file), "--run-id", run_id]
+    if scenario.reference is not None:
+        specs.append(
+            ProcessSpec(
+                "reference", "reference", ["reference", *common, *plan["reference"].to_args()]
+            )
+        )
+    for r in scenario.ids:
+        specs.append(
+            ProcessSpec(
+                f"agent-{r}",
+                "agent",
+                ["agent", *common, "--robot", r, *plan[f"agent-{r}"].to_args()],
+            )
+        )
+    if "router" in plan:
+        specs.insert(0, ProcessSpec("router", "router", ["router", *plan["router"].to_args()]))
+    logs = run_dir / "logs"
+    for sp in specs:
+        sp.log = logs / f"{sp.name}.log"
+    return specs
+
+
+def launch(
+    specs: Sequence[ProcessSpec], plant_stderr: Any = None
+) -> dict[str, subprocess.Popen[bytes]]:
+    """Start the processes (in order, honouring each one's delay)."""
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    start = time.monotonic()
+    for sp in sorted(specs, key=lambda s: s.delay_s):
+        wait = start + sp.delay_s - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        assert sp.log is not None
+        sp.log.parent.mkdir(parents=True, exist_ok=True)
+        log = open(sp.log, "wb")  # noqa: SIM115 - the child writes it for its whole life
+        stderr = plant_stderr if (sp.role == "plant" and plant_stderr is not None) else log
+        procs[sp.name] = subprocess.Popen(
+            [*sp.prefix, sys.executable, "-m", "formation", *sp.args],
+            stdout=log,
+            stderr=stderr,
+            stdin=subprocess.DEVNULL,
+            env={**env, **sp.extra_env},
+        )
+        log.close()
+    return procs
+
+
+class Restarter:
+    """The launcher's side of the fault plan: a controller process killed as planned
+    (``kill_agent``) is restarted at once when the plan restarts it (it then waits for its
+    restart tick); its old process is kept for the manifest."""
+
+    def __init__(self, scenario: Scenario, specs: Sequence[ProcessSpec]) -> None:
+        self.plan = {r: [o for o in scenario.outages() if o.robot == r] for r in scenario.ids}
+        self.kills: dict[str, int] = dict.fromkeys(scenario.ids, 0)
+        self.specs = {sp.name: sp for sp in specs}
+        self.retired: list[tuple[ProcessSpec, subprocess.Popen[bytes]]] = []
+        self.down: set[str] = set()  # killed for good (exit by SIGKILL expected)
+
+    def check(self, procs: dict[str, subprocess.Popen[bytes]]) -> None:
+        for name, p in list(procs.items()):
+            sp = self.specs.get(name)
+            if (
+                sp is None
+                or sp.role != "agent"
+                or name in self.down
+                or p.poll() is None
+                or p.returncode != -signal.SIGKILL
+            ):
+                continue
+            r = name.removeprefix("agent-")
+            n = self.kills[r]
+            if n >= len(self.plan[r]):
+                continue  # not planned: the plant reports it
+            self.kills[r] = n + 1
+            if self.plan[r][n].until is None:
+                self.down.add(name)
+                continue
+            self.retired.append((sp, p))
+            fresh = dataclasses.replace(
+                sp,
+                log=sp.log.with_name(f"{name}.restart{n + 1}.log") if sp.log else None,
+                delay_s=0.0,
+            )
+            self.specs[name] = fresh
+            procs[name] = launch([fresh])[name]
+
+
+def wait_all(
+    procs: dict[str, subprocess.Popen[bytes]],
+    stop: StopFlag,
+    grace_s: float = 8.0,
+    restarter: Restarter | None = None,
+) -> dict[str, int]:
+    """Wait for the plant, then the others; forward a stop signal; kill what hangs."""
+    forwarded = False
+    plant = procs["plant"]
+    while plant.poll() is None:
+        if restarter is not None:
+            restarter.check(procs)
+        if stop and not forwarded:
+            for p in procs.values():
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+            forwarded = True
+        time.sleep(0.05)
+    end = time.monotonic() + grace_s
+    for name, p in procs.items():
+        if name == "router":
+            continue
+        while p.poll() is None and time.monotonic() < end:
+            time.sleep(0.05)
+    if "router" in procs and procs["router"].poll() is None:
+        procs["router"].send_signal(signal.SIGTERM)  # its clients are done
+        try:
+            procs["router"].wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            pass
+    codes = {}
+    for name, p in procs.items():
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(timeout=2)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            codes[name] = -9
+        else:
+            codes[name] = int(p.returncode)
+    return codes
+
+
+def run_processes(
+    scenario: Scenario,
+    run_dir: Path,
+    progress: Any = None,
+    run_id: str | None = None,
+    quiet: bool = False,
+    lease_ms: int | None = None,
+    delays: dict[str, float] | None = None,
+    wrap: dict[str, list[str]] | None = None,
+    router: bool = False,
+    auth: bool = False,
+    router_port: int | None = None,
+    tls_dir: Path | None = None,
+) -> RunResult:
+    """One OS process per role on this machine, over zenoh; the same run directory.
+
+    With ``router``, a zenoh router process starts first and every other process is its client
+    (the topology of containers or several hosts); else peers wired along the graph. ``delays``
+    starts named processes (``plant``, ``agent-r1``, ...) that many seconds late; ``wrap`` runs
+    them under a command (a profiler: ``{"agent-r5": ["valgrind", "--tool=callgrind"]}``).
+    """
+    run_id = run_id or new_run_id()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    scenario_file = write_scenario_files(scenario, run_dir)
+    if router or auth or tls_dir is not None:
+        plan = router_plan(
+            scenario,
+            lease_ms=lease_ms,
+            auth_dir=run_dir if auth else None,
+            run_id=run_id,
+            port=router_port,
+            tls_dir=tls_dir,
+        )
+    else:
+        plan = bus_plan(scenario, lease_ms=lease_ms)
+    specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
+    for sp in specs:
+        sp.delay_s = (delays or {}).get(sp.name, 0.0)
+        sp.prefix = [*(wrap or {}).get(sp.name, []), *sp.prefix]
+    return supervise(scenario, specs, run_dir, quiet)
+
+
+def supervise(
+    scenario: Scenario, specs: Sequence[ProcessSpec], run_dir: Path, quiet: bool = False
+) -> RunResult:
+    """Start the processes, restart the planned ones, wait, and complete the plant's manifest
+    with the launcher's view (every process, its exit code; planned deaths are not failures)."""
+    stop = StopFlag().install()
+    t0 = time.monotonic()
+    procs = launch(specs, plant_stderr=None if quiet else sys.stderr)
+    restarter = Restarter(scenario, specs) if scenario.outages() else None
+    codes = wait_all(procs, stop, restarter=restarter)
+    manifest = read_manifest(run_dir)
+    if not manifest:
+        manifest = {
+            "status": "aborted",
+            "error": "the plant wrote no manifest (it crashed before the end; see logs/plant.log)",
+        }
+    planned = restarter.down if restarter is not None else set()
+    failed = {
+        n: c for n, c in codes.items() if c != 0 and not (n in planned and c == -signal.SIGKILL)
+    }
+    current = restarter.specs if restarter is not None else {sp.name: sp for sp in specs}
+    rows = [
+        (sp, p, "killed as planned")
+        for sp, p in (restarter.retired if restarter is not None else [])
+    ]
+    rows += [
+        (current[sp.name], procs[sp.name], "killed as planned" if sp.name in planned else "")
+        for sp in specs
+    ]
+    manifest["launcher"] = {
+        "wall_s": time.monotonic() - t0,
+        "processes": [
+            {
+                "name": sp.name,
+                "role": sp.role,
+                "pid": p.pid,
+                "exit_code": p.returncode,
+                "command": ["formation", *sp.args],
+                "log": str(sp.log),
+                **({"note": note} if note else {}),
+            }
+            for sp, p, note in rows
+        ],
+    }
+    status = manifest.get("status", "aborted")
+    error = manifest.get("error")
+    if status == "ok" and failed:
+        status = "aborted"
+        error = "processes exited with errors: " + ", ".join(
+            f"{n} ({c})" for n, c in failed.items()
+        )
+    elif failed:
+        error = (
+            (error or "run failed")
+            + " [exit codes: "
+            + ", ".join(f"{n} {c}" for n, c in failed.items())
+            + "]"
+        )
+    if stop:
+        error = (error or "") + f" (interrupted by {stop.signal})"
+    manifest["status"] = status
+    manifest["error"] = error
+    write_manifest(run_dir, manifest)
+    return RunResult(run_dir, status, error, manifest)

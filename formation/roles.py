@@ -1,0 +1,196 @@
+"""The processes of a run, each a role over its own zenoh session: ``formation plant``,
+``formation agent``, ``formation reference`` and ``formation router``.
+
+Each opens one session, serves its node until it finishes (dispatching messages, firing
+deadlines, honouring SIGTERM and SIGINT, which Docker and the launcher send) and returns its
+exit status: 0 for a good run.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from bus.config import BusConfig
+from bus.keys import run_prefix
+from bus.transport import Node, Transport
+from scenarios.schema import Scenario
+
+LINGER_S = 3.0  # how long a finished process keeps serving, so that its last messages leave
+
+
+# The longest a serving loop sleeps. Nodes wake it when they finish or their next deadline
+# moves earlier, token changes and stop signals wake it too: this is only a safety net (a loop
+# that polls often costs every process a wake-up each time).
+POLL_S = 1.0
+
+
+class StopFlag:
+    """Set by SIGTERM/SIGINT; the loop turns it into a clean stop (``wake`` rouses it)."""
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+        self.wake: Callable[[], None] | None = None
+
+    def install(self) -> StopFlag:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.signal = signal.Signals(signum).name
+        if self.wake is not None:
+            # from another thread: the handler runs on the main thread, which may hold the
+            # lock that waking takes (then a call from here would never return)
+            threading.Thread(target=self.wake, daemon=True).start()
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+
+def serve(node: Node, transport: Transport, stop: StopFlag, on_stop: Callable[[str], None]) -> None:
+    """Run a node until it finishes: dispatch events, fire deadlines, honour signals."""
+    stop.wake = transport.wake
+    with transport.locked():
+        node.start(transport)
+    while True:
+        with transport.locked():
+            if node.finished:
+                return
+            if stop:
+                on_stop(f"stopped by {stop.signal}")
+                return
+            deadline = node.next_deadline()
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                node.on_deadline(now)
+                continue
+        timeout = POLL_S if deadline is None else min(POLL_S, max(deadline - now, 0.0))
+        transport.poll(timeout)
+
+
+def linger(
+    transport: Transport,
+    until: Callable[[], bool],
+    stop: StopFlag | None = None,
+    timeout_s: float = LINGER_S,
+) -> None:
+    """Keep dispatching until ``until()``, a stop signal or the timeout (last messages leave)."""
+    if stop is not None:
+        stop.wake = transport.wake
+    end = time.monotonic() + timeout_s
+    while (now := time.monotonic()) < end:
+        with transport.locked():
+            if until() or stop:
+                return
+        transport.poll(min(POLL_S, end - now))
+
+
+def open_transport(bus: BusConfig) -> Transport:
+    from bus.zenoh_transport import ZenohTransport
+
+    return ZenohTransport(bus)
+
+
+def plant_main(
+    scenario: Scenario,
+    run_dir: Path,
+    run_id: str,
+    bus: BusConfig,
+    progress: Any = None,
+    layout: str = "processes",
+) -> int:
+    """The plant process: returns its exit status (0 for a good run)."""
+    from formation.launch import (  # (the plant's side only)
+        make_plant,
+        plant_manifest,
+        write_manifest,
+    )
+
+    prefix = run_prefix(run_id)
+    stop = StopFlag().install()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    plant = make_plant(scenario, run_id, prefix, run_dir, progress)
+    try:
+        with open_transport(bus) as transport:  # type: ignore[attr-defined]
+            serve(plant, transport, stop, plant.abort)
+    finally:
+        plant.close()
+        manifest = plant_manifest(plant, scenario, layout, run_id, prefix)
+        manifest["bus"] = {
+            "mode": bus.mode,
+            "connect": list(bus.connect),
+            "listen": list(bus.listen),
+            "gossip": bus.gossip,
+        }
+        write_manifest(run_dir, manifest)
+    if plant.error:
+        print(f"formation plant: run failed: {plant.error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def yield_on_wakeup() -> None:
+    """Schedule this process (and the threads it starts after this) as SCHED_BATCH.
+
+    In a lockstep run a controller (or the reference) woken by a message no longer preempts
+    the process that is running (the plant in the middle of putting a tick's measurements,
+    or another controller in its handler): each runs its handler through instead of being
+    switched out and back, with cold caches both times. The plant stays SCHED_OTHER and is
+    still scheduled at once when the last command wakes it (docs/performance.md has the
+    figures). Free-running runs keep the default: there a controller must answer within a
+    tick of real time.
+    No privilege is needed; where the OS has no SCHED_BATCH this does nothing.
+    """
+    batch = getattr(os, "SCHED_BATCH", None)
+    if batch is None or not hasattr(os, "sched_setscheduler"):
+        return
+    try:
+        os.sched_setscheduler(0, batch, os.sched_param(0))
+    except OSError:  # a sandbox that refuses it: the run is only slower
+        pass
+
+
+def _peer_main(node: Any, bus: BusConfig, label: str) -> int:
+    stop = StopFlag().install()
+    if not node.scenario.run.free_running:
+        yield_on_wakeup()  # before the session: zenoh's threads inherit it
+    with open_transport(bus) as transport:  # type: ignore[attr-defined]
+        serve(node, transport, stop, node.fail)
+        if node.error is None:
+            linger(transport, lambda: ("plant", "plant") not in node.alive, stop)
+    if node.error:
+        print(f"formation {label}: {node.error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def agent_main(scenario: Scenario, robot_id: str, run_id: str, bus: BusConfig) -> int:
+    from agents.node import AgentNode
+
+    node = AgentNode(scenario, robot_id, run_id, run_prefix(run_id))
+    return _peer_main(node, bus, f"agent {robot_id}")
+
+
+def reference_main(scenario: Scenario, run_id: str, bus: BusConfig) -> int:
+    from agents.reference import ReferenceNode
+
+    node = ReferenceNode(scenario, run_id, run_prefix(run_id))
+    return _peer_main(node, bus, "reference")
+
+
+def router_main(bus: BusConfig) -> int:
+    from bus.zenoh_transport import run_router
+
+    stop = StopFlag().install()
+    print(f"formation router: listening on {', '.join(bus.listen)}", file=sys.stderr, flush=True)
+    run_router(bus, lambda: bool(stop))
+    return 0

@@ -1,0 +1,24 @@
+"""The plant: every robot's dynamics (native models or FMUs), the plant node that steps them in
+lockstep, and the trace it writes (``Trace.load(run_dir)`` reads one back)."""
+
+from plant.backend import RobotBackend, make_backend
+from plant.dynamics import DynamicParams
+from plant.faults import FaultPlan
+from plant.native import DynamicRobot, KinematicRobot, SingleIntegrator
+from plant.node import PlantNode
+from plant.trace import TRACE_FILE, Trace, TraceWriter, read_records
+
+__all__ = [
+    "TRACE_FILE",
+    "DynamicParams",
+    "DynamicRobot",
+    "FaultPlan",
+    "KinematicRobot",
+    "PlantNode",
+    "RobotBackend",
+    "SingleIntegrator",
+    "Trace",
+    "TraceWriter",
+    "make_backend",
+    "read_records",
+]

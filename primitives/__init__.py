@@ -1,0 +1,47 @@
+"""The base of formation-cosim: what every other package shares, importing none of them.
+
+- ``primitives.errors``: the error hierarchy (``CosimError`` and its subclasses);
+- ``primitives.geometry``: planar geometry (angles, rotations, the front point of (2.2));
+- ``primitives.integrate``: fixed-step RK4 over one tick;
+- ``primitives.profiles``: named velocity profiles of time (``Profile``, ``Held``);
+- ``primitives.stats``: percentiles of plain lists.
+"""
+
+from primitives.errors import (
+    BusError,
+    BusTimeout,
+    CosimError,
+    DecodeError,
+    FmuCallError,
+    PlantError,
+    RunError,
+    ScenarioError,
+    TraceError,
+)
+from primitives.geometry import rotate, rotate_back, wrap_angle
+from primitives.integrate import integrate, rk4_step, rk4_unicycle
+from primitives.profiles import Held, Profile, Step
+from primitives.stats import percentile, summary
+
+__all__ = [
+    "BusError",
+    "BusTimeout",
+    "CosimError",
+    "DecodeError",
+    "FmuCallError",
+    "Held",
+    "PlantError",
+    "Profile",
+    "RunError",
+    "ScenarioError",
+    "Step",
+    "TraceError",
+    "integrate",
+    "percentile",
+    "rk4_step",
+    "rk4_unicycle",
+    "rotate",
+    "rotate_back",
+    "summary",
+    "wrap_angle",
+]

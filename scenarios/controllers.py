@@ -1,0 +1,115 @@
+"""The controllers of a scenario: laws named by entry point (``"module:Class"``), their
+parameters read against what each law declares, then each law's own check of the whole scenario.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from primitives.profiles import PROFILE, PROFILE_PARAMS, STEP_PARAMS, Profile, Step
+from scenarios.checker import Checker, join
+from scenarios.schema import ControllerSpec, Scenario
+
+
+def resolve_entry_point(entry: str) -> Any:
+    """Import ``"module:attr"`` and return the attribute."""
+    module_name, _, attr = entry.partition(":")
+    if not module_name or not attr:
+        raise ValueError(f"entry point must look like 'module:Name' (got {entry!r})")
+    module = importlib.import_module(module_name)
+    obj: Any = module
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def read_profile(c: Checker, raw: Any, path: str) -> Profile:
+    """A number (a constant) or a profile table (``{profile = \"sinusoid\", ...}``)."""
+    if isinstance(raw, (int, float)) and not isinstance(raw, bool):
+        return Profile("constant", {"value": c.number(raw, path)})
+    t = c.table(raw, path, None)
+    kind = c.string(t.get("profile"), join(path, "profile"), choices=tuple(PROFILE_PARAMS))
+    spec = PROFILE_PARAMS.get(kind)
+    if spec is None:
+        return Profile("constant", {"value": 0.0})
+    allowed = {"profile", *spec} | ({"steps"} if kind == "steps" else set())
+    c.table(t, path, allowed)
+    params = {
+        k: c.number(t.get(k), join(path, k), default=d, positive=(k in ("tau_s",)))
+        for k, d in spec.items()
+    }
+    steps: list[Step] = []
+    if kind == "steps":
+        rs = t.get("steps", [])
+        if not isinstance(rs, list):
+            c.add(join(path, "steps"), "must be a list of tables")
+            rs = []
+        for i, s in enumerate(rs):
+            sp = f"{path}.steps[{i}]"
+            st = c.table(s, sp, set(STEP_PARAMS))
+            vals = {
+                k: c.number(st.get(k), join(sp, k), default=d, positive=(k == "width_s"))
+                for k, d in STEP_PARAMS.items()
+            }
+            steps.append(Step(vals["at_s"], vals["height"], vals["width_s"]))
+    return Profile(kind, params, tuple(steps))
+
+
+def read_controller(c: Checker, raw: Mapping[str, Any], path: str) -> ControllerSpec:
+    """A robot's ``controller`` table: the law by entry point, its parameters checked against
+    the law's ``PARAMS`` (defaults filled in, profiles read)."""
+    law = c.string(raw.get("law"), join(path, "law"))
+    params = {k: v for k, v in raw.items() if k != "law"}
+    if not law:
+        return ControllerSpec(law, params)
+    try:
+        cls = resolve_entry_point(law)
+    except (ImportError, AttributeError, ValueError) as exc:
+        c.add(join(path, "law"), f"cannot load {law!r}: {exc}")
+        return ControllerSpec(law, params)
+    declared: Mapping[str, Any] | None = getattr(cls, "PARAMS", None)
+    if declared is None:
+        c.add(join(path, "law"), f"{law!r} is not a controller law (it has no PARAMS)")
+        return ControllerSpec(law, params)
+    resolved: dict[str, Any] = {}
+    for k, v in params.items():
+        if k not in declared:
+            c.add(
+                join(path, k),
+                f"unknown parameter of {law} (allowed: {', '.join(sorted(declared))})",
+            )
+    for k, default in declared.items():
+        v = params.get(k)
+        if default is PROFILE:
+            if v is None:
+                c.add(join(path, k), f"is required by {law} (a number or a profile table)")
+            else:
+                resolved[k] = v if isinstance(v, Profile) else read_profile(c, v, join(path, k))
+            continue
+        if v is None and default is None:
+            c.add(join(path, k), f"is required by {law}")
+            continue
+        if v is None:
+            resolved[k] = default
+            continue
+        if isinstance(default, str) or (default is None and isinstance(v, str)):
+            resolved[k] = c.string(v, join(path, k))
+        elif isinstance(default, bool):
+            resolved[k] = c.boolean(v, join(path, k), default=default)
+        elif isinstance(default, int) and not isinstance(default, bool) and isinstance(v, int):
+            resolved[k] = c.integer(v, join(path, k))
+        else:
+            resolved[k] = c.number(v, join(path, k))
+    return ControllerSpec(law, resolved)
+
+
+def check_laws(c: Checker, scenario: Scenario) -> None:
+    """Let each law check its resolved parameters against the whole scenario."""
+    for r in scenario.robots:
+        cls = resolve_entry_point(r.controller.law)
+        check: Callable[[Scenario, str], list[str]] | None = getattr(cls, "check", None)
+        if check is not None:
+            for p in check(scenario, r.id):
+                c.add(f"robots.{r.id}.controller", p)

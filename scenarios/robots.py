@@ -1,0 +1,122 @@
+"""The scenario's ``[[robots]]``, each on top of the defaults of ``[robot]`` and ``[controller]``.
+
+A robot has an id, an initial front-point pose, a model and its physical parameters
+(``MODEL_PARAMS``), a backend (native or an FMU), a controller and, for consensus laws, its
+slot in the formation (``offset``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from scenarios.checker import Checker, join
+from scenarios.controllers import read_controller
+from scenarios.schema import BACKENDS, MODEL_PARAMS, RobotSpec
+
+ROBOT_KEYS = {
+    "id",
+    "initial",
+    "model",
+    "backend",
+    "controller",
+    "offset",
+    "initial_velocity",
+    "fmu",
+    "fmu_map",
+}
+# physical parameters that may be zero (the others must be > 0)
+NONNEG_PARAMS = {
+    "friction_viscous_v",
+    "friction_viscous_w",
+    "friction_coulomb_v",
+    "friction_coulomb_w",
+    "disturbance_v_nm",
+    "disturbance_v_omega_radps",
+    "disturbance_w_nm",
+    "disturbance_w_omega_radps",
+}
+RESERVED_IDS = ("reference", "plant")
+ALL_MODEL_PARAMS = frozenset(k for spec in MODEL_PARAMS.values() for k in spec)
+
+
+def read_robots(c: Checker, top: Mapping[str, Any]) -> list[RobotSpec]:
+    """Every robot of ``[[robots]]``, on the defaults of ``[robot]`` and ``[controller]``."""
+    defaults = c.table(
+        top.get("robot", {}), "robot", (ROBOT_KEYS - {"id", "initial", "offset"}) | ALL_MODEL_PARAMS
+    )
+    controller = c.table(top.get("controller", {}), "controller", None)
+    raw = top.get("robots")
+    if not isinstance(raw, list) or not raw:
+        c.add("robots", "at least one robot is required ([[robots]] tables)")
+        return []
+    seen: set[str] = set()
+    robots = []
+    for i, rr in enumerate(raw):
+        robot = _robot(c, rr, f"robots[{i}]", defaults, controller)
+        if robot.id:
+            if robot.id in seen:
+                c.add(f"robots.{robot.id}", "duplicate robot id")
+            seen.add(robot.id)
+        robots.append(robot)
+    return robots
+
+
+def _robot(
+    c: Checker, raw: Any, path: str, defaults: Mapping[str, Any], controller: Mapping[str, Any]
+) -> RobotSpec:
+    r = c.table(raw, path, ROBOT_KEYS | ALL_MODEL_PARAMS)
+    rid = c.string(r.get("id"), f"{path}.id")
+    if rid:
+        path = f"robots.{rid}"
+        if rid in RESERVED_IDS or any(ch in rid for ch in "/* "):
+            c.add(f"{path}.id", "must not be 'reference' or 'plant' nor contain '/', '*' or spaces")
+    merged = {**defaults, **r}
+    model = c.string(
+        merged.get("model"), f"{path}.model", default="kinematic", choices=tuple(MODEL_PARAMS)
+    )
+    backend = c.string(merged.get("backend"), f"{path}.backend", default="native", choices=BACKENDS)
+    spec = MODEL_PARAMS.get(model, {})
+    for k in sorted(ALL_MODEL_PARAMS - set(spec)):
+        if k in merged:
+            c.add(join(path, k), f"is not a parameter of model {model!r}")
+    params = {
+        k: c.number(
+            merged.get(k),
+            join(path, k),
+            default=d,
+            positive=k not in NONNEG_PARAMS,
+            nonneg=k in NONNEG_PARAMS,
+        )
+        for k, d in spec.items()
+    }
+    initial = c.vector(r.get("initial"), f"{path}.initial", 3)
+    offset = None if r.get("offset") is None else c.vector(r.get("offset"), f"{path}.offset", 2)
+    iv = c.vector(merged.get("initial_velocity"), f"{path}.initial_velocity", 2, default=(0.0, 0.0))
+    own_controller = c.table(merged.get("controller", {}), f"{path}.controller", None)
+    ctrl = read_controller(c, {**controller, **own_controller}, f"{path}.controller")
+    fmu = c.string(merged.get("fmu"), f"{path}.fmu", default=f"builtin:{model}")
+    fmu_map = merged.get("fmu_map")
+    if fmu_map is not None and not _is_fmu_map(fmu_map):
+        c.add(f"{path}.fmu_map", "must be a table of tables of FMU variable names")
+        fmu_map = None
+    if backend != "fmu" and "fmu" in r:
+        c.add(f"{path}.fmu", "is given but the backend is not 'fmu'")
+    return RobotSpec(
+        rid,
+        (initial[0], initial[1], initial[2]),
+        model,
+        backend,
+        params,
+        ctrl,
+        None if offset is None else (offset[0], offset[1]),
+        (iv[0], iv[1]),
+        fmu if backend == "fmu" else "",
+        fmu_map if backend == "fmu" else None,
+    )
+
+
+def _is_fmu_map(raw: Any) -> bool:
+    return isinstance(raw, dict) and all(
+        isinstance(v, dict) and all(isinstance(n, str) for n in v.values()) for v in raw.values()
+    )

@@ -41,6 +41,7 @@ COMPILED = [
     "agents/reference.py",
     "plant/node.py",
     "plant/faults.py",
+    "plant/timing.py",
     "plant/native.py",
     "plant/dynamics.py",
     "primitives/integrate.py",

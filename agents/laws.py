@@ -1,4 +1,4 @@
-"""Chapter-3 distributed consensus formation laws (controllers.md §3), as pure functions.
+"""Chapter-3 distributed consensus formation laws (docs/controllers.md §3), as pure functions.
 
 Model: the front point h_i = (x_i, y_i) of (2.2) is fully actuated,
 dh_i/dt = R(theta_i)[v_i; d w_i].

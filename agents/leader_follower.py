@@ -1,4 +1,4 @@
-"""Chapter 2: leader-follower formation by backstepping (controllers.md §2).
+"""Chapter 2: leader-follower formation by backstepping (docs/controllers.md §2).
 
 Robot j follows its leader i (a robot of the plant, or another follower) at the desired
 separation L^d and bearing psi^d, measured from the leader's axle midpoint to the follower's
@@ -65,7 +65,7 @@ def formation_errors(
 def auxiliary_rates(
     leader: RobotState, theta_d: float, L_d: float, psi_d: float, d: float
 ) -> tuple[float, float]:
-    """(v^d_j, w^d_j) of the auxiliary law (§2.6), from the leader's velocities and theta^d_j."""
+    """(v^d_j, w^d_j) of the auxiliary law (§2.4), from the leader's velocities and theta^d_j."""
     a = leader.v_mps - L_d * leader.w_radps * math.sin(psi_d)
     b = L_d * leader.w_radps * math.cos(psi_d)
     phi = theta_d - leader.theta_rad
@@ -264,7 +264,7 @@ class Backstepping(_Follower):
 
 @dataclass(frozen=True, slots=True)
 class BioBackstepping(Backstepping):
-    """(2.25) with shunting neurons on x_bar and sin(theta_je), zero initial state (§2.8)."""
+    """(2.25) with shunting neurons on x_bar and sin(theta_je), zero initial state (§2.6)."""
 
     PARAMS: ClassVar[Mapping[str, Any]] = {**FOLLOWER_PARAMS, **NEURON_PARAMS}
     neuron: Shunting = Shunting(5.0, 5.0, 5.0)  # noqa: RUF009 - frozen: one shared default is safe
@@ -315,7 +315,7 @@ class BioBackstepping(Backstepping):
 @dataclass(frozen=True, slots=True)
 class Bio3Backstepping(BioBackstepping):
     """Variant "bio3": one neuron on z = (k2/k3) v^d y_bar + sin(theta_je); w = w^d + k3 V_theta.
-    Numerically smooth and convergent; no Lyapunov proof (controllers.md §2.8)."""
+    Numerically smooth and convergent; no Lyapunov proof (docs/controllers.md §2.7)."""
 
     def _inputs(self, v_d: float, y_bar: float, th: float, x_bar: float) -> tuple[float, float]:
         return x_bar, (self.k2 / self.k3) * v_d * y_bar + math.sin(th)

@@ -1,4 +1,4 @@
-"""The Grossberg shunting neuron (controllers.md §2.7), one reusable piece.
+"""The Grossberg shunting neuron (docs/controllers.md §2.5), one reusable piece.
 
     dV/dt = -A V + (B - V) f(e) - (D + V) g(e),   f(e) = max(e, 0), g(e) = max(-e, 0)
 

@@ -18,7 +18,7 @@ import os
 import signal
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Final
 
 from agents.contract import NeighbourState, Observation, ReferenceMotion, ReferenceState, RobotState
 from agents.reference import ReferenceGenerator
@@ -30,12 +30,25 @@ from bus.transport import Transport
 from scenarios.controllers import resolve_entry_point
 from scenarios.schema import Scenario, is_down
 
-OWN_HISTORY_TICKS = 10_000  # own measurements kept for own-via-network and range (beyond any delay)
+OWN_HISTORY_TICKS: Final = (
+    10_000  # own measurements kept (own-via-network, range): beyond any delay
+)
 
 
 def _kill_this_process() -> None:
     """The fault plan's kill of a controller process: SIGKILL, no clean-up, as a crash."""
     os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _state(s: tuple[Any, ...]) -> RobotState:
+    """A message's five numbers (the codec checked them) as the law reads them."""
+    return RobotState(s[0], s[1], s[2], s[3], s[4])
+
+
+def _reference(msg: Reference, sent: int) -> ReferenceState:
+    """A reference message (seven numbers), sent at tick ``sent``, as the law reads it."""
+    s = msg.state
+    return ReferenceState(s[0], s[1], s[2], s[3], s[4], s[5], s[6], sent)
 
 
 def build_law(scenario: Scenario, robot_id: str) -> Any:
@@ -82,6 +95,7 @@ class AgentNode(NodeBase):
         self.k = 0
         self.dt = scenario.time.dt_s
         self._meas: Measurement | None = None
+        self._have = 0  # inputs of tick k in so far (the measurement, neighbours, the reference)
         self._state = RobotState(
             0.0, 0.0, 0.0, 0.0, 0.0
         )  # the last measurement, as the law reads it
@@ -163,25 +177,26 @@ class AgentNode(NodeBase):
                 self.keys.measurement(self.robot_id), f"measurement for {robot} tick {tick}"
             )
             return
-        own = RobotState.of(msg.state)
+        own = _state(msg.state)
         if not self._started:  # the law starts from the robot's state now (fresh law state)
             self._law_state = self.law.init_state(own)
         self._started = True
         self._meas = msg
-        self._state = own
+        self._measured = own
         if self._own_via_network or self._range is not None:
             self._own[tick] = msg
             for s in [s for s in self._own if s < tick - OWN_HISTORY_TICKS]:
                 del self._own[s]
         extra = self.law.shared(self._law_state, own)
         self._pub_shared.put(self.send(Shared(self.robot_id, tick, msg.state, extra)))
-        self._try_advance()
+        self._arrived(tick)
 
     def _join_at(self, k: int) -> None:
         """Start at tick ``k`` (a restart): what came earlier is not this process's business."""
         self.k = k
         self.shared_in.forget_before(k)
         self.reference_in.forget_before(k)
+        self._count_early(k)
 
     def _last_allowed(self, tick: int) -> int | None:
         """The newest sending tick an input may have now (a neighbour may be a tick ahead);
@@ -192,7 +207,7 @@ class AgentNode(NodeBase):
 
     def _on_shared(self, msg: Shared) -> None:
         j, tick = msg.robot, msg.tick
-        nb = NeighbourState(RobotState.of(msg.state), tick, msg.extra)
+        nb = NeighbourState(_state(msg.state), tick, msg.extra)
         if self.free:
             self.shared_in.keep_newest(j, tick, nb)
             return
@@ -202,8 +217,7 @@ class AgentNode(NodeBase):
         if not self.shared_in.add(j, tick, nb, -1, last):
             self._unexpected(self.keys.shared(j), f"shared of {j} tick {tick}")
             return
-        if tick == self.k:
-            self._try_advance()
+        self._arrived(tick)
 
     def _on_reference(self, msg: Reference) -> None:
         if self.free:
@@ -215,8 +229,7 @@ class AgentNode(NodeBase):
         if not self.reference_in.add("reference", msg.tick, msg, -1, last):
             self._unexpected(self.keys.reference_state, f"reference tick {msg.tick}")
             return
-        if msg.tick == self.k:
-            self._try_advance()
+        self._arrived(msg.tick)
 
     def _on_control(self, msg: Control) -> None:
         if msg.event == "end":
@@ -232,17 +245,31 @@ class AgentNode(NodeBase):
         self.reject(key, "unexpected", f"{what} while at tick {self.k}")
 
     # --- the tick --------------------------------------------------------------------
-    def _try_advance(self) -> None:
-        """Act on tick k once its measurement and every input it waits for are in."""
+    def _arrived(self, tick: int) -> None:
+        """One input of ``tick`` is in (those of the next tick are counted when it starts)."""
+        if tick == self.k:
+            self._have += 1
+            if self._have >= self._inputs(tick):
+                self._advance()
+
+    def _inputs(self, k: int) -> int:
+        """How many inputs tick k waits for: the measurement, the reference if pinned, and the
+        neighbours whose controller is up."""
+        n = 1 + int(self.pinned) + len(self.neighbours)
+        if self._outages:
+            n -= sum(1 for j in self.neighbours if is_down(self._outages, j, k))
+        return n
+
+    def _count_early(self, k: int) -> None:
+        """Count the inputs of tick ``k`` that came before it began (a neighbour a tick ahead)."""
+        self._have = sum(1 for j in self.neighbours if self.shared_in.holds(j, k))
+        if self.pinned and self.reference_in.holds("reference", k):
+            self._have += 1
+
+    def _advance(self) -> None:
+        """Act on tick k: every input it waits for is in."""
         k = self.k
         if self._meas is None:
-            return
-        for j in self.neighbours:
-            if self.shared_in.latest(j) < k and not (
-                self._outages and is_down(self._outages, j, k)
-            ):
-                return
-        if self.pinned and self.reference_in.latest("reference") < k:
             return
         neighbours: dict[str, NeighbourState] = {}
         for j in self.neighbours:
@@ -255,17 +282,16 @@ class AgentNode(NodeBase):
         if self.pinned:
             got_r = self.reference_in.newest("reference", k, self._exact)
             if got_r is not None:
-                reference = ReferenceState.of(got_r[1].state, got_r[0])
-        own = self._state
+                reference = _reference(got_r[1], got_r[0])
+        own = self._measured
         if self._own_via_network:
             got_o = newest_usable(self._own, self._own_link, k, self._exact)
             # before the first one arrives, the robot knows where it started (constant history)
-            own = RobotState.of(
-                got_o[1].state if got_o is not None else min(self._own.items())[1].state
-            )
+            own = _state(got_o[1].state if got_o is not None else min(self._own.items())[1].state)
         self._act(k, own, neighbours, reference)
         self._meas = None
         self.k = k + 1
+        self._count_early(k + 1)
 
     def _out_of_range(self, s: int, nb: NeighbourState) -> bool:
         own = self._own.get(s)
@@ -302,7 +328,7 @@ class AgentNode(NodeBase):
                 self.keys.measurement(self.robot_id), f"measurement for {msg.robot} tick {k}"
             )
             return
-        own = RobotState.of(msg.state)
+        own = _state(msg.state)
         if not self._started:
             self._law_state = self.law.init_state(own)
             self._started = True
@@ -319,6 +345,6 @@ class AgentNode(NodeBase):
         reference = None
         got_r = self.reference_in.kept("reference") if self.pinned else None
         if got_r is not None:
-            reference = ReferenceState.of(got_r[1].state, got_r[0])
+            reference = _reference(got_r[1], got_r[0])
             ages["age_reference"] = float(k - got_r[0])
         self._act(k, own, neighbours, reference, ages)

@@ -1,5 +1,5 @@
-"""Chapters 4 and 5: torque control on top of the chapter-3 kinematic layer (controllers.md §4.3,
-§5.3, §5.4). Robots are ``dynamic``: the command is the wheel torques (tau_R, tau_L).
+"""Chapters 4 and 5: torque control on top of the chapter-3 kinematic layer (docs/controllers.md
+§4.2-4.3, §5.2-5.3). Robots are ``dynamic``: the command is the wheel torques (tau_R, tau_L).
 
 Kinematic layer: law 3.A gives the velocity command u_c = (v_c, w_c) = T(theta) u_f with
 u_f = dr0/dt - alpha s_i, and its analytic derivative (using the measured velocities of the
@@ -7,9 +7,9 @@ robot and its neighbours). The velocity error is u~ = u_c - u.
 
 - ``AdaptiveTorque`` (§4.3): tau_bar = Y(du_c, u_c, w) theta_hat + K u~,
   d theta_hat/dt = Gamma Y^T u~, projected on a box; theta = (m, I0, m d).
-- ``RobustAdaptiveTorque`` (5.44): the regressor extended by viscous and Coulomb friction, plus
-  k_s sat(u~ / boundary) against the bounded disturbance.
-- ``NeuralTorque`` (5.60): tau_bar = W_hat^T sigma(V^T x) + K u~ + k_s sat(u~ / boundary),
+- ``RobustAdaptiveTorque`` (5.44, §5.2): the regressor extended by viscous and Coulomb friction,
+  plus k_s sat(u~ / boundary) against the bounded disturbance.
+- ``NeuralTorque`` (5.60, §5.3): tau_bar = W_hat^T sigma(V^T x) + K u~ + k_s sat(u~ / boundary),
   dW_hat/dt = F sigma u~^T (projected on ||W_hat||_F <= W_max), V fixed random.
 
 tau = B_bar^-1 tau_bar: tau_R = (r/2)(tau_bar_1 + tau_bar_2 / R),
@@ -46,7 +46,7 @@ class KinematicCommand:
 
 
 def kinematic_layer(geo: _ConsensusGeometry, alpha: float, obs: Observation) -> KinematicCommand:
-    """Law 3.A as a velocity command, and its time derivative (§4.3)."""
+    """Law 3.A as a velocity command, and its time derivative (§4.2)."""
     own = obs.own
     d = geo.d_m
     th = own.theta_rad

@@ -1,14 +1,15 @@
-/* The lockstep messages' msgpack, in C: the canonical payloads only.
+/* The lockstep messages' msgpack, in C: the fast decoder and encoder of the canonical payloads.
  *
  * bus/codec.py encodes and decodes every message; for the five lockstep kinds it first asks
  * this module, which handles exactly the payloads our own senders write (the envelope
  * [schema, kind, run, sender, tick, body, sent_ns] with doubles, short arrays and maps, the
- * smallest unsigned ints) and answers None for anything else, which the codec then encodes or
- * decodes and checks as it always does (naming what is wrong). So the bytes on the wire and the
- * payloads accepted are the codec's; this only does the common case with less work: each
- * process wakes for one message while others share the cores, and there every step of Python
- * code runs with cold caches (measured in a ring of 24 robots: an encode 23 -> 8 us of CPU).
- * The suite holds both directions to the codec's Python path (tests/unit/test_wire.py).
+ * smallest unsigned ints) and answers None for anything else, which the codec then checks in
+ * Python (decode_checked, naming what is wrong). So the bytes on the wire and the payloads
+ * accepted are the codec's; this only does the common case with less work. It is here because
+ * every process wakes for one or two messages at a time while others share the cores, and
+ * there each step of Python code runs with cold caches: the benchmarks measured it against
+ * msgspec and Python (docs/performance.md). tests/property/test_wire.py holds both directions
+ * to the codec's Python path, for every kind.
  *
  * encode(header, tick, layout, a, b[, sent_ns]) -> bytes | None
  *     header: the envelope's array marker and first four fields (schema, kind, run, sender)

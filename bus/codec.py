@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Final
 
 import msgpack
 import msgspec
@@ -45,8 +45,8 @@ from bus.messages import (
 from primitives.errors import DecodeError
 from primitives.stats import summary
 
-MAX_PAYLOAD = 1 << 20
-MAX_TELEMETRY = 256
+MAX_PAYLOAD: Final = 1 << 20
+MAX_TELEMETRY: Final = 256
 
 _pack = msgspec.msgpack.Encoder().encode
 
@@ -61,15 +61,21 @@ def _load_wire() -> Any:
 
 
 _WIRE: Any = _load_wire()
+# bus._wire's body layouts (its MEAS, PAIR, VEC, CLOCK: a test holds them to it):
+# [robot, floats], [floats, named], floats, nil
+_MEAS: Final = 0
+_PAIR: Final = 1
+_VEC: Final = 2
+_CLOCK: Final = 3
 # kind -> bus._wire's body layout, the body's float count, the message type
 _WIRE_KINDS: dict[str, tuple[int, int, Any]] = {}
 if _WIRE is not None:
     _WIRE_KINDS = {
-        Measurement.KIND: (_WIRE.MEAS, STATE_LEN, Measurement),
-        Shared.KIND: (_WIRE.PAIR, STATE_LEN, Shared),
-        Command.KIND: (_WIRE.PAIR, COMMAND_LEN, Command),
-        Reference.KIND: (_WIRE.VEC, REFERENCE_LEN, Reference),
-        Clock.KIND: (_WIRE.CLOCK, 0, Clock),
+        Measurement.KIND: (_MEAS, STATE_LEN, Measurement),
+        Shared.KIND: (_PAIR, STATE_LEN, Shared),
+        Command.KIND: (_PAIR, COMMAND_LEN, Command),
+        Reference.KIND: (_VEC, REFERENCE_LEN, Reference),
+        Clock.KIND: (_CLOCK, 0, Clock),
     }
 
 
@@ -94,47 +100,55 @@ def _named(d: Any) -> Any:
 
 
 class Encoder:
-    """Encodes the messages of one sender in one run (a node's), each kind's envelope header
-    made once."""
+    """Encodes the messages of one sender in one run (a node's), each lockstep kind's envelope
+    header made once."""
 
     def __init__(self, run: str, sender: str) -> None:
         self.run = run
         self.sender = sender
         self._wire: Any = None if _WIRE is None else _WIRE.encode
-        self._meas = _leading((SCHEMA_VERSION, Measurement.KIND, run, sender))
-        self._shared = _leading((SCHEMA_VERSION, Shared.KIND, run, sender))
-        self._cmd = _leading((SCHEMA_VERSION, Command.KIND, run, sender))
-        self._ref = _leading((SCHEMA_VERSION, Reference.KIND, run, sender))
-        self._clock = _leading((SCHEMA_VERSION, Clock.KIND, run, sender))
+        # message type -> (its envelope up to the sender, which lockstep kind it is)
+        self._kinds: dict[type, tuple[bytes, int]] = {
+            cls: (_leading((SCHEMA_VERSION, kind, run, sender)), i)
+            for i, (cls, kind) in enumerate(
+                [
+                    (Measurement, Measurement.KIND),
+                    (Shared, Shared.KIND),
+                    (Command, Command.KIND),
+                    (Reference, Reference.KIND),
+                    (Clock, Clock.KIND),
+                ]
+            )
+        }
 
     def encode(self, msg: Message) -> bytes:
         w = self._wire
-        if w is not None:  # the canonical payload in C (None: not canonical, done below)
+        kind = self._kinds.get(type(msg)) if w is not None else None
+        if kind is not None:  # the canonical payload in C (None: not canonical, done below)
+            header, i = kind
             m: Any = msg  # (fields as they are: a law may give a list, which the C refuses)
-            b: Any = None
-            if isinstance(msg, Shared):
-                b = w(self._shared, m.tick, _WIRE.PAIR, m.state, m.extra)
-            elif isinstance(msg, Command):
-                b = w(self._cmd, m.tick, _WIRE.PAIR, m.u, m.telemetry)
-            elif isinstance(msg, Measurement):
-                b = w(self._meas, m.tick, _WIRE.MEAS, m.robot, m.state)
-            elif isinstance(msg, Reference):
-                b = w(self._ref, m.tick, _WIRE.VEC, m.state, None)
-            elif isinstance(msg, Clock):
-                b = w(self._clock, m.tick, _WIRE.CLOCK, None, None)
+            if i == 0:
+                b: Any = w(header, m.tick, _MEAS, m.robot, m.state)
+            elif i == 1:
+                b = w(header, m.tick, _PAIR, m.state, m.extra)
+            elif i == 2:
+                b = w(header, m.tick, _PAIR, m.u, m.telemetry)
+            elif i == 3:
+                b = w(header, m.tick, _VEC, m.state, None)
+            else:
+                b = w(header, m.tick, _CLOCK, None, None)
             if b is not None:
                 return b  # type: ignore[no-any-return]
-        return _pack(
-            (
-                SCHEMA_VERSION,
-                msg.KIND,
-                self.run,
-                self.sender,
-                _tick(msg),
-                _body(msg),
-                time.monotonic_ns(),
-            )
+        envelope = (
+            SCHEMA_VERSION,
+            msg.KIND,
+            self.run,
+            self.sender,
+            _tick(msg),
+            _body(msg),
+            time.monotonic_ns(),
         )
+        return _pack(envelope)
 
 
 def _tick(msg: Message) -> int:

@@ -33,13 +33,12 @@ def newest_usable(
     if link is PERFECT:
         m = buffer.get(tick)
         if m is not None:
-            for s in [s for s in buffer if s < tick]:
-                del buffer[s]
+            if len(buffer) > 1:
+                _drop_before(buffer, tick)
             return tick, m
     if exact:
         m = buffer.get(tick)
-        for s in [s for s in buffer if s < tick]:
-            del buffer[s]
+        _drop_before(buffer, tick)
         a = link.arrival(tick) if m is not None else None
         return (tick, m) if m is not None and a is not None and a <= tick else None
     best: int | None = None
@@ -52,9 +51,26 @@ def newest_usable(
             break
     if best is None:
         return None
-    for s in [s for s in buffer if s < best]:
-        del buffer[s]
+    _drop_before(buffer, best)
     return best, buffer[best]
+
+
+def _drop_before(buffer: dict[int, T], tick: int) -> None:
+    """Drop the messages sent before ``tick``."""
+    if len(buffer) == 2 and tick in buffer and tick - 1 in buffer:  # lockstep: the tick before's
+        del buffer[tick - 1]
+        return
+    for s in [s for s in buffer if s < tick]:
+        del buffer[s]
+
+
+class _Source(Generic[T]):
+    """One source's link, its messages by sending tick, and the newest sending tick kept."""
+
+    def __init__(self, link: Link) -> None:
+        self.link = link
+        self.buffer: dict[int, T] = {}
+        self.latest = -1
 
 
 class Inbox(Generic[T]):
@@ -62,52 +78,66 @@ class Inbox(Generic[T]):
 
     def __init__(self, sources: Iterable[str], links: Mapping[str, Link] | None = None) -> None:
         self.sources = tuple(sources)
-        self._links: dict[str, Link] = {s: (links or {}).get(s, PERFECT) for s in self.sources}
-        self._buffers: dict[str, dict[int, T]] = {s: {} for s in self.sources}
-        self._latest: dict[str, int] = dict.fromkeys(self.sources, -1)
+        self._sources: dict[str, _Source[T]] = {
+            s: _Source((links or {}).get(s, PERFECT)) for s in self.sources
+        }
 
     def latest(self, source: str) -> int:
         """The sending tick of the newest message kept from ``source`` (-1 before the first)."""
-        return self._latest[source]
+        return self._sources[source].latest
 
     def holds(self, source: str, tick: int) -> bool:
         """Is a message of ``source`` sent at ``tick`` kept?"""
-        return tick in self._buffers[source]
+        return tick in self._sources[source].buffer
 
     def add(self, source: str, tick: int, msg: T, first: int, last: int) -> bool:
         """Keep ``msg``, sent at ``tick``, if it is newer than the source's latest and within
         ``first <= tick <= last``; False (kept not) otherwise: the caller counts it unexpected."""
-        if tick <= self._latest[source] or tick < first or tick > last:
+        src = self._sources[source]
+        if tick <= src.latest or tick < first or tick > last:
             return False
-        self._buffers[source][tick] = msg
-        self._latest[source] = tick
+        src.buffer[tick] = msg
+        src.latest = tick
         return True
 
     def newest(self, source: str, tick: int, exact: bool = False) -> tuple[int, T] | None:
         """The newest message of ``source`` usable at ``tick`` (``newest_usable``)."""
-        return newest_usable(self._buffers[source], self._links[source], tick, exact)
+        src = self._sources[source]
+        return newest_usable(src.buffer, src.link, tick, exact)
+
+    def take(self, source: str, tick: int) -> T | None:
+        """The message of ``source`` sent at ``tick`` (no network effects on this source), taken
+        out of the inbox with any older one; None if there is none."""
+        buffer = self._sources[source].buffer
+        msg = buffer.get(tick)
+        if msg is not None:
+            del buffer[tick]
+        if buffer:
+            _drop_before(buffer, tick)
+        return msg
 
     def discard(self, source: str, unusable: Callable[[int, T], bool]) -> None:
         """Drop the messages of ``source`` for which ``unusable(sent tick, message)``."""
-        buffer = self._buffers[source]
+        buffer = self._sources[source].buffer
         for s in [s for s, m in buffer.items() if unusable(s, m)]:
             del buffer[s]
 
     def forget_before(self, tick: int) -> None:
         """Drop every message sent before ``tick`` (a restarted node starts there)."""
-        for source, buffer in self._buffers.items():
-            self._buffers[source] = {s: m for s, m in buffer.items() if s >= tick}
+        for src in self._sources.values():
+            src.buffer = {s: m for s, m in src.buffer.items() if s >= tick}
 
     def keep_newest(self, source: str, tick: int, msg: T) -> bool:
         """Free-running: keep ``msg`` as the source's only message if it is newer; False if not."""
-        if tick <= self._latest[source]:
+        src = self._sources[source]
+        if tick <= src.latest:
             return False
-        self._buffers[source] = {tick: msg}
-        self._latest[source] = tick
+        src.buffer = {tick: msg}
+        src.latest = tick
         return True
 
     def kept(self, source: str) -> tuple[int, T] | None:
         """Free-running: the message kept of ``source``, with its sending tick, if any."""
-        for s, m in self._buffers[source].items():
+        for s, m in self._sources[source].buffer.items():
             return s, m
         return None

@@ -1,7 +1,7 @@
 """The one place that builds key expressions.
 
 Every key of a run lives under its prefix (default ``formation/<run>``), so two runs on one
-network never see each other (cosim.md §8)::
+network never see each other (docs/semantics.md §10)::
 
     <prefix>/robot/<id>/measurement    plant -> agent <id>
     <prefix>/robot/<id>/shared         agent <id> -> its graph neighbours

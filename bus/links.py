@@ -19,9 +19,9 @@ from __future__ import annotations
 import bisect
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Final, Protocol
 
-MASK = (1 << 64) - 1
+MASK: Final = (1 << 64) - 1
 
 
 def splitmix64(x: int) -> int:

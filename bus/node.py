@@ -11,10 +11,10 @@ from __future__ import annotations
 import logging
 import os
 import socket
-import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from time import monotonic_ns, process_time
+from typing import Any, Final
 
 from mypy_extensions import mypyc_attr
 
@@ -26,8 +26,8 @@ from primitives.errors import DecodeError
 
 log = logging.getLogger("formation.bus")
 
-MAX_EXAMPLES = 5  # rejected messages quoted in the manifest
-MAX_LATENCY_SAMPLES = 200_000  # one-way latency samples kept per kind
+MAX_EXAMPLES: Final = 5  # rejected messages quoted in the manifest
+MAX_LATENCY_SAMPLES: Final = 200_000  # one-way latency samples kept per kind
 
 
 _POLICIES = {
@@ -114,7 +114,7 @@ class NodeBase:
         decoder = Decoder(kind, self.run_id, sender)
 
         def on_payload(k: str, payload: bytes) -> None:
-            now = time.monotonic_ns()
+            now = monotonic_ns()
             tally.n += 1
             try:
                 msg, sent_ns = decoder.decode(payload)
@@ -214,7 +214,7 @@ class NodeBase:
             "rejected": dict(self.rejected),
             "reject_examples": list(self.reject_examples),
             "final": final,
-            "cpu_s": time.process_time(),
+            "cpu_s": process_time(),
             "scheduling": scheduling(),
             "threads": thread_names(),
             "error": self.error,

@@ -21,7 +21,8 @@ import os
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from threading import get_ident
+from typing import Any, Final
 
 import zenoh
 
@@ -146,7 +147,16 @@ def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
         session.close()
 
 
-_adopted: set[int] = set()
+class _Adopted:
+    """The zenoh threads that hold a Python thread state of their own, and the last one seen
+    (callbacks come on the same thread, message after message)."""
+
+    def __init__(self) -> None:
+        self.threads: set[int] = set()
+        self.last = 0
+
+
+_ADOPTED: Final = _Adopted()
 
 
 def _adopt_thread() -> None:
@@ -159,10 +169,13 @@ def _adopt_thread() -> None:
     threads for the life of the process, and the interpreter frees every thread state at exit.
     Callbacks never run after their session is closed. (Measured in docs/performance.md.)
     """
-    ident = threading.get_ident()
-    if ident not in _adopted:
-        _adopted.add(ident)
+    ident = get_ident()
+    if ident == _ADOPTED.last:
+        return
+    if ident not in _ADOPTED.threads:
+        _ADOPTED.threads.add(ident)
         ctypes.pythonapi.PyGILState_Ensure()
+    _ADOPTED.last = ident
 
 
 class ZenohTransport(TransportBase):

@@ -1,9 +1,10 @@
-"""The ``formation`` command.
+"""The ``formation`` command: one function per subcommand (its arguments: ``formation.parser``).
 
-    formation run [SCENARIO] [--layout processes|inprocess] [--out RUN_DIR] [--set key=value ...]
-    formation check SCENARIO [--set key=value ...]
-    formation report RUN_DIR [RUN_DIR ...] [--out DIR]
-    formation export RUN_DIR [--csv FILE] [--parquet FILE]
+    formation run [SCENARIO] [--layout processes|inprocess] [--router] [--out RUN_DIR] [--set k=v]
+    formation plant|agent|reference SCENARIO [bus flags]      the processes of a run, by hand
+    formation router [bus flags]
+    formation check SCENARIO | report RUN_DIR... | export RUN_DIR | sweep SCENARIO --grid ...
+    formation compose | secure | realnet SCENARIO
 
 Exit status: 0 on success, 1 when a run fails, 2 on bad input (scenario, flags, run dir).
 """
@@ -19,7 +20,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bus.cli import add_bus_arguments, bus_config_from_args
+from bus.cli import bus_config_from_args
+from formation.parser import build_parser
 from primitives.errors import CosimError, ScenarioError, TraceError
 
 if TYPE_CHECKING:
@@ -27,202 +29,6 @@ if TYPE_CHECKING:
     from scenarios.schema import Scenario
 
 log = logging.getLogger("formation")
-
-
-def _add_scenario(p: argparse.ArgumentParser, optional: bool = False) -> None:
-    if optional:
-        p.add_argument(
-            "scenario",
-            nargs="?",
-            default=None,
-            help="scenario file or shipped name (default: ch3_consensus)",
-        )
-    else:
-        p.add_argument("scenario", help="scenario file, or the name of one shipped in scenarios/")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario value, e.g. --set controller.alpha=2 (repeatable)",
-    )
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="formation",
-        description="Co-simulation of distributed formation control of wheeled robots.",
-    )
-    parser.add_argument(
-        "--log-level", default="warning", choices=["debug", "info", "warning", "error"]
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("run", help="run a scenario and write its run directory")
-    _add_scenario(p, optional=True)
-    p.add_argument(
-        "--layout",
-        choices=["processes", "inprocess"],
-        default="processes",
-        help="processes: one OS process per robot over zenoh (default); inprocess: one process, "
-        "in-memory bus",
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="run directory (default: runs/<scenario>-<time>-<id>)",
-    )
-    p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
-    p.add_argument(
-        "--router",
-        action="store_true",
-        help="processes layout through a zenoh router (clients), as across hosts",
-    )
-    p.add_argument(
-        "--auth",
-        action="store_true",
-        help="implies --router: the router admits only per-process usrpwd credentials and enforces "
-        "the graph's access-control rules",
-    )
-    p.add_argument(
-        "--tls",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="implies --router: mutual TLS with your certificates in DIR: ca.pem, and "
-        "NAME.pem/NAME.key for "
-        "router, plant, reference, agent-<id> (with --auth, the rules also check each "
-        "certificate's common name)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress line")
-
-    for role, helptext in (
-        ("plant", "run the plant process (dynamics, clock, barrier, trace) of a distributed run"),
-        ("agent", "run one robot's controller process"),
-        ("reference", "run the virtual-leader process"),
-    ):
-        p = sub.add_parser(role, help=helptext)
-        _add_scenario(p)
-        p.add_argument(
-            "--run-id",
-            default=None,
-            help="the run's id; every process of a run uses the same (default: the scenario name)",
-        )
-        if role == "agent":
-            p.add_argument("--robot", required=True, help="the robot this process controls")
-        if role == "plant":
-            p.add_argument(
-                "--out",
-                type=Path,
-                default=None,
-                help="run directory (default: runs/<scenario>-<time>-<id>)",
-            )
-            p.add_argument("--quiet", action="store_true", help="no progress line")
-            p.add_argument(
-                "--start-timeout",
-                type=float,
-                default=None,
-                help="seconds to wait for every participant",
-            )
-        add_bus_arguments(p)
-
-    p = sub.add_parser("router", help="run a zenoh router (for containers and several hosts)")
-    add_bus_arguments(p)
-
-    p = sub.add_parser(
-        "realnet",
-        help="run over a real network with real delay and loss (namespaces and an emulated link "
-        "per robot; root)",
-    )
-    _add_scenario(p, optional=True)
-    p.add_argument(
-        "--delay-ms",
-        type=float,
-        default=20.0,
-        help="one-way delay of each robot's link, each direction (default 20)",
-    )
-    p.add_argument(
-        "--loss",
-        type=float,
-        default=0.0,
-        help="packet loss probability of each link, each direction (default 0)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed of the emulator's packet drops")
-    p.add_argument(
-        "--lockstep",
-        action="store_true",
-        help="keep the scenario's lockstep clock (the result is then the deterministic one; "
-        "default: free-running)",
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="run directory (default: runs/<scenario>-<time>-<id>)",
-    )
-    p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
-
-    p = sub.add_parser(
-        "secure",
-        help="write a router's credentials (one user per process) and the graph's access-control "
-        "rules",
-    )
-    _add_scenario(p)
-    p.add_argument(
-        "--out",
-        type=Path,
-        required=True,
-        help="directory for `credentials` (mode 0600) and `acl.json`",
-    )
-    p.add_argument(
-        "--run-id", default=None, help="rules for this run's keys only (default: any run)"
-    )
-
-    p = sub.add_parser("compose", help="write the docker-compose file of a scenario")
-    _add_scenario(p)
-    p.add_argument("--out", type=Path, default=None, help="file to write (default: print)")
-
-    p = sub.add_parser(
-        "check", help="validate a scenario; print it resolved with the graph spectra"
-    )
-    _add_scenario(p)
-
-    p = sub.add_parser("report", help="write figures and summary of one or more runs")
-    p.add_argument("run_dirs", nargs="+", type=Path)
-    p.add_argument(
-        "--out", type=Path, default=None, help="write here instead of into each run directory"
-    )
-
-    p = sub.add_parser(
-        "sweep", help="run a scenario over a grid of overrides and seeds; tables and plots"
-    )
-    _add_scenario(p)
-    p.add_argument(
-        "--grid",
-        action="append",
-        default=[],
-        metavar="KEY=V1,V2,...",
-        help="a swept key and its values (repeatable)",
-    )
-    p.add_argument("--seeds", type=int, default=None, help="run each grid point with seeds 0..N-1")
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="sweep directory (default: runs/sweep-<scenario>-<time>)",
-    )
-    p.add_argument("--layout", choices=["inprocess", "processes"], default="inprocess")
-    p.add_argument(
-        "--workers", type=int, default=None, help="parallel runs (default: the number of cores)"
-    )
-
-    p = sub.add_parser("export", help="export a trace as CSV and/or Parquet")
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--csv", type=Path, default=None)
-    p.add_argument("--parquet", type=Path, default=None)
-    return parser
 
 
 def cmd_check(args: argparse.Namespace) -> int:

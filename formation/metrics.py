@@ -1,6 +1,6 @@
 """Metrics of a run, computed from its trace only (never from process memory).
 
-Definitions (controllers.md §3.4; front points h_i, pattern offsets p_i, reference r0):
+Definitions (docs/controllers.md §3.5; front points h_i, pattern offsets p_i, reference r0):
 - pattern error   e_p(t) = max_i || h_i - p_i - r0 ||
 - centroid error  e_c(t) = || mean_i h_i - r0 ||
 - heading error   e_th(t) = max_i |wrap(theta_i - theta0)|

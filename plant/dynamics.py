@@ -1,4 +1,4 @@
-"""The dynamic robot model of controllers.md §4.2 and §5.2, as a pure derivative.
+"""The dynamic robot model of docs/controllers.md §4.1 and §5.1, as a pure derivative.
 
 Reduced model (front point C at d ahead of the axle, C the centre of mass):
 
@@ -15,8 +15,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Final
 
-COULOMB_SMOOTHING = 1e-3
+COULOMB_SMOOTHING: Final = 1e-3
 
 State = tuple[float, float, float, float, float]
 

@@ -16,6 +16,7 @@ import uuid
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from primitives.errors import PlantError
 
@@ -184,59 +185,71 @@ def builtin_fmu(model: str) -> Path:
         return builtin_fmu3_kinematic()
     if model not in MODELS:
         raise PlantError(f"no builtin FMU for model {model!r} (builtins: {', '.join(MODELS)})")
-    src = SRC.read_bytes()
     header = SRC.parent / "unicycle_rk4.h"
     digest = hashlib.sha256(
-        src + header.read_bytes() + model_description(model, "0").encode() + b"1"
+        SRC.read_bytes() + header.read_bytes() + model_description(model, "0").encode() + b"1"
     ).hexdigest()[:16]
     out = cache_dir() / digest / f"formation_{model}.fmu"
     if out.exists():
         return out
+    ident = f"formation_{model}"
+    macro = {"kinematic": "-DMODEL_KINEMATIC", "single_integrator": "-DMODEL_SINGLE"}.get(
+        model, "-DMODEL_DYNAMIC"
+    )
+    guid = str(uuid.uuid5(uuid.NAMESPACE_URL, "formation/" + model + digest))
+    with tempfile.TemporaryDirectory() as tmp:
+        so = Path(tmp) / f"{ident}.so"
+        _compile(
+            SRC, so, ["-fvisibility=default", macro, "-DFMI2_FUNCTION_PREFIX="], f"the {model} FMU"
+        )
+        _pack(
+            out,
+            {
+                "modelDescription.xml": model_description(model, guid).encode(),
+                f"binaries/linux64/{ident}.so": so.read_bytes(),
+                "sources/robot.c": SRC.read_bytes(),
+                "sources/unicycle_rk4.h": header.read_bytes(),
+            },
+        )
+    return out
+
+
+def _compile(source: Path, so: Path, flags: list[str], what: str) -> None:
+    """Build the shared library of an FMU with the machine's C compiler (fmpy's FMI headers
+    and ours; no fused multiply-adds, so the numbers are those of the native models)."""
     import fmpy
 
-    headers = Path(fmpy.__file__).resolve().parent / "c-code"
     gcc = shutil.which("gcc") or shutil.which("cc")
     if gcc is None:
         raise PlantError("building the builtin FMUs needs gcc (apt-get install gcc)")
-    ident = f"formation_{model}"
-    with tempfile.TemporaryDirectory() as tmp:
-        so = Path(tmp) / f"{ident}.so"
-        macro = {"kinematic": "-DMODEL_KINEMATIC", "single_integrator": "-DMODEL_SINGLE"}.get(
-            model, "-DMODEL_DYNAMIC"
-        )
-        cmd = [
-            gcc,
-            "-shared",
-            "-fPIC",
-            "-O2",
-            "-ffp-contract=off",
-            "-fvisibility=default",
-            macro,
-            f"-I{headers}",
-            f"-I{SRC.parent}",
-            "-DFMI2_FUNCTION_PREFIX=",
-            str(SRC),
-            "-o",
-            str(so),
-            "-lm",
-        ]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            raise PlantError(f"gcc failed building the {model} FMU:\n{res.stderr}")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp_fmu = out.with_suffix(f".{uuid.uuid4().hex[:6]}.tmp")
-        with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr(
-                "modelDescription.xml",
-                model_description(
-                    model, str(uuid.uuid5(uuid.NAMESPACE_URL, "formation/" + model + digest))
-                ),
-            )
-            z.write(so, f"binaries/linux64/{ident}.so")
-            z.write(SRC, "sources/robot.c")
-            z.write(header, "sources/unicycle_rk4.h")
-        os.replace(tmp_fmu, out)  # atomic: parallel first uses are safe
-    return out
+    headers = Path(fmpy.__file__).resolve().parent / "c-code"
+    cmd = [
+        gcc,
+        "-shared",
+        "-fPIC",
+        "-O2",
+        "-ffp-contract=off",
+        *flags,
+        f"-I{headers}",
+        f"-I{SRC.parent}",
+        str(source),
+        "-o",
+        str(so),
+        "-lm",
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise PlantError(f"gcc failed building {what}:\n{res.stderr}")
+
+
+def _pack(out: Path, entries: dict[str, bytes]) -> None:
+    """Zip an FMU's files into ``out``, atomically (parallel first uses are safe)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_fmu = out.with_suffix(f".{uuid.uuid4().hex[:6]}.tmp")
+    with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in entries.items():
+            z.writestr(name, data)
+    os.replace(tmp_fmu, out)
 
 
 _FMI3_INIT = """fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
@@ -265,13 +278,6 @@ def builtin_fmu3_kinematic() -> Path:
     """The kinematic robot as an FMI 3.0 co-simulation FMU (fmpy's C template, our integrator)."""
     import fmpy
     import jinja2
-    from fmpy.model_description import (
-        CoSimulation,
-        DefaultExperiment,
-        ModelDescription,
-        ModelVariable,
-        Unknown,
-    )
 
     header = SRC.parent / "unicycle_rk4.h"
     src_key = (
@@ -284,6 +290,39 @@ def builtin_fmu3_kinematic() -> Path:
     if out.exists():
         return out
     ident = "formation_kinematic3"
+    md = _fmi3_model_description(ident, digest)
+    templates = Path(fmpy.__file__).resolve().parent / "templates"
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates)), trim_blocks=True)
+    xml = env.get_template("modelDescription.xml").render(modelDescription=md)
+    c = _fmi3_source(
+        env.get_template("model.c").render(modelDescription=md, fmpyVersion=fmpy.__version__)
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "model.c").write_text(c)
+        so = Path(tmp) / f"{ident}.so"
+        _compile(Path(tmp) / "model.c", so, [], "the FMI 3.0 FMU")
+        _pack(
+            out,
+            {
+                "modelDescription.xml": xml.encode(),
+                f"binaries/x86_64-linux/{ident}.so": so.read_bytes(),
+                "sources/model.c": c.encode(),
+                "sources/unicycle_rk4.h": header.read_bytes(),
+            },
+        )
+    return out
+
+
+def _fmi3_model_description(ident: str, digest: str) -> Any:
+    """fmpy's ModelDescription of the FMI 3.0 kinematic robot (the variables of ``MODELS``)."""
+    from fmpy.model_description import (
+        CoSimulation,
+        DefaultExperiment,
+        ModelDescription,
+        ModelVariable,
+        Unknown,
+    )
+
     md = ModelDescription()
     md.fmiVersion = "3.0"
     md.modelName = ident
@@ -293,7 +332,7 @@ def builtin_fmu3_kinematic() -> Path:
     md.instantiationToken = str(uuid.uuid5(uuid.NAMESPACE_URL, "formation/kinematic3/" + digest))
     md.coSimulation = CoSimulation(modelIdentifier=ident)
     md.defaultExperiment = DefaultExperiment(startTime="0.0", stopTime="1.0", stepSize="0.01")
-    variables = [
+    md.modelVariables = [
         ModelVariable(
             name="time",
             valueReference=0,
@@ -313,16 +352,16 @@ def builtin_fmu3_kinematic() -> Path:
             description=v.description,
             start=None if v.causality == "output" else str(v.start),
         )
-        variables.append(mv)
+        md.modelVariables.append(mv)
         if v.causality == "output":
             md.outputs.append(Unknown(variable=mv))
             md.initialUnknowns.append(Unknown(variable=mv))
-    md.modelVariables = variables
-    templates = Path(fmpy.__file__).resolve().parent / "templates"
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates)), trim_blocks=True)
-    xml = env.get_template("modelDescription.xml").render(modelDescription=md)
-    c = env.get_template("model.c").render(modelDescription=md, fmpyVersion=fmpy.__version__)
-    c = c.replace("#include <string.h>", '#include <string.h>\n#include "unicycle_rk4.h"', 1)
+    return md
+
+
+def _fmi3_source(template: str) -> str:
+    """fmpy's FMI 3.0 C template with our initialisation and our integrator's step."""
+    c = template.replace("#include <string.h>", '#include <string.h>\n#include "unicycle_rk4.h"', 1)
     init_old = (
         "fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {\n"
         "    UNUSED(instance);\n    return fmi3OK;\n}"
@@ -333,38 +372,4 @@ def builtin_fmu3_kinematic() -> Path:
     start = c.index("fmi3Status fmi3DoStep(")
     body = c.index("{", start) + 1
     end = c.index("return fmi3OK;\n}", body) + len("return fmi3OK;\n}")
-    c = c[:body] + "\n" + _FMI3_STEP + c[end:]
-    gcc = shutil.which("gcc") or shutil.which("cc")
-    if gcc is None:
-        raise PlantError("building the builtin FMUs needs gcc (apt-get install gcc)")
-    with tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / "model.c").write_text(c)
-        so = Path(tmp) / f"{ident}.so"
-        res = subprocess.run(
-            [
-                gcc,
-                "-shared",
-                "-fPIC",
-                "-O2",
-                "-ffp-contract=off",
-                f"-I{Path(fmpy.__file__).resolve().parent / 'c-code'}",
-                f"-I{SRC.parent}",
-                str(Path(tmp) / "model.c"),
-                "-o",
-                str(so),
-                "-lm",
-            ],
-            capture_output=True,
-            text=True,
-        )
-        if res.returncode != 0:
-            raise PlantError(f"gcc failed building the FMI 3.0 FMU:\n{res.stderr}")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp_fmu = out.with_suffix(f".{uuid.uuid4().hex[:6]}.tmp")
-        with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("modelDescription.xml", xml)
-            z.write(so, f"binaries/x86_64-linux/{ident}.so")
-            z.writestr("sources/model.c", c)
-            z.write(header, "sources/unicycle_rk4.h")
-        os.replace(tmp_fmu, out)
-    return out
+    return c[:body] + "\n" + _FMI3_STEP + c[end:]

@@ -69,7 +69,7 @@ class SingleIntegrator:
 
 
 class DynamicRobot:
-    """§4.2 / §5.2 with wheel torques held over each tick (RK4, ``substeps`` per tick)."""
+    """docs/controllers.md §4.1 / §5.1, wheel torques held over each tick (RK4, ``substeps``)."""
 
     def __init__(self, spec: RobotSpec, substeps: int) -> None:
         self.robot_id = spec.id

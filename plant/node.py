@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Final
 
 from bus.codec import decode
 from bus.inbox import Inbox
@@ -33,8 +33,8 @@ from scenarios.schema import Scenario
 ProgressFn = Callable[[int, int, float], None]
 """Called with (tick, last tick, ticks per second) about twice a second."""
 
-BYE_TIMEOUT_S = 3.0
-PROGRESS_EVERY_S = 0.5
+BYE_TIMEOUT_S: Final = 3.0
+PROGRESS_EVERY_S: Final = 0.5
 
 
 class PlantNode(NodeBase):
@@ -70,6 +70,10 @@ class PlantNode(NodeBase):
         self.status = "running"
         self.free = scenario.run.free_running
         self.commands: Inbox[Command] = Inbox(self.ids)
+        self._awaited = len(
+            self.ids
+        )  # the commands tick k waits for (robots whose controller is up)
+        self._commanded = 0  # of which are in
         self.reference_in: Inbox[Reference] = Inbox(["reference"] if self.has_reference else [])
         self.infos: dict[str, dict[str, Any]] = {}
         self._deadline: float | None = clock() + scenario.run.start_timeout_s
@@ -161,6 +165,9 @@ class PlantNode(NodeBase):
     def _begin_tick(self, k: int) -> None:
         self.faults.start_tick(k, self.backends, self.writer)
         self.k = k
+        self._commanded = 0
+        if self.faults.outages:
+            self._awaited = sum(1 for r in self.ids if not self.faults.down(r, k))
         for r in self.faults.kills(k):
             self._pub_control.put(self.send(Control(k, "kill", r)))
         restarts = self.faults.restarts(k)
@@ -217,6 +224,7 @@ class PlantNode(NodeBase):
         if self.phase != "running" or not self.commands.add(r, tick, msg, self.k, self.k):
             self._unexpected(self.keys.command(r), f"command of {r} for tick {tick}")
             return
+        self._commanded += 1
         self._try_close()
 
     def _on_reference(self, msg: Reference) -> None:
@@ -237,17 +245,16 @@ class PlantNode(NodeBase):
     def _try_close(self) -> None:
         """The barrier: close tick k once every robot whose controller is up has commanded it."""
         k = self.k
-        for r in self.ids:
-            if not self.commands.holds(r, k) and not self.faults.down(r, k):
-                return
+        if self._commanded < self._awaited:
+            return
         if self.has_reference and not self.reference_in.holds("reference", k):
             return
         cmds = []
         for r in self.ids:
-            got = self.commands.newest(r, k, exact=True)
-            cmds.append(got[1] if got is not None else self.faults.stand_in(r, k))
-        ref = self.reference_in.newest("reference", k, exact=True) if self.has_reference else None
-        self._close_tick(cmds, None if ref is None else ref[1].state)
+            c = self.commands.take(r, k)
+            cmds.append(c if c is not None else self.faults.stand_in(r, k))
+        ref = self.reference_in.take("reference", k) if self.has_reference else None
+        self._close_tick(cmds, None if ref is None else ref.state)
 
     def _close_free(self) -> None:
         """Free-running: the tick's real time is up; apply each robot's newest command (zero

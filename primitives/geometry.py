@@ -6,8 +6,9 @@ Angles are in radians, counter-clockwise positive; positions in metres, world fr
 from __future__ import annotations
 
 import math
+from typing import Final
 
-TWO_PI = 2.0 * math.pi
+TWO_PI: Final = 2.0 * math.pi
 
 
 def wrap_angle(a: float) -> float:

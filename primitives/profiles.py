@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Final
 
 # kind -> {parameter: default, or None when required}; the order is the one of the formula
 PROFILE_PARAMS: Mapping[str, Mapping[str, float | None]] = {
@@ -28,10 +28,10 @@ PROFILE_PARAMS: Mapping[str, Mapping[str, float | None]] = {
 }
 STEP_PARAMS: Mapping[str, float | None] = {"at_s": None, "height": None, "width_s": 1.0}
 
-_CONSTANT = 0
-_SINUSOID = 1
-_EXP_RISE = 2
-_STEPS = 3
+_CONSTANT: Final = 0
+_SINUSOID: Final = 1
+_EXP_RISE: Final = 2
+_STEPS: Final = 3
 _CODES = {"constant": _CONSTANT, "sinusoid": _SINUSOID, "exp_rise": _EXP_RISE, "steps": _STEPS}
 
 

@@ -1,7 +1,7 @@
 /* The robot models of formation-cosim as FMI 2.0 co-simulation FMUs.
  *
  * Built by plant/fmus.py with gcc, one binary per model: -DMODEL_KINEMATIC ((2.2), inputs v, w),
- * -DMODEL_SINGLE (a point, inputs u_x, u_y) or -DMODEL_DYNAMIC (controllers.md §4.2 / §5.2,
+ * -DMODEL_SINGLE (a point, inputs u_x, u_y) or -DMODEL_DYNAMIC (docs/controllers.md §4.1 / §5.1,
  * inputs tau_r, tau_l). doStep integrates over
  * the step with the inputs held, by RK4 with `substeps` steps, written in the same operation
  * order as the plant's native integrator (plant/native.py, formation/integrate.py), so the two

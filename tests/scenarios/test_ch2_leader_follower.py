@@ -1,4 +1,4 @@
-"""Chapter 2 (controllers.md §2.9), every assertion from the trace.
+"""Chapter 2 (docs/controllers.md §2.9), every assertion from the trace.
 
 Scenario A: L -> F (one follower). Scenario B, a V-shaped tree with a disturbance at 30 s:
 

@@ -1,4 +1,4 @@
-"""Chapter 3 (controllers.md §3.3-3.4): six robots, Example 1.5 graph, r1 and r4 pinned.
+"""Chapter 3 (docs/controllers.md §3.5): six robots, Example 1.5 graph, r1 and r4 pinned.
 
     r1 --- r2 --- r3          pinned: r1, r4   (the virtual leader reaches them only)
     | \\     \\    / |

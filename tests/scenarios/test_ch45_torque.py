@@ -1,4 +1,4 @@
-"""Chapters 4 and 5 (controllers.md §4.4, §5.5): the ch. 3 formation with robot dynamics,
+"""Chapters 4 and 5 (docs/controllers.md §4.4, §5.4): the ch. 3 formation with robot dynamics,
 adaptive (4.3), robust adaptive (5.44) and neural-network (5.60) torque control. From traces."""
 
 from __future__ import annotations

@@ -129,6 +129,7 @@ def test_the_inbox_keeps_each_source_in_order_and_within_its_window() -> None:
     )
     box.discard("b", lambda s, m: s == 7)
     assert box.kept("b") is None
+    assert box.add("a", 5, "a5", 5, 5) and box.take("a", 5) == "a5" and box.take("a", 5) is None
 
 
 def test_the_inbox_applies_each_source_s_link() -> None:

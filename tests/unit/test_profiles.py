@@ -1,4 +1,4 @@
-"""The velocity profiles (controllers.md §2.9) and the reference plan built on them."""
+"""The velocity profiles (docs/controllers.md §2.8) and the reference plan built on them."""
 
 from __future__ import annotations
 

@@ -1,0 +1,326 @@
+"""The figures of a run, drawn from its trace (``formation report`` writes them).
+
+Chapter-3-style runs (a reference and a pattern) get:
+- fig3_4_trajectories.png: robot paths with formation snapshots, the reference path (black)
+  and the followers' centroid path (blue);
+- fig3_5_x.png, fig3_6_y.png: x0 (y0) against the centroid, and the error;
+- fig3_7_headings.png: w_i - w0 and theta_i - theta0;
+- errors.png: pattern, centroid, heading errors on a log scale.
+Chapter-2-style runs (leader-follower telemetry) get:
+- fig2_3_7_trajectories.png: the paths (the leader's thick), formation snapshots (Figs. 2.3, 2.7);
+- fig2_4_11_tracking_errors.png: e_x, e_y, e_theta, ||p^d - p|| of each follower (Figs. 2.4, 2.11);
+- fig2_5_10_velocities.png: v and w of every robot (Figs. 2.5, 2.10);
+- fig2_6_9_reference_turn_rate.png: w^d_j against the leader's w, and w^d_j - w_L (Figs. 2.6, 2.9).
+Every run gets velocities.png (v and w of every robot). With several runs, ``compare_*.png``
+put them side by side (one column per run).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from formation.metrics import consensus_errors, offsets
+from plant import Trace
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _snapshot_ticks(n: int, count: int = 5) -> list[int]:
+    if n <= 1:
+        return [0]
+    return sorted({int(round(i * (n - 1) / (count - 1))) for i in range(count)})
+
+
+def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
+    plt = _plt()
+    errs = consensus_errors(trace)
+    t = trace.t
+    h = trace.state[:, :, :2]
+    ref = trace.reference
+    assert ref is not None
+    written: list[Path] = []
+    edges = [tuple(e) for e in trace.scenario.get("graph", {}).get("edges", [])]
+    idx = {rid: j for j, rid in enumerate(trace.robots)}
+
+    fig, ax = plt.subplots(figsize=(9, 6))
+    for j, rid in enumerate(trace.robots):
+        ax.plot(h[:, j, 0], h[:, j, 1], lw=0.8, label=rid)
+    ax.plot(ref[:, 0], ref[:, 1], "k-", lw=1.6, label="reference r0")
+    c = h.mean(axis=1)
+    ax.plot(c[:, 0], c[:, 1], "b--", lw=1.2, label="centroid")
+    for i in _snapshot_ticks(len(t)):
+        for u, v in edges:
+            a, b = h[i, idx[u]], h[i, idx[v]]
+            ax.plot([a[0], b[0]], [a[1], b[1]], color="0.6", lw=0.6)
+        ax.plot(h[i, :, 0], h[i, :, 1], "o", ms=4, color="C3")
+        ax.plot(ref[i, 0], ref[i, 1], "k*", ms=8)
+        ax.annotate(
+            f"{t[i]:.0f} s",
+            (ref[i, 0], ref[i, 1]),
+            textcoords="offset points",
+            xytext=(4, 6),
+            fontsize=8,
+        )
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{label}trajectories, formation snapshots, reference and centroid (Fig. 3.4)")
+    ax.legend(fontsize=7, ncol=2)
+    written.append(_save(fig, out / "fig3_4_trajectories.png"))
+
+    for axis, name, fig_no in ((0, "x", "3.5"), (1, "y", "3.6")):
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        a1.plot(t, ref[:, axis], "k-", label=f"{name}0 (reference)")
+        a1.plot(t, c[:, axis], "b--", label=f"centroid {name}")
+        a1.set_ylabel(f"{name} [m]")
+        a1.legend(fontsize=8)
+        a1.set_title(f"{label}{name}0 against the followers' centroid (Fig. {fig_no})")
+        a2.plot(t, errs["centroid_xy_m"][:, axis], "r-")
+        a2.set_ylabel(f"centroid {name} - {name}0 [m]")
+        a2.set_xlabel("t [s]")
+        a2.axhline(0, color="0.5", lw=0.5)
+        written.append(_save(fig, out / f"fig{fig_no.replace('.', '_')}_{name}.png"))
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for j, rid in enumerate(trace.robots):
+        a1.plot(t, errs["turn_rate_each_radps"][:, j], lw=0.8, label=rid)
+        a2.plot(t, errs["heading_each_rad"][:, j], lw=0.8, label=rid)
+    a1.set_ylabel("w_i - w0 [rad/s]")
+    lim = np.nanpercentile(np.abs(errs["turn_rate_each_radps"]), 99) * 1.2 or 1.0
+    a1.set_ylim(-lim, lim)
+    a2.set_ylabel("theta_i - theta0 [rad]")
+    a2.set_xlabel("t [s]")
+    a1.legend(fontsize=7, ncol=3)
+    a1.set_title(f"{label}turn-rate and heading errors (Fig. 3.7)")
+    written.append(_save(fig, out / "fig3_7_headings.png"))
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for key, style in (("pattern_m", "C0"), ("centroid_m", "C1"), ("heading_rad", "C2")):
+        ax.semilogy(t, np.maximum(errs[key], 1e-12), color=style, label=key)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("error")
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"{label}formation errors")
+    written.append(_save(fig, out / "errors.png"))
+    return written
+
+
+def followers(trace: Trace) -> list[int]:
+    """The columns of the robots that follow a leader (their telemetry has ``e_norm``)."""
+    e = trace.telemetry.get("e_norm")
+    if e is None:
+        return []
+    return [j for j in range(len(trace.robots)) if not np.all(np.isnan(e[:, j]))]
+
+
+def _leader_column(trace: Trace) -> int:
+    robots = {r["id"]: r for r in trace.scenario.get("robots", [])}
+    for j, rid in enumerate(trace.robots):
+        if "leader" not in robots.get(rid, {}).get("controller", {}):
+            return j
+    return 0
+
+
+def _leaders(trace: Trace) -> dict[int, int]:
+    robots = {r["id"]: r for r in trace.scenario.get("robots", [])}
+    out = {}
+    for j, rid in enumerate(trace.robots):
+        ld = robots.get(rid, {}).get("controller", {}).get("leader")
+        if ld in trace.robots:
+            out[j] = trace.robots.index(ld)
+    return out
+
+
+def _draw_tracking_errors(axes: Any, trace: Trace, label: str) -> None:
+    t = trace.t
+    for j in followers(trace):
+        rid = trace.robots[j]
+        axes[0].plot(t, trace.telemetry["e_x"][:, j], lw=0.8, label=rid)
+        axes[1].plot(t, trace.telemetry["e_y"][:, j], lw=0.8, label=rid)
+        axes[2].plot(t, trace.telemetry["e_theta"][:, j], lw=0.8, label=rid)
+        axes[3].semilogy(t, np.maximum(trace.telemetry["e_norm"][:, j], 1e-9), lw=0.8, label=rid)
+    for ax, name in zip(axes, ("x_je [m]", "y_je [m]", "theta_je [rad]", "||p^d - p|| [m]")):
+        ax.set_ylabel(name)
+        ax.grid(True, lw=0.3)
+    axes[0].set_title(f"{label}tracking errors")
+    axes[0].legend(fontsize=7, ncol=4)
+    axes[-1].set_xlabel("t [s]")
+
+
+def _draw_velocities(axes: Any, trace: Trace, label: str) -> None:
+    for j, rid in enumerate(trace.robots):
+        axes[0].plot(trace.t, trace.command[:, j, 0], lw=0.8, label=rid)
+        axes[1].plot(trace.t, trace.command[:, j, 1], lw=0.8, label=rid)
+    axes[0].set_ylabel("v [m/s]")
+    axes[1].set_ylabel("w [rad/s]")
+    axes[1].set_xlabel("t [s]")
+    axes[0].set_title(f"{label}commanded velocities")
+    axes[0].legend(fontsize=7, ncol=3)
+
+
+def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Path]:
+    plt = _plt()
+    written = []
+    t = trace.t
+    lead = _leader_column(trace)
+    fol = followers(trace)
+    links = _leaders(trace)
+
+    fig, ax = plt.subplots(figsize=(9, 6))
+    for j, rid in enumerate(trace.robots):
+        ax.plot(trace.state[:, j, 0], trace.state[:, j, 1], lw=2.0 if j == lead else 0.9, label=rid)
+    for i in _snapshot_ticks(len(t), 6):
+        for j, i_lead in links.items():
+            a, b = trace.state[i, i_lead], trace.state[i, j]
+            ax.plot([a[0], b[0]], [a[1], b[1]], color="0.55", lw=0.7)
+        ax.plot(trace.state[i, :, 0], trace.state[i, :, 1], "o", ms=3.5, color="C3")
+        ax.annotate(
+            f"{t[i]:.0f} s",
+            trace.state[i, lead, :2],
+            textcoords="offset points",
+            xytext=(4, 6),
+            fontsize=8,
+        )
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{label}trajectories and formation snapshots (Figs. 2.3, 2.7)")
+    written.append(_save(fig, out / "fig2_3_7_trajectories.png"))
+
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    _draw_tracking_errors(axes, trace, label)
+    written.append(_save(fig, out / "fig2_4_11_tracking_errors.png"))
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    _draw_velocities(axes, trace, label)
+    written.append(_save(fig, out / "fig2_5_10_velocities.png"))
+
+    if "w_d" in trace.telemetry:
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        wl = trace.state[:, lead, 4]
+        a1.plot(t, wl, "k-", lw=1.6, label=f"w of leader {trace.robots[lead]}")
+        for j in fol:
+            a1.plot(t, trace.telemetry["w_d"][:, j], lw=0.8, label=f"w^d {trace.robots[j]}")
+            a2.plot(t, trace.telemetry["w_d"][:, j] - wl, lw=0.8, label=trace.robots[j])
+        a1.set_ylabel("rad/s")
+        a2.set_ylabel("w^d_j - w_L [rad/s]")
+        a2.set_xlabel("t [s]")
+        a1.legend(fontsize=7, ncol=3)
+        a1.set_title(f"{label}reference turn rates of the followers (Figs. 2.6, 2.9)")
+        written.append(_save(fig, out / "fig2_6_9_reference_turn_rate.png"))
+    return written
+
+
+def compare_figures(traces: Sequence[Trace], labels: Sequence[str], out: Path) -> list[Path]:
+    """Side-by-side figures of several runs (one column each)."""
+    plt = _plt()
+    written = []
+    n = len(traces)
+    if all(followers(tr) for tr in traces):
+        fig, axes = plt.subplots(4, n, figsize=(5 * n, 9), sharex=True, squeeze=False)
+        for c, (tr, lab) in enumerate(zip(traces, labels)):
+            _draw_tracking_errors(axes[:, c], tr, f"{lab}: ")
+        written.append(_save(fig, out / "compare_tracking_errors.png"))
+    fig, axes = plt.subplots(2, n, figsize=(5 * n, 6), sharex=True, squeeze=False)
+    for c, (tr, lab) in enumerate(zip(traces, labels)):
+        _draw_velocities(axes[:, c], tr, f"{lab}: ")
+    written.append(_save(fig, out / "compare_velocities.png"))
+    if all(tr.reference is not None and offsets(tr) is not None for tr in traces):
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        for tr, lab in zip(traces, labels):
+            ax.semilogy(tr.t, np.maximum(consensus_errors(tr)["pattern_m"], 1e-12), label=lab)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("pattern error [m]")
+        ax.grid(True, which="both", lw=0.3)
+        ax.legend(fontsize=8)
+        written.append(_save(fig, out / "compare_pattern_error.png"))
+    return written
+
+
+def figures_torque(trace: Trace, out: Path, label: str = "") -> list[Path]:
+    """Velocity errors (Figs. 4.4-4.5, 5.5-5.6, 5.11-5.12), torques and the estimates."""
+    plt = _plt()
+    t = trace.t
+    tel = trace.telemetry
+    written = []
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for j, rid in enumerate(trace.robots):
+        a1.plot(t, tel["ut_w"][:, j], lw=0.8, label=rid)
+        a2.plot(t, tel["ut_v"][:, j], lw=0.8, label=rid)
+    a1.set_ylabel("u~_w [rad/s]")
+    a2.set_ylabel("u~_v [m/s]")
+    a2.set_xlabel("t [s]")
+    a1.legend(fontsize=7, ncol=3)
+    a1.set_title(f"{label}velocity tracking errors (Figs. 4.4-4.5, 5.5-5.6, 5.11-5.12)")
+    written.append(_save(fig, out / "fig4_4_5_velocity_errors.png"))
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for j, rid in enumerate(trace.robots):
+        axes[0].plot(t, trace.command[:, j, 0], lw=0.8, label=rid)
+        axes[1].plot(t, trace.command[:, j, 1], lw=0.8, label=rid)
+    axes[0].set_ylabel("tau_R [N m]")
+    axes[1].set_ylabel("tau_L [N m]")
+    axes[1].set_xlabel("t [s]")
+    axes[0].legend(fontsize=7, ncol=3)
+    axes[0].set_title(f"{label}wheel torques")
+    written.append(_save(fig, out / "torques.png"))
+    names = [
+        n
+        for n in (
+            "m_hat",
+            "I0_hat",
+            "md_hat",
+            "fv_v_hat",
+            "fv_w_hat",
+            "fc_v_hat",
+            "fc_w_hat",
+            "W_norm",
+        )
+        if n in tel
+    ]
+    if names:
+        fig, axes = plt.subplots(
+            len(names), 1, figsize=(8, 1.8 * len(names) + 1), sharex=True, squeeze=False
+        )
+        for ax, n in zip(axes[:, 0], names):
+            for j in range(len(trace.robots)):
+                ax.plot(t, tel[n][:, j], lw=0.8)
+            ax.set_ylabel(n)
+        axes[-1, 0].set_xlabel("t [s]")
+        axes[0, 0].set_title(f"{label}parameter estimates / NN weight norm")
+        written.append(_save(fig, out / "estimates.png"))
+    return written
+
+
+def figure_velocities(trace: Trace, out: Path, label: str = "") -> Path:
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for j, rid in enumerate(trace.robots):
+        a1.plot(trace.t, trace.state[:, j, 3], lw=0.8, label=rid)
+        a2.plot(trace.t, trace.state[:, j, 4], lw=0.8, label=rid)
+    a1.set_ylabel("v [m/s]")
+    a2.set_ylabel("w [rad/s]")
+    a2.set_xlabel("t [s]")
+    a1.legend(fontsize=7, ncol=3)
+    a1.set_title(f"{label}linear and angular velocities")
+    return _save(fig, out / "velocities.png")
+
+
+def _save(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return path

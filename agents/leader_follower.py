@@ -240,15 +240,18 @@ class Backstepping(_Follower):
         y_bar = e.y_je - self.d * math.sin(th)
         return theta_d, e, v_d, w_d, th, x_bar, y_bar
 
-    def update(self, state: AuxState, obs: Observation) -> tuple[AuxState, Output]:
-        ld = self._leader(obs)
-        if ld is None:
-            return state, Output((0.0, 0.0), {})
-        theta_d, e, v_d, w_d, th, x_bar, y_bar = self._errors(state, ld, obs.own)
-        v = v_d * math.cos(th) + self.k1 * x_bar
-        w = w_d + self.k2 * v_d * y_bar + self.k3 * math.sin(th)
-        nxt = AuxState(integrate_theta_d(ld, theta_d, self.L_d, self.psi_d, self.d, self.dt))
-        tel = _telemetry(
+    def _aux_telemetry(
+        self,
+        e: Errors,
+        th: float,
+        theta_d: float,
+        v_d: float,
+        w_d: float,
+        x_bar: float,
+        y_bar: float,
+        **extra: float,
+    ) -> dict[str, float]:
+        return _telemetry(
             e,
             self.L_d,
             self.psi_d,
@@ -258,8 +261,18 @@ class Backstepping(_Follower):
             w_d=w_d,
             x_bar=x_bar,
             y_bar=y_bar,
+            **extra,
         )
-        return nxt, Output((v, w), tel)
+
+    def update(self, state: AuxState, obs: Observation) -> tuple[AuxState, Output]:
+        ld = self._leader(obs)
+        if ld is None:
+            return state, Output((0.0, 0.0), {})
+        theta_d, e, v_d, w_d, th, x_bar, y_bar = self._errors(state, ld, obs.own)
+        v = v_d * math.cos(th) + self.k1 * x_bar
+        w = w_d + self.k2 * v_d * y_bar + self.k3 * math.sin(th)
+        nxt = AuxState(integrate_theta_d(ld, theta_d, self.L_d, self.psi_d, self.d, self.dt))
+        return nxt, Output((v, w), self._aux_telemetry(e, th, theta_d, v_d, w_d, x_bar, y_bar))
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,18 +309,8 @@ class BioBackstepping(Backstepping):
             self.neuron.step(state.V_x, in_x, self.dt),
             self.neuron.step(state.V_theta, in_theta, self.dt),
         )
-        tel = _telemetry(
-            e,
-            self.L_d,
-            self.psi_d,
-            e_theta=th,
-            theta_d=theta_d,
-            v_d=v_d,
-            w_d=w_d,
-            x_bar=x_bar,
-            y_bar=y_bar,
-            V_x=state.V_x,
-            V_theta=state.V_theta,
+        tel = self._aux_telemetry(
+            e, th, theta_d, v_d, w_d, x_bar, y_bar, V_x=state.V_x, V_theta=state.V_theta
         )
         return nxt, Output((v, w), tel)
 

@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 
-from bus.codec import Decoder, Encoder, decode_checked
+from bus import Decoder, Encoder, decode_checked
 from bus.messages import SCHEMA_VERSION, Clock, Command, Measurement, Message, Reference, Shared
 
 RUN = "ch3_consensus"

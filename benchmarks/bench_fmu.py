@@ -16,7 +16,7 @@ from formation.message_path import choose
 
 MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
-from formation.launch import run_inprocess
+from formation import run_inprocess
 from plant.fmu import FmuRobot
 from scenarios import load_scenario
 

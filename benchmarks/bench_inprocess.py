@@ -21,7 +21,7 @@ from formation.message_path import choose
 
 MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
-from formation.launch import run_inprocess
+from formation import run_inprocess
 from scenarios import graph as graphs
 from scenarios import load_scenario
 

@@ -41,12 +41,9 @@ from formation.message_path import choose
 MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
 from bus.zenoh_transport import DEFAULT_RUNTIME
-from formation.generate import ring_scenario
-from formation.launcher import run_processes
+from formation import ring_scenario, run_processes
 from formation.plans import bus_plan
-from scenarios import load_scenario
-from scenarios.loader import build_scenario
-from scenarios.schema import Scenario
+from scenarios import Scenario, build_scenario, load_scenario
 
 HERE = Path(__file__).resolve().parent
 
@@ -67,6 +64,50 @@ def floor(
     and decodes every message with the project's codec (what the wire format costs). ``wrap``
     runs processes named as ours are (``plant``, ``agent-r5``, ``reference``) under a command."""
     wrap = wrap or {}
+    env = _floor_env(stock, codec)
+    plan = bus_plan(scenario)
+    prefix = f"floor/{uuid.uuid4().hex[:8]}"
+    ids = list(scenario.ids)
+    index = {r: i for i, r in enumerate(ids)}
+
+    def argv(name: str, role: str, before: list[str], after: list[str]) -> list[str]:
+        """``zenoh_floor.py ROLE BEFORE... LISTEN CONNECT_JSON AFTER...`` of process ``name``."""
+        bc = plan[name]
+        return [
+            *wrap.get(name, []),
+            sys.executable,
+            str(HERE / "zenoh_floor.py"),
+            role,
+            *before,
+            bc.listen[0],
+            json.dumps(list(bc.connect)),
+            *after,
+        ]
+
+    procs = []
+    for r in ids:
+        neighbours = json.dumps([index[j] for j in scenario.neighbours[r]])
+        pinned = "1" if scenario.is_pinned(r) else "0"
+        cmd = argv(f"agent-{r}", "robot", [str(index[r])], [neighbours, prefix, pinned])
+        procs.append(subprocess.Popen(cmd, stderr=subprocess.DEVNULL, env=env))
+    pinned_ids = json.dumps([index[r] for r in scenario.graph.pinned])
+    procs.append(
+        subprocess.Popen(argv("reference", "reference", [], [prefix, pinned_ids]), env=env)
+    )
+    plant = argv("plant", "plant", [str(len(ids)), str(ticks)], [prefix])
+    out = subprocess.run(plant, capture_output=True, text=True, timeout=900, env=env)
+    for p in procs:
+        try:
+            p.wait(timeout=60 if wrap else 10)  # (a profiled process writes its profile on exit)
+        except subprocess.TimeoutExpired:
+            p.kill()
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr)
+    return float(json.loads(out.stdout.strip().splitlines()[-1])["ticks_per_s"])
+
+
+def _floor_env(stock: bool, codec: bool) -> dict[str, str]:
+    """The floor's environment: zenoh's runtime as ours (or as it comes), the options."""
     env = {
         **os.environ,
         "FLOOR_ADOPT": "0" if stock else "1",
@@ -77,75 +118,7 @@ def floor(
         env.pop("ZENOH_RUNTIME", None)
     else:
         env.setdefault("ZENOH_RUNTIME", DEFAULT_RUNTIME)
-    plan = bus_plan(scenario)
-    prefix = f"floor/{uuid.uuid4().hex[:8]}"
-    ids = list(scenario.ids)
-    index = {r: i for i, r in enumerate(ids)}
-    procs = []
-    for r in ids:
-        bc = plan[f"agent-{r}"]
-        nb = [index[j] for j in scenario.neighbours[r]]
-        pinned = scenario.is_pinned(r)
-        procs.append(
-            subprocess.Popen(
-                [
-                    *wrap.get(f"agent-{r}", []),
-                    sys.executable,
-                    str(HERE / "zenoh_floor.py"),
-                    "robot",
-                    str(index[r]),
-                    bc.listen[0],
-                    json.dumps(list(bc.connect)),
-                    json.dumps(nb),
-                    prefix,
-                    "1" if pinned else "0",
-                ],
-                stderr=subprocess.DEVNULL,
-                env=env,
-            )
-        )
-    bc = plan["reference"]
-    procs.append(
-        subprocess.Popen(
-            [
-                *wrap.get("reference", []),
-                sys.executable,
-                str(HERE / "zenoh_floor.py"),
-                "reference",
-                bc.listen[0],
-                json.dumps(list(bc.connect)),
-                prefix,
-                json.dumps([index[r] for r in scenario.graph.pinned]),
-            ],
-            env=env,
-        )
-    )
-    bc = plan["plant"]
-    out = subprocess.run(
-        [
-            *wrap.get("plant", []),
-            sys.executable,
-            str(HERE / "zenoh_floor.py"),
-            "plant",
-            str(len(ids)),
-            str(ticks),
-            bc.listen[0],
-            json.dumps(list(bc.connect)),
-            prefix,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=900,
-        env=env,
-    )
-    for p in procs:
-        try:
-            p.wait(timeout=60 if wrap else 10)  # (a profiled process writes its profile on exit)
-        except subprocess.TimeoutExpired:
-            p.kill()
-    if out.returncode != 0:
-        raise RuntimeError(out.stderr)
-    return float(json.loads(out.stdout.strip().splitlines()[-1])["ticks_per_s"])
+    return env
 
 
 def ours(scenario: Scenario) -> dict[str, float]:

@@ -27,10 +27,8 @@ from pathlib import Path
 
 from bench_processes import MESSAGE_PATH, floor  # (first: it chooses the message path)
 
-from formation.generate import ring_scenario
-from formation.launcher import run_processes
-from scenarios.loader import build_scenario
-from scenarios.schema import Scenario
+from formation import ring_scenario, run_processes
+from scenarios import Scenario, build_scenario
 
 VICTIM = {"agent": "agent-r5", "plant": "plant"}
 KINDS = ("ours", "codec floor", "floor")

@@ -40,10 +40,8 @@ from typing import Any
 
 from bench_processes import MESSAGE_PATH, floor, ours  # (first: it chooses the message path)
 
-from formation.generate import ring_scenario
-from scenarios import load_scenario
-from scenarios.loader import build_scenario
-from scenarios.schema import Scenario
+from formation import ring_scenario
+from scenarios import Scenario, build_scenario, load_scenario
 
 HZ = os.sysconf("SC_CLK_TCK")
 PERIOD_NS = 1_000_003  # a sample every this much time on each CPU (a fixed period, so samples
@@ -259,7 +257,7 @@ def median(xs: list[float]) -> float:
     return statistics.median(xs) if xs else 0.0
 
 
-def main() -> None:
+def arguments() -> argparse.Namespace:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -299,6 +297,11 @@ def main() -> None:
         problems.append("--size must be 0 (the chapter-3 scenario) or at least 2")
     if problems:
         ap.error("; ".join(problems))
+    return args
+
+
+def main() -> None:
+    args = arguments()
     why_not = perf_usable()
     if why_not:
         print(f"{why_not}: per-role CPU from /proc only", file=sys.stderr)
@@ -324,7 +327,11 @@ def main() -> None:
         f"{platform.python_version()}; message path {MESSAGE_PATH}; {name}; "
         f"medians of {args.repeat}, {args.window:g} s windows"
     )
-    cols = list(kinds)
+    report(runs, list(kinds), by_component=why_not is None)
+
+
+def report(runs: dict[str, list[Profile]], cols: list[str], by_component: bool) -> None:
+    """The rates, then CPU per tick per process, per role and (with perf) per component."""
     rates = {k: median([p.rate for p in runs[k]]) for k in cols}
     print(
         "ticks/s: "
@@ -358,7 +365,7 @@ def main() -> None:
         "CPU µs per tick, per process", roles, lambda p, r: p.role_each_us.get(r, 0.0), total=False
     )
     table("CPU µs per tick, all of role", roles, lambda p, r: p.role_us.get(r, 0.0))
-    if why_not is None:
+    if by_component:
         comps = sorted(
             {c for k in cols for p in runs[k] for c in p.component_us},
             key=lambda c: -median([p.component_us.get(c, 0.0) for p in runs["ours"]]),

@@ -30,10 +30,10 @@ from formation.message_path import choose
 
 MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
-from formation.launch import run_inprocess
+from formation import run_inprocess
 from formation.metrics import consensus_errors, message_ages
 from formation.realnet import realnet_problems, run_realnet
-from plant.trace import Trace
+from plant import Trace
 from scenarios import load_scenario
 
 GRID = [(0.0, 0.0), (5.0, 0.0), (5.0, 0.01), (5.0, 0.05), (20.0, 0.0), (20.0, 0.01)]

@@ -42,8 +42,7 @@ if CODEC:  # the wire format's own cost: every payload encoded and decoded by th
     from formation.message_path import choose
 
     choose()  # first, as every entry point: the codec compiled or not, as ours runs it
-    from bus.codec import Decoder, Encoder
-    from bus.messages import Clock, Command, Measurement, Reference, Shared
+    from bus import Clock, Command, Decoder, Encoder, Measurement, Reference, Shared
 
     RUN = "ch3_consensus"  # a run id of the length ours have
     STATE = (1.25, -0.5, 0.75, 0.5, 0.125)

@@ -36,6 +36,18 @@ def _plt() -> Any:
     return plt
 
 
+def _mark_time(ax: Any, t: float, at: Any) -> None:
+    """Label a formation snapshot with its time, next to the point ``at``."""
+    ax.annotate(f"{t:.0f} s", at, textcoords="offset points", xytext=(4, 6), fontsize=8)
+
+
+def _plane(ax: Any) -> None:
+    """Axes of the world plane: equal scales, metres."""
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
 def _snapshot_ticks(n: int, count: int = 5) -> list[int]:
     if n <= 1:
         return [0]
@@ -65,16 +77,8 @@ def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
             ax.plot([a[0], b[0]], [a[1], b[1]], color="0.6", lw=0.6)
         ax.plot(h[i, :, 0], h[i, :, 1], "o", ms=4, color="C3")
         ax.plot(ref[i, 0], ref[i, 1], "k*", ms=8)
-        ax.annotate(
-            f"{t[i]:.0f} s",
-            (ref[i, 0], ref[i, 1]),
-            textcoords="offset points",
-            xytext=(4, 6),
-            fontsize=8,
-        )
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+        _mark_time(ax, t[i], (ref[i, 0], ref[i, 1]))
+    _plane(ax)
     ax.set_title(f"{label}trajectories, formation snapshots, reference and centroid (Fig. 3.4)")
     ax.legend(fontsize=7, ncol=2)
     written.append(_save(fig, out / "fig3_4_trajectories.png"))
@@ -186,16 +190,8 @@ def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Pa
             a, b = trace.state[i, i_lead], trace.state[i, j]
             ax.plot([a[0], b[0]], [a[1], b[1]], color="0.55", lw=0.7)
         ax.plot(trace.state[i, :, 0], trace.state[i, :, 1], "o", ms=3.5, color="C3")
-        ax.annotate(
-            f"{t[i]:.0f} s",
-            trace.state[i, lead, :2],
-            textcoords="offset points",
-            xytext=(4, 6),
-            fontsize=8,
-        )
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+        _mark_time(ax, t[i], trace.state[i, lead, :2])
+    _plane(ax)
     ax.legend(fontsize=8)
     ax.set_title(f"{label}trajectories and formation snapshots (Figs. 2.3, 2.7)")
     written.append(_save(fig, out / "fig2_3_7_trajectories.png"))

@@ -28,6 +28,15 @@ def _add_scenario(p: argparse.ArgumentParser, optional: bool = False) -> None:
     )
 
 
+def _add_run_dir(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run directory (default: runs/<scenario>-<time>-<id>)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="formation",
@@ -55,12 +64,7 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="processes: one OS process per robot over zenoh (default); inprocess: one process, "
         "in-memory bus",
     )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="run directory (default: runs/<scenario>-<time>-<id>)",
-    )
+    _add_run_dir(p)
     p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
     p.add_argument(
         "--router",
@@ -103,12 +107,7 @@ def _add_roles(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         if role == "agent":
             p.add_argument("--robot", required=True, help="the robot this process controls")
         if role == "plant":
-            p.add_argument(
-                "--out",
-                type=Path,
-                default=None,
-                help="run directory (default: runs/<scenario>-<time>-<id>)",
-            )
+            _add_run_dir(p)
             p.add_argument("--quiet", action="store_true", help="no progress line")
             p.add_argument(
                 "--start-timeout",
@@ -149,12 +148,7 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="keep the scenario's lockstep clock (the result is then the deterministic one; "
         "default: free-running)",
     )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="run directory (default: runs/<scenario>-<time>-<id>)",
-    )
+    _add_run_dir(p)
     p.add_argument("--no-report", action="store_true", help="do not write summary and figures")
 
     p = sub.add_parser(

@@ -49,6 +49,25 @@ def _is_ticks(x: Any) -> bool:
     return isinstance(x, int) and not isinstance(x, bool) and x >= 0
 
 
+def _model(
+    c: Checker, raw: Any, path: str, short: str, default: str, keys: dict[str, set[str]]
+) -> str | None:
+    """The model of a table (``{model = ..., ...}``, ``default`` without one), its unknown keys
+    recorded as problems; None, with the problem, when ``raw`` is not such a table (``short``
+    says what else it may be)."""
+    if not isinstance(raw, dict):
+        c.add(path, f"must be {short} or a table (got {raw!r})")
+        return None
+    kind = raw.get("model", default)
+    if not isinstance(kind, str) or kind not in keys:
+        c.add(path, f"model must be one of {', '.join(keys)} (got {kind!r})")
+        return None
+    for k in raw:
+        if k not in keys[kind]:
+            c.add(path, f"{k}: unknown key (allowed: {', '.join(sorted(keys[kind]))})")
+    return kind
+
+
 def read_delay(c: Checker, raw: Any, path: str) -> DelayModel | None:
     """A delay model (None, with the problems recorded, if ``raw`` is not one)."""
     if isinstance(raw, int) and not isinstance(raw, bool):
@@ -56,17 +75,10 @@ def read_delay(c: Checker, raw: Any, path: str) -> DelayModel | None:
             c.add(path, f"must be >= 0 ticks (got {raw})")
             return None
         return DelayModel("constant", ticks=raw)
-    if not isinstance(raw, dict):
-        c.add(path, f"must be a number of ticks or a table (got {raw!r})")
-        return None
-    kind = raw.get("model", "constant")
-    if not isinstance(kind, str) or kind not in DELAY_KEYS:
-        c.add(path, f"model must be one of {', '.join(DELAY_KEYS)} (got {kind!r})")
+    kind = _model(c, raw, path, "a number of ticks", "constant", DELAY_KEYS)
+    if kind is None:
         return None
     before = len(c.problems)
-    for k in raw:
-        if k not in DELAY_KEYS[kind]:
-            c.add(path, f"{k}: unknown key (allowed: {', '.join(sorted(DELAY_KEYS[kind]))})")
 
     def ticks(name: str, default: int | None = None) -> int:
         v: Any = raw.get(name, default)
@@ -125,17 +137,10 @@ def read_loss(c: Checker, raw: Any, path: str) -> LossModel | None:
             c.add(path, f"must be a probability in [0, 1] (got {raw})")
             return None
         return LossModel("bernoulli", p=float(raw))
-    if not isinstance(raw, dict):
-        c.add(path, f"must be a probability or a table (got {raw!r})")
-        return None
-    kind = raw.get("model", "bernoulli")
-    if not isinstance(kind, str) or kind not in LOSS_KEYS:
-        c.add(path, f"model must be one of {', '.join(LOSS_KEYS)} (got {kind!r})")
+    kind = _model(c, raw, path, "a probability", "bernoulli", LOSS_KEYS)
+    if kind is None:
         return None
     before = len(c.problems)
-    for k in raw:
-        if k not in LOSS_KEYS[kind]:
-            c.add(path, f"{k}: unknown key (allowed: {', '.join(sorted(LOSS_KEYS[kind]))})")
     values: dict[str, float] = {}
     for k in sorted(LOSS_KEYS[kind] - {"model"}):
         v: Any = raw.get(k, LOSS_DEFAULTS[k])

@@ -12,7 +12,7 @@ from typing import Any
 
 from scenarios.checker import Checker, join
 from scenarios.controllers import read_controller
-from scenarios.schema import BACKENDS, MODEL_PARAMS, RobotSpec
+from scenarios.schema import BACKENDS, FRICTION_AND_DISTURBANCE, MODEL_PARAMS, RobotSpec
 
 ROBOT_KEYS = {
     "id",
@@ -24,17 +24,6 @@ ROBOT_KEYS = {
     "initial_velocity",
     "fmu",
     "fmu_map",
-}
-# physical parameters that may be zero (the others must be > 0)
-NONNEG_PARAMS = {
-    "friction_viscous_v",
-    "friction_viscous_w",
-    "friction_coulomb_v",
-    "friction_coulomb_w",
-    "disturbance_v_nm",
-    "disturbance_v_omega_radps",
-    "disturbance_w_nm",
-    "disturbance_w_omega_radps",
 }
 RESERVED_IDS = ("reference", "plant")
 ALL_MODEL_PARAMS = frozenset(k for spec in MODEL_PARAMS.values() for k in spec)
@@ -85,8 +74,8 @@ def _robot(
             merged.get(k),
             join(path, k),
             default=d,
-            positive=k not in NONNEG_PARAMS,
-            nonneg=k in NONNEG_PARAMS,
+            positive=k not in FRICTION_AND_DISTURBANCE,
+            nonneg=k in FRICTION_AND_DISTURBANCE,
         )
         for k, d in spec.items()
     }

@@ -40,11 +40,9 @@ MODEL_PARAMS: Mapping[str, Mapping[str, float | None]] = {
         "disturbance_w_omega_radps": 0.0,
     },
 }
-# What only the plant knows (never given to a controller): the true dynamics.
-PLANT_ONLY_PARAMS = frozenset(
+# Friction and disturbance: they may be zero (every other physical parameter must be > 0).
+FRICTION_AND_DISTURBANCE = frozenset(
     {
-        "mass_kg",
-        "inertia_kgm2",
         "friction_viscous_v",
         "friction_viscous_w",
         "friction_coulomb_v",
@@ -55,6 +53,8 @@ PLANT_ONLY_PARAMS = frozenset(
         "disturbance_w_omega_radps",
     }
 )
+# What only the plant knows (never given to a controller): the true dynamics.
+PLANT_ONLY_PARAMS = frozenset({"mass_kg", "inertia_kgm2"}) | FRICTION_AND_DISTURBANCE
 BACKENDS = ("native", "fmu")
 
 RUN_DEFAULTS: Mapping[str, Any] = {

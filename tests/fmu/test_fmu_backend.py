@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from formation.launch import run_inprocess
+from formation import run_inprocess
+from plant import Trace
 from plant.fmus import builtin_fmu
-from plant.trace import Trace
-from primitives.errors import ScenarioError
+from primitives import ScenarioError
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.fmu
@@ -72,7 +72,7 @@ def test_mixed_fleet(tmp_path: Path) -> None:
     ("name", "duration"), [("ch3_consensus", "2"), ("ch2_five", "30.1"), ("ch4_adaptive", "0.5")]
 )
 def test_fmu_robots_in_the_processes_layout(tmp_path: Path, name: str, duration: str) -> None:
-    from formation.launcher import run_processes
+    from formation import run_processes
 
     s = load_scenario(name, [f"time.duration_s={duration}", 'robot.backend="fmu"'])
     p = run_processes(s, tmp_path / "p", quiet=True)

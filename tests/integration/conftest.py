@@ -10,7 +10,7 @@ from harness import Layout
 from formation.launch import new_run_id
 from formation.launcher import launch, process_specs, write_scenario_files
 from formation.plans import bus_plan, router_plan
-from scenarios.schema import Scenario
+from scenarios import Scenario
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from plant.trace import TRACE_FILE, Trace
+from plant import TRACE_FILE, Trace
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:

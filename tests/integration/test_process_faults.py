@@ -15,14 +15,9 @@ from pathlib import Path
 import pytest
 from harness import same_trace, wait_until
 
-from bus.codec import encode
-from bus.config import BusConfig
-from bus.keys import Keys, run_prefix
-from bus.messages import Command
-from bus.zenoh_transport import ZenohTransport
-from formation.launch import run_inprocess
-from formation.launcher import run_processes
-from plant.trace import Trace
+from bus import BusConfig, Command, Keys, ZenohTransport, encode, run_prefix
+from formation import run_inprocess, run_processes
+from plant import Trace
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.integration

@@ -16,10 +16,9 @@ import numpy as np
 import pytest
 from harness import free_port, same_trace
 
-from bus.keys import Keys
-from formation.launch import run_inprocess
-from formation.launcher import run_processes
-from plant.trace import Trace
+from bus import Keys
+from formation import run_inprocess, run_processes
+from plant import Trace
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.integration

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation.launch import run_inprocess
+from formation import run_inprocess
 from formation.realnet import realnet_problems, run_realnet
-from plant.trace import Trace
+from plant import Trace
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.integration

@@ -14,14 +14,10 @@ import pytest
 import zenoh
 from harness import free_port, make_certs, same_trace, wait_until
 
-from bus.codec import encode
-from bus.config import BusConfig
-from bus.keys import Keys, run_prefix
-from bus.messages import Command, Measurement
+from bus import BusConfig, Command, Keys, Measurement, encode, run_prefix
 from bus.zenoh_transport import ZenohTransport, zenoh_config
-from formation.launch import run_inprocess
-from formation.launcher import run_processes
-from plant.trace import Trace
+from formation import run_inprocess, run_processes
+from plant import Trace
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.integration

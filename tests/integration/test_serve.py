@@ -18,9 +18,7 @@ from typing import Any
 
 import pytest
 
-from bus.config import BusConfig
-from bus.node import NodeBase
-from bus.zenoh_transport import ZenohTransport
+from bus import BusConfig, NodeBase, ZenohTransport
 from formation import roles
 from formation.roles import StopFlag, serve
 

@@ -9,9 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bus.codec import decode, encode
-from bus.messages import Clock, Command, Control, Info, Measurement, Reference, Shared
-from primitives.errors import DecodeError
+from bus import Clock, Command, Control, Info, Measurement, Reference, Shared, decode, encode
+from primitives import DecodeError
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 ticks = st.integers(0, 2**40)

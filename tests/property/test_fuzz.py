@@ -12,9 +12,9 @@ import msgpack
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.codec import Decoder, decode, decode_checked
-from primitives.errors import DecodeError, ScenarioError
-from scenarios.loader import build_scenario
+from bus import Decoder, decode, decode_checked
+from primitives import DecodeError, ScenarioError
+from scenarios import build_scenario
 
 KINDS = ("meas", "shared", "cmd", "ref", "clock", "control", "info")
 scalars = st.one_of(

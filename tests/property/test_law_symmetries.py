@@ -12,7 +12,7 @@ import math
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from agents.contract import NeighbourState, Observation, ReferenceMotion, ReferenceState, RobotState
+from agents import NeighbourState, Observation, ReferenceMotion, ReferenceState, RobotState
 from agents.laws import SignConsensus, SmoothConsensus, _ConsensusGeometry, consensus_error
 
 coord = st.floats(-10, 10, allow_nan=False)

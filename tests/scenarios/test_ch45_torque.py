@@ -85,8 +85,8 @@ def test_neural_network_5_60(run_scenario) -> None:  # type: ignore[no-untyped-d
 
 
 def test_no_true_parameter_reaches_an_agent() -> None:
-    from agents.node import AgentNode
-    from bus.memory import InMemoryBus
+    from agents import AgentNode
+    from bus import InMemoryBus
     from formation.launch import make_plant
     from scenarios import load_scenario
     from scenarios.schema import PLANT_ONLY_PARAMS
@@ -106,7 +106,7 @@ def test_no_true_parameter_reaches_an_agent() -> None:
         ep = bus.endpoint("spy")
         ep.subscribe(agent.keys.measurement("r1"), lambda k, b: seen.append(b))
         nodes = [AgentNode(s, r, "run", "p") for r in s.ids]
-        from agents.reference import ReferenceNode
+        from agents import ReferenceNode
 
         nodes.append(ReferenceNode(s, "run", "p"))
         for n in (*nodes, plant):

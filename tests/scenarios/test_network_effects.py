@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from formation import run_sweep
 from formation.metrics import consensus_errors, decay_rate, disagreement
-from formation.sweep import run_sweep
 
 H = 0.033
 

@@ -9,7 +9,7 @@ import pytest
 
 from agents.torque import regressor, wheel_torques
 from plant.dynamics import DynamicParams, dynamic, kinetic_energy
-from primitives.integrate import integrate
+from primitives import integrate
 
 P = DynamicParams(m=10.0, I0=5.0, r=0.05, R=0.5, d=0.2)
 

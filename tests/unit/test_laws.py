@@ -6,10 +6,16 @@ import math
 
 import pytest
 
-from agents.check import check_controller
-from agents.contract import NeighbourState, Observation, ReferenceMotion, ReferenceState, RobotState
+from agents import (
+    NeighbourState,
+    Observation,
+    ReferenceMotion,
+    ReferenceState,
+    RobotState,
+    build_law,
+    check_controller,
+)
 from agents.laws import SignConsensus, SmoothConsensus, saturate, sign
-from agents.node import build_law
 from scenarios import load_scenario, shipped_scenarios
 
 

@@ -7,7 +7,7 @@ import random
 
 import pytest
 
-from agents.contract import NeighbourState, Observation, RobotState
+from agents import NeighbourState, Observation, RobotState
 from agents.leader_follower import (
     AuxState,
     Backstepping,
@@ -16,9 +16,8 @@ from agents.leader_follower import (
     auxiliary_rates,
     formation_errors,
 )
-from primitives.geometry import wrap_angle
+from primitives import Held, wrap_angle
 from primitives.integrate import rk4_unicycle
-from primitives.profiles import Held
 
 D = 0.2
 

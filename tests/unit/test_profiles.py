@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from agents.reference import ReferenceGenerator
+from agents import ReferenceGenerator
+from primitives import Held, Profile, Step
 from primitives.integrate import rk4_unicycle
-from primitives.profiles import Held, Profile, Step
-from scenarios.schema import ReferenceSpec
+from scenarios import ReferenceSpec
 
 PROFILES = {
     "constant": Profile("constant", {"value": 0.75}),

@@ -8,9 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from primitives.errors import ScenarioError
-from scenarios import load_scenario, shipped_scenarios
-from scenarios.loader import scenario_from_dict
+from primitives import ScenarioError
+from scenarios import load_scenario, scenario_from_dict, shipped_scenarios
 
 BASE = Path(__file__).resolve().parents[2] / "scenarios" / "ch3_consensus.toml"
 
@@ -269,8 +268,8 @@ def test_free_running_rejects_what_needs_lockstep() -> None:
 
 
 def test_free_running_is_for_real_processes() -> None:
-    from formation.launch import run_inprocess
-    from primitives.errors import ScenarioError
+    from formation import run_inprocess
+    from primitives import ScenarioError
 
     with pytest.raises(ScenarioError, match="needs real processes"):
         run_inprocess(load_scenario("ch3_consensus", ["run.clock=wall", "time.duration_s=1"]))

@@ -13,8 +13,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from plant.trace import TRACE_FILE, Trace, TraceWriter
-from primitives.errors import TraceError
+from plant import TRACE_FILE, Trace, TraceWriter
+from primitives import TraceError
 
 
 def test_a_tick_record_is_what_msgpack_writes_for_it_whatever_the_number_and_map_types(

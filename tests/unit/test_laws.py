@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import pytest
 
 from agents import (
+    ControllerCheckError,
     NeighbourState,
     Observation,
     ReferenceMotion,
@@ -33,6 +35,69 @@ def test_every_shipped_controller_conforms(path) -> None:  # type: ignore[no-unt
     s = load_scenario(path)
     for r in s.robots:
         check_controller(build_law(s, r.id), observation(path.name, r.id))
+
+
+class _NumpyMemory:
+    """A law whose state is a numpy array; ``mutate`` makes it change the state it is given."""
+
+    PARAMS: ClassVar[dict[str, float]] = {}
+    uses_reference_motion = False
+
+    def __init__(self, mutate: bool) -> None:
+        self.mutate = mutate
+
+    @classmethod
+    def build(cls, scenario, robot_id):  # type: ignore[no-untyped-def]
+        return cls(False)
+
+    @classmethod
+    def check(cls, scenario, robot_id):  # type: ignore[no-untyped-def]
+        return []
+
+    def init_state(self, own: RobotState):  # type: ignore[no-untyped-def]
+        import numpy as np
+
+        return np.array([own.x_m, own.y_m, math.nan])
+
+    def shared(self, state, own):  # type: ignore[no-untyped-def]
+        return {}
+
+    def update(self, state, obs: Observation):  # type: ignore[no-untyped-def]
+        from agents import Output
+
+        nxt = state.copy()
+        if self.mutate:
+            state[0] += 1.0  # the state it was given, changed
+        nxt[1] += 1.0
+        return nxt, Output((0.0, 0.0), {})
+
+
+class _Opaque:
+    """A state whose equality cannot be told."""
+
+    def __eq__(self, other: object) -> bool:
+        raise TypeError("no equality here")
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def test_the_checker_compares_numpy_states_and_fails_on_a_change_or_no_comparison() -> None:
+    obs = observation("ch3_consensus.toml", "r2")
+    check_controller(_NumpyMemory(mutate=False), obs)  # (NaN in the state is its own value)
+    with pytest.raises(ControllerCheckError, match="mutated its input state"):
+        check_controller(_NumpyMemory(mutate=True), obs)
+
+    class Opaque(_NumpyMemory):
+        def init_state(self, own: RobotState):  # type: ignore[no-untyped-def]
+            return _Opaque()
+
+        def update(self, state, obs: Observation):  # type: ignore[no-untyped-def]
+            from agents import Output
+
+            return state, Output((0.0, 0.0), {})
+
+    with pytest.raises(ControllerCheckError, match="cannot be compared with a copy of itself"):
+        check_controller(Opaque(mutate=False), obs)
 
 
 def test_smooth_consensus_at_formation_tracks_reference_velocity() -> None:

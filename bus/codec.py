@@ -20,6 +20,7 @@ Python path: the same bytes and answers, slower.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Mapping
@@ -212,7 +213,12 @@ class Decoder:
 def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:
     """Decode and validate one payload of ``kind`` (``Measurement.KIND``, ...) for run ``run``;
     ``sender`` is the only sender allowed, or None for any (see ``Decoder.decode``)."""
-    return Decoder(kind, run, sender).decode(payload)[0]
+    return _decoder(kind, run, sender).decode(payload)[0]
+
+
+@functools.lru_cache(maxsize=64)
+def _decoder(kind: str, run: str, sender: str | None) -> Decoder:
+    return Decoder(kind, run, sender)
 
 
 def decode_checked(payload: bytes, kind: str, run: str, sender: str | None) -> tuple[Message, int]:

@@ -27,6 +27,10 @@ ROBOT_KEYS = {
 }
 RESERVED_IDS = ("reference", "plant")
 ALL_MODEL_PARAMS = frozenset(k for spec in MODEL_PARAMS.values() for k in spec)
+# model -> the physical parameters of the other models (an error on a robot of this one)
+NOT_OF_MODEL = {
+    model: tuple(sorted(ALL_MODEL_PARAMS - set(spec))) for model, spec in MODEL_PARAMS.items()
+}
 
 
 def read_robots(c: Checker, top: Mapping[str, Any]) -> list[RobotSpec]:
@@ -66,7 +70,7 @@ def _robot(
     )
     backend = c.string(merged.get("backend"), f"{path}.backend", default="native", choices=BACKENDS)
     spec = MODEL_PARAMS.get(model, {})
-    for k in sorted(ALL_MODEL_PARAMS - set(spec)):
+    for k in NOT_OF_MODEL.get(model, ()):
         if k in merged:
             c.add(join(path, k), f"is not a parameter of model {model!r}")
     params = {

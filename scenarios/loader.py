@@ -67,7 +67,7 @@ def scenario_path(name: str | Path | None = None) -> Path:
     if name is None:
         name = DEFAULT_SCENARIO
     p = Path(name)
-    if p.exists():
+    if p.is_file():  # (a directory of that name, a run's say, is not a scenario)
         return p
     shipped = resources.files("scenarios")
     for candidate in (str(name), f"{name}.toml"):

@@ -112,6 +112,16 @@ def test_missing_file() -> None:
     assert any("cannot read the file" in x for x in problems_of("/nonexistent/nope.toml"))
 
 
+def test_a_run_directory_does_not_shadow_a_shipped_scenario(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run of ch3_consensus writes ./ch3_consensus/ (as in a container's /runs): the name still
+    means the shipped scenario."""
+    (tmp_path / "ch3_consensus").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario("ch3_consensus").name == "ch3_consensus"
+
+
 def test_set_override_applies() -> None:
     s = load_scenario(
         "ch3_consensus",

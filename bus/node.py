@@ -216,6 +216,8 @@ class NodeBase:
             "final": final,
             "cpu_s": process_time(),
             "scheduling": scheduling(),
+            "uid": os.getuid() if hasattr(os, "getuid") else -1,
+            "compiled": not __file__.endswith(".py"),  # which code ran this node
             "threads": thread_names(),
             "error": self.error,
         }

@@ -168,16 +168,29 @@ def cmd_secure(args: argparse.Namespace) -> int:
 
 
 def cmd_compose(args: argparse.Namespace) -> int:
-    from formation.compose import compose_file
+    from formation.compose import compose_files, remote_path
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
-    text = compose_file(scenario, args.scenario, args.overrides)
+    remote = [r.strip() for r in args.remote.split(",") if r.strip()]
+    unknown = [r for r in remote if r not in scenario.ids]
+    if unknown:
+        raise ScenarioError(
+            [f"--remote {r!r}: no such robot (robots: {', '.join(scenario.ids)})" for r in unknown],
+            str(args.scenario),
+        )
+    if remote and args.out is None:
+        raise ScenarioError(["--remote writes two files: give --out FILE"], "formation compose")
+    remote_file = remote_path(args.out).name if args.out is not None else ""
+    text, second = compose_files(scenario, args.scenario, args.overrides, remote, remote_file)
     if args.out is None:
         sys.stdout.write(text)
-    else:
-        args.out.write_text(text)
-        print(f"wrote {args.out}", file=sys.stderr)
+        return 0
+    args.out.write_text(text)
+    print(f"wrote {args.out}", file=sys.stderr)
+    if second is not None:
+        remote_path(args.out).write_text(second)
+        print(f"wrote {remote_path(args.out)} (its agents: {', '.join(remote)})", file=sys.stderr)
     return 0
 
 
@@ -250,7 +263,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
             f"{len(scenario.robots)} agents",
             file=sys.stderr,
         )
-    return plant_main(scenario, run_dir, run_id, bus, progress)
+    after = None if args.no_report else (lambda d: _report([d], None, show=not args.quiet))
+    return plant_main(scenario, run_dir, run_id, bus, progress, after=after)
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -262,6 +276,11 @@ def cmd_agent(args: argparse.Namespace) -> int:
             [f"--robot {args.robot!r}: no such robot (robots: {', '.join(scenario.ids)})"],
             str(args.scenario),
         )
+    if args.restart_planned:
+        from formation.roles import supervise_agent
+
+        argv = [a for a in args.argv if a != "--restart-planned"]
+        return supervise_agent(argv, scenario, args.robot, run_id, bus)
     return agent_main(scenario, args.robot, run_id, bus)
 
 
@@ -298,6 +317,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     the message path is chosen.)"""
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     try:
         return COMMANDS[args.command](args)

@@ -78,6 +78,7 @@ def process_specs(
                 run_id,
                 "--out",
                 str(run_dir),
+                "--no-report",  # (the launcher writes it, once every process is done)
                 *(["--quiet"] if quiet else []),
                 *plan["plant"].to_args(),
             ],

@@ -106,9 +106,18 @@ def _add_roles(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         )
         if role == "agent":
             p.add_argument("--robot", required=True, help="the robot this process controls")
+            p.add_argument(
+                "--restart-planned",
+                action="store_true",
+                help="run the controller as a child and start it again when the scenario's fault "
+                "plan kills and restarts it (one process for the whole run, as a container is)",
+            )
         if role == "plant":
             _add_run_dir(p)
             p.add_argument("--quiet", action="store_true", help="no progress line")
+            p.add_argument(
+                "--no-report", action="store_true", help="do not write summary and figures"
+            )
             p.add_argument(
                 "--start-timeout",
                 type=float,
@@ -170,6 +179,13 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p = sub.add_parser("compose", help="write the docker-compose file of a scenario")
     _add_scenario(p)
     p.add_argument("--out", type=Path, default=None, help="file to write (default: print)")
+    p.add_argument(
+        "--remote",
+        default="",
+        metavar="ID,ID,...",
+        help="robots whose agents run on another host: written to OUT's .remote.yml sibling, "
+        "clients of this host's router at $FORMATION_ROUTER",
+    )
 
 
 def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

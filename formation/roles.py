@@ -8,12 +8,14 @@ exit status: 0 for a good run.
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
+import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -24,6 +26,8 @@ from bus.transport import Node, Transport
 from scenarios.schema import Scenario
 
 LINGER_S = 3.0  # how long a finished process keeps serving, so that its last messages leave
+# how long, after the end, a controller or the reference waits for the plant to go
+END_WAIT_S = 120.0
 
 
 # The longest a serving loop sleeps. Nodes wake it when they finish or their next deadline
@@ -50,7 +54,10 @@ class StopFlag:
         if self.wake is not None:
             # from another thread: the handler runs on the main thread, which may hold the
             # lock that waking takes (then a call from here would never return)
-            threading.Thread(target=self.wake, daemon=True).start()
+            try:
+                threading.Thread(target=self.wake, daemon=True).start()
+            except RuntimeError:  # the interpreter is shutting down: nothing is left to wake
+                pass
 
     def __bool__(self) -> bool:
         return self.signal is not None
@@ -107,35 +114,59 @@ def plant_main(
     bus: BusConfig,
     progress: Any = None,
     layout: str = "processes",
+    after: Callable[[Path], None] | None = None,
 ) -> int:
-    """The plant process: returns its exit status (0 for a good run)."""
-    from formation.launch import (  # (the plant's side only)
-        make_plant,
-        plant_manifest,
-        write_manifest,
-    )
+    """The plant process: returns its exit status (0 for a good run).
 
-    prefix = run_prefix(run_id)
+    ``after`` (the report: summary and figures) runs once the trace and the manifest are
+    written, before the session closes: the other processes wait for the plant to go, so that
+    a container runtime stopping everything once one of them has exited stops nothing early.
+    """
+    from formation.launch import make_plant  # (the plant's side only)
+
     stop = StopFlag().install()
     run_dir.mkdir(parents=True, exist_ok=True)
-    plant = make_plant(scenario, run_id, prefix, run_dir, progress)
+    plant = make_plant(scenario, run_id, run_prefix(run_id), run_dir, progress)
+    recorded = False
+
+    def record() -> None:
+        nonlocal recorded
+        if not recorded:
+            recorded = True
+            plant.close()
+            _write_plant_manifest(plant, scenario, layout, run_id, bus, run_dir)
+
     try:
         with open_transport(bus) as transport:  # type: ignore[attr-defined]
-            serve(plant, transport, stop, plant.abort)
+            try:
+                serve(plant, transport, stop, plant.abort)
+            finally:
+                record()
+            if after is not None:
+                after(run_dir)
+            for sig in (signal.SIGTERM, signal.SIGINT):  # nothing is left to stop: leave as done
+                signal.signal(sig, signal.SIG_IGN)
     finally:
-        plant.close()
-        manifest = plant_manifest(plant, scenario, layout, run_id, prefix)
-        manifest["bus"] = {
-            "mode": bus.mode,
-            "connect": list(bus.connect),
-            "listen": list(bus.listen),
-            "gossip": bus.gossip,
-        }
-        write_manifest(run_dir, manifest)
+        record()
     if plant.error:
         print(f"formation plant: run failed: {plant.error}", file=sys.stderr)
         return 1
     return 0
+
+
+def _write_plant_manifest(
+    plant: Any, scenario: Scenario, layout: str, run_id: str, bus: BusConfig, run_dir: Path
+) -> None:
+    from formation.launch import plant_manifest, write_manifest
+
+    manifest = plant_manifest(plant, scenario, layout, run_id, run_prefix(run_id))
+    manifest["bus"] = {
+        "mode": bus.mode,
+        "connect": list(bus.connect),
+        "listen": list(bus.listen),
+        "gossip": bus.gossip,
+    }
+    write_manifest(run_dir, manifest)
 
 
 def yield_on_wakeup() -> None:
@@ -165,8 +196,8 @@ def _peer_main(node: Any, bus: BusConfig, label: str) -> int:
         yield_on_wakeup()  # before the session: zenoh's threads inherit it
     with open_transport(bus) as transport:  # type: ignore[attr-defined]
         serve(node, transport, stop, node.fail)
-        if node.error is None:
-            linger(transport, lambda: ("plant", "plant") not in node.alive, stop)
+        # the end, good or not: wait for the plant to go (it writes its report first)
+        linger(transport, lambda: ("plant", "plant") not in node.alive, stop, END_WAIT_S)
     if node.error:
         print(f"formation {label}: {node.error}", file=sys.stderr)
         return 1
@@ -178,6 +209,55 @@ def agent_main(scenario: Scenario, robot_id: str, run_id: str, bus: BusConfig) -
 
     node = AgentNode(scenario, robot_id, run_id, run_prefix(run_id))
     return _peer_main(node, bus, f"agent {robot_id}")
+
+
+def supervise_agent(
+    argv: Sequence[str], scenario: Scenario, robot_id: str, run_id: str, bus: BusConfig
+) -> int:
+    """``formation agent --restart-planned``: the controller of ``robot_id`` as a child process
+    (``formation ARGV``), started again each time the fault plan kills it and restarts it, as
+    the launcher does on one machine; for a container, whose process must outlive the kill (a
+    runtime that ends the run when one of its containers exits would end it there). Killed for
+    good, it stays until the plant has gone. Returns the last child's exit status (0 for the
+    planned kills)."""
+    plan = [o for o in scenario.outages() if o.robot == robot_id]
+    stop = StopFlag().install()
+    kills = 0
+    while True:
+        child = subprocess.Popen([sys.executable, "-m", "formation", *argv])
+        stop.wake = functools.partial(child.send_signal, signal.SIGTERM)  # a stop reaches it
+        code = child.wait()
+        if code != -signal.SIGKILL or kills >= len(plan):
+            return code
+        kills += 1
+        if stop:
+            return 0
+        if plan[kills - 1].until is None:  # killed for good, as planned
+            wait_for_the_plant(run_id, bus, stop)
+            return 0
+
+
+def wait_for_the_plant(run_id: str, bus: BusConfig, stop: StopFlag) -> None:
+    """Until the run's plant has gone (or a stop signal; or, if it is not seen at all, for
+    ``END_WAIT_S``)."""
+    from bus.keys import Keys
+
+    key = Keys(run_prefix(run_id)).alive("plant", "plant")
+    seen: list[bool] = []
+
+    def on_token(k: str, present: bool) -> None:
+        if k == key:
+            seen.append(present)
+
+    end = time.monotonic() + END_WAIT_S
+    with open_transport(bus) as transport:  # type: ignore[attr-defined]
+        stop.wake = transport.wake
+        transport.watch_tokens(key, on_token)
+        while not stop:
+            with transport.locked():
+                if (seen and not seen[-1]) or (not seen and time.monotonic() > end):
+                    return
+            transport.poll(POLL_S)
 
 
 def reference_main(scenario: Scenario, run_id: str, bus: BusConfig) -> int:

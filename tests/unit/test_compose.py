@@ -1,4 +1,5 @@
-"""docker-compose: generated from the scenario, checked statically (no Docker engine here)."""
+"""docker-compose: generated from the scenario, checked statically (tests/integration/
+test_compose_up.py runs it)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from formation.compose import compose_file
+from formation.compose import compose_file, compose_files
 from scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -42,6 +43,14 @@ def test_compose_file_passes_the_compose_spec_schema(tmp_path: Path) -> None:
             [exe, "--builtin-schema", "vendor.compose-spec", str(f)], capture_output=True, text=True
         )
         assert out.returncode == 0, out.stdout + out.stderr
+    main, remote = compose_files(load_scenario("ch3_consensus"), "ch3_consensus", (), ["r6"])
+    for i, text in enumerate((main, remote or "")):
+        f = tmp_path / f"split-{i}.yml"
+        f.write_text(text)
+        out = subprocess.run(
+            [exe, "--builtin-schema", "vendor.compose-spec", str(f)], capture_output=True, text=True
+        )
+        assert out.returncode == 0, out.stdout + out.stderr
 
 
 def test_one_service_per_role_differing_only_in_command() -> None:
@@ -62,29 +71,77 @@ def test_one_service_per_role_differing_only_in_command() -> None:
     assert "mass_kg" not in text and "L_d_m" not in text  # the scenario file stays the one source
 
 
-def test_a_planned_restart_is_docker_s_restart_policy() -> None:
+def _services(text: str) -> dict[str, str]:
+    """Each service's block of a generated compose file, by name."""
+    body = text.split("\nservices:\n", 1)[1]
+    return {b.split(":", 1)[0].strip(): b for b in re.split(r"\n  (?=\S)", "\n" + body) if b}
+
+
+def test_a_planned_kill_is_survived_inside_the_container() -> None:
     kill = (
         "events=[{kind='kill_agent', at_s=2.0, until_s=3.0, robot='r3'}, "
         "{kind='kill_agent', at_s=4.0, robot='r5'}]"
     )
     text = compose_file(load_scenario("ch3_consensus", [kill]), "ch3_consensus", [kill])
-    blocks = {
-        b.split(":", 1)[0]: b for b in re.split(r"\n  (?=\S)", text) if b.startswith("agent-")
+    services = _services(text)
+    # restarted or held for good, the agent's supervisor does it: the container outlives the kill
+    assert [n for n, b in services.items() if "--restart-planned" in b] == ["agent-r3", "agent-r5"]
+    assert "restart:" not in text
+
+
+def test_the_image_is_built_once_and_the_router_is_awaited() -> None:
+    text = compose_file(load_scenario("ch3_consensus"), "ch3_consensus")
+    services = _services(text)
+    assert [n for n, b in services.items() if "build:" in b] == ["router"]
+    assert "healthcheck:" in services["router"]
+    assert text.count("condition: service_healthy") == 1  # in the anchor every other service uses
+    assert all("<<: *formation" in b for n, b in services.items() if n != "router")
+
+
+def test_remote_robots_get_a_file_of_their_own() -> None:
+    s = load_scenario("ch3_consensus")
+    main, remote = compose_files(s, "ch3_consensus", ["time.duration_s=5"], ["r6", "r4"])
+    assert remote is not None
+    here, there = _services(main), _services(remote)
+    assert set(here) == {
+        "router",
+        "plant",
+        "reference",
+        "agent-r1",
+        "agent-r2",
+        "agent-r3",
+        "agent-r5",
     }
-    assert [n for n, b in blocks.items() if "restart: on-failure" in b] == [
-        "agent-r3"
-    ]  # r5 is killed for good
+    assert set(there) == {"agent-r4", "agent-r6"}
+    assert "${FORMATION_ROUTER_PORT:-7447}:7447" in here["router"]  # published for the other host
+    assert all(
+        "tcp/${FORMATION_ROUTER:?" in b and "restart: on-failure" in b for b in there.values()
+    )
+    assert [n for n, b in there.items() if "build:" in b] == ["agent-r4"]
+    assert all("time.duration_s=5" in b for b in there.values())
+    assert compose_files(s, "ch3_consensus")[1] is None
 
 
-def test_docker_compose_up_needs_an_engine() -> None:
+def test_an_unknown_remote_robot_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from formation.cli import run as main
+
+    rc = main(["compose", "ch3_consensus", "--remote", "r4,r9", "--out", str(tmp_path / "c.yml")])
+    assert rc != 0
+    assert "r9" in capsys.readouterr().err
+    assert not (tmp_path / "c.yml").exists()
+
+
+def test_docker_compose_reads_the_repository_file() -> None:
     if (
         shutil.which("docker") is None
-        or subprocess.run(["docker", "info"], capture_output=True).returncode != 0
+        or subprocess.run(["docker", "compose", "version"], capture_output=True).returncode != 0
     ):
         pytest.skip(
-            "no Docker engine on this machine: `docker compose up` is not run; the file is checked "
-            "statically above and the same topology runs as processes through a router "
-            "(tests/integration)"
+            "no docker CLI with its compose plugin on this machine: `docker compose config` is not"
+            " run (the file is checked against the compose spec above; tests/integration/"
+            "test_compose_up.py runs it where an engine is)"
         )
     out = subprocess.run(
         ["docker", "compose", "-f", str(ROOT / "docker-compose.yml"), "config", "-q"],

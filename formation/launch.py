@@ -136,6 +136,17 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     return data
 
 
+def _fmu_records(plant: PlantNode) -> dict[str, dict[str, str]]:
+    """Each FMU robot's file and where its measured velocities come from."""
+    from plant.fmu import FmuRobot
+
+    return {
+        rid: {"file": str(b.path), "velocities": b.velocity_source}
+        for rid, b in plant.backends.items()
+        if isinstance(b, FmuRobot)
+    }
+
+
 def plant_manifest(
     plant: PlantNode, scenario: Scenario, layout: str, run_id: str, prefix: str
 ) -> dict[str, Any]:
@@ -168,6 +179,11 @@ def plant_manifest(
             **plant.timings(),
             **({"late_ticks": plant.times.late_ticks} if plant.free else {}),
         },
+        **(
+            {"fmus": _fmu_records(plant)}
+            if any(r.backend == "fmu" for r in scenario.robots)
+            else {}
+        ),
         "rejoins": plant.rejoins,  # restarted controllers: the tick they joined at, after what wait
         "rejected_messages": rejected,
         # real one-way latency of the bus (monotonic clock; meaningful on one host), per kind,

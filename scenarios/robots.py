@@ -8,6 +8,7 @@ slot in the formation (``offset``).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from scenarios.checker import Checker, join
@@ -26,6 +27,7 @@ ROBOT_KEYS = {
     "fmu_map",
 }
 RESERVED_IDS = ("reference", "plant")
+WHEELS = ("wheel_radius_m", "half_axle_m")  # kinematic FMU robots with wheel-speed inputs
 ALL_MODEL_PARAMS = frozenset(k for spec in MODEL_PARAMS.values() for k in spec)
 # model -> the physical parameters of the other models (an error on a robot of this one)
 NOT_OF_MODEL = {
@@ -33,8 +35,9 @@ NOT_OF_MODEL = {
 }
 
 
-def read_robots(c: Checker, top: Mapping[str, Any]) -> list[RobotSpec]:
-    """Every robot of ``[[robots]]``, on the defaults of ``[robot]`` and ``[controller]``."""
+def read_robots(c: Checker, top: Mapping[str, Any], base: Path | None = None) -> list[RobotSpec]:
+    """Every robot of ``[[robots]]``, on the defaults of ``[robot]`` and ``[controller]``; a
+    relative FMU path is one from ``base`` (the scenario file's directory)."""
     defaults = c.table(
         top.get("robot", {}), "robot", (ROBOT_KEYS - {"id", "initial", "offset"}) | ALL_MODEL_PARAMS
     )
@@ -46,7 +49,7 @@ def read_robots(c: Checker, top: Mapping[str, Any]) -> list[RobotSpec]:
     seen: set[str] = set()
     robots = []
     for i, rr in enumerate(raw):
-        robot = _robot(c, rr, f"robots[{i}]", defaults, controller)
+        robot = _robot(c, rr, f"robots[{i}]", defaults, controller, base)
         if robot.id:
             if robot.id in seen:
                 c.add(f"robots.{robot.id}", "duplicate robot id")
@@ -56,7 +59,12 @@ def read_robots(c: Checker, top: Mapping[str, Any]) -> list[RobotSpec]:
 
 
 def _robot(
-    c: Checker, raw: Any, path: str, defaults: Mapping[str, Any], controller: Mapping[str, Any]
+    c: Checker,
+    raw: Any,
+    path: str,
+    defaults: Mapping[str, Any],
+    controller: Mapping[str, Any],
+    base: Path | None,
 ) -> RobotSpec:
     r = c.table(raw, path, ROBOT_KEYS | ALL_MODEL_PARAMS)
     rid = c.string(r.get("id"), f"{path}.id")
@@ -69,9 +77,11 @@ def _robot(
         merged.get("model"), f"{path}.model", default="kinematic", choices=tuple(MODEL_PARAMS)
     )
     backend = c.string(merged.get("backend"), f"{path}.backend", default="native", choices=BACKENDS)
-    spec = MODEL_PARAMS.get(model, {})
+    spec = dict(MODEL_PARAMS.get(model, {}))
+    if backend == "fmu" and model == "kinematic":  # (an FMU's wheel speeds are converted)
+        spec |= {k: None for k in WHEELS if k in merged}
     for k in NOT_OF_MODEL.get(model, ()):
-        if k in merged:
+        if k in merged and k not in spec:
             c.add(join(path, k), f"is not a parameter of model {model!r}")
     params = {
         k: c.number(
@@ -89,9 +99,15 @@ def _robot(
     own_controller = c.table(merged.get("controller", {}), f"{path}.controller", None)
     ctrl = read_controller(c, {**controller, **own_controller}, f"{path}.controller")
     fmu = c.string(merged.get("fmu"), f"{path}.fmu", default=f"builtin:{model}")
+    if fmu and not fmu.startswith("builtin:") and base is not None:
+        fmu = str(base / Path(fmu).expanduser())  # (an absolute path stays as it is)
     fmu_map = merged.get("fmu_map")
     if fmu_map is not None and not _is_fmu_map(fmu_map):
-        c.add(f"{path}.fmu_map", "must be a table of tables of FMU variable names")
+        c.add(
+            f"{path}.fmu_map",
+            "must be a table of FMU variable names: tables (inputs, outputs, initial, "
+            "parameters, displace) and strings (substeps, pose, angles)",
+        )
         fmu_map = None
     if backend != "fmu" and "fmu" in r:
         c.add(f"{path}.fmu", "is given but the backend is not 'fmu'")
@@ -111,5 +127,6 @@ def _robot(
 
 def _is_fmu_map(raw: Any) -> bool:
     return isinstance(raw, dict) and all(
-        isinstance(v, dict) and all(isinstance(n, str) for n in v.values()) for v in raw.values()
+        isinstance(v, str) or (isinstance(v, dict) and all(isinstance(n, str) for n in v.values()))
+        for v in raw.values()
     )

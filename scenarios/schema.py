@@ -110,7 +110,9 @@ class RobotSpec:
     offset: tuple[float, float] | None = None
     initial_velocity: tuple[float, float] = (0.0, 0.0)
     fmu: str = ""  # backend "fmu": "builtin:<model>" or a path to an .fmu
-    fmu_map: Mapping[str, Mapping[str, str]] | None = None
+    # backend "fmu": tables of FMU variable names (inputs, outputs, ...) and flat keys
+    # (substeps, pose, angles); plant/fmu.py reads it
+    fmu_map: Mapping[str, Mapping[str, str] | str] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -310,7 +312,9 @@ class Scenario:
             if r.backend == "fmu":
                 rd["fmu"] = r.fmu
                 if r.fmu_map:
-                    rd["fmu_map"] = {k: dict(v) for k, v in r.fmu_map.items()}
+                    rd["fmu_map"] = {
+                        k: v if isinstance(v, str) else dict(v) for k, v in r.fmu_map.items()
+                    }
             out["robots"].append(rd)
         if not self.network.perfect or self.network.missing != "hold":
             out["network"] = network_to_dict(self.network)

@@ -13,8 +13,17 @@ import dataclasses
 import math
 from typing import Any
 
-from agents.contract import Observation, Output, replace
+from agents.contract import (
+    NeighbourState,
+    Observation,
+    Output,
+    ReferenceMotion,
+    ReferenceState,
+    RobotState,
+    replace,
+)
 from primitives.errors import CosimError
+from scenarios.schema import Scenario
 
 
 class ControllerCheckError(CosimError):
@@ -124,3 +133,34 @@ def check_controller(law: Any, obs: Observation) -> None:
         )
     if problems:
         raise ControllerCheckError(problems)
+
+
+def start_observation(scenario: Scenario, robot_id: str) -> Observation:
+    """What the robot's law sees at the start: every robot at its initial pose, at rest; a
+    pinned robot the reference at its initial pose (moving, so that its terms are exercised)."""
+    states = {r.id: RobotState(*r.initial, 0.0, 0.0) for r in scenario.robots}
+    neighbours = {j: NeighbourState(states[j], 0) for j in scenario.neighbours[robot_id]}
+    motion = ReferenceMotion(0.0, 0.1, 0.05, 0.0, 0.0, 0)
+    reference = None
+    if scenario.reference is not None and scenario.is_pinned(robot_id):
+        x, y, th = scenario.reference.initial
+        reference = ReferenceState(x, y, th, 0.1, 0.05, 0.0, 0.0, 0)
+        motion = ReferenceMotion(th, 0.1, 0.05, 0.0, 0.0, 0)
+    return Observation(0, 0.0, states[robot_id], neighbours, reference, motion)
+
+
+def check_scenario_laws(scenario: Scenario) -> list[str]:
+    """Every robot's law, built as the scenario asks, checked on its start observation
+    (``check_controller``): the problems, each naming the robot and the law."""
+    from agents.node import build_law
+
+    problems = []
+    for r in scenario.robots:
+        where = f"robots.{r.id}.controller ({r.controller.law})"
+        try:
+            check_controller(build_law(scenario, r.id), start_observation(scenario, r.id))
+        except ControllerCheckError as exc:
+            problems += [f"{where}: {p}" for p in exc.problems]
+        except Exception as exc:  # noqa: BLE001 - a law that crashes is a finding
+            problems.append(f"{where}: raised {type(exc).__name__}: {exc}")
+    return problems

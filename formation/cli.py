@@ -36,7 +36,24 @@ def cmd_check(args: argparse.Namespace) -> int:
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
+    fmus = [r for r in scenario.robots if r.backend == "fmu"]
+    if fmus:  # every FMU opened and its mapping checked, every problem at once
+        from plant.fmu import unmapped_parameters, validate_mapping
+
+        problems = validate_mapping({r.id: r for r in fmus})
+        if problems:
+            raise ScenarioError(problems, scenario.source)
+    from agents.check import check_scenario_laws
+
+    problems = check_scenario_laws(scenario)  # deterministic, explicit state, finite outputs
+    if problems:
+        raise ScenarioError(problems, scenario.source)
     print(json.dumps(scenario.to_dict(), indent=2))
+    for r in fmus:
+        free = unmapped_parameters(r)
+        if free:
+            listed = ", ".join(f"{k} = {v}" for k, v in free.items())
+            print(f"robot {r.id}: parameters of its FMU nothing maps (they keep these): {listed}")
     sp = graphs.spectra(scenario.ids, scenario.graph.edges, scenario.graph.pinned)
     print("eigenvalues of L:     " + " ".join(f"{x:.4f}" for x in sp.laplacian))
     if scenario.graph.pinned:
@@ -108,6 +125,13 @@ def _report(run_dirs: Sequence[Path], out: Path | None, show: bool) -> None:
         for s in summaries:
             print(summary_table(s))
         print(f"wrote {len(written)} figures and {len(summaries)} summary.json")
+
+
+def cmd_fmu(args: argparse.Namespace) -> int:
+    from plant.fmu_inspect import describe
+
+    sys.stdout.write(describe(args.file))
+    return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -307,6 +331,7 @@ COMMANDS = {
     "compose": cmd_compose,
     "sweep": cmd_sweep,
     "check": cmd_check,
+    "fmu": cmd_fmu,
     "report": cmd_report,
     "export": cmd_export,
 }

@@ -195,6 +195,13 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     )
     _add_scenario(p)
 
+    p = sub.add_parser("fmu", help="look into an FMU: `formation fmu inspect FILE.fmu`")
+    fmu = p.add_subparsers(dest="fmu_command", required=True, metavar="inspect")
+    q = fmu.add_parser(
+        "inspect", help="print an FMU's variables and a suggested fmu_map for a scenario"
+    )
+    q.add_argument("file", type=Path, help="the .fmu file")
+
     p = sub.add_parser("report", help="write figures and summary of one or more runs")
     p.add_argument("run_dirs", nargs="+", type=Path)
     p.add_argument(

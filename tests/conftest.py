@@ -7,7 +7,11 @@ where they are those of the sources) before anything else of the project is impo
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
+import zipfile
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from formation.message_path import choose
 
@@ -56,3 +60,27 @@ def run_scenario(_run_cache: RunFn) -> RunFn:
     Runs are cached for the session (a trace is read-only data); ``fresh=True`` runs again.
     """
     return _run_cache
+
+
+@pytest.fixture(scope="session")
+def diffdrive_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The hand-written robot FMU of tests/fixtures/diffdrive (not made by the project's FMU
+    code): its C source compiled with gcc against fmpy's FMI headers, zipped with its model
+    description."""
+    import fmpy
+
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        pytest.skip("no C compiler: the hand-written FMU cannot be built")
+    src = Path(__file__).resolve().parent / "fixtures" / "diffdrive"
+    dest = tmp_path_factory.mktemp("diffdrive")
+    so = dest / "diffdrive.so"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    cmd = [gcc, "-shared", "-fPIC", "-O2", f"-I{headers}", str(src / "diffdrive.c"), "-o", str(so)]
+    subprocess.run(cmd, check=True, capture_output=True)
+    fmu = dest / "diffdrive.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.write(src / "modelDescription.xml", "modelDescription.xml")
+        z.write(so, "binaries/linux64/diffdrive.so")
+        z.write(src / "diffdrive.c", "sources/diffdrive.c")
+    return fmu

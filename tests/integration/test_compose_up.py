@@ -22,7 +22,7 @@ import pytest
 from harness import free_port, wait_until
 
 from formation import run_inprocess
-from plant import TRACE_FILE
+from plant import TRACE_FILE, Trace
 from scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -222,6 +222,47 @@ def test_fmu_robots_and_a_planned_kill_with_restart_in_containers(
     assert {r["backend"] for r in manifest["scenario"]["robots"]} == {"fmu"}
     assert [(r["robot"], r["tick"]) for r in manifest["rejoins"]] == [("r3", 300)]
     assert_report_written_by_the_owner(run_dir)
+
+
+def test_a_user_scenario_and_its_fmus_are_mounted_into_the_containers(
+    projects: list[Project], tmp_path: Path, diffdrive_fmu: Path
+) -> None:
+    """A scenario file of the user's beside its FMU (a relative path), and a second FMU named by
+    an absolute path elsewhere: compose mounts both, read-only, and the robots run on them as in
+    process (the same states and commands; the header names the FMUs' paths as each saw them)."""
+    p = new_project(projects, tmp_path, "user")
+    (p.directory / "models").mkdir()
+    shutil.copy(diffdrive_fmu, p.directory / "models" / "diffdrive.fmu")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    shutil.copy(diffdrive_fmu, elsewhere / "other.fmu")
+    fmu_map = (
+        '{inputs = {omega_R = "omegaRight", omega_L = "omegaLeft"}, outputs = {x = "X", y = "Y", '
+        'theta = "PSI"}, initial = {x = "X_start", y = "Y_start", theta = "PSI_start"}, '
+        'pose = "axle", angles = "deg"}'
+    )
+    sets = ["time.duration_s=3"]
+    for r, fmu in (("r1", "models/diffdrive.fmu"), ("r2", str(elsewhere / "other.fmu"))):
+        sets += [f'robots.{r}.backend="fmu"', f'robots.{r}.fmu="{fmu}"']
+        sets += [f"robots.{r}.fmu_map={fmu_map}"]
+        sets += [f"robots.{r}.wheel_radius_m=0.05", f"robots.{r}.half_axle_m=0.5"]
+    mine = p.directory / "mine.toml"
+    mine.write_text((ROOT / "scenarios" / "ch3_consensus.toml").read_text())
+    p.file = generate(p.directory, str(mine), sets)
+    text = p.file.read_text()
+    assert f"{p.directory}:/scenario:ro" in text and "/fmus/r2/other.fmu:ro" in text
+    up = p.up("--exit-code-from", "plant")
+    assert up.returncode == 0, up.stdout[-4000:] + up.stderr[-2000:]
+    run_dir = p.run_dir(load_scenario(mine).name)
+    composed = Trace.load(run_dir)
+    local = run_inprocess(load_scenario(mine, sets), tmp_path / "inprocess")
+    assert local.ok, local.error
+    expected = Trace.load(local.run_dir)
+    assert composed.state.tobytes() == expected.state.tobytes()
+    assert composed.command.tobytes() == expected.command.tobytes()
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["fmus"]["r1"]["file"] == "/scenario/models/diffdrive.fmu"
+    assert manifest["fmus"]["r2"]["file"] == "/fmus/r2/other.fmu"
 
 
 def test_a_failed_compose_run_exits_non_zero_and_keeps_what_it_wrote(

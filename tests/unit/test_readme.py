@@ -10,6 +10,8 @@ import pytest
 
 from scenarios import build_scenario, scenario_path
 
+ROOT = Path(__file__).resolve().parents[2]
+
 README = (Path(__file__).resolve().parents[2] / "README.md").read_text()
 
 
@@ -28,11 +30,14 @@ def test_the_python_example_runs(
     assert any(tmp_path.glob("runs/ch3_consensus-*/trace.msgpack"))
 
 
-def test_the_fmu_robot_example_is_a_robot_the_loader_takes() -> None:
+def test_the_fmu_robot_example_is_the_fixture_s_mapping() -> None:
+    """The README's FMU example loads (tests/fmu/test_user_fmus.py runs the hand-written FMU of
+    tests/fixtures/diffdrive with its mapping)."""
     (example,) = blocks("toml")
     robot = tomllib.loads(example)["robots"][0]
     raw = tomllib.loads(scenario_path("ch3_consensus").read_text())
     raw["robots"] = [robot if r["id"] == robot["id"] else r for r in raw["robots"]]
     spec = build_scenario(raw, "README.md").robot("r1")
-    assert spec.backend == "fmu" and spec.fmu == "my_robot.fmu"
-    assert spec.fmu_map is not None and spec.fmu_map["inputs"] == {"u1": "v_in", "u2": "w_in"}
+    assert spec.backend == "fmu" and spec.fmu == str(ROOT / "models" / "diffdrive.fmu")
+    assert spec.fmu_map is not None and spec.fmu_map["pose"] == "axle"
+    assert spec.params["wheel_radius_m"] == 0.08 and spec.params["half_axle_m"] == 0.2

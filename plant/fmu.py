@@ -334,6 +334,13 @@ class FmuRobot:
         self.vr_in = resolved.vr_in
         self.vr_out = resolved.vr_pose + (resolved.vr_velocity or [])
         self.vr_displace = resolved.vr_displace
+        # the FMU speaks the plant's own quantities: no conversion on the way in or out
+        self._plain_in = resolved.inputs == ("u1", "u2") or (
+            resolved.inputs == ("v", "w") and not resolved.degrees
+        )
+        self._plain_out = (
+            resolved.vr_velocity is not None and not resolved.axle and not resolved.degrees
+        )
         self._pending: tuple[float, float, float] | None = None
         self.tick = 0
         self.fmu: Any = None
@@ -415,6 +422,9 @@ class FmuRobot:
 
     def _read(self) -> tuple[float, float, float, float, float]:
         """The FMU's outputs as the plant's front-point pose and velocities (radians)."""
+        if self._plain_out:
+            x, y, th, v, w = self._get(self.vr_out)
+            return (x, y, th, v, w)
         return self._convert(self._get(self.vr_out))
 
     def _convert(self, out: list[float]) -> tuple[float, float, float, float, float]:
@@ -438,7 +448,7 @@ class FmuRobot:
         return [u[0], u[1]]
 
     def step(self, u: tuple[float, ...], t0: float, h: float) -> None:
-        self._set(self.vr_in, self._command(u))
+        self._set(self.vr_in, [u[0], u[1]] if self._plain_in else self._command(u))
         if self._pending is not None and self.vr_displace is not None:
             self._set(self.vr_displace, list(self._pending))
             self._pending = None

@@ -51,8 +51,9 @@ COMPILED = [
 
 
 # C written by hand: the lockstep messages' canonical msgpack (bus/codec.py checks anything else
-# in Python, and everything wherever this is not built)
-C_EXTENSIONS = {"bus._wire": "bus/_wire.c"}
+# in Python, and everything wherever this is not built); an FMU robot's tick in one call
+# (plant/fmu.py takes fmpy's calls where it is not built)
+C_EXTENSIONS = {"bus._wire": "bus/_wire.c", "plant._fmi_step": "plant/_fmi_step.c"}
 
 
 def _module(path: str) -> str:

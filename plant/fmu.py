@@ -381,6 +381,7 @@ class FmuRobot:
         self._call("exitInitializationMode")
         self._velocity = (v0, w0)
         self._last = self._read()
+        self._fast = _stepper(self.fmu, self.md.fmiVersion, self.vr_in, self.vr_out)
         if "x" not in resolved.initial:  # nothing sets the start: it must be the scenario's
             got = self._last[:3]
             if any(abs(a - b) > 1e-9 * max(1.0, abs(b)) for a, b in zip(got, spec.initial)):
@@ -394,18 +395,13 @@ class FmuRobot:
                 raise ScenarioError([problem], f"robot {spec.id}")
 
     def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
-        """The one place FMI functions are called: failures become FmuCallError."""
+        """The one place FMI functions are called through fmpy: failures become FmuCallError."""
         from fmpy.fmi1 import FMICallException
 
         try:
             return getattr(self.fmu, name)(*args, **kwargs)
         except FMICallException as exc:
-            raise FmuCallError(
-                f"robot {self.robot_id}: FMU {self.path.name}: {exc.function} returned status "
-                f"{exc.status} at tick {self.tick}",
-                function=str(exc.function),
-                status=str(exc.status),
-            ) from None
+            raise self._failure(str(exc.function), exc.status) from None
         except OSError as exc:
             raise FmuCallError(
                 f"robot {self.robot_id}: FMU {self.path.name}: {name} failed at tick {self.tick}: "
@@ -413,6 +409,14 @@ class FmuRobot:
                 function=name,
                 status="error",
             ) from None
+
+    def _failure(self, function: str, status: int) -> FmuCallError:
+        return FmuCallError(
+            f"robot {self.robot_id}: FMU {self.path.name}: {function} returned status {status} "
+            f"at tick {self.tick}",
+            function=function,
+            status=str(status),
+        )
 
     def _set(self, refs: list[int], values: list[float]) -> None:
         self._call("setFloat64" if self.md.fmiVersion == "3.0" else "setReal", refs, values)
@@ -422,12 +426,11 @@ class FmuRobot:
 
     def _read(self) -> tuple[float, float, float, float, float]:
         """The FMU's outputs as the plant's front-point pose and velocities (radians)."""
-        if self._plain_out:
-            x, y, th, v, w = self._get(self.vr_out)
-            return (x, y, th, v, w)
         return self._convert(self._get(self.vr_out))
 
     def _convert(self, out: list[float]) -> tuple[float, float, float, float, float]:
+        if self._plain_out:
+            return (out[0], out[1], out[2], out[3], out[4])
         th = out[2] / self.k
         x, y = out[0], out[1]
         if self.map.axle:
@@ -448,22 +451,41 @@ class FmuRobot:
         return [u[0], u[1]]
 
     def step(self, u: tuple[float, ...], t0: float, h: float) -> None:
-        self._set(self.vr_in, [u[0], u[1]] if self._plain_in else self._command(u))
-        if self._pending is not None and self.vr_displace is not None:
-            self._set(self.vr_displace, list(self._pending))
-            self._pending = None
-        self._call("doStep", currentCommunicationPoint=t0, communicationStepSize=h)
-        self.tick += 1
+        inputs = [u[0], u[1]] if self._plain_in else self._command(u)
+        fast = self._fast
+        if fast is not None and self._pending is None:  # the tick's three calls in one
+            out = fast.step(inputs[0], inputs[1], t0, h)
+            if out is None:
+                raise self._failure(*fast.failed)
+            self.tick += 1
+            if self._plain_out:
+                self._last = out
+                return
+            raw: list[float] | None = list(out)
+        else:
+            self._set(self.vr_in, inputs)
+            if self._pending is not None and self.vr_displace is not None:
+                self._set(self.vr_displace, list(self._pending))
+                self._pending = None
+            self._call("doStep", currentCommunicationPoint=t0, communicationStepSize=h)
+            self.tick += 1
+            raw = None
+        self._outputs_after_step(raw, u, h)
+
+    def _outputs_after_step(self, raw: list[float] | None, u: tuple[float, ...], h: float) -> None:
+        """The measurement after a step from the FMU's outputs (``raw``, or read now)."""
+        if raw is None:
+            raw = self._get(self.vr_out)
         if self.map.vr_velocity is not None:
-            self._last = self._read()
+            self._last = self._convert(raw)
             return
         before = self._last
         if self.velocity_source == "commanded":
             self._velocity = (u[0], u[1])
-            self._last = self._read()
+            self._last = self._convert(raw)
         else:  # the axle midpoint's velocity over the tick just stepped
             self._velocity = (0.0, 0.0)
-            self._last = self._read()
+            self._last = self._convert(raw)
             self._velocity = self._axle_velocity(before, self._last, h)
             self._last = (*self._last[:3], *self._velocity)
 
@@ -501,6 +523,25 @@ class FmuRobot:
                 pass
             self.fmu = None
         shutil.rmtree(self._dir, ignore_errors=True)
+
+
+def _stepper(fmu: Any, version: str, vr_in: list[int], vr_out: list[int]) -> Any:
+    """``plant._fmi_step``'s one-call tick for this instance, or None where it is not built (the
+    tick then takes fmpy's three calls: the same calls and values, slower)."""
+    try:
+        from plant import _fmi_step  # type: ignore[attr-defined]  # (a C extension, no stub)
+    except ImportError:
+        return None
+    import ctypes
+
+    names = (
+        ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
+        if version == "2.0"
+        else ("fmi3SetFloat64", "fmi3DoStep", "fmi3GetFloat64")
+    )
+    functions = [ctypes.cast(getattr(fmu.dll, n), ctypes.c_void_p).value for n in names]
+    instance = fmu.component.value if hasattr(fmu.component, "value") else fmu.component
+    return _fmi_step.Stepper(2 if version == "2.0" else 3, *functions, instance, vr_in, vr_out)
 
 
 def validate_mapping(specs: Mapping[str, RobotSpec]) -> list[str]:

@@ -13,7 +13,7 @@ import pytest
 from formation import run_inprocess
 from plant import Trace
 from plant.fmus import builtin_fmu
-from primitives import ScenarioError
+from primitives import FmuCallError, ScenarioError
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.fmu
@@ -251,3 +251,29 @@ def test_fmi_3_co_simulation(tmp_path: Path) -> None:
     a = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=5"]), tmp_path / "native")
     assert b.ok, b.error
     assert same(Trace.load(a.run_dir), Trace.load(b.run_dir))
+
+
+@pytest.mark.parametrize("fmu", ["builtin:dynamic", "builtin:kinematic-fmi3"])
+def test_the_one_call_tick_is_fmpy_s_three_calls(fmu: str) -> None:
+    """plant._fmi_step (where the compiled message path is built) makes the tick's set, doStep
+    and get in one call: twin robots, one through it and one through fmpy, give the same
+    measurements bit for bit, and a failing doStep is named as fmpy's path names it."""
+    from formation.message_path import status
+    from plant.fmu import FmuRobot
+
+    s = load_scenario("ch4_adaptive", ['robot.backend="fmu"', f'robot.fmu="{fmu}"'])
+    fast, slow = FmuRobot(s.robots[0], 2), FmuRobot(s.robots[0], 2)
+    try:
+        if fast._fast is None:
+            pytest.skip(f"plant._fmi_step is not in use here ({status()})")
+        slow._fast = None
+        for k in range(300):
+            u = (0.3 + 0.01 * (k % 7), -0.2 + 0.02 * (k % 5))
+            fast.step(u, k * 0.01, 0.01)
+            slow.step(u, k * 0.01, 0.01)
+            assert fast.measure() == slow.measure()
+        with pytest.raises(FmuCallError, match=r"DoStep returned status 3 at tick 300"):
+            fast.step((0.0, 0.0), 3.0, -0.01)  # (a negative step: the FMU refuses it)
+    finally:
+        fast.close()
+        slow.close()

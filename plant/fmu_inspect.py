@@ -19,7 +19,7 @@ OUTPUT_TOKENS = {
     "y": {"y", "py", "ypos", "posy"},
     "theta": {"theta", "phi", "psi", "heading", "yaw", "angle", "th"},
     "v": {"v", "vel", "speed", "velocity", "vx"},
-    "w": {"w", "omega", "yawrate", "wz"},
+    "w": {"w", "omega", "yawrate", "wz", "turn"},
 }
 RIGHT, LEFT = {"r", "right"}, {"l", "left"}
 

@@ -183,3 +183,38 @@ def test_inspect_prints_the_variables_and_a_mapping_that_works(
     assert 'angles = "deg"' in suggested
     missing = formation("fmu", "inspect", str(tmp_path / "nope.fmu"))
     assert missing.returncode == 2 and "no such file" in missing.stderr
+
+
+def test_an_fmu_exported_by_pythonfmu_runs_through_the_same_mapping(tmp_path: Path) -> None:
+    """A robot a user writes as a Python class and exports with PythonFMU (a third-party
+    exporter, its own C++ wrapper around an embedded interpreter; tests/fixtures/pythonfmu):
+    `formation fmu inspect`'s suggestion maps it as it is, and chapter 3 on it follows the
+    native robot integrated finely within 1e-8 m (it integrates the arcs exactly: measured
+    1.1e-10, the fine RK4's own error)."""
+    exe = shutil.which("pythonfmu") or str(Path(sys.executable).parent / "pythonfmu")
+    if not Path(exe).exists():
+        pytest.skip("pythonfmu is not installed (it is in the test extras)")
+    src = ROOT / "tests" / "fixtures" / "pythonfmu" / "unicycle.py"
+    built = subprocess.run(
+        [exe, "build", "-f", str(src), "-d", str(tmp_path)], capture_output=True, text=True
+    )
+    assert built.returncode == 0, built.stdout + built.stderr
+    fmu = tmp_path / "Unicycle.fmu"
+    inspected = formation("fmu", "inspect", str(fmu))
+    assert inspected.returncode == 0, inspected.stderr
+    suggested = tomllib.loads(inspected.stdout.split("\n[robots.fmu_map]\n", 1)[1])
+    assert suggested["inputs"] == {"v": "speed", "w": "turn_rate"}
+    fmu_map = _inline({**suggested, "parameters": {"d_m": "offset"}})
+    sets = ["time.duration_s=5"]
+    for r in ("r1", "r2", "r3", "r4", "r5", "r6"):
+        sets += [f'robots.{r}.backend="fmu"', f'robots.{r}.fmu="{fmu}"']
+        sets += [f"robots.{r}.fmu_map={fmu_map}"]
+    native = run_inprocess(
+        load_scenario("ch3_consensus", ["time.duration_s=5", "time.substeps=20"]),
+        tmp_path / "native",
+    )
+    user = run_inprocess(load_scenario("ch3_consensus", sets), tmp_path / "fmu")
+    assert user.ok, user.error
+    a, b = Trace.load(native.run_dir), Trace.load(user.run_dir)
+    assert np.abs(a.state[:, :, :3] - b.state[:, :, :3]).max() < 1e-8
+    assert user.manifest["fmus"]["r1"]["velocities"] == "commanded"

@@ -27,7 +27,7 @@ from bus.links import PERFECT, Link, in_range, input_streams, links_for
 from bus.messages import Command, Control, Measurement, Reference, Shared
 from bus.node import NodeBase
 from bus.transport import Transport
-from scenarios.controllers import resolve_entry_point
+from scenarios.controllers import law_directory, resolve_entry_point
 from scenarios.schema import Scenario, is_down
 
 OWN_HISTORY_TICKS: Final = (
@@ -53,7 +53,7 @@ def _reference(msg: Reference, sent: int) -> ReferenceState:
 
 def build_law(scenario: Scenario, robot_id: str) -> Any:
     """The controller of one robot, as the scenario names it."""
-    cls = resolve_entry_point(scenario.robot(robot_id).controller.law)
+    cls = resolve_entry_point(scenario.robot(robot_id).controller.law, law_directory(scenario))
     return cls.build(scenario, robot_id)
 
 

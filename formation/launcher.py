@@ -25,6 +25,7 @@ from bus.config import BusConfig
 from formation.launch import RunResult, new_run_id, read_manifest, write_manifest
 from formation.plans import bus_plan, router_plan
 from formation.roles import StopFlag
+from scenarios.controllers import law_directory
 from scenarios.schema import Scenario
 
 SCENARIO_FILE = "scenario.json"
@@ -256,10 +257,25 @@ def run_processes(
     else:
         plan = bus_plan(scenario, lease_ms=lease_ms)
     specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
+    laws = law_path(scenario)
     for sp in specs:
         sp.delay_s = (delays or {}).get(sp.name, 0.0)
         sp.prefix = [*(wrap or {}).get(sp.name, []), *sp.prefix]
+        sp.extra_env = {**laws, **sp.extra_env}
     return supervise(scenario, specs, run_dir, quiet)
+
+
+def law_path(scenario: Scenario) -> dict[str, str]:
+    """The environment that lets the processes import the scenario's own law modules: they read
+    the resolved scenario from the run directory, so the modules beside the scenario's file
+    reach them on ``PYTHONPATH`` (nothing where no law stands there)."""
+    where = law_directory(scenario)
+    if where is None:
+        return {}
+    modules = {r.controller.law.partition(":")[0] for r in scenario.robots}
+    if not any((where / f"{m}.py").is_file() for m in modules):
+        return {}
+    return {"PYTHONPATH": os.pathsep.join(filter(None, [str(where), os.environ.get("PYTHONPATH")]))}
 
 
 def supervise(

@@ -18,7 +18,13 @@ from primitives.errors import (
     ScenarioError,
     TraceError,
 )
-from primitives.geometry import rotate, rotate_back, wrap_angle
+from primitives.geometry import (
+    front_point_velocity,
+    rotate,
+    rotate_back,
+    velocities_for_front_point,
+    wrap_angle,
+)
 from primitives.integrate import integrate, rk4_step, rk4_unicycle
 from primitives.profiles import Held, Profile, Step
 from primitives.stats import percentile, summary
@@ -36,6 +42,7 @@ __all__ = [
     "ScenarioError",
     "Step",
     "TraceError",
+    "front_point_velocity",
     "integrate",
     "percentile",
     "rk4_step",
@@ -43,5 +50,6 @@ __all__ = [
     "rotate",
     "rotate_back",
     "summary",
+    "velocities_for_front_point",
     "wrap_angle",
 ]

@@ -5,7 +5,10 @@ parameters read against what each law declares, then each law's own check of the
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import sys
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 from primitives.profiles import PROFILE, PROFILE_PARAMS, STEP_PARAMS, Profile, Step
@@ -13,16 +16,45 @@ from scenarios.checker import Checker, join
 from scenarios.schema import ControllerSpec, Scenario
 
 
-def resolve_entry_point(entry: str) -> Any:
-    """Import ``"module:attr"`` and return the attribute."""
+def resolve_entry_point(entry: str, beside: Path | None = None) -> Any:
+    """Import ``"module:attr"`` and return the attribute. A module that is not importable but
+    stands as ``module.py`` in ``beside`` (the scenario file's directory) is loaded from there:
+    a law of the user's next to the scenario that names it."""
     module_name, _, attr = entry.partition(":")
     if not module_name or not attr:
         raise ValueError(f"entry point must look like 'module:Name' (got {entry!r})")
-    module = importlib.import_module(module_name)
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        local = beside / f"{module_name}.py" if beside is not None else None
+        if local is None or "." in module_name or exc.name != module_name or not local.is_file():
+            raise
+        module = _load_beside(module_name, local)
     obj: Any = module
     for part in attr.split("."):
         obj = getattr(obj, part)
     return obj
+
+
+def _load_beside(name: str, path: Path) -> Any:
+    """Import the module ``name`` from ``path`` (once: then it is in ``sys.modules``)."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ModuleNotFoundError(f"cannot load {path}", name=name)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # (before it runs: dataclasses look their module up there)
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
+
+
+def law_directory(scenario: Scenario) -> Path | None:
+    """Where a scenario's own law modules may stand: its file's directory."""
+    source = Path(scenario.source)
+    return source.resolve().parent if source.is_file() else None
 
 
 def read_profile(c: Checker, raw: Any, path: str) -> Profile:
@@ -57,15 +89,18 @@ def read_profile(c: Checker, raw: Any, path: str) -> Profile:
     return Profile(kind, params, tuple(steps))
 
 
-def read_controller(c: Checker, raw: Mapping[str, Any], path: str) -> ControllerSpec:
-    """A robot's ``controller`` table: the law by entry point, its parameters checked against
-    the law's ``PARAMS`` (defaults filled in, profiles read)."""
+def read_controller(
+    c: Checker, raw: Mapping[str, Any], path: str, beside: Path | None = None
+) -> ControllerSpec:
+    """A robot's ``controller`` table: the law by entry point (a module of the user's may stand
+    in ``beside``), its parameters checked against the law's ``PARAMS`` (defaults filled in,
+    profiles read)."""
     law = c.string(raw.get("law"), join(path, "law"))
     params = {k: v for k, v in raw.items() if k != "law"}
     if not law:
         return ControllerSpec(law, params)
     try:
-        cls = resolve_entry_point(law)
+        cls = resolve_entry_point(law, beside)
     except (ImportError, AttributeError, ValueError) as exc:
         c.add(join(path, "law"), f"cannot load {law!r}: {exc}")
         return ControllerSpec(law, params)
@@ -108,7 +143,7 @@ def read_controller(c: Checker, raw: Mapping[str, Any], path: str) -> Controller
 def check_laws(c: Checker, scenario: Scenario) -> None:
     """Let each law check its resolved parameters against the whole scenario."""
     for r in scenario.robots:
-        cls = resolve_entry_point(r.controller.law)
+        cls = resolve_entry_point(r.controller.law, law_directory(scenario))
         check: Callable[[Scenario, str], list[str]] | None = getattr(cls, "check", None)
         if check is not None:
             for p in check(scenario, r.id):

@@ -227,9 +227,10 @@ def test_fmu_robots_and_a_planned_kill_with_restart_in_containers(
 def test_a_user_scenario_and_its_fmus_are_mounted_into_the_containers(
     projects: list[Project], tmp_path: Path, diffdrive_fmu: Path
 ) -> None:
-    """A scenario file of the user's beside its FMU (a relative path), and a second FMU named by
-    an absolute path elsewhere: compose mounts both, read-only, and the robots run on them as in
-    process (the same states and commands; the header names the FMUs' paths as each saw them)."""
+    """A scenario file of the user's with its law module and its FMU beside it (relative paths),
+    and a second FMU named by an absolute path elsewhere: compose mounts them, read-only, and the
+    robots run on them as in process (the same states and commands; the header names the FMUs'
+    paths as each saw them)."""
     p = new_project(projects, tmp_path, "user")
     (p.directory / "models").mkdir()
     shutil.copy(diffdrive_fmu, p.directory / "models" / "diffdrive.fmu")
@@ -246,8 +247,9 @@ def test_a_user_scenario_and_its_fmus_are_mounted_into_the_containers(
         sets += [f'robots.{r}.backend="fmu"', f'robots.{r}.fmu="{fmu}"']
         sets += [f"robots.{r}.fmu_map={fmu_map}"]
         sets += [f"robots.{r}.wheel_radius_m=0.05", f"robots.{r}.half_axle_m=0.5"]
-    mine = p.directory / "mine.toml"
-    mine.write_text((ROOT / "scenarios" / "ch3_consensus.toml").read_text())
+    mine = p.directory / "mine.toml"  # with a law of the user's beside it (examples/)
+    mine.write_text((ROOT / "examples" / "integral_consensus.toml").read_text())
+    shutil.copy(ROOT / "examples" / "my_laws.py", p.directory / "my_laws.py")
     p.file = generate(p.directory, str(mine), sets)
     text = p.file.read_text()
     assert f"{p.directory}:/scenario:ro" in text and "/fmus/r2/other.fmu:ro" in text
@@ -263,6 +265,7 @@ def test_a_user_scenario_and_its_fmus_are_mounted_into_the_containers(
     manifest = json.loads((run_dir / "manifest.json").read_text())
     assert manifest["fmus"]["r1"]["file"] == "/scenario/models/diffdrive.fmu"
     assert manifest["fmus"]["r2"]["file"] == "/fmus/r2/other.fmu"
+    assert manifest["scenario"]["robots"][0]["controller"]["law"] == "my_laws:IntegralConsensus"
 
 
 def test_a_failed_compose_run_exits_non_zero_and_keeps_what_it_wrote(

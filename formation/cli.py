@@ -38,9 +38,10 @@ def cmd_check(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, args.overrides)
     fmus = [r for r in scenario.robots if r.backend == "fmu"]
     if fmus:  # every FMU opened and its mapping checked, every problem at once
-        from plant.fmu import unmapped_parameters, validate_mapping
+        from plant.fmu import unmapped_parameters, validate_instances, validate_mapping
 
-        problems = validate_mapping({r.id: r for r in fmus})
+        by_id = {r.id: r for r in fmus}
+        problems = validate_mapping(by_id) or validate_instances(by_id, scenario.time.substeps)
         if problems:
             raise ScenarioError(problems, scenario.source)
     from agents.check import check_scenario_laws

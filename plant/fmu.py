@@ -546,3 +546,19 @@ def _stepper(fmu: Any, version: str, vr_in: list[int], vr_out: list[int]) -> Any
 
 def validate_mapping(specs: Mapping[str, RobotSpec]) -> list[str]:
     return [p for s in specs.values() if s.backend == "fmu" for p in check_fmu(s)]
+
+
+def validate_instances(specs: Mapping[str, RobotSpec], substeps: int) -> list[str]:
+    """Every problem that shows once each FMU is instantiated and initialised as the run will
+    (a start pose that is not the scenario's, a failing call), for ``formation check``."""
+    problems: list[str] = []
+    for spec in specs.values():
+        if spec.backend != "fmu":
+            continue
+        try:
+            FmuRobot(spec, substeps).close()
+        except ScenarioError as exc:
+            problems += exc.problems
+        except (FmuCallError, PlantError) as exc:
+            problems.append(f"robots.{spec.id}.fmu: {exc}")
+    return problems

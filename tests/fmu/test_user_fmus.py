@@ -166,6 +166,9 @@ def test_an_fmu_starting_elsewhere_than_the_scenario_is_refused(
     assert "robots.r1.fmu_map.initial: not mapped, and diffdrive.fmu starts at (0.2, 0, 0)" in str(
         info.value
     )
+    out = formation("check", "ch3_consensus", *[x for o in sets for x in ("--set", o)])
+    assert out.returncode == 2  # found before any run
+    assert "robots.r1.fmu_map.initial: not mapped, and diffdrive.fmu starts at" in out.stderr
 
 
 def test_inspect_prints_the_variables_and_a_mapping_that_works(

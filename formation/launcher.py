@@ -24,7 +24,7 @@ from typing import Any
 from bus.config import BusConfig
 from formation.launch import RunResult, new_run_id, read_manifest, write_manifest
 from formation.plans import bus_plan, router_plan
-from formation.roles import StopFlag
+from formation.roles import PYTHON, StopFlag
 from scenarios.controllers import law_directory
 from scenarios.schema import Scenario
 
@@ -125,7 +125,7 @@ def launch(
         log = open(sp.log, "wb")  # noqa: SIM115 - the child writes it for its whole life
         stderr = plant_stderr if (sp.role == "plant" and plant_stderr is not None) else log
         procs[sp.name] = subprocess.Popen(
-            [*sp.prefix, sys.executable, "-m", "formation", *sp.args],
+            [*sp.prefix, *PYTHON, "-m", "formation", *sp.args],
             stdout=log,
             stderr=stderr,
             stdin=subprocess.DEVNULL,
@@ -324,6 +324,13 @@ def supervise(
     }
     status = manifest.get("status", "aborted")
     error = manifest.get("error")
+    if stop:  # the user stopped it: what each process said of the others' ends is its echo
+        ticks = manifest.get("timings", {}).get("ticks")
+        at = f" after {ticks} ticks" if ticks is not None else ""
+        manifest["status"], manifest["error"] = "interrupted", f"interrupted by {stop.signal}{at}"
+        manifest["stopped_processes"] = {n: c for n, c in codes.items() if c != 0}
+        write_manifest(run_dir, manifest)
+        return RunResult(run_dir, "interrupted", manifest["error"], manifest)
     if status == "ok" and failed:
         status = "aborted"
         error = "processes exited with errors: " + ", ".join(
@@ -336,8 +343,6 @@ def supervise(
             + ", ".join(f"{n} {c}" for n, c in failed.items())
             + "]"
         )
-    if stop:
-        error = (error or "") + f" (interrupted by {stop.signal})"
     manifest["status"] = status
     manifest["error"] = error
     write_manifest(run_dir, manifest)

@@ -17,7 +17,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Self
@@ -26,6 +25,7 @@ from formation.launch import RunResult, new_run_id, write_manifest
 from formation.launcher import process_specs, supervise, write_scenario_files
 from formation.netemu import hub_address, ip
 from formation.plans import router_plan
+from formation.roles import PYTHON
 from primitives.errors import CosimError
 from scenarios.schema import Scenario
 
@@ -85,7 +85,7 @@ def run_realnet(
     with Namespaces(len(scenario.ids)) as ns:
         emu = subprocess.Popen(
             [
-                sys.executable,
+                *PYTHON,
                 "-m",
                 "formation.netemu",
                 "--hub",

@@ -25,6 +25,10 @@ from bus.keys import run_prefix
 from bus.transport import Node, Transport
 from scenarios.schema import Scenario
 
+# how the project starts a process of its own: -P keeps the working directory off the module path,
+# so that a user's folder named like a package of ours (scenarios/, say) never shadows it
+PYTHON = (sys.executable, "-P")
+
 LINGER_S = 3.0  # how long a finished process keeps serving, so that its last messages leave
 # how long, after the end, a controller or the reference waits for the plant to go
 END_WAIT_S = 120.0
@@ -224,7 +228,7 @@ def supervise_agent(
     stop = StopFlag().install()
     kills = 0
     while True:
-        child = subprocess.Popen([sys.executable, "-m", "formation", *argv])
+        child = subprocess.Popen([*PYTHON, "-m", "formation", *argv])
         stop.wake = functools.partial(child.send_signal, signal.SIGTERM)  # a stop reaches it
         code = child.wait()
         if code != -signal.SIGKILL or kills >= len(plan):

@@ -1,0 +1,73 @@
+"""What a new user trips over: a folder named like one of the project's packages in the working
+directory, Ctrl-C and SIGTERM of a run in one process."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from harness import wait_until
+
+from plant import Trace
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_a_users_scenarios_folder_does_not_shadow_the_project(tmp_path: Path) -> None:
+    """Users keep their files in scenarios/: neither `python -m formation` nor the processes
+    the launcher starts import that folder in place of the project's package."""
+    (tmp_path / "scenarios").mkdir()
+    shutil.copy(ROOT / "scenarios" / "ch3_consensus.toml", tmp_path / "scenarios" / "mine.toml")
+    (tmp_path / "scenarios" / "__init__.py").write_text("raise SystemExit('shadowed')\n")
+    for cmd in (
+        [sys.executable, "-m", "formation", "check", "scenarios/mine.toml"],
+        [
+            sys.executable,
+            "-m",
+            "formation",
+            "run",
+            "scenarios/mine.toml",
+            "--set",
+            "time.duration_s=1",
+            "--quiet",
+            "--no-report",
+            "--out",
+            "run",
+        ],
+    ):
+        out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=120)
+        assert out.returncode == 0, out.stdout + out.stderr
+    assert json.loads((tmp_path / "run" / "manifest.json").read_text())["status"] == "ok"
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_run_in_one_process_stopped_by_a_signal_keeps_its_manifest_and_end(
+    tmp_path: Path, sig: signal.Signals, code: int
+) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "formation", "run", "--layout", "inprocess", "--quiet"]
+        + ["--no-report", "--set", "time.duration_s=6000", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    trace = out / "trace.msgpack"
+    wait_until(lambda: trace.exists() and trace.stat().st_size > 100_000, 60, "ticks")
+    os.killpg(proc.pid, sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["status"] == "interrupted"
+    assert m["error"].startswith(f"interrupted by {sig.name} after "), m["error"]
+    tr = Trace.load(out)
+    assert tr.end is not None and tr.end["status"] == "aborted" and len(tr.t) > 100
+    assert b"Traceback" not in err

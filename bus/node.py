@@ -141,12 +141,13 @@ class NodeBase:
         """Messages received per key (a key that had none is not listed)."""
         return {key: tally.n for key, tally in self._tallies.items() if tally.n}
 
-    def reject(self, key: str, category: str, why: str) -> None:
-        """Count and log a message that is not used."""
+    def reject(self, key: str, category: str, why: str, warn: bool = True) -> None:
+        """Count and log a message that is not used (``warn``: as a warning)."""
         self.rejected[category] += 1
         if len(self.reject_examples) < MAX_EXAMPLES:
             self.reject_examples.append(f"{key}: {why}")
-        log.warning("%s ignored a message on %s (%s): %s", self.name, key, category, why)
+        if warn:
+            log.warning("%s ignored a message on %s (%s): %s", self.name, key, category, why)
 
     # --- tokens --------------------------------------------------------------------
     def watch_tokens(self) -> None:

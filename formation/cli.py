@@ -12,11 +12,13 @@ Exit status: 0 on success, 1 when a run fails, 2 on bad input (scenario, flags, 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -87,7 +89,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     if args.layout == "inprocess":
-        result = run_inprocess(scenario, run_dir, progress=progress, run_id=run_id)
+        try:
+            with _signals_interrupt():
+                result = run_inprocess(scenario, run_dir, progress=progress, run_id=run_id)
+        except KeyboardInterrupt as exc:
+            from formation.launch import RunResult, read_manifest
+
+            manifest = read_manifest(run_dir)
+            result = RunResult(run_dir, "interrupted", manifest.get("error"), manifest)
+            if not manifest:
+                print(f"formation run: interrupted ({getattr(exc, 'signal', 'SIGINT')})")
+                return 130
     else:
         from formation.launcher import run_processes
 
@@ -104,6 +116,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     return _after_run(result, args)
 
 
+@contextlib.contextmanager
+def _signals_interrupt() -> Iterator[None]:
+    """SIGTERM raises ``Interrupted`` in this process (as Ctrl-C raises KeyboardInterrupt), so
+    that a run in this process ends its trace and writes its manifest either way."""
+    from formation.launch import Interrupted
+
+    def handler(signum: int, frame: Any) -> None:
+        raise Interrupted(signal.Signals(signum).name)
+
+    before = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
 def _after_run(result: Any, args: argparse.Namespace) -> int:
     """Report a finished run (unless --no-report); its exit status."""
     if not args.no_report:
@@ -111,6 +139,9 @@ def _after_run(result: Any, args: argparse.Namespace) -> int:
             _report([result.run_dir], None, show=True)
         except TraceError as exc:
             print(f"no report: {exc}", file=sys.stderr)
+    if result.status == "interrupted":  # as a shell reports a signal: 128 + its number
+        print(f"formation {args.command}: {result.error}; run directory: {result.run_dir}")
+        return 143 if "SIGTERM" in (result.error or "") else 130
     if not result.ok:
         print(f"formation {args.command}: FAILED: {result.error}", file=sys.stderr)
         return 1

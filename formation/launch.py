@@ -238,6 +238,7 @@ def run_inprocess(
             start(fresh)
 
     kills: dict[str, int] = {}
+    interrupted: str | None = None
     try:
         for node in list(nodes):
             start(node)
@@ -255,13 +256,33 @@ def run_inprocess(
             if failed:
                 plant.status = "aborted"
                 plant.error = "; ".join(failed)
+    except (
+        KeyboardInterrupt
+    ) as exc:  # Ctrl-C (or Interrupted): the trace ends, the manifest says so
+        interrupted = (
+            f"interrupted by {getattr(exc, 'signal', 'SIGINT')} after {max(plant.k, 0)} ticks"
+        )
+        plant.abort(interrupted)
+        raise
     finally:
         for ep in endpoints:
             ep.close()
         plant.close()
+        if interrupted is not None:
+            manifest = plant_manifest(plant, scenario, "inprocess", run_id, prefix)
+            manifest["status"], manifest["error"] = "interrupted", interrupted
+            write_manifest(run_dir, manifest)
     manifest = plant_manifest(plant, scenario, "inprocess", run_id, prefix)
     write_manifest(run_dir, manifest)
     return RunResult(run_dir, plant.status, plant.error, manifest)
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop signal (SIGTERM) raised in a run in this process, as Ctrl-C raises SIGINT."""
+
+    def __init__(self, signal: str) -> None:
+        super().__init__(signal)
+        self.signal = signal
 
 
 def raise_for_status(result: RunResult) -> None:

@@ -240,6 +240,9 @@ class PlantNode(NodeBase):
         self._try_close()
 
     def _unexpected(self, key: str, what: str) -> None:
+        if self.phase == "done":  # still in flight when the run ended: counted, not a warning
+            self.reject(key, "after the end", f"{what} after tick {self.k}", warn=False)
+            return
         self.reject(key, "unexpected", f"{what} while at tick {self.k}")
 
     def _try_close(self) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -174,9 +175,13 @@ def test_sigint_to_formation_run_stops_every_process_and_leaves_a_readable_trace
     )
     os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C does: the whole foreground group
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 1, err
+    assert proc.returncode == 130, err  # 128 + SIGINT, as a shell reports it
+    assert b"WARNING" not in err and not any(
+        b"WARNING" in f.read_bytes() for f in (out / "logs").iterdir()
+    )
     m = json.loads((out / "manifest.json").read_text())
-    assert m["status"] == "aborted" and "SIGINT" in (m["error"] or ""), m["error"]
+    assert m["status"] == "interrupted", m["error"]
+    assert re.fullmatch(r"interrupted by SIGINT after \d+ ticks", m["error"]), m["error"]
     for p in m["launcher"]["processes"]:
         with pytest.raises(ProcessLookupError):
             os.kill(p["pid"], 0)

@@ -52,6 +52,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     if problems:
         raise ScenarioError(problems, scenario.source)
     print(json.dumps(scenario.to_dict(), indent=2))
+    for n in scenario.notes:
+        print(f"note: {n}")
     for r in fmus:
         free = unmapped_parameters(r)
         if free:
@@ -75,6 +77,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
+    for n in scenario.notes:
+        print(f"note: {n}", file=sys.stderr)
     if args.tls is not None:
         from formation.security import tls_problems
 

@@ -70,16 +70,22 @@ def _command_fields(model: str) -> list[str]:
     return ["v", "w"] if model == "kinematic" else ["tau_r", "tau_l"]
 
 
-def make_plant(
-    scenario: Scenario, run_id: str, prefix: str, run_dir: Path, progress: ProgressFn | None
-) -> PlantNode:
-    """The plant node with its backends and trace writer (FMUs checked first, all at once)."""
+def check_fmus(scenario: Scenario) -> None:
+    """Every problem of the scenario's FMUs and their mappings, at once (before anything of a
+    run is written)."""
     if any(r.backend == "fmu" for r in scenario.robots):
         from plant.fmu import validate_mapping
 
         problems = validate_mapping({r.id: r for r in scenario.robots})
         if problems:
             raise ScenarioError(problems, scenario.source)
+
+
+def make_plant(
+    scenario: Scenario, run_id: str, prefix: str, run_dir: Path, progress: ProgressFn | None
+) -> PlantNode:
+    """The plant node with its backends and trace writer (FMUs checked first, all at once)."""
+    check_fmus(scenario)
     backends = {r.id: make_backend(r, scenario.time.substeps) for r in scenario.robots}
     writer = TraceWriter(run_dir / TRACE_FILE, trace_header(scenario))
     return PlantNode(scenario, run_id, prefix, backends, writer, progress=progress)
@@ -209,6 +215,7 @@ def run_inprocess(
     run_id = run_id or new_run_id()
     prefix = run_prefix(run_id)
     run_dir = run_dir or default_run_dir(scenario, run_id)
+    check_fmus(scenario)  # (no run directory for a run that cannot start)
     run_dir.mkdir(parents=True, exist_ok=True)
     bus = InMemoryBus()
     plant = make_plant(scenario, run_id, prefix, run_dir, progress)

@@ -22,7 +22,13 @@ from pathlib import Path
 from typing import Any
 
 from bus.config import BusConfig
-from formation.launch import RunResult, new_run_id, read_manifest, write_manifest
+from formation.launch import (
+    RunResult,
+    check_fmus,
+    new_run_id,
+    read_manifest,
+    write_manifest,
+)
 from formation.plans import bus_plan, router_plan
 from formation.roles import PYTHON, StopFlag
 from scenarios.controllers import law_directory
@@ -243,6 +249,7 @@ def run_processes(
     them under a command (a profiler: ``{"agent-r5": ["valgrind", "--tool=callgrind"]}``).
     """
     run_id = run_id or new_run_id()
+    check_fmus(scenario)  # (no run directory for a run that cannot start)
     run_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = write_scenario_files(scenario, run_dir)
     if router or auth or tls_dir is not None:

@@ -37,13 +37,28 @@ def _add_run_dir(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("formation-cosim")
+    except metadata.PackageNotFoundError:
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="formation",
         description="Co-simulation of distributed formation control of wheeled robots.",
     )
     parser.add_argument(
-        "--log-level", default="warning", choices=["debug", "info", "warning", "error"]
+        "--log-level",
+        default="warning",
+        choices=["debug", "info", "warning", "error"],
+        help="what the processes log (default warning)",
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"formation-cosim {_version()}", help="its version"
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
@@ -203,7 +218,9 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     q.add_argument("file", type=Path, help="the .fmu file")
 
     p = sub.add_parser("report", help="write figures and summary of one or more runs")
-    p.add_argument("run_dirs", nargs="+", type=Path)
+    p.add_argument(
+        "run_dirs", nargs="+", type=Path, help="run directories (several: compared in one figure)"
+    )
     p.add_argument(
         "--out", type=Path, default=None, help="write here instead of into each run directory"
     )
@@ -226,12 +243,21 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         default=None,
         help="sweep directory (default: runs/sweep-<scenario>-<time>)",
     )
-    p.add_argument("--layout", choices=["inprocess", "processes"], default="inprocess")
+    p.add_argument(
+        "--layout",
+        choices=["inprocess", "processes"],
+        default="inprocess",
+        help="how each run runs (default inprocess: the same results, fastest)",
+    )
     p.add_argument(
         "--workers", type=int, default=None, help="parallel runs (default: the number of cores)"
     )
 
     p = sub.add_parser("export", help="export a trace as CSV and/or Parquet")
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--csv", type=Path, default=None)
-    p.add_argument("--parquet", type=Path, default=None)
+    p.add_argument("run_dir", type=Path, help="the run directory (it holds trace.msgpack)")
+    p.add_argument(
+        "--csv", type=Path, default=None, help="write one row per tick and robot to this file"
+    )
+    p.add_argument(
+        "--parquet", type=Path, default=None, help="write the same table as Parquet to this file"
+    )

@@ -304,7 +304,14 @@ class Trace:
         return cols
 
     def to_pandas(self) -> Any:
-        """The long table (one row per tick and robot) as a pandas DataFrame."""
-        import pandas as pd  # optional; imported only when asked
+        """The long table (one row per tick and robot) as a pandas DataFrame (pandas is the
+        ``pandas`` extra: ``pip install 'formation-cosim[pandas]'``)."""
+        try:
+            import pandas as pd  # optional; imported only when asked
+        except ImportError:
+            raise ImportError(
+                "Trace.to_pandas needs pandas: pip install 'formation-cosim[pandas]' (or use "
+                "to_columns(), a dict of numpy arrays)"
+            ) from None
 
         return pd.DataFrame(self.to_columns())

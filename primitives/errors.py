@@ -32,11 +32,15 @@ class ScenarioError(CosimError, ValueError):
         source: the file (or other origin) the problems refer to.
     """
 
+    SHOWN = 50  # the message lists this many problems, then says how many more there are
+
     def __init__(self, problems: Iterable[str], source: str = "scenario") -> None:
         self.problems: tuple[str, ...] = tuple(problems)
         self.source = source
-        lines = "\n".join(f"  - {p}" for p in self.problems)
+        lines = "\n".join(f"  - {p}" for p in self.problems[: self.SHOWN])
         n = len(self.problems)
+        if n > self.SHOWN:
+            lines += f"\n  ... and {n - self.SHOWN} more (the first {self.SHOWN} are shown)"
         super().__init__(f"{source}: {n} problem{'s' if n != 1 else ''}:\n{lines}")
 
 

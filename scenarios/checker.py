@@ -22,9 +22,19 @@ class Checker:
 
     def __init__(self) -> None:
         self.problems: list[str] = []
+        self.notes: list[str] = []  # what is allowed but worth saying (``formation check``)
+        self._seen: set[str] = set()
+
+    def note(self, path: str, message: str) -> None:
+        self.notes.append(f"{path}: {message}" if path else message)
 
     def add(self, path: str, message: str) -> None:
-        self.problems.append(f"{path}: {message}" if path else message)
+        """Record a problem (once: the same problem found again, for another robot that
+        inherits the same key, is not repeated)."""
+        problem = f"{path}: {message}" if path else message
+        if problem not in self._seen:
+            self._seen.add(problem)
+            self.problems.append(problem)
 
     def table(self, raw: Any, path: str, allowed: set[str] | None) -> dict[str, Any]:
         """A table; with ``allowed``, every other key is a problem."""

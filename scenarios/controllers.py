@@ -90,53 +90,62 @@ def read_profile(c: Checker, raw: Any, path: str) -> Profile:
 
 
 def read_controller(
-    c: Checker, raw: Mapping[str, Any], path: str, beside: Path | None = None
+    c: Checker,
+    raw: Mapping[str, Any],
+    path: str,
+    beside: Path | None = None,
+    inherited: frozenset[str] = frozenset(),
 ) -> ControllerSpec:
     """A robot's ``controller`` table: the law by entry point (a module of the user's may stand
     in ``beside``), its parameters checked against the law's ``PARAMS`` (defaults filled in,
-    profiles read)."""
-    law = c.string(raw.get("law"), join(path, "law"))
+    profiles read). A problem with a key the robot ``inherited`` from the scenario's
+    ``[controller]`` is reported under that table's key (once for all robots)."""
+
+    def at(key: str) -> str:
+        return join("controller", key) if key in inherited else join(path, key)
+
+    law = c.string(raw.get("law"), at("law"))
     params = {k: v for k, v in raw.items() if k != "law"}
     if not law:
         return ControllerSpec(law, params)
     try:
         cls = resolve_entry_point(law, beside)
     except (ImportError, AttributeError, ValueError) as exc:
-        c.add(join(path, "law"), f"cannot load {law!r}: {exc}")
+        c.add(at("law"), f"cannot load {law!r}: {exc}")
         return ControllerSpec(law, params)
     declared: Mapping[str, Any] | None = getattr(cls, "PARAMS", None)
     if declared is None:
-        c.add(join(path, "law"), f"{law!r} is not a controller law (it has no PARAMS)")
+        c.add(at("law"), f"{law!r} is not a controller law (it has no PARAMS)")
         return ControllerSpec(law, params)
     resolved: dict[str, Any] = {}
     for k, v in params.items():
         if k not in declared:
             c.add(
-                join(path, k),
+                at(k),
                 f"unknown parameter of {law} (allowed: {', '.join(sorted(declared))})",
             )
     for k, default in declared.items():
         v = params.get(k)
         if default is PROFILE:
             if v is None:
-                c.add(join(path, k), f"is required by {law} (a number or a profile table)")
+                c.add(at(k), f"is required by {law} (a number or a profile table)")
             else:
-                resolved[k] = v if isinstance(v, Profile) else read_profile(c, v, join(path, k))
+                resolved[k] = v if isinstance(v, Profile) else read_profile(c, v, at(k))
             continue
         if v is None and default is None:
-            c.add(join(path, k), f"is required by {law}")
+            c.add(at(k), f"is required by {law}")
             continue
         if v is None:
             resolved[k] = default
             continue
         if isinstance(default, str) or (default is None and isinstance(v, str)):
-            resolved[k] = c.string(v, join(path, k))
+            resolved[k] = c.string(v, at(k))
         elif isinstance(default, bool):
-            resolved[k] = c.boolean(v, join(path, k), default=default)
+            resolved[k] = c.boolean(v, at(k), default=default)
         elif isinstance(default, int) and not isinstance(default, bool) and isinstance(v, int):
-            resolved[k] = c.integer(v, join(path, k))
+            resolved[k] = c.integer(v, at(k))
         else:
-            resolved[k] = c.number(v, join(path, k))
+            resolved[k] = c.number(v, at(k))
     return ControllerSpec(law, resolved)
 
 

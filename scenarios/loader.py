@@ -14,6 +14,7 @@ Each section has its reader: ``[time]``, ``[graph]``, ``[reference]``, ``[run]``
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -126,7 +127,7 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         check_laws(c, scenario)
     if c.problems:
         raise ScenarioError(c.problems, source)
-    return scenario
+    return dataclasses.replace(scenario, notes=tuple(c.notes)) if c.notes else scenario
 
 
 def _time(c: Checker, raw: Any) -> TimeSpec:
@@ -136,6 +137,12 @@ def _time(c: Checker, raw: Any) -> TimeSpec:
     substeps = c.integer(t.get("substeps"), "time.substeps", minimum=1, default=1)
     if dt > 0 and duration > 0:
         c.on_tick(duration, dt, "time.duration_s")
+        ticks = duration / dt
+        if ticks > MAX_TICKS:
+            c.add("time", f"{ticks:.3g} ticks (duration_s / dt_s): at most {MAX_TICKS:.0e}")
+        elif ticks > LONG_TICKS:
+            hours = ticks / 10_000 / 3600
+            c.note("time", f"{ticks:.3g} ticks: about {hours:.3g} hours at 10,000 ticks/s")
     return TimeSpec(dt, duration, substeps)
 
 
@@ -165,10 +172,16 @@ def _graph(c: Checker, raw: Any, ids: Sequence[str], has_reference: bool) -> Gra
             edges.append((u, v))
     pinned = _pinned(c, g.get("pinned", []), ids)
     ids_ok = len(set(ids)) == len(ids) and all(ids)
-    if len(ids) > 1 and ids_ok:
-        parts = components(ids, edges)
-        if len(parts) > 1:
-            c.add("graph.edges", "graph is not connected; components: " + _sets(parts))
+    parts = components(ids, edges) if len(ids) > 1 and ids_ok else [list(ids)]
+    if len(parts) > 1 and not has_reference:
+        c.add("graph.edges", "graph is not connected; components: " + _sets(parts))
+    elif len(parts) > 1 and not unpinned_components(ids, edges, pinned):
+        # the theory allows it: L + B is positive definite when every component is pinned
+        c.note(
+            "graph.edges",
+            f"the graph has {len(parts)} components ({_sets(parts)}), each with a pinned robot: "
+            "each forms its part of the pattern around the reference on its own",
+        )
     if has_reference and not pinned:
         c.add(
             "graph.pinned",
@@ -259,10 +272,7 @@ def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ())
     """
     p = scenario_path(path)
     source = str(path) if path is not None else str(p)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError([f"cannot read the file: {exc.strerror or exc}"], source) from None
+    text = _read_text(p, path, source)
     try:
         raw = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
@@ -277,6 +287,38 @@ def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ())
     if problems:
         raise ScenarioError(problems, source)
     return scenario
+
+
+LONG_TICKS = 1e7  # a run longer than this gets a note of how long it will take
+MAX_TICKS = 1e10  # and one longer than this is refused (its trace alone would not fit a disk)
+MAX_FILE_BYTES = 16 * 1024 * 1024  # a scenario file larger than this is refused, unread
+
+
+def _read_text(p: Path, asked: str | Path | None, source: str) -> str:
+    """The scenario file's text, or a ScenarioError that says what the path is instead."""
+    if not p.exists():
+        where = f"no such file {str(p.resolve())!r}"
+        if asked is not None and Path(asked).parent == Path(".") and not Path(asked).suffix:
+            names = ", ".join(f.stem for f in shipped_scenarios())
+            where += f", and no shipped scenario named {str(asked)!r} (shipped: {names})"
+        raise ScenarioError([where], source)
+    if not p.is_file():  # a directory, a FIFO, a device: reading it could hang or mislead
+        raise ScenarioError([f"{str(p)!r} is not a regular file"], source)
+    size = p.stat().st_size
+    if size > MAX_FILE_BYTES:
+        limit = MAX_FILE_BYTES >> 20
+        raise ScenarioError(
+            [f"the file is {size / 2**20:.0f} MiB: scenario files above {limit} MiB are refused"],
+            source,
+        )
+    try:
+        return p.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ScenarioError([f"cannot read the file: {exc.strerror or exc}"], source) from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            [f"not UTF-8 text: byte {exc.object[exc.start]:#04x} at offset {exc.start}"], source
+        ) from None
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<resolved>") -> Scenario:

@@ -97,7 +97,13 @@ def _robot(
     offset = None if r.get("offset") is None else c.vector(r.get("offset"), f"{path}.offset", 2)
     iv = c.vector(merged.get("initial_velocity"), f"{path}.initial_velocity", 2, default=(0.0, 0.0))
     own_controller = c.table(merged.get("controller", {}), f"{path}.controller", None)
-    ctrl = read_controller(c, {**controller, **own_controller}, f"{path}.controller", base)
+    ctrl = read_controller(
+        c,
+        {**controller, **own_controller},
+        f"{path}.controller",
+        base,
+        inherited=frozenset(controller) - frozenset(own_controller),
+    )
     fmu = c.string(merged.get("fmu"), f"{path}.fmu", default=f"builtin:{model}")
     if fmu and not fmu.startswith("builtin:") and base is not None:
         fmu = str(base / Path(fmu).expanduser())  # (an absolute path stays as it is)

@@ -215,6 +215,8 @@ class Scenario:
     network: NetworkSpec = field(default_factory=NetworkSpec)
     source: str = "<memory>"
     raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    # what the loader allowed but says (a graph in parts, a run of absurd length)
+    notes: tuple[str, ...] = field(default=(), compare=False, repr=False)
 
     @property
     def ids(self) -> tuple[str, ...]:

@@ -146,3 +146,52 @@ def test_the_link_emulator_names_bad_flags() -> None:
         "--delay-ms must be >= 0 (got -5.0)" in p.stderr
         and "--loss must be in [0, 1) (got 1.0)" in p.stderr
     )
+
+
+def test_version_and_every_option_has_help() -> None:
+    import argparse
+
+    from formation.parser import build_parser
+
+    out = subprocess.run(
+        [sys.executable, "-m", "formation", "--version"], capture_output=True, text=True
+    )
+    assert out.returncode == 0 and out.stdout.startswith("formation-cosim "), out.stderr
+    missing = []
+
+    def walk(parser: argparse.ArgumentParser, name: str) -> None:
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub, p in action.choices.items():
+                    walk(p, f"{name} {sub}")
+            elif action.help is None:
+                missing.append(f"{name}: {action.dest}")
+
+    walk(build_parser(), "formation")
+    assert not missing, missing
+
+
+def test_a_run_whose_fmus_are_refused_writes_no_run_directory(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    for layout in ("inprocess", "processes"):
+        done = subprocess.run(
+            [sys.executable, "-m", "formation", "run", "--layout", layout, "--out", str(out)]
+            + ["--set", 'robots.r1.backend="fmu"', "--set", f'robots.r1.fmu="{tmp_path}/x.fmu"'],
+            capture_output=True,
+            text=True,
+        )
+        assert done.returncode == 2, done.stderr
+        assert "robots.r1.fmu: no such file" in done.stderr
+        assert not out.exists()
+
+
+def test_to_pandas_is_the_long_table(tmp_path: Path) -> None:
+    from formation import run_inprocess
+    from plant import Trace
+    from scenarios import load_scenario
+
+    r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=0.5"]), tmp_path / "r")
+    t = Trace.load(r.run_dir)
+    df = t.to_pandas()
+    assert len(df) == len(t.t) * (len(t.robots) + 1)  # (and the reference)
+    assert list(df.columns) == list(t.to_columns())

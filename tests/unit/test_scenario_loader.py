@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -66,7 +67,24 @@ def test_disconnected_graph(tmp_path: Path) -> None:
     p2 = tmp_path / "v2.toml"
     p2.write_text(p.read_text().replace('["r5", "r6"],', ""))
     probs = problems_of(p2)
-    assert any("graph is not connected" in x and "{r6}" in x for x in probs), probs
+    assert any("no pinned robot in the component {r6}" in x for x in probs), probs
+
+
+def test_a_graph_in_pinned_parts_is_accepted_with_a_note() -> None:
+    """Each component holds a pinned robot: L + B is positive definite, the theory allows it."""
+    s = load_scenario(
+        "ch3_consensus", ['graph.edges=[["r1","r2"],["r2","r3"],["r4","r5"],["r5","r6"]]']
+    )
+    note = (
+        "graph.edges: the graph has 2 components ({r1, r2, r3}; {r4, r5, r6}), each with a "
+        "pinned robot: each forms its part of the pattern around the reference on its own"
+    )
+    assert s.notes == (note,)
+    # without a reference (leader-follower) a graph in parts stays an error
+    assert any(
+        "graph is not connected" in x
+        for x in problems_of("ch2_five", ('graph.edges=[["L","F1"],["F2","F3"]]',))
+    )
 
 
 def test_no_pinned_robot(tmp_path: Path) -> None:
@@ -92,7 +110,7 @@ def test_every_problem_at_once(tmp_path: Path) -> None:
     assert "time.dt_s: must be > 0" in joined
     assert "controller.gamma: unknown parameter" in joined
     assert "graph.pinned: unknown robot 'r77'" in joined
-    assert len(probs) >= 3 + 5  # gamma is reported for every robot that inherits it
+    assert len(probs) == 3  # gamma once, under the key of [controller] where it was written
 
 
 def test_message_names_the_file(tmp_path: Path) -> None:
@@ -109,7 +127,49 @@ def test_not_toml(tmp_path: Path) -> None:
 
 
 def test_missing_file() -> None:
-    assert any("cannot read the file" in x for x in problems_of("/nonexistent/nope.toml"))
+    assert problems_of("/nonexistent/nope.toml") == ("no such file '/nonexistent/nope.toml'",)
+    (named,) = problems_of("ch3_consensu")
+    assert "no shipped scenario named 'ch3_consensu'" in named and "ch3_consensus," in named
+
+
+def test_what_is_not_a_scenario_file_is_named(tmp_path: Path) -> None:
+    fifo = tmp_path / "pipe.toml"
+    os.mkfifo(fifo)
+    assert problems_of(fifo) == (f"{str(fifo)!r} is not a regular file",)  # (and it does not hang)
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes('name = "caf\xe9"\n'.encode("latin-1"))
+    assert problems_of(latin) == ("not UTF-8 text: byte 0xe9 at offset 11",)
+    huge = tmp_path / "huge.toml"
+    with huge.open("wb") as f:
+        f.truncate(17 * 2**20)
+    assert problems_of(huge) == ("the file is 17 MiB: scenario files above 16 MiB are refused",)
+
+
+def test_a_thousand_problems_are_counted_not_all_printed(tmp_path: Path) -> None:
+    junk = "".join(f"unknown_{i} = 1\n" for i in range(1000))
+    p = tmp_path / "junk.toml"
+    p.write_text(junk + BASE.read_text())
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    assert len(info.value.problems) == 1000
+    text = str(info.value)
+    assert text.count("\n  - ") == 50 and "... and 950 more (the first 50 are shown)" in text
+
+
+def test_a_typo_in_the_default_controller_is_reported_once_under_its_key() -> None:
+    assert problems_of("ch3_consensus", ("controller.alpa=2",)) == (
+        "controller.alpa: unknown parameter of agents.laws:SmoothConsensus (allowed: alpha)",
+    )
+    (own,) = problems_of("ch3_consensus", ("robots.r2.controller.alpa=2",))
+    assert own.startswith("robots.r2.controller.alpa: unknown parameter")
+
+
+def test_runs_of_absurd_length() -> None:
+    assert problems_of("ch3_consensus", ("time.duration_s=1e12",)) == (
+        "time: 1e+14 ticks (duration_s / dt_s): at most 1e+10",
+    )
+    s = load_scenario("ch3_consensus", ["time.duration_s=1e6"])
+    assert s.notes == ("time: 1e+08 ticks: about 2.78 hours at 10,000 ticks/s",)
 
 
 def test_a_run_directory_does_not_shadow_a_shipped_scenario(

@@ -3,8 +3,10 @@
     formation sweep ch3_consensus --grid network.delay=0,1,2,5,10 --grid network.loss=0,0.1,0.3 \\
         --seeds 3
 
-Each run is an ordinary run directory under OUT/runs/ (resumable: a run with a summary is not
-run again). OUT/results.csv has one row per run (grid values, seed, metrics); OUT/summary.csv
+Each run is an ordinary run directory under OUT/runs/, named by its grid point and the key of
+its fully resolved scenario (resumable: a complete run of the same scenario is not run again; a
+changed override is a new run). OUT/results.csv has one row per run (grid values, seed, metrics,
+its directory relative to OUT); OUT/summary.csv
 and OUT/summary.md one row per grid point with the mean and standard deviation over seeds;
 OUT/figures/ heatmaps (two grid keys) or curves (one key) of the main metrics.
 Runs go in parallel over the cores (spawned worker processes), in-process layout by default.
@@ -13,12 +15,14 @@ Runs go in parallel over the cores (spawned worker processes), in-process layout
 from __future__ import annotations
 
 import csv
+import hashlib
 import itertools
 import json
 import math
 import multiprocessing as mp
 import os
 import re
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -79,8 +83,20 @@ def points(grid: Sequence[tuple[str, list[str]]], seeds: int | None) -> list[Poi
     return [Point(tuple(c), s) for c in combos for s in seed_list]
 
 
+def scenario_key(scenario: Any) -> str:
+    """What identifies a run: its fully resolved scenario (every default, override and seed),
+    hashed. Each run's directory carries it in its name and in ``sweep-key``: a changed
+    override is a new run in a new directory, never a stale result."""
+    text = json.dumps(scenario.to_dict(), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+KEY_FILE = "sweep-key"  # in each run directory: the key of the scenario it ran
+
+
 def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
-    """Worker: one run (in its own process), its summary and metrics."""
+    """Worker: one run (in its own process), its summary and metrics; a complete run of the
+    same resolved scenario already in ``run_dir`` is reused."""
     scenario_arg, overrides, run_dir, layout = args
     from formation.launch import run_inprocess
     from formation.metrics import summarize, sweep_metrics
@@ -89,8 +105,11 @@ def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
     from scenarios import load_scenario
 
     out = Path(run_dir)
+    scenario = load_scenario(scenario_arg, overrides)
+    key = scenario_key(scenario)
     summary_file = out / SUMMARY_FILE
-    if summary_file.exists():
+    key_file = out / KEY_FILE
+    if summary_file.exists() and key_file.exists() and key_file.read_text().strip() == key:
         summary = json.loads(summary_file.read_text())
         if summary.get("complete"):
             return {
@@ -99,7 +118,8 @@ def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
                 "status": "ok",
                 "cached": True,
             }
-    scenario = load_scenario(scenario_arg, overrides)
+    if out.exists():  # this scenario's run, cut short: start it afresh
+        shutil.rmtree(out)
     if layout == "processes":
         from formation.launcher import run_processes
 
@@ -108,6 +128,7 @@ def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
         result = run_inprocess(scenario, out)
     summary = summarize(Trace.load(out))
     summary_file.write_text(json.dumps(summary, indent=2) + "\n")
+    key_file.write_text(key + "\n")  # last: a run cut short before this is run again
     return {
         "run_dir": run_dir,
         "metrics": sweep_metrics(summary),
@@ -143,10 +164,11 @@ def run_sweep(
     if problems:
         raise ScenarioError(sorted(set(problems)), str(scenario_arg))
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [
-        (str(scenario_arg), [*base_overrides, *p.overrides], str(out / "runs" / p.slug), layout)
-        for p in pts
-    ]
+    jobs = []
+    for p in pts:  # a run's directory is named by its point and its resolved scenario's key
+        overrides = [*base_overrides, *p.overrides]
+        key = scenario_key(load_scenario(scenario_arg, overrides))
+        jobs.append((str(scenario_arg), overrides, str(out / "runs" / f"{p.slug}@{key}"), layout))
     workers = workers or (1 if layout == "processes" else max(1, os.cpu_count() or 1))
     results: list[dict[str, Any]] = [{}] * len(jobs)
     t0 = time.monotonic()
@@ -171,7 +193,7 @@ def run_sweep(
         row: dict[str, Any] = {k: v for k, v in p.values}
         row["seed"] = p.seed
         row["status"] = res["status"]
-        row["run_dir"] = res["run_dir"]
+        row["run_dir"] = str(Path(res["run_dir"]).relative_to(out))  # (the sweep moves whole)
         row.update(res["metrics"])
         rows.append(row)
     summary = summarize_points(rows, [k for k, _ in grid])
@@ -238,6 +260,44 @@ def write_tables(
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
+# a swept key's words and unit, for the figures' axes (others are shown as they are written)
+KEY_LABELS = {
+    "network.delay": "delay (ticks)",
+    "network.delay_s": "delay (s)",
+    "network.loss": "loss probability",
+    "network.range_m": "range (m)",
+    "controller.alpha": "alpha",
+    "time.dt_s": "time step (s)",
+    "seed": "seed",
+}
+# a metric's words, from its name's parts: what it measures, where, its unit
+METRIC_WORDS = {
+    "pattern_m": "pattern error (m)",
+    "centroid_m": "centroid error (m)",
+    "heading_rad": "heading error (rad)",
+    "turn_rate_radps": "turn-rate error (rad/s)",
+    "peak_abs_v_mps": "peak |v| (m/s)",
+    "peak_abs_w_radps": "peak |w| (rad/s)",
+    "decay_rate": "decay rate of the pattern error (1/s)",
+}
+WHERE = {"_final": "final", "_max_last_quarter": "largest in the last quarter"}
+
+
+def axis_label(key: str) -> str:
+    return KEY_LABELS.get(key, key)
+
+
+def metric_label(metric: str) -> str:
+    """``pattern_m_max_last_quarter`` -> ``pattern error (m), largest in the last quarter``."""
+    for suffix, where in WHERE.items():
+        if metric.endswith(suffix) and metric[: -len(suffix)] in METRIC_WORDS:
+            return f"{METRIC_WORDS[metric[: -len(suffix)]]}, {where}"
+    if metric.startswith("settling_") and metric.endswith("_s"):
+        what = METRIC_WORDS.get(metric[len("settling_") : -2] + "_m", metric[9:-2])
+        return f"settling time of the {what.split(' (')[0]} (s)"
+    return METRIC_WORDS.get(metric, metric)
+
+
 def plot_sweep(
     out: Path, summary: Sequence[dict[str, Any]], grid: Sequence[tuple[str, list[str]]]
 ) -> list[Path]:
@@ -264,8 +324,8 @@ def plot_sweep(
             std = [next(r for r in summary if r[k] == v)[f"{m}_std"] for v in vs]
             ax.errorbar(x, mean, yerr=std, marker="o", capsize=3)
             ax.set_xticks(x, vs)
-            ax.set_xlabel(k)
-            ax.set_ylabel(m)
+            ax.set_xlabel(axis_label(k))
+            ax.set_ylabel(metric_label(m))
             if all(v > 0 for v in mean if math.isfinite(v)):
                 ax.set_yscale("log")
             ax.grid(True, lw=0.3)
@@ -286,8 +346,8 @@ def plot_sweep(
             im = ax.imshow(data, origin="lower", aspect="auto", cmap="viridis")
             ax.set_xticks(range(len(v1)), v1)
             ax.set_yticks(range(len(v2)), v2)
-            ax.set_xlabel(k1)
-            ax.set_ylabel(k2)
+            ax.set_xlabel(axis_label(k1))
+            ax.set_ylabel(axis_label(k2))
             for (i, j), val in np.ndenumerate(z):
                 ax.text(
                     j,
@@ -298,8 +358,8 @@ def plot_sweep(
                     color="w",
                     fontsize=8,
                 )
-            fig.colorbar(im, ax=ax, label=("log10 " if data is not z else "") + m)
-            ax.set_title(f"{m} (mean over seeds)")
+            fig.colorbar(im, ax=ax, label=("log10 " if data is not z else "") + metric_label(m))
+            ax.set_title(f"{metric_label(m)} (mean over seeds)")
             fig.tight_layout()
             p = figs / f"heatmap_{m}.png"
             fig.savefig(p, dpi=110)

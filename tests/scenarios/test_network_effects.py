@@ -9,6 +9,7 @@ Ring of six single integrators, linear consensus, gain 1, h = 0.033 s (lambda_ma
 
 from __future__ import annotations
 
+import csv
 import itertools
 import math
 from pathlib import Path
@@ -97,6 +98,20 @@ def test_chapter_3_formation_error_grows_with_the_delay(tmp_path: Path) -> None:
     assert [
         r["pattern_m_max_last_quarter_mean"] for r in again["summary"]
     ] == errors  # resumed: same numbers
+    assert len(list((tmp_path / "sweep" / "runs").iterdir())) == 5  # (nothing run twice)
+    changed = run_sweep(  # another override: new runs, not the stored results
+        "ch3_consensus",
+        ["network.delay=0,1,2,5,10"],
+        None,
+        tmp_path / "sweep",
+        ["time.duration_s=20"],
+        progress=False,
+    )
+    assert [float(r["pattern_m_max_last_quarter_mean"]) for r in changed["summary"]] != errors
+    assert len(list((tmp_path / "sweep" / "runs").iterdir())) == 10
+    with open(tmp_path / "sweep" / "results.csv") as f:
+        listed = [row["run_dir"] for row in csv.DictReader(f)]
+    assert all(not Path(d).is_absolute() and (tmp_path / "sweep" / d).is_dir() for d in listed)
 
 
 def test_range_limit_is_a_disk_graph(run_scenario) -> None:  # type: ignore[no-untyped-def]

@@ -195,3 +195,16 @@ def test_to_pandas_is_the_long_table(tmp_path: Path) -> None:
     df = t.to_pandas()
     assert len(df) == len(t.t) * (len(t.robots) + 1)  # (and the reference)
     assert list(df.columns) == list(t.to_columns())
+
+
+def test_sweep_figures_label_their_axes_in_words_and_units() -> None:
+    from formation.sweep import axis_label, metric_label
+
+    assert axis_label("network.delay") == "delay (ticks)"
+    assert axis_label("controller.beta") == "controller.beta"  # (unknown keys as written)
+    assert metric_label("pattern_m_max_last_quarter") == (
+        "pattern error (m), largest in the last quarter"
+    )
+    assert metric_label("heading_rad_final") == "heading error (rad), final"
+    assert metric_label("settling_pattern_s") == "settling time of the pattern error (s)"
+    assert metric_label("decay_rate") == "decay rate of the pattern error (1/s)"

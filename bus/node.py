@@ -89,6 +89,7 @@ class NodeBase:
         self.name = f"{role}/{ident}" if role != ident else role
         self.transport: Transport | None = None
         self.rejected: Counter[str] = Counter()
+        self.last_rejected: dict[str, str] = {}  # key -> why its last rejected message was
         self._tallies: dict[str, _Tally] = {}  # messages received per key
         self.latency_ns: dict[str, list[int]] = {}  # one-way, per message kind (bounded)
         self.reject_examples: list[str] = []
@@ -144,6 +145,7 @@ class NodeBase:
     def reject(self, key: str, category: str, why: str, warn: bool = True) -> None:
         """Count and log a message that is not used (``warn``: as a warning)."""
         self.rejected[category] += 1
+        self.last_rejected[key] = why
         if len(self.reject_examples) < MAX_EXAMPLES:
             self.reject_examples.append(f"{key}: {why}")
         if warn:

@@ -254,9 +254,15 @@ def run_inprocess(
                 break
         if not plant.finished:
             failed = [f"{n.name}: {n.error}" for n in nodes if n.error]
-            waiting = f"tick {plant.k}" if plant.phase == "running" else plant.phase
+            where = f"tick {plant.k}" if plant.phase == "running" else plant.phase
+            waiting = (
+                f": no usable command from {plant.waiting_for()}"
+                if plant.phase == "running"
+                else ""
+            )
             plant.abort(
-                "the run stalled at " + waiting + (" (" + "; ".join(failed) + ")" if failed else "")
+                f"the run stalled at {where}{waiting}"
+                + (" (" + "; ".join(failed) + ")" if failed else "")
             )
         elif plant.status == "ok":
             failed = [f"{n.name}: {n.error}" for n in nodes if n.error]

@@ -368,7 +368,7 @@ class PlantNode(NodeBase):
         elif self.phase == "running":
             self.abort(
                 f"tick {self.k} missed its deadline of {self.scenario.run.tick_timeout_s:g} s: "
-                f"no command from {self._late()}"
+                f"no usable command from {self._late()}"
             )
         elif self.phase == "ending":
             self._done()
@@ -390,11 +390,21 @@ class PlantNode(NodeBase):
             )
         return "; ".join(parts)
 
+    def waiting_for(self) -> str:
+        """Whose messages the current tick waits for, and why they are not there."""
+        return self._late() if self.phase == "running" else self.phase
+
+    def _why_no_command(self, r: str) -> str:
+        rejected = self.last_rejected.get(self.keys.command(r))
+        if rejected is not None:  # it came, and was refused
+            return f"robot {r} (its command arrived and was rejected: {rejected})"
+        return f"robot {r} ({'late' if ('agent', r) in self.alive else 'gone'})"
+
     def _late(self) -> str:
         """Who the barrier of tick k waits for, and whether their process is there."""
         k = self.k
         late = [r for r in self.ids if not self.commands.holds(r, k) and not self.faults.down(r, k)]
-        parts = [f"robot {r} ({'late' if ('agent', r) in self.alive else 'gone'})" for r in late]
+        parts = [self._why_no_command(r) for r in late]
         if self.has_reference and not self.reference_in.holds("reference", k):
             parts.append(
                 "reference ("

@@ -71,3 +71,20 @@ def test_a_run_in_one_process_stopped_by_a_signal_keeps_its_manifest_and_end(
     tr = Trace.load(out)
     assert tr.end is not None and tr.end["status"] == "aborted" and len(tr.t) > 100
     assert b"Traceback" not in err
+
+
+def test_a_command_that_is_not_finite_is_named_as_rejected(tmp_path: Path) -> None:
+    """A gain that overflows: each agent's command arrives and is refused. The run says so,
+    with the robot, the tick and the value, in both layouts (not "late", not "stalled")."""
+    from formation import run_inprocess, run_processes
+    from scenarios import load_scenario
+
+    s = load_scenario("ch3_consensus", ["controller.alpha=1e308", "run.tick_timeout_s=1"])
+    for run in (run_inprocess, run_processes):
+        r = run(s, tmp_path / run.__name__)
+        assert not r.ok
+        assert "tick 0" in (r.error or "")
+        assert (
+            "robot r1 (its command arrived and was rejected: command: non-finite number in ("
+            in (r.error or "")
+        ), r.error

@@ -138,15 +138,18 @@ def check_controller(law: Any, obs: Observation) -> None:
 def start_observation(scenario: Scenario, robot_id: str) -> Observation:
     """What the robot's law sees at the start: every robot at its initial pose, at rest; a
     pinned robot the reference at its initial pose (moving, so that its terms are exercised)."""
-    states = {r.id: RobotState(*r.initial, 0.0, 0.0) for r in scenario.robots}
-    neighbours = {j: NeighbourState(states[j], 0) for j in scenario.neighbours[robot_id]}
+
+    def state(rid: str) -> RobotState:
+        return RobotState(*scenario.robot(rid).initial, 0.0, 0.0)
+
+    neighbours = {j: NeighbourState(state(j), 0) for j in scenario.neighbours[robot_id]}
     motion = ReferenceMotion(0.0, 0.1, 0.05, 0.0, 0.0, 0)
     reference = None
     if scenario.reference is not None and scenario.is_pinned(robot_id):
         x, y, th = scenario.reference.initial
         reference = ReferenceState(x, y, th, 0.1, 0.05, 0.0, 0.0, 0)
         motion = ReferenceMotion(th, 0.1, 0.05, 0.0, 0.0, 0)
-    return Observation(0, 0.0, states[robot_id], neighbours, reference, motion)
+    return Observation(0, 0.0, state(robot_id), neighbours, reference, motion)
 
 
 def check_scenario_laws(scenario: Scenario) -> list[str]:

@@ -39,13 +39,15 @@ class _ConsensusGeometry:
 
 
 def _consensus_geometry(scenario: Scenario, robot_id: str) -> _ConsensusGeometry:
-    offsets = {r.id: r.offset or (0.0, 0.0) for r in scenario.robots}
+    def offset(rid: str) -> tuple[float, float]:
+        return scenario.robot(rid).offset or (0.0, 0.0)
+
     d = LawParams(scenario, robot_id).physical("d_m", 0.0)
     ref_d = scenario.reference.d_m if scenario.reference is not None else d
     return _ConsensusGeometry(
         d_m=d,
-        offset=offsets[robot_id],
-        neighbour_offsets={j: offsets[j] for j in scenario.neighbours[robot_id]},
+        offset=offset(robot_id),
+        neighbour_offsets={j: offset(j) for j in scenario.neighbours[robot_id]},
         pinned=scenario.is_pinned(robot_id),
         reference_d_m=ref_d,
     )
@@ -58,7 +60,10 @@ def _check_consensus(scenario: Scenario, robot_id: str, model: str = "kinematic"
     if scenario.robot(robot_id).model != model:
         drives = "(v, w)" if model == "kinematic" else "wheel torques"
         problems.append(f"this consensus law drives {drives}: model must be {model!r}")
-    missing = [r.id for r in scenario.robots if r.offset is None]
+    # (its own slot and its neighbours', the ones it uses: a check per robot stays small)
+    missing = [
+        j for j in (robot_id, *scenario.neighbours[robot_id]) if scenario.robot(j).offset is None
+    ]
     if missing:
         problems.append(f"every robot needs a formation offset; missing for {', '.join(missing)}")
     return problems

@@ -39,15 +39,15 @@ class IntegralConsensus:
     def build(cls, scenario: Scenario, robot_id: str) -> IntegralConsensus:
         """Everything the law needs, read once: its parameters, its slot, its neighbours'."""
         p = LawParams(scenario, robot_id)
-        offsets = {r.id: r.offset or (0.0, 0.0) for r in scenario.robots}
+        slot = {j: scenario.robot(j).offset or (0.0, 0.0) for j in scenario.neighbours[robot_id]}
         return cls(
             alpha=p.number("alpha"),
             k_i=p.number("k_i"),
             dt_s=scenario.time.dt_s,
             d_m=p.physical("d_m"),
             reference_d_m=scenario.reference.d_m if scenario.reference else p.physical("d_m"),
-            offset=offsets[robot_id],
-            neighbour_offsets={j: offsets[j] for j in scenario.neighbours[robot_id]},
+            offset=scenario.robot(robot_id).offset or (0.0, 0.0),
+            neighbour_offsets=slot,
             pinned=scenario.is_pinned(robot_id),
         )
 

@@ -60,9 +60,11 @@ def cmd_check(args: argparse.Namespace) -> int:
             listed = ", ".join(f"{k} = {v}" for k, v in free.items())
             print(f"robot {r.id}: parameters of its FMU nothing maps (they keep these): {listed}")
     sp = graphs.spectra(scenario.ids, scenario.graph.edges, scenario.graph.pinned)
-    print("eigenvalues of L:     " + " ".join(f"{x:.4f}" for x in sp.laplacian))
+    some = len(scenario.ids) > graphs.DENSE_MAX  # (then the two smallest and the largest)
+    label = "extreme eigenvalues" if some else "eigenvalues"
+    print(f"{label} of L:     " + " ".join(f"{x:.4f}" for x in sp.laplacian))
     if scenario.graph.pinned:
-        print("eigenvalues of L + B: " + " ".join(f"{x:.4f}" for x in sp.h))
+        print(f"{label} of L + B: " + " ".join(f"{x:.4f}" for x in sp.h))
         print(f"lambda_min(L + B) = {sp.lambda_min_h:.4f}")
     print(
         f"{scenario.source}: OK ({len(scenario.robots)} robots, {scenario.time.ticks} ticks of "

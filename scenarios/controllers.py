@@ -112,10 +112,12 @@ def read_controller(
         cls = resolve_entry_point(law, beside)
     except (ImportError, AttributeError, ValueError) as exc:
         c.add(at("law"), f"cannot load {law!r}: {exc}")
+        _check_without_the_law(c, params, at)
         return ControllerSpec(law, params)
     declared: Mapping[str, Any] | None = getattr(cls, "PARAMS", None)
     if declared is None:
         c.add(at("law"), f"{law!r} is not a controller law (it has no PARAMS)")
+        _check_without_the_law(c, params, at)
         return ControllerSpec(law, params)
     resolved: dict[str, Any] = {}
     for k, v in params.items():
@@ -147,6 +149,14 @@ def read_controller(
         else:
             resolved[k] = c.number(v, at(k))
     return ControllerSpec(law, resolved)
+
+
+def _check_without_the_law(c: Checker, params: Mapping[str, Any], at: Callable[[str], str]) -> None:
+    """What can be said of parameters whose law is unknown: a number must be finite (so that a
+    bad law does not hide a bad gain)."""
+    for k, v in params.items():
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            c.number(v, at(k))
 
 
 def check_laws(c: Checker, scenario: Scenario) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import numpy as np
@@ -92,13 +92,21 @@ class GraphSpectra:
         return self.h[-1] if self.h else 0.0
 
 
+DENSE_MAX = 2000  # above this many robots the spectra are computed sparse, the extremes only
+
+
 def spectra(
     ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]
 ) -> GraphSpectra:
-    """Eigenvalues of L and of L + B (symmetric, so real)."""
+    """Eigenvalues of L and of L + B (symmetric, so real): all of them up to ``DENSE_MAX``
+    robots; above, only the two smallest and the largest of each (sparse: memory in the number
+    of edges, not robots squared)."""
     import numpy as np
 
     edges = list(edges)
+    pinned = list(pinned)
+    if len(ids) > DENSE_MAX:
+        return _sparse_spectra(ids, edges, pinned)
     a = adjacency(ids, edges)
     lap = laplacian(a)
     h = lap + pinning(ids, pinned)
@@ -106,6 +114,32 @@ def spectra(
         laplacian=tuple(float(x) for x in np.linalg.eigvalsh(lap)),
         h=tuple(float(x) for x in np.linalg.eigvalsh(h)),
     )
+
+
+def _sparse_spectra(
+    ids: Sequence[str], edges: Sequence[tuple[str, str]], pinned: Sequence[str]
+) -> GraphSpectra:
+    import numpy as np
+    import scipy.sparse as sp  # type: ignore[import-untyped]
+    from scipy.sparse.linalg import eigsh  # type: ignore[import-untyped]
+
+    index = {r: i for i, r in enumerate(ids)}
+    n = len(ids)
+    rows = [index[u] for u, v in edges] + [index[v] for u, v in edges]
+    cols = [index[v] for u, v in edges] + [index[u] for u, v in edges]
+    adj = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    lap = sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj
+    b = np.zeros(n)
+    b[[index[r] for r in pinned]] = 1.0
+    h = (lap + sp.diags(b)).tocsc()
+
+    def extremes(m: Any) -> tuple[float, ...]:
+        # the smallest by shift-invert just below zero (m + 1e-6 I is positive definite)
+        low = eigsh(m, k=2, sigma=-1e-6, which="LM", return_eigenvectors=False)
+        high = eigsh(m, k=1, which="LA", return_eigenvectors=False, tol=1e-6)
+        return tuple(sorted(float(x) for x in (*low, *high)))
+
+    return GraphSpectra(laplacian=extremes(lap.tocsc()), h=extremes(h) if pinned else ())
 
 
 def neighbours(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> dict[str, tuple[str, ...]]:

@@ -152,6 +152,8 @@ def _graph(c: Checker, raw: Any, ids: Sequence[str], has_reference: bool) -> Gra
     with a reference, a pinned robot in every component (lambda_min(L + B) > 0)."""
     g = c.table(raw, "graph", {"edges", "pinned"})
     edges: list[tuple[str, str]] = []
+    seen: set[frozenset[str]] = set()
+    known = set(ids)
     raw_edges = g.get("edges", [])
     if not isinstance(raw_edges, list):
         c.add("graph.edges", "must be a list of [id, id] pairs")
@@ -161,14 +163,15 @@ def _graph(c: Checker, raw: Any, ids: Sequence[str], has_reference: bool) -> Gra
             c.add(f"graph.edges[{i}]", f"must be a pair of robot ids (got {e!r})")
             continue
         u, v = e
-        bad = [x for x in (u, v) if x not in ids]
+        bad = [x for x in (u, v) if x not in known]
         for x in bad:
             c.add(f"graph.edges[{i}]", f"unknown robot {x!r} (robots: {', '.join(ids)})")
         if u == v:
             c.add(f"graph.edges[{i}]", f"self-loop on {u!r}")
-        elif not bad and ((u, v) in edges or (v, u) in edges):
+        elif not bad and frozenset((u, v)) in seen:
             c.add(f"graph.edges[{i}]", f"duplicate edge {u}-{v}")
         elif not bad:
+            seen.add(frozenset((u, v)))
             edges.append((u, v))
     pinned = _pinned(c, g.get("pinned", []), ids)
     ids_ok = len(set(ids)) == len(ids) and all(ids)

@@ -7,6 +7,7 @@ slot in the formation (``offset``).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,8 @@ ROBOT_KEYS = {
     "fmu_map",
 }
 RESERVED_IDS = ("reference", "plant")
+# what an id may hold: it becomes a zenoh key segment, a file and a process name, a column
+SAFE_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 WHEELS = ("wheel_radius_m", "half_axle_m")  # kinematic FMU robots with wheel-speed inputs
 ALL_MODEL_PARAMS = frozenset(k for spec in MODEL_PARAMS.values() for k in spec)
 # model -> the physical parameters of the other models (an error on a robot of this one)
@@ -68,10 +71,18 @@ def _robot(
 ) -> RobotSpec:
     r = c.table(raw, path, ROBOT_KEYS | ALL_MODEL_PARAMS)
     rid = c.string(r.get("id"), f"{path}.id")
+    listed = path  # robots[i]: where an id that cannot be a key is named
     if rid:
         path = f"robots.{rid}"
-        if rid in RESERVED_IDS or any(ch in rid for ch in "/* "):
-            c.add(f"{path}.id", "must not be 'reference' or 'plant' nor contain '/', '*' or spaces")
+        if rid in RESERVED_IDS:
+            c.add(f"{path}.id", "must not be 'reference' or 'plant' (the other roles' names)")
+        elif not SAFE_ID.fullmatch(rid):
+            shown = rid.encode("unicode_escape").decode("ascii")  # (what cannot be seen, shown)
+            c.add(
+                f"{listed}.id",
+                f"'{shown}': ids are zenoh key segments and file names: use 1 to 32 of A-Z, a-z, "
+                "0-9, '_' and '-'",
+            )
     merged = {**defaults, **r}
     model = c.string(
         merged.get("model"), f"{path}.model", default="kinematic", choices=tuple(MODEL_PARAMS)

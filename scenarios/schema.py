@@ -7,6 +7,7 @@ and nowhere else (the network's in ``bus.links``, the profiles' in ``primitives.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -218,17 +219,22 @@ class Scenario:
     # what the loader allowed but says (a graph in parts, a run of absurd length)
     notes: tuple[str, ...] = field(default=(), compare=False, repr=False)
 
-    @property
+    # derived once (a scenario is immutable): laws and checks ask for them per robot
+    @functools.cached_property
     def ids(self) -> tuple[str, ...]:
         return tuple(r.id for r in self.robots)
 
-    def robot(self, robot_id: str) -> RobotSpec:
+    @functools.cached_property
+    def _by_id(self) -> Mapping[str, RobotSpec]:
+        by_id: dict[str, RobotSpec] = {}
         for r in self.robots:
-            if r.id == robot_id:
-                return r
-        raise KeyError(robot_id)
+            by_id.setdefault(r.id, r)  # (the first, where a bad file repeats an id)
+        return by_id
 
-    @property
+    def robot(self, robot_id: str) -> RobotSpec:
+        return self._by_id[robot_id]
+
+    @functools.cached_property
     def neighbours(self) -> Mapping[str, tuple[str, ...]]:
         return graph_neighbours(self.ids, self.graph.edges)
 

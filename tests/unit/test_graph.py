@@ -65,3 +65,18 @@ def test_pinning_coverage_agrees_with_the_spectrum_of_h() -> None:
         assert sum(abs(x) < 1e-9 for x in graphs.spectra(ids, edges, pinned).laplacian) == len(
             comps
         )
+
+
+def test_large_graphs_are_computed_sparse_and_agree_with_dense(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Above DENSE_MAX robots the spectra are the extremes from sparse methods (memory in the
+    edges, not robots squared): on a ring of 300 pinned at one robot they match the dense ones."""
+    n = 300
+    ids = [f"r{i}" for i in range(n)]
+    edges = [(ids[i], ids[(i + 1) % n]) for i in range(n)]
+    dense = graphs.spectra(ids, edges, ["r0"])
+    monkeypatch.setattr(graphs, "DENSE_MAX", 100)
+    sparse = graphs.spectra(ids, edges, ["r0"])
+    assert len(sparse.h) == 3 and len(dense.h) == n
+    for got, want in zip(sparse.h, (dense.h[0], dense.h[1], dense.h[-1])):
+        assert abs(got - want) < 1e-6 * max(1.0, want)
+    assert abs(sparse.laplacian[1] - dense.laplacian[1]) < 1e-9

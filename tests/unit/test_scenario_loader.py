@@ -343,3 +343,21 @@ def test_free_running_is_for_real_processes() -> None:
 
     with pytest.raises(ScenarioError, match="needs real processes"):
         run_inprocess(load_scenario("ch3_consensus", ["run.clock=wall", "time.duration_s=1"]))
+
+
+def test_ids_are_a_safe_stated_character_set() -> None:
+    """Ids become zenoh key segments and file names: what cannot be seen is shown escaped."""
+    for bad, shown in (("r\u00f6", "r\\xf6"), ("r3\u200b", "r3\\u200b"), ("a/b", "a/b")):
+        probs = problems_of("ch3_consensus", (f'robots.r3.id="{bad}"',))
+        assert (
+            f"robots[2].id: '{shown}': ids are zenoh key segments and file names: use 1 to 32 of "
+            "A-Z, a-z, 0-9, '_' and '-'"
+        ) in probs, probs
+
+
+def test_a_law_that_cannot_load_does_not_hide_a_bad_gain() -> None:
+    probs = problems_of("ch3_consensus", ('controller.law="nope:X"', "controller.alpha=inf"))
+    assert probs == (
+        "controller.law: cannot load 'nope:X': No module named 'nope'",
+        "controller.alpha: must be finite (got inf)",
+    )

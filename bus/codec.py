@@ -44,7 +44,7 @@ from bus.messages import (
     Shared,
 )
 from primitives.errors import DecodeError
-from primitives.stats import summary
+from primitives.stats import Histogram
 
 MAX_PAYLOAD: Final = 1 << 20
 MAX_TELEMETRY: Final = 256
@@ -326,13 +326,9 @@ def _short(x: Any) -> str:
     return s if len(s) <= 60 else s[:57] + "..."
 
 
-def latency_summary(samples_ns: Mapping[str, list[int]]) -> dict[str, dict[str, float]]:
-    """p50/p99/max one-way latency (ms) per message kind, from receive-minus-send samples."""
-    return {
-        kind: {"n": len(xs), **summary([x / 1e6 for x in xs])}
-        for kind, xs in samples_ns.items()
-        if xs
-    }
+def latency_summary(samples_ns: Mapping[str, Histogram]) -> dict[str, dict[str, float]]:
+    """p50/p99/max one-way latency (ms) per message kind, from receive-minus-send times."""
+    return {kind: h.summary(1e-6) for kind, h in samples_ns.items() if h.n}
 
 
 def counters_summary(counts: Mapping[str, int]) -> str:

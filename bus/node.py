@@ -23,11 +23,11 @@ from bus.keys import Keys
 from bus.messages import Info, Message
 from bus.transport import Publisher, Transport
 from primitives.errors import DecodeError
+from primitives.stats import Histogram
 
 log = logging.getLogger("formation.bus")
 
 MAX_EXAMPLES: Final = 5  # rejected messages quoted in the manifest
-MAX_LATENCY_SAMPLES: Final = 200_000  # one-way latency samples kept per kind
 
 
 _POLICIES = {
@@ -91,7 +91,8 @@ class NodeBase:
         self.rejected: Counter[str] = Counter()
         self.last_rejected: dict[str, str] = {}  # key -> why its last rejected message was
         self._tallies: dict[str, _Tally] = {}  # messages received per key
-        self.latency_ns: dict[str, list[int]] = {}  # one-way, per message kind (bounded)
+        # one-way, per message kind: a histogram, whose memory does not grow with the run
+        self.latency_ns: dict[str, Histogram] = {}
         self.reject_examples: list[str] = []
         self.alive: set[tuple[str, str]] = set()
         self.ready: set[tuple[str, str]] = set()
@@ -111,7 +112,9 @@ class NodeBase:
         assert self.transport is not None
 
         tally = self._tally(key)
-        lat = self.latency_ns.setdefault(kind, [])
+        lat = self.latency_ns.get(kind)
+        if lat is None:
+            lat = self.latency_ns[kind] = Histogram()
         decoder = Decoder(kind, self.run_id, sender)
 
         def on_payload(k: str, payload: bytes) -> None:
@@ -122,8 +125,7 @@ class NodeBase:
             except DecodeError as exc:
                 self.reject(k, exc.category, str(exc))
                 return
-            if len(lat) < MAX_LATENCY_SAMPLES:
-                lat.append(now - sent_ns)
+            lat.add(now - sent_ns)
             handler(msg)
 
         self.transport.subscribe(key, on_payload)

@@ -280,7 +280,7 @@ class PlantNode(NodeBase):
         """Record tick k (states at t_k, commands, telemetry, reference), step, go on."""
         k = self.k
         now = self._clock()
-        self.times.barrier_s.append(now - self.times.tick_started_s)
+        self.times.barrier_ns.add(int((now - self.times.tick_started_s) * 1e9))
         t = k * self.dt
         states = self._truth  # (nothing moved the robots since they were measured for tick k)
         us = [c.u for c in cmds]

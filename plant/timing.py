@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from primitives.stats import summary
+from primitives.stats import Histogram
 
 
 class RunTimes:
@@ -17,7 +17,8 @@ class RunTimes:
         self.start_s: float | None = None  # tick 0 began
         self.end_s: float | None = None
         self.tick_started_s = 0.0
-        self.barrier_s: list[float] = []  # per tick: measurements out -> every command in
+        # per tick: measurements out -> every command in (ns; memory independent of the length)
+        self.barrier_ns = Histogram()
         self.ticks_done = 0
         self.late_ticks = 0  # free-running: ticks that began late (the plant fell behind real time)
         self.last_progress_s = 0.0
@@ -36,5 +37,7 @@ class RunTimes:
             "wall_s": wall,
             "start_wait_s": (self.start_s or now_s) - self.created_s,
             "ticks_per_s": self.ticks_done / wall if wall > 0 else 0.0,
-            "barrier_ms": summary([b * 1e3 for b in self.barrier_s], (50, 90, 99)),
+            "barrier_ms": {
+                k: v for k, v in self.barrier_ns.summary(1e-6, (50, 90, 99)).items() if k != "n"
+            },
         }

@@ -27,7 +27,7 @@ from primitives.geometry import (
 )
 from primitives.integrate import integrate, rk4_step, rk4_unicycle
 from primitives.profiles import Held, Profile, Step
-from primitives.stats import percentile, summary
+from primitives.stats import Histogram, percentile, summary
 
 __all__ = [
     "BusError",
@@ -36,6 +36,7 @@ __all__ = [
     "DecodeError",
     "FmuCallError",
     "Held",
+    "Histogram",
     "PlantError",
     "Profile",
     "RunError",

@@ -88,3 +88,34 @@ def test_a_command_that_is_not_finite_is_named_as_rejected(tmp_path: Path) -> No
             "robot r1 (its command arrived and was rejected: command: non-finite number in ("
             in (r.error or "")
         ), r.error
+
+
+def test_a_long_run_in_one_process_does_not_grow_in_memory(tmp_path: Path) -> None:
+    """What a run holds at its end (traced allocations still live): the same for 4,000 and for
+    12,000 ticks, within 50 KB (it grew by 0.7 KB a tick with the latency and barrier samples;
+    a first run of 1,000 ticks fills the caches of the process)."""
+    import tracemalloc
+
+    from formation import run_inprocess
+    from plant.node import PlantNode
+    from scenarios import load_scenario
+
+    held: list[int] = []
+    close = PlantNode.close
+
+    def measured_close(self: PlantNode) -> None:
+        held.append(tracemalloc.get_traced_memory()[0])
+        close(self)
+
+    PlantNode.close = measured_close  # type: ignore[method-assign]
+    try:
+        for ticks in (1000, 4000, 12000):
+            tracemalloc.start()
+            run_inprocess(
+                load_scenario("ch3_consensus", [f"time.duration_s={ticks / 100}"]),
+                tmp_path / str(ticks),
+            )
+            tracemalloc.stop()
+    finally:
+        PlantNode.close = close  # type: ignore[method-assign]
+    assert abs(held[2] - held[1]) < 50_000, held

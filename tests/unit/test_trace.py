@@ -120,3 +120,27 @@ def test_sigkill_mid_run_leaves_a_readable_trace(tmp_path: Path) -> None:
     assert 100 < len(tr.t) < 6001
     assert not tr.complete
     assert (tr.tick == range(len(tr.t))).all()
+
+
+def test_the_latency_histogram_is_close_and_constant_in_size() -> None:
+    """Latency figures come from a histogram (16 bins a power of two): within 6.25 % of the
+    exact percentiles, the exact count and maximum, and no bigger after a million values."""
+    import random
+
+    from primitives import Histogram, summary
+
+    rng = random.Random(7)
+    values = [int(rng.lognormvariate(11, 1.2)) for _ in range(20_000)]
+    h = Histogram()
+    for v in values:
+        h.add(v)
+    exact = summary(values)
+    got = h.summary()
+    assert got["n"] == len(values) and got["max"] == exact["max"]
+    for q in ("p50", "p99"):
+        assert abs(got[q] - exact[q]) <= 0.0625 * exact[q], (q, got[q], exact[q])
+    bins = len(h.bins)
+    for _ in range(1_000_000 // 20_000):
+        for v in values:
+            h.add(v)
+    assert len(h.bins) == bins and h.n == 1_020_000

@@ -38,6 +38,6 @@ class RunTimes:
             "start_wait_s": (self.start_s or now_s) - self.created_s,
             "ticks_per_s": self.ticks_done / wall if wall > 0 else 0.0,
             "barrier_ms": {
-                k: v for k, v in self.barrier_ns.summary(1e-6, (50, 90, 99)).items() if k != "n"
+                k: v for k, v in self.barrier_ns.summary(1e6, (50, 90, 99)).items() if k != "n"
             },
         }

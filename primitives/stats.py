@@ -62,10 +62,10 @@ class Histogram:
                 return min(self._middle(b), float(self.max))
         return float(self.max)
 
-    def summary(self, scale: float = 1.0, ps: Iterable[float] = (50, 99)) -> dict[str, float]:
-        """``{"n", "p50", "p99", "max"}``, each value multiplied by ``scale``."""
+    def summary(self, unit: float = 1.0, ps: Iterable[float] = (50, 99)) -> dict[str, float]:
+        """``{"n", "p50", "p99", "max"}``, each value divided by ``unit`` (1e6: ns to ms)."""
         return {
             "n": self.n,
-            **{f"p{p:g}": self.percentile(p) * scale for p in ps},
-            "max": self.max * scale,
+            **{f"p{p:g}": self.percentile(p) / unit for p in ps},
+            "max": self.max / unit,
         }

@@ -90,32 +90,36 @@ def test_a_command_that_is_not_finite_is_named_as_rejected(tmp_path: Path) -> No
         ), r.error
 
 
-def test_a_long_run_in_one_process_does_not_grow_in_memory(tmp_path: Path) -> None:
-    """What a run holds at its end (traced allocations still live): the same for 4,000 and for
-    12,000 ticks, within 50 KB (it grew by 0.7 KB a tick with the latency and barrier samples;
-    a first run of 1,000 ticks fills the caches of the process)."""
-    import tracemalloc
+MEMORY_PROBE = """
+import sys, tempfile, tracemalloc
+from pathlib import Path
+from formation.message_path import choose
+choose()
+from formation import run_inprocess
+from plant.node import PlantNode
+from scenarios import load_scenario
+held = []
+close = PlantNode.close
+def measured_close(self):
+    held.append(tracemalloc.get_traced_memory()[0])
+    close(self)
+PlantNode.close = measured_close
+for ticks in (1000, 4000, 12000):
+    tracemalloc.start()
+    s = load_scenario("ch3_consensus", [f"time.duration_s={ticks / 100}"])
+    run_inprocess(s, Path(tempfile.mkdtemp()) / "r")
+    tracemalloc.stop()
+print(held)
+"""
 
-    from formation import run_inprocess
-    from plant.node import PlantNode
-    from scenarios import load_scenario
 
-    held: list[int] = []
-    close = PlantNode.close
-
-    def measured_close(self: PlantNode) -> None:
-        held.append(tracemalloc.get_traced_memory()[0])
-        close(self)
-
-    PlantNode.close = measured_close  # type: ignore[method-assign]
-    try:
-        for ticks in (1000, 4000, 12000):
-            tracemalloc.start()
-            run_inprocess(
-                load_scenario("ch3_consensus", [f"time.duration_s={ticks / 100}"]),
-                tmp_path / str(ticks),
-            )
-            tracemalloc.stop()
-    finally:
-        PlantNode.close = close  # type: ignore[method-assign]
+def test_a_long_run_in_one_process_does_not_grow_in_memory() -> None:
+    """What a run holds at its end (traced allocations still live, in a fresh process): the
+    same for 4,000 and for 12,000 ticks, within 50 KB (it grew by 0.7 KB a tick with the latency
+    and barrier samples; a first run of 1,000 ticks fills the caches of the process)."""
+    out = subprocess.run(
+        [sys.executable, "-c", MEMORY_PROBE], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    held = json.loads(out.stdout)
     assert abs(held[2] - held[1]) < 50_000, held

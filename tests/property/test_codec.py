@@ -164,20 +164,24 @@ def test_random_bytes_never_crash(data: bytes) -> None:
             pass
 
 
-def test_latency_percentiles_are_numpys() -> None:
+def test_latency_figures_are_numpys_within_the_histogram_s_resolution() -> None:
     import random
 
     import numpy as np
 
     from bus.codec import latency_summary
+    from primitives import Histogram
 
     rng = random.Random(3)
     for n in (1, 2, 3, 10, 99, 1000):
         xs = [rng.randrange(10_000, 10_000_000) for _ in range(n)]
-        got = latency_summary({"k": xs})["k"]
+        h = Histogram()
+        for x in xs:
+            h.add(x)
+        got = latency_summary({"k": h})["k"]
         a = np.asarray(xs, dtype=np.float64) / 1e6
         assert got["n"] == n and got["max"] == a.max()
-        assert (
-            abs(got["p50"] - np.percentile(a, 50)) < 1e-12
-            and abs(got["p99"] - np.percentile(a, 99)) < 1e-12
-        )
+        # within a bin (6.25 %) of numpy's, and of the values either side of the rank
+        for q in (50, 99):
+            lo, hi = np.percentile(a, q, method="lower"), np.percentile(a, q, method="higher")
+            assert lo * (1 - 0.0625) <= got[f"p{q}"] <= hi * (1 + 0.0625), (n, q)

@@ -5,7 +5,7 @@ Chapter-3-style runs (a reference and a pattern) get:
   and the followers' centroid path (blue);
 - fig3_5_x.png, fig3_6_y.png: x0 (y0) against the centroid, and the error;
 - fig3_7_headings.png: w_i - w0 and theta_i - theta0;
-- errors.png: pattern, centroid, heading errors on a log scale.
+- errors.png: pattern and centroid errors (m) above the heading error (rad), on log scales.
 Chapter-2-style runs (leader-follower telemetry) get:
 - fig2_3_7_trajectories.png: the paths (the leader's thick), formation snapshots (Figs. 2.3, 2.7);
 - fig2_4_11_tracking_errors.png: e_x, e_y, e_theta, ||p^d - p|| of each follower (Figs. 2.4, 2.11);
@@ -109,14 +109,18 @@ def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
     a1.set_title(f"{label}turn-rate and heading errors (Fig. 3.7)")
     written.append(_save(fig, out / "fig3_7_headings.png"))
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for key, style in (("pattern_m", "C0"), ("centroid_m", "C1"), ("heading_rad", "C2")):
-        ax.semilogy(t, np.maximum(errs[key], 1e-12), color=style, label=key)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("error")
-    ax.grid(True, which="both", lw=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(f"{label}formation errors")
+    # lengths and angles on axes of their own, each named in words with its unit
+    fig, (am, ar) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    am.semilogy(t, np.maximum(errs["pattern_m"], 1e-12), color="C0", label="pattern error")
+    am.semilogy(t, np.maximum(errs["centroid_m"], 1e-12), color="C1", label="centroid error")
+    am.set_ylabel("error [m]")
+    ar.semilogy(t, np.maximum(errs["heading_rad"], 1e-12), color="C2", label="heading error")
+    ar.set_ylabel("error [rad]")
+    ar.set_xlabel("t [s]")
+    for a in (am, ar):
+        a.grid(True, which="both", lw=0.3)
+        a.legend(fontsize=8)
+    am.set_title(f"{label}formation errors")
     written.append(_save(fig, out / "errors.png"))
     return written
 

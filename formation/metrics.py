@@ -6,7 +6,8 @@ Definitions (docs/controllers.md §3.5; front points h_i, pattern offsets p_i, r
 - heading error   e_th(t) = max_i |wrap(theta_i - theta0)|
 - turn-rate error e_w(t) = max_i |w_i - w0|
 - settling time of e below a threshold: the first time after which e stays below it.
-- decay rate: minus the slope of log e_p(t), least squares over a window (default 2-15 s).
+- decay rate: minus the slope of log e_p(t), least squares over the window where it decays
+  exponentially (``exponential_window``: past the start's transient, above the final floor).
 
 Leader-follower runs (ch. 2) use each follower's telemetry ``e_norm`` = ||p^d_j - p_j||.
 """
@@ -53,6 +54,27 @@ def settling_time(t: FloatArray, e: FloatArray, threshold: float) -> float:
         return float(t[0]) if len(t) else math.nan
     i = above[-1] + 1
     return float(t[i]) if i < len(t) else math.nan
+
+
+def exponential_window(t: FloatArray, e: FloatArray) -> tuple[float, float]:
+    """Where ``e`` decays exponentially: from when it has fallen to a tenth of its peak (the
+    start's transient, saturations included, is over) to when it comes within ten times of the
+    floor it ends on (the median of its last tenth), or the end. NaN, NaN where there is no
+    such stretch (an error that does not decay a decade)."""
+    if len(t) < 3 or not np.all(np.isfinite(e)):
+        return math.nan, math.nan
+    peak = int(np.argmax(e))
+    floor = float(np.median(e[int(0.9 * len(e)) :]))
+    after = e[peak:]
+    below = np.nonzero(after <= 0.1 * e[peak])[0]
+    if len(below) == 0:
+        return math.nan, math.nan
+    i0 = peak + int(below[0])
+    near = np.nonzero(e[i0:] <= 10.0 * floor)[0]
+    i1 = i0 + int(near[0]) if len(near) else len(e) - 1
+    if i1 - i0 < 2:
+        return math.nan, math.nan
+    return float(t[i0]), float(t[i1])
 
 
 def decay_rate(t: FloatArray, e: FloatArray, t0: float = 2.0, t1: float = 15.0) -> float:
@@ -121,8 +143,8 @@ def sweep_metrics(summary: dict[str, Any]) -> dict[str, float]:
             out[f"{k}_{section}"] = v
     for k, v in summary.get("settling_s", {}).items():
         out[f"settling_{k.split('<')[0]}_s"] = v
-    if "decay_rate_2_15s" in summary:
-        out["decay_rate"] = summary["decay_rate_2_15s"]
+    if "decay_rate" in summary:
+        out["decay_rate"] = summary["decay_rate"]
     for k, v in summary.get("disagreement", {}).items():
         out[f"disagreement_{k}"] = v
     out["peak_abs_v_mps"] = summary.get("peak_abs_v_mps", math.nan)
@@ -231,7 +253,9 @@ def summarize(trace: Trace) -> dict[str, Any]:
     out["settling_s"] = {f"{k}<{v:g}": settling_time(t, errs[k], v) for k, v in THRESHOLDS.items()}
     lam = lambda_min_h(trace.scenario)
     out["lambda_min_h"] = lam
-    out["decay_rate_2_15s"] = decay_rate(t, errs["pattern_m"])
+    t0, t1 = exponential_window(t, errs["pattern_m"])
+    out["decay_window_s"] = [t0, t1]
+    out["decay_rate"] = decay_rate(t, errs["pattern_m"], t0, t1) if math.isfinite(t0) else math.nan
     ctrl = trace.scenario.get("robots", [{}])[0].get("controller", {})
     if "alpha" in ctrl and math.isfinite(lam):
         out["alpha_lambda_min_h"] = float(ctrl["alpha"]) * lam

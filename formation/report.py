@@ -45,10 +45,17 @@ def summary_table(summary: dict[str, Any]) -> str:
                 f"  {key:<18}{summary['initial'][key]:>12.4g}{summary['final'][key]:>12.3g}"
                 f"{tsx:>12}  (< {thr})"
             )
-        rate = summary.get("decay_rate_2_15s", math.nan)
+        rate = summary.get("decay_rate", math.nan)
+        t0, t1 = summary.get("decay_window_s", [math.nan, math.nan])
         lam = summary.get("alpha_lambda_min_h")
         extra = f" (alpha*lambda_min(L+B) = {lam:.4f})" if lam is not None else ""
-        lines.append(f"  decay rate of the pattern error, 2-15 s: {rate:.4f} 1/s{extra}")
+        if math.isfinite(rate):
+            lines.append(
+                f"  decay rate of the pattern error, fitted over {t0:.1f}-{t1:.1f} s (where it "
+                f"decays exponentially): {rate:.4f} 1/s{extra}"
+            )
+        else:
+            lines.append(f"  decay rate of the pattern error: none (it does not decay){extra}")
     for rid, f in summary.get("followers", {}).items():
         settle = next(v for k, v in f.items() if k.startswith("settling_s"))
         rec = next((v for k, v in f.items() if k.startswith("recovery_s")), None)

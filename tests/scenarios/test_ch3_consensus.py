@@ -101,3 +101,24 @@ def test_summary_reports_the_same_numbers(run_scenario) -> None:  # type: ignore
     assert s["complete"] and s["ticks"] == 2501
     assert within(s["settling_s"]["pattern_m<0.02"], 18.4, 0.1)
     assert s["peak_abs_v_mps"] == pytest.approx(17.0, abs=0.5)  # the spec's warning: up to 17 m/s
+
+
+def test_the_summary_fits_the_decay_where_it_is_exponential(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A slow graph (a path of six pinned at one end): the fitted decay rate is alpha *
+    lambda_min(L + B) within 1 % (a fixed 2-15 s window gave 0.0518 for 0.0581), and the summary
+    says over which window it was fitted; chapter 3 within 2 %."""
+    from formation import run_inprocess, summarize
+    from plant import Trace
+    from scenarios import load_scenario
+
+    path = [
+        'graph.edges=[["r1","r2"],["r2","r3"],["r3","r4"],["r4","r5"],["r5","r6"]]',
+        'graph.pinned=["r1"]',
+        "time.duration_s=150",
+    ]
+    for sets, bound in ((path, 0.01), (["time.duration_s=60"], 0.02)):
+        r = run_inprocess(load_scenario("ch3_consensus", sets), tmp_path / str(len(sets)))
+        s = summarize(Trace.load(r.run_dir))
+        t0, t1 = s["decay_window_s"]
+        assert 0 < t0 < t1 <= 150
+        assert abs(s["decay_rate"] / s["alpha_lambda_min_h"] - 1) < bound, s["decay_rate"]

@@ -125,6 +125,32 @@ class TraceWriter:
             self._f = None
 
 
+def _numbers(x: Any, shape: tuple[int, ...]) -> bool:
+    """``x`` is nested lists of numbers of exactly ``shape``."""
+    if not shape:
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+    return isinstance(x, list) and len(x) == shape[0] and all(_numbers(y, shape[1:]) for y in x)
+
+
+def _sound_tick(r: dict[str, Any], n: int) -> bool:
+    """A tick record as the writer makes it (a damaged one fails here, not in numpy)."""
+    tel = r.get("tel")
+    return (
+        isinstance(r.get("k"), int)
+        and _numbers(r.get("t"), ())
+        and _numbers(r.get("x"), (n, 5))
+        and _numbers(r.get("u"), (n, 2))
+        and (r.get("ref") is None or _numbers(r.get("ref"), (7,)))
+        and isinstance(tel, list)
+        and len(tel) == n
+        and all(
+            isinstance(m, dict)
+            and all(isinstance(k, str) and _numbers(v, ()) for k, v in m.items())
+            for m in tel
+        )
+    )
+
+
 def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
     """Every complete record of a trace file, and a note if the tail was truncated/corrupt."""
     try:
@@ -143,7 +169,13 @@ def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
                 break
             records.append(rec)
             consumed = unpacker.tell()
-    except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError) as exc:
+    except (
+        msgpack.ExtraData,
+        msgpack.FormatError,
+        msgpack.StackError,
+        ValueError,
+        TypeError,
+    ) as exc:
         note = f"corrupt data after byte {consumed}: {type(exc).__name__}; read up to there"
     else:
         if note is None and unpacker.tell() < len(data):
@@ -216,7 +248,19 @@ class Trace:
         header = records[0]
         robots = list(header.get("robots", []))
         n = len(robots)
-        ticks = [r for r in records if r.get("type") == "tick"]
+        ticks: list[dict[str, Any]] = []
+        damaged: list[int] = []  # their positions among the records
+        for i, r in enumerate(records):
+            if r.get("type") != "tick":
+                continue
+            if _sound_tick(r, n):
+                ticks.append(r)
+            else:
+                damaged.append(i)
+        if damaged:
+            shown = ", ".join(map(str, damaged[:10])) + (" ..." if len(damaged) > 10 else "")
+            what = f"{len(damaged)} damaged tick record(s) left out (record {shown})"
+            note = f"{note}; {what}" if note else what
         try:
             k = np.array([r["k"] for r in ticks], dtype=np.int64)
             t = np.array([r["t"] for r in ticks], dtype=np.float64)

@@ -144,3 +144,47 @@ def test_the_latency_histogram_is_close_and_constant_in_size() -> None:
         for v in values:
             h.add(v)
     assert len(h.bins) == bins and h.n == 1_020_000
+
+
+def test_flipped_bits_never_raise_anything_but_a_trace_error(tmp_path: Path) -> None:
+    """Three bits flipped anywhere past the header, 300 times: the reader returns the good
+    records (with a note) or says the file is not a trace, never a traceback."""
+    import random
+
+    from formation import run_inprocess
+    from scenarios import load_scenario
+
+    r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=2"]), tmp_path / "r")
+    data = (r.run_dir / TRACE_FILE).read_bytes()
+    rng = random.Random(1)
+    noted = 0
+    for _ in range(300):
+        b = bytearray(data)
+        for _ in range(3):
+            i = rng.randrange(200, len(b))
+            b[i] ^= 1 << rng.randrange(8)
+        (tmp_path / "x.msgpack").write_bytes(bytes(b))
+        try:
+            t = Trace.load(tmp_path / "x.msgpack")
+        except TraceError:
+            continue
+        noted += t.note is not None
+        assert len(t.t) == t.state.shape[0] == t.command.shape[0]
+    assert noted > 50
+
+
+def test_a_damaged_tick_record_is_left_out_and_named(tmp_path: Path) -> None:
+    from formation import run_inprocess
+    from scenarios import load_scenario
+
+    r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=1"]), tmp_path / "r")
+    path = r.run_dir / TRACE_FILE
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(path.read_bytes())
+    records = list(unpacker)
+    ticks = [i for i, rec in enumerate(records) if rec.get("type") == "tick"]
+    records[ticks[40]]["x"][2] = {"not": "numbers"}  # what a flipped type byte can make
+    path.write_bytes(b"".join(msgpack.packb(rec) for rec in records))
+    t = Trace.load(path)
+    assert len(t.t) == len(ticks) - 1 and 40 not in set(t.tick.tolist())
+    assert t.note == f"1 damaged tick record(s) left out (record {ticks[40]})"

@@ -287,6 +287,17 @@ def cmd_export(args: argparse.Namespace) -> int:
     trace = Trace.load(args.run_dir)
     if trace.note:
         print(f"warning: {trace.note}", file=sys.stderr)
+    if trace.end is None:
+        print(
+            f"warning: the run is incomplete (no end record): {len(trace.t)} ticks exported",
+            file=sys.stderr,
+        )
+    elif trace.end.get("status") != "ok":
+        print(
+            f"warning: the run was {trace.end.get('status')} at tick {trace.end.get('k')}: "
+            f"{trace.end.get('reason')}",
+            file=sys.stderr,
+        )
     if args.csv is not None:
         n = export_csv(trace, args.csv)
         print(f"wrote {n} rows to {args.csv}")

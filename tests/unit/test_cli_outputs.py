@@ -208,3 +208,25 @@ def test_sweep_figures_label_their_axes_in_words_and_units() -> None:
     assert metric_label("heading_rad_final") == "heading error (rad), final"
     assert metric_label("settling_pattern_s") == "settling time of the pattern error (s)"
     assert metric_label("decay_rate") == "decay rate of the pattern error (1/s)"
+
+
+def test_export_says_when_a_run_was_aborted_or_is_incomplete(tmp_path: Path) -> None:
+    from formation import run_inprocess
+    from plant import TRACE_FILE
+    from scenarios import load_scenario
+
+    s = load_scenario("ch3_consensus", ["controller.alpha=1e308", "run.tick_timeout_s=0.5"])
+    r = run_inprocess(s, tmp_path / "aborted")
+    assert not r.ok
+    cmd = [sys.executable, "-m", "formation", "export"]
+    out = subprocess.run(
+        [*cmd, str(r.run_dir), "--csv", str(tmp_path / "a.csv")], capture_output=True, text=True
+    )
+    assert out.returncode == 0 and "warning: the run was aborted at tick 0: " in out.stderr
+    ok = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=1"]), tmp_path / "ok")
+    data = (ok.run_dir / TRACE_FILE).read_bytes()
+    (ok.run_dir / TRACE_FILE).write_bytes(data[: len(data) // 2])  # cut: no end record
+    out = subprocess.run(
+        [*cmd, str(ok.run_dir), "--csv", str(tmp_path / "b.csv")], capture_output=True, text=True
+    )
+    assert out.returncode == 0 and "warning: the run is incomplete (no end record)" in out.stderr

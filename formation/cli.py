@@ -38,12 +38,14 @@ def cmd_check(args: argparse.Namespace) -> int:
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
-    fmus = [r for r in scenario.robots if r.backend == "fmu"]
+    fmus = {r.id: r for r in scenario.robots if r.backend == "fmu"}
+    unmapped: dict[str, dict[str, Any]] = {}
     if fmus:  # every FMU opened and its mapping checked, every problem at once
-        from plant.fmu import unmapped_parameters, validate_instances, validate_mapping
+        from plant.fmu import validate_instances, validate_mapping
 
-        by_id = {r.id: r for r in fmus}
-        problems = validate_mapping(by_id) or validate_instances(by_id, scenario.time.substeps)
+        problems = validate_mapping(fmus)
+        if not problems:
+            problems, unmapped = validate_instances(fmus, scenario.time.substeps)
         if problems:
             raise ScenarioError(problems, scenario.source)
     from agents.check import check_scenario_laws
@@ -54,11 +56,10 @@ def cmd_check(args: argparse.Namespace) -> int:
     print(json.dumps(scenario.to_dict(), indent=2))
     for n in scenario.notes:
         print(f"note: {n}")
-    for r in fmus:
-        free = unmapped_parameters(r)
+    for rid, free in unmapped.items():
         if free:
             listed = ", ".join(f"{k} = {v}" for k, v in free.items())
-            print(f"robot {r.id}: parameters of its FMU nothing maps (they keep these): {listed}")
+            print(f"robot {rid}: parameters of its FMU nothing maps (they keep these): {listed}")
     sp = graphs.spectra(scenario.ids, scenario.graph.edges, scenario.graph.pinned)
     some = len(scenario.ids) > graphs.DENSE_MAX  # (then the two smallest and the largest)
     label = "extreme eigenvalues" if some else "eigenvalues"

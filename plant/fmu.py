@@ -18,7 +18,7 @@ The scenario maps the plant's quantities to FMU variables (``fmu_map``, docs/fmu
 
 Names are resolved to value references once, against the model description, and every problem
 is reported at once (``check_fmu``), together with the FMU's parameters nothing maps (their
-start values hold: ``unmapped_parameters``). Every FMI call goes through one checked place that
+start values hold: ``Resolved.unmapped``). Every FMI call goes through one checked place that
 turns a failure into an ``FmuCallError`` naming the robot, the FMU, the call and the tick. FMI
 camelCase stays in this module.
 """
@@ -111,12 +111,6 @@ class Resolved:
 def check_fmu(spec: RobotSpec) -> list[str]:
     """Every problem of a robot's FMU and mapping, before the run."""
     return inspect_mapping(spec)[1]
-
-
-def unmapped_parameters(spec: RobotSpec) -> dict[str, Any]:
-    """The FMU's parameters that nothing of the scenario sets, with their start values."""
-    resolved = inspect_mapping(spec)[0]
-    return resolved.unmapped if resolved is not None else {}
 
 
 def inspect_mapping(spec: RobotSpec) -> tuple[Resolved | None, list[str]]:
@@ -308,7 +302,7 @@ def describe_velocity(spec: RobotSpec, r: Resolved) -> str:
     """Where the plant's measured v, w of this robot come from (for the manifest)."""
     if r.vr_velocity is not None:
         return "fmu outputs"
-    if r.inputs == ("tau_R", "tau_L") or spec.model == "dynamic":
+    if spec.model == "dynamic":  # (torques: nothing else says how fast it goes)
         return "from the pose over each tick"
     return "commanded"
 
@@ -548,17 +542,25 @@ def validate_mapping(specs: Mapping[str, RobotSpec]) -> list[str]:
     return [p for s in specs.values() if s.backend == "fmu" for p in check_fmu(s)]
 
 
-def validate_instances(specs: Mapping[str, RobotSpec], substeps: int) -> list[str]:
+def validate_instances(
+    specs: Mapping[str, RobotSpec], substeps: int
+) -> tuple[list[str], dict[str, dict[str, Any]]]:
     """Every problem that shows once each FMU is instantiated and initialised as the run will
-    (a start pose that is not the scenario's, a failing call), for ``formation check``."""
+    (a start pose that is not the scenario's, a failing call), and each robot's FMU parameters
+    that nothing maps, with their start values: for ``formation check``."""
     problems: list[str] = []
+    unmapped: dict[str, dict[str, Any]] = {}
     for spec in specs.values():
         if spec.backend != "fmu":
             continue
         try:
-            FmuRobot(spec, substeps).close()
+            robot = FmuRobot(spec, substeps)
         except ScenarioError as exc:
             problems += exc.problems
+            continue
         except (FmuCallError, PlantError) as exc:
             problems.append(f"robots.{spec.id}.fmu: {exc}")
-    return problems
+            continue
+        unmapped[spec.id] = robot.map.unmapped
+        robot.close()
+    return problems, unmapped

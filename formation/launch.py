@@ -61,6 +61,7 @@ def trace_header(scenario: Scenario) -> dict[str, Any]:
         "scenario": scenario.to_dict(),
         "seed": scenario.seed,
         "robots": list(scenario.ids),
+        "ticks": scenario.time.ticks,
         "state_fields": list(STATE_FIELDS),
         "command_fields": {r.id: _command_fields(r.model) for r in scenario.robots},
     }

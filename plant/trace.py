@@ -1,6 +1,8 @@
 """The trace: a msgpack stream written by the plant as the run goes, and its reader.
 
-File ``trace.msgpack`` in the run directory is a sequence of msgpack maps:
+File ``trace.msgpack`` in the run directory is a sequence of msgpack maps, each followed by
+its CRC-32 as a msgpack uint32 (``0xce`` and four bytes, big-endian), so that damage is found
+record by record:
 
 - ``header``: format name and version, the resolved scenario, robot ids, field names;
 - ``tick``: one per tick k: time, every robot's measured state (x, y, theta, v, w) at t_k,
@@ -10,14 +12,17 @@ File ``trace.msgpack`` in the run directory is a sequence of msgpack maps:
 - ``end``: how the run ended (``ok`` or ``aborted`` with the reason).
 
 The writer flushes every ``flush_every`` ticks (10) and on every other record, so a killed
-process loses at most the last few ticks; the reader returns every complete record before a
-truncated tail and says so.
+process loses at most the last few ticks. The reader keeps every record whose checksum holds,
+leaves out and names (by byte offset and neighbouring ticks) every one that does not, and says
+exactly what a cut file lost. Version 1 files (no checksums) still read.
 Read it with ``Trace.load(run_dir)``.
 """
 
 from __future__ import annotations
 
+import io
 import math
+import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +40,8 @@ if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processe
     FloatArray = NDArray[np.float64]
 
 FORMAT = "formation-trace"
-VERSION = 1
+VERSION = 2
+READS = (1, 2)  # version 1: the same records without their checksums
 TRACE_FILE = "trace.msgpack"
 STATE_FIELDS = ("x", "y", "theta", "v", "w")
 REFERENCE_FIELDS = ("x", "y", "theta", "v", "w", "dv", "dw")
@@ -66,6 +72,7 @@ class TraceWriter:
         if self._f is None:
             raise TraceError(f"{self.path}: trace already closed")
         self._f.write(data)
+        self._f.write(b"\xce" + zlib.crc32(data).to_bytes(4, "big"))
         self._since_flush += 1
         if flush or self._since_flush >= self._flush_every:
             self._f.flush()
@@ -151,42 +158,148 @@ def _sound_tick(r: dict[str, Any], n: int) -> bool:
     )
 
 
+_MALFORMED = (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError, TypeError)
+_FIRST_KEY = b"\xa4type"  # every record is a map whose first key is "type"
+
+
+class _Frames:
+    """Records read one at a time from any byte offset of a trace file's bytes."""
+
+    def __init__(self, data: bytes, checked: bool) -> None:
+        self.data = data
+        self.checked = checked
+        self._file = io.BytesIO(data)
+        self._base = 0
+        self._u = self._at(0)
+
+    def _at(self, pos: int) -> msgpack.Unpacker:
+        self._file.seek(pos)
+        self._base = pos
+        n = max(len(self.data), 1024)  # no length in a damaged file can claim more than there is
+        return msgpack.Unpacker(
+            self._file,
+            raw=False,
+            strict_map_key=False,
+            read_size=min(65536, n),
+            max_buffer_size=n,
+            max_bin_len=n,
+            max_str_len=n,
+            max_array_len=n,
+            max_map_len=n,
+            max_ext_len=n,
+        )
+
+    @property
+    def pos(self) -> int:
+        return self._base + self._u.tell()
+
+    def seek(self, pos: int) -> None:
+        self._u = self._at(pos)
+
+    def next(self) -> tuple[dict[str, Any] | None, str]:
+        """The record at ``pos`` and "", or None and what is wrong there: "cut" (the file ends
+        inside it) or "damaged" (it is malformed or fails its checksum)."""
+        start = self.pos
+        try:
+            rec = self._u.unpack()
+            if not self.checked:
+                sound = True
+            else:
+                mid = self.pos
+                crc = self._u.unpack()
+                sound = type(crc) is int and crc == zlib.crc32(self.data[start:mid])
+        except msgpack.OutOfData:
+            return None, "cut"
+        except _MALFORMED:
+            return None, "damaged"
+        if not sound or not isinstance(rec, dict) or "type" not in rec:
+            return None, "damaged"
+        return rec, ""
+
+    def resync(self, after: int) -> int | None:
+        """The offset of the next sound record after ``after``, or None."""
+        at = after + 1
+        while (i := self.data.find(_FIRST_KEY, at)) >= 0:
+            for start in (i - 1, i - 3):  # a fixmap's byte, or map16's three
+                if start > after and self.data[start] in (0xDE, *range(0x80, 0x90)):
+                    self.seek(start)
+                    if self.next()[0] is not None:
+                        self.seek(start)
+                        return start
+            at = i + 1
+        return None
+
+
+def _tick_of(rec: dict[str, Any] | None) -> int | None:
+    return rec.get("k") if rec is not None and rec.get("type") == "tick" else None
+
+
 def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
-    """Every complete record of a trace file, and a note if the tail was truncated/corrupt."""
+    """Every sound record of a trace file, and a note saying what was lost and where: records
+    that fail their checksum (left out, named by byte offset and the ticks around them), a cut
+    tail (how far into which record), a missing end record (which ticks never came)."""
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise TraceError(f"{path}: cannot read the trace: {exc.strerror or exc}") from None
-    unpacker = msgpack.Unpacker(raw=False, strict_map_key=False)
-    unpacker.feed(data)
-    records: list[dict[str, Any]] = []
-    note: str | None = None
-    consumed = 0
-    try:
-        for rec in unpacker:
-            if not isinstance(rec, dict) or "type" not in rec:
-                note = f"record {len(records)} is not a trace record; ignored from there"
-                break
-            records.append(rec)
-            consumed = unpacker.tell()
-    except (
-        msgpack.ExtraData,
-        msgpack.FormatError,
-        msgpack.StackError,
-        ValueError,
-        TypeError,
-    ) as exc:
-        note = f"corrupt data after byte {consumed}: {type(exc).__name__}; read up to there"
-    else:
-        if note is None and unpacker.tell() < len(data):
-            note = f"truncated: {len(data) - unpacker.tell()} bytes after the last complete record"
-    if not records or records[0].get("type") != "header" or records[0].get("format") != FORMAT:
+    header, _ = _Frames(data, checked=False).next()
+    if header is None or header.get("type") != "header" or header.get("format") != FORMAT:
         raise TraceError(f"{path}: not a formation trace (no header record)")
-    if records[0].get("version") != VERSION:
+    if header.get("version") not in READS:
         raise TraceError(
-            f"{path}: trace version {records[0].get('version')!r}, this reader reads {VERSION}"
+            f"{path}: trace version {header.get('version')!r}, this reader reads "
+            + " and ".join(map(str, READS))
         )
-    return records, note
+    frames = _Frames(data, checked=header["version"] >= 2)
+    records: list[dict[str, Any]] = []
+    damaged: list[tuple[int, int, int | None]] = []  # offset, bytes, the tick before
+    cut: tuple[int, int] | None = None  # offset, bytes present
+    last_tick: int | None = None
+    while frames.pos < len(data):
+        start = frames.pos
+        rec, wrong = frames.next()
+        if rec is not None:
+            records.append(rec)
+            last_tick = _tick_of(rec) if _tick_of(rec) is not None else last_tick
+            continue
+        resume = frames.resync(start) if frames.checked else None
+        if resume is None and wrong == "cut":
+            cut = (start, len(data) - start)
+        else:
+            damaged.append((start, (resume or len(data)) - start, last_tick))
+        if resume is None:
+            break
+    if not records or records[0].get("type") != "header":
+        raise TraceError(f"{path}: not a formation trace (no sound header record)")
+    return records, _loss_note(records, damaged, cut, last_tick)
+
+
+def _loss_note(
+    records: list[dict[str, Any]],
+    damaged: list[tuple[int, int, int | None]],
+    cut: tuple[int, int] | None,
+    last_tick: int | None,
+) -> str | None:
+    notes: list[str] = []
+    for offset, size, before in damaged[:10]:
+        where = f"after tick {before}" if before is not None else "before the first tick"
+        notes.append(f"{size} bytes at byte {offset} ({where}) are damaged: left out")
+    if len(damaged) > 10:
+        notes.append(f"{len(damaged) - 10} more damaged stretches")
+    if cut is not None:
+        notes.append(f"the file is cut {cut[1]} bytes into the record at byte {cut[0]}")
+    if not any(r.get("type") == "end" for r in records):
+        expected = records[0].get("ticks")
+        after = "before its first tick" if last_tick is None else f"after tick {last_tick}"
+        if isinstance(expected, int) and (last_tick or 0) < expected:
+            first = 0 if last_tick is None else last_tick + 1
+            notes.append(
+                f"no end record: the trace stops {after}; ticks {first} to {expected} "
+                f"({expected - first + 1}) are missing"
+            )
+        else:
+            notes.append(f"no end record: the trace stops {after}")
+    return "; ".join(notes) or None
 
 
 @dataclass

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import msgpack
@@ -53,7 +54,8 @@ def test_a_tick_record_is_what_msgpack_writes_for_it_whatever_the_number_and_map
             },
             use_bin_type=True,
         )
-        assert path.read_bytes()[len(header) :] == expected, i
+        crc = b"\xce" + zlib.crc32(expected).to_bytes(4, "big")
+        assert path.read_bytes()[len(header) :] == expected + crc, i
         tr = Trace.load(path)
         assert tr.state[0, 0].tolist() == list(state) and tr.command[0, 0].tolist() == list(u)
 
@@ -66,7 +68,7 @@ def test_truncated_tail_keeps_every_complete_tick(tmp_path: Path) -> None:
     data = (tmp_path / TRACE_FILE).read_bytes()
     (tmp_path / TRACE_FILE).write_bytes(data[:-7])
     tr = Trace.load(tmp_path)
-    assert len(tr.t) == 9 and tr.note is not None and "truncated" in tr.note
+    assert len(tr.t) == 9 and tr.note is not None and "cut" in tr.note
     assert tr.state[8, 0, 0] == 8.0 and tr.telemetry["e"][8, 0] == 8.0
     assert tr.end is None and not tr.complete
 
@@ -173,18 +175,99 @@ def test_flipped_bits_never_raise_anything_but_a_trace_error(tmp_path: Path) -> 
     assert noted > 50
 
 
+def _framed(records: list[dict]) -> bytes:
+    out = b""
+    for rec in records:
+        data = msgpack.packb(rec)
+        out += data + b"\xce" + zlib.crc32(data).to_bytes(4, "big")
+    return out
+
+
+def _records(path: Path) -> list[dict]:
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(path.read_bytes())
+    return [r for r in unpacker if isinstance(r, dict)]  # the checksums are ints between them
+
+
 def test_a_damaged_tick_record_is_left_out_and_named(tmp_path: Path) -> None:
+    """A record that passes its checksum but is not a tick as the writer makes it (what an old
+    version 1 file's flipped type byte can make) is left out and named."""
     from formation import run_inprocess
     from scenarios import load_scenario
 
     r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=1"]), tmp_path / "r")
     path = r.run_dir / TRACE_FILE
-    unpacker = msgpack.Unpacker(raw=False)
-    unpacker.feed(path.read_bytes())
-    records = list(unpacker)
+    records = _records(path)
     ticks = [i for i, rec in enumerate(records) if rec.get("type") == "tick"]
-    records[ticks[40]]["x"][2] = {"not": "numbers"}  # what a flipped type byte can make
-    path.write_bytes(b"".join(msgpack.packb(rec) for rec in records))
+    records[ticks[40]]["x"][2] = {"not": "numbers"}
+    path.write_bytes(_framed(records))
     t = Trace.load(path)
     assert len(t.t) == len(ticks) - 1 and 40 not in set(t.tick.tolist())
     assert t.note == f"1 damaged tick record(s) left out (record {ticks[40]})"
+
+
+@pytest.fixture(scope="module")
+def one_second_trace(tmp_path_factory: pytest.TempPathFactory) -> tuple[bytes, list[int]]:
+    """A ch3 trace of 100 ticks, and the byte offset where each record starts."""
+    from formation import run_inprocess
+    from scenarios import load_scenario
+
+    out = tmp_path_factory.mktemp("trace")
+    r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=1"]), out / "r")
+    data = (r.run_dir / TRACE_FILE).read_bytes()
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(data)
+    starts, pos = [], 0
+    for i, _ in enumerate(unpacker):
+        if i % 2 == 0:  # a record, then its checksum
+            starts.append(pos)
+        pos = unpacker.tell()
+    return data, starts
+
+
+def test_every_single_flipped_bit_in_a_tick_is_found_and_placed(
+    tmp_path: Path, one_second_trace: tuple[bytes, list[int]]
+) -> None:
+    """One bit flipped anywhere in tick 50's record (every bit of it, in turn): tick 50 is left
+    out, every other record is kept with its values, and the note names the byte offset and the
+    tick before it."""
+    data, starts = one_second_trace
+    path = tmp_path / "x.msgpack"
+    path.write_bytes(data)
+    good = Trace.load(path)
+    lo, hi = starts[51], starts[52]  # record 0 is the header, tick k is record k + 1
+    rng = np.random.default_rng(3)
+    for byte in range(lo, hi - 5):  # the record's own bytes (its checksum's below)
+        b = bytearray(data)
+        b[byte] ^= 1 << int(rng.integers(8))
+        path.write_bytes(bytes(b))
+        t = Trace.load(path)
+        assert t.tick.tolist() == [k for k in good.tick.tolist() if k != 50], byte
+        keep = good.tick != 50
+        assert np.array_equal(t.state, good.state[keep]), byte
+        assert t.note is not None and f"at byte {lo} (after tick 49) are damaged" in t.note, (
+            byte,
+            t.note,
+        )
+        assert t.complete
+
+
+@pytest.mark.parametrize("where", ["boundary", "half", "50000"])
+def test_a_cut_file_says_exactly_what_it_lost(
+    tmp_path: Path, one_second_trace: tuple[bytes, list[int]], where: str
+) -> None:
+    data, starts = one_second_trace
+    size = {"boundary": starts[61], "half": len(data) // 2, "50000": 50000}[where]
+    path = tmp_path / "cut.msgpack"
+    path.write_bytes(data[:size])
+    t = Trace.load(path)
+    last = int(t.tick[-1])
+    assert t.tick.tolist() == list(range(last + 1)) and not t.complete
+    cut_in = max(s for s in starts if s <= size)
+    if where == "boundary":
+        assert last == 59 and "cut" not in (t.note or "")
+    else:
+        assert f"cut {size - cut_in} bytes into the record at byte {cut_in}" in (t.note or "")
+    assert f"stops after tick {last}; ticks {last + 1} to 100 ({100 - last}) are missing" in (
+        t.note or ""
+    )

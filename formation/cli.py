@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 from bus.cli import bus_config_from_args
 from formation.parser import build_parser
-from primitives.errors import CosimError, ScenarioError, TraceError
+from primitives.errors import CosimError, OutputError, ScenarioError, TraceError
 
 if TYPE_CHECKING:
     from bus.config import BusConfig
@@ -144,7 +144,7 @@ def _after_run(result: Any, args: argparse.Namespace) -> int:
     if not args.no_report:
         try:
             _report([result.run_dir], None, show=True)
-        except TraceError as exc:
+        except (TraceError, OutputError) as exc:
             print(f"no report: {exc}", file=sys.stderr)
     if result.status == "interrupted":  # as a shell reports a signal: 128 + its number
         print(f"formation {args.command}: {result.error}; run directory: {result.run_dir}")

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
 import platform
 import subprocess
+import sys
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +28,8 @@ from bus.memory import InMemoryBus
 from plant.backend import make_backend
 from plant.node import PlantNode, ProgressFn
 from plant.trace import STATE_FIELDS, TRACE_FILE, TraceWriter
-from primitives.errors import RunError, ScenarioError
+from primitives.errors import OutputError, RunError, ScenarioError
+from primitives.files import write_atomic
 from scenarios.schema import Scenario
 
 MANIFEST_FILE = "manifest.json"
@@ -127,12 +128,13 @@ def versions() -> dict[str, str]:
 
 
 def write_manifest(run_dir: Path, data: dict[str, Any]) -> Path:
-    """Write (atomically) the manifest of a run."""
-    path = run_dir / MANIFEST_FILE
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False, default=str) + "\n")
-    os.replace(tmp, path)
-    return path
+    """Write (atomically) the manifest of a run.
+
+    Raises:
+        OutputError: it cannot be written (disk full, ...); no partial file is left behind.
+    """
+    text = json.dumps(data, indent=2, sort_keys=False, default=str) + "\n"
+    return write_atomic(run_dir / MANIFEST_FILE, text, "the manifest")
 
 
 def read_manifest(run_dir: Path) -> dict[str, Any]:
@@ -285,10 +287,22 @@ def run_inprocess(
         if interrupted is not None:
             manifest = plant_manifest(plant, scenario, "inprocess", run_id, prefix)
             manifest["status"], manifest["error"] = "interrupted", interrupted
-            write_manifest(run_dir, manifest)
+            if unwritten := try_write_manifest(run_dir, manifest):
+                print(f"formation: {unwritten}", file=sys.stderr)
     manifest = plant_manifest(plant, scenario, "inprocess", run_id, prefix)
-    write_manifest(run_dir, manifest)
-    return RunResult(run_dir, plant.status, plant.error, manifest)
+    status, error = plant.status, plant.error
+    if unwritten := try_write_manifest(run_dir, manifest):
+        status, error = "aborted", f"{error}; {unwritten}" if error else unwritten
+    return RunResult(run_dir, status, error, manifest)
+
+
+def try_write_manifest(run_dir: Path, manifest: dict[str, Any]) -> str | None:
+    """Write the manifest; None, or why it could not be written (the run's result says it)."""
+    try:
+        write_manifest(run_dir, manifest)
+    except OutputError as exc:
+        return str(exc)
+    return None
 
 
 class Interrupted(KeyboardInterrupt):

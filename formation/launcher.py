@@ -27,10 +27,11 @@ from formation.launch import (
     check_fmus,
     new_run_id,
     read_manifest,
-    write_manifest,
+    try_write_manifest,
 )
 from formation.plans import bus_plan, router_plan
-from formation.roles import PYTHON, StopFlag
+from formation.roles import EXIT_OUTPUT, PYTHON, StopFlag
+from primitives.files import write_atomic
 from scenarios.controllers import law_directory
 from scenarios.schema import Scenario
 
@@ -56,10 +57,8 @@ class ProcessSpec:
 def write_scenario_files(scenario: Scenario, run_dir: Path) -> Path:
     """The resolved scenario for the plant, and a copy without plant-only values for the others."""
     path = run_dir / SCENARIO_FILE
-    path.write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
-    (run_dir / AGENT_SCENARIO_FILE).write_text(
-        json.dumps(scenario.agent_view().to_dict(), indent=2) + "\n"
-    )
+    for where, view in ((path, scenario), (run_dir / AGENT_SCENARIO_FILE, scenario.agent_view())):
+        write_atomic(where, json.dumps(view.to_dict(), indent=2) + "\n", "the scenario")
     return path
 
 
@@ -297,10 +296,13 @@ def supervise(
     codes = wait_all(procs, stop, restarter=restarter)
     manifest = read_manifest(run_dir)
     if not manifest:
-        manifest = {
-            "status": "aborted",
-            "error": "the plant wrote no manifest (it crashed before the end; see logs/plant.log)",
-        }
+        error = (
+            f"the plant could not write its output in {run_dir} (its message says which file and "
+            "why: above, or in logs/plant.log)"
+            if codes.get("plant") == EXIT_OUTPUT
+            else "the plant wrote no manifest (it crashed before the end; see logs/plant.log)"
+        )
+        manifest = {"status": "aborted", "error": error}
     planned = restarter.down if restarter is not None else set()
     failed = {
         n: c for n, c in codes.items() if c != 0 and not (n in planned and c == -signal.SIGKILL)
@@ -336,7 +338,8 @@ def supervise(
         at = f" after {ticks} ticks" if ticks is not None else ""
         manifest["status"], manifest["error"] = "interrupted", f"interrupted by {stop.signal}{at}"
         manifest["stopped_processes"] = {n: c for n, c in codes.items() if c != 0}
-        write_manifest(run_dir, manifest)
+        if unwritten := try_write_manifest(run_dir, manifest):
+            print(f"formation: {unwritten}", file=sys.stderr)
         return RunResult(run_dir, "interrupted", manifest["error"], manifest)
     if status == "ok" and failed:
         status = "aborted"
@@ -352,5 +355,6 @@ def supervise(
         )
     manifest["status"] = status
     manifest["error"] = error
-    write_manifest(run_dir, manifest)
+    if unwritten := try_write_manifest(run_dir, manifest):
+        status, error = "aborted", f"{error}; {unwritten}" if error else unwritten
     return RunResult(run_dir, status, error, manifest)

@@ -19,6 +19,8 @@ from formation.figures import (
 )
 from formation.metrics import offsets, summarize
 from plant import Trace
+from primitives.errors import OutputError
+from primitives.files import write_atomic
 
 SUMMARY_FILE = "summary.json"
 
@@ -102,24 +104,31 @@ def report(
     summaries = []
     written: list[Path] = []
     traces: list[Trace] = []
-    for run_dir in run_dirs:
-        trace = Trace.load(run_dir)
-        summary = summarize(trace)
-        target = out / run_dir.name if (out is not None and len(run_dirs) > 1) else (out or run_dir)
-        target.mkdir(parents=True, exist_ok=True)
-        (target / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
-        figs = target / "figures"
-        if len(trace.t) > 0:
-            if trace.reference is not None and offsets(trace) is not None:
-                written += figures_consensus(trace, figs)
-            if followers(trace):
-                written += figures_leader_follower(trace, figs)
-            if "ut_v" in trace.telemetry:
-                written += figures_torque(trace, figs)
-            written.append(figure_velocities(trace, figs))
-        summaries.append(summary)
-        traces.append(trace)
-    if len(run_dirs) > 1:
-        target = out or run_dirs[0].parent / ("compare-" + "-".join(d.name for d in run_dirs))[:120]
-        written += compare_figures(traces, [d.name for d in run_dirs], target)
+    try:
+        for run_dir in run_dirs:
+            trace = Trace.load(run_dir)
+            summary = summarize(trace)
+            target = out / run_dir.name if (out and len(run_dirs) > 1) else (out or run_dir)
+            target.mkdir(parents=True, exist_ok=True)
+            write_atomic(target / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n", "the summary")
+            figs = target / "figures"
+            if len(trace.t) > 0:
+                if trace.reference is not None and offsets(trace) is not None:
+                    written += figures_consensus(trace, figs)
+                if followers(trace):
+                    written += figures_leader_follower(trace, figs)
+                if "ut_v" in trace.telemetry:
+                    written += figures_torque(trace, figs)
+                written.append(figure_velocities(trace, figs))
+            summaries.append(summary)
+            traces.append(trace)
+        if len(run_dirs) > 1:
+            name = ("compare-" + "-".join(d.name for d in run_dirs))[:120]
+            written += compare_figures(
+                traces, [d.name for d in run_dirs], out or run_dirs[0].parent / name
+            )
+    except OSError as exc:  # a figure (matplotlib writes it) or a directory
+        if isinstance(exc, OutputError):
+            raise
+        raise OutputError("the report", exc.filename or "its directory", exc) from None
     return summaries, written

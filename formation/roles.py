@@ -8,6 +8,7 @@ exit status: 0 for a good run.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import signal
@@ -23,11 +24,13 @@ from typing import Any
 from bus.config import BusConfig
 from bus.keys import run_prefix
 from bus.transport import Node, Transport
+from primitives.errors import OutputError
 from scenarios.schema import Scenario
 
 # how the project starts a process of its own: -P keeps the working directory off the module path,
 # so that a user's folder named like a package of ours (scenarios/, say) never shadows it
 PYTHON = (sys.executable, "-P")
+EXIT_OUTPUT = 74  # the plant could not write its output (sysexits' EX_IOERR)
 
 LINGER_S = 3.0  # how long a finished process keeps serving, so that its last messages leave
 # how long, after the end, a controller or the reference waits for the plant to go
@@ -132,13 +135,19 @@ def plant_main(
     run_dir.mkdir(parents=True, exist_ok=True)
     plant = make_plant(scenario, run_id, run_prefix(run_id), run_dir, progress)
     recorded = False
+    unwritten = False  # the trace or the manifest could not be written
 
     def record() -> None:
-        nonlocal recorded
+        nonlocal recorded, unwritten
         if not recorded:
             recorded = True
             plant.close()
-            _write_plant_manifest(plant, scenario, layout, run_id, bus, run_dir)
+            try:
+                _write_plant_manifest(plant, scenario, layout, run_id, bus, run_dir)
+            except OutputError as exc:
+                unwritten = True
+                plant.status = "aborted"
+                plant.error = f"{plant.error}; {exc}" if plant.error else str(exc)
 
     try:
         with open_transport(bus) as transport:  # type: ignore[attr-defined]
@@ -153,8 +162,9 @@ def plant_main(
     finally:
         record()
     if plant.error:
-        print(f"formation plant: run failed: {plant.error}", file=sys.stderr)
-        return 1
+        with contextlib.suppress(OSError):  # (its log may be on the disk that is full)
+            print(f"formation plant: run failed: {plant.error}", file=sys.stderr, flush=True)
+        return EXIT_OUTPUT if unwritten or plant.writer.failed is not None else 1
     return 0
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from primitives.errors import ScenarioError
+from primitives.files import write_atomic
 
 MAIN_METRICS = (
     "pattern_m_max_last_quarter",
@@ -127,8 +128,8 @@ def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
     else:
         result = run_inprocess(scenario, out)
     summary = summarize(Trace.load(out))
-    summary_file.write_text(json.dumps(summary, indent=2) + "\n")
-    key_file.write_text(key + "\n")  # last: a run cut short before this is run again
+    write_atomic(summary_file, json.dumps(summary, indent=2) + "\n", "the summary")
+    write_atomic(key_file, key + "\n", "the sweep key")  # last: a run cut short is run again
     return {
         "run_dir": run_dir,
         "metrics": sweep_metrics(summary),

@@ -27,7 +27,7 @@ from plant.faults import FaultPlan, Rejoin
 from plant.network import NetworkRecord
 from plant.timing import RunTimes
 from plant.trace import TraceWriter
-from primitives.errors import DecodeError, PlantError
+from primitives.errors import DecodeError, OutputError, PlantError
 from scenarios.schema import Scenario
 
 ProgressFn = Callable[[int, int, float], None]
@@ -104,7 +104,11 @@ class PlantNode(NodeBase):
         """Release the backends (FMU instances) and close the trace."""
         for b in self.backends.values():
             b.close()
-        self.writer.close()
+        try:
+            self.writer.close()
+        except OutputError as exc:  # what was left to write did not fit: the run did not end well
+            self.status = "aborted"
+            self.fail(f"{exc} (the trace keeps the ticks written before)")
 
     def _on_info_payload(self, key: str, payload: bytes) -> None:
         self.count_received(key)  # (info is not timed: it is not lockstep traffic)
@@ -141,11 +145,25 @@ class PlantNode(NodeBase):
 
     def on_sees(self, observer: str, robot: str, present: bool) -> None:
         if present and self.phase == "rejoining":
-            self._try_rejoin()
+            try:
+                self._try_rejoin()
+            except OutputError as exc:
+                self._cannot_write(exc)
+
+    def _cannot_write(self, exc: OutputError) -> None:
+        self.abort(
+            f"{exc} (the run stops at tick {max(self.k, 0)}; the trace keeps what was written)"
+        )
 
     def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
         if (role, ident) not in self.expected:
             return
+        try:
+            self._token_changed(kind, role, ident, present)
+        except OutputError as exc:
+            self._cannot_write(exc)
+
+    def _token_changed(self, kind: str, role: str, ident: str, present: bool) -> None:
         if self.phase == "waiting" and present and self.expected <= self.ready:
             self.phase = "running"
             self.times.start_s = self._clock()
@@ -287,9 +305,13 @@ class PlantNode(NodeBase):
         self.faults.remember(self.ids, us)
         # the record goes before the next tick begins (that writes its events; a rejoin may be
         # recorded at once or later): any other order would depend on timing
-        self.writer.tick(k, t, states, us, [c.telemetry for c in cmds], ref)
-        if self.network is not None:
-            self.writer.link(self.network.rows(k, dict(zip(self.ids, states))))
+        try:
+            self.writer.tick(k, t, states, us, [c.telemetry for c in cmds], ref)
+            if self.network is not None:
+                self.writer.link(self.network.rows(k, dict(zip(self.ids, states))))
+        except OutputError as exc:
+            self._cannot_write(exc)
+            return
         self.times.ticks_done = k + 1
         if self.progress is not None and (
             now - self.times.last_progress_s >= PROGRESS_EVERY_S or k == self.K
@@ -305,6 +327,8 @@ class PlantNode(NodeBase):
             self._begin_tick(k + 1)
         except PlantError as exc:
             self.abort(f"{exc} (the run stops at tick {k}; the trace up to it is kept)")
+        except OutputError as exc:
+            self._cannot_write(exc)
 
     def rate(self) -> float:
         return self.times.rate(self._clock())
@@ -313,7 +337,11 @@ class PlantNode(NodeBase):
     def _finish(self) -> None:
         self.times.end_s = self._clock()
         self.status = "ok"
-        self.writer.end(self.k, "ok")
+        try:
+            self.writer.end(self.k, "ok")
+        except OutputError as exc:
+            self._cannot_write(exc)
+            return
         self.phase = "ending"
         self._set_deadline(self._clock() + BYE_TIMEOUT_S)
         self._pub_control.put(self.send(Control(self.k, "end")))
@@ -331,7 +359,10 @@ class PlantNode(NodeBase):
             return
         self.times.end_s = self._clock()
         self.status = "aborted"
-        self.writer.end(max(self.k, 0), "aborted", reason)
+        try:
+            self.writer.end(max(self.k, 0), "aborted", reason)
+        except OutputError as exc:
+            reason = f"{reason}; {exc}"
         if self.transport is not None:
             self._pub_control.put(self.send(Control(max(self.k, 0), "abort", reason)))
         self.phase = "done"

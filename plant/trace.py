@@ -31,7 +31,7 @@ from typing import IO, TYPE_CHECKING, Any
 import msgpack
 import msgspec
 
-from primitives.errors import TraceError
+from primitives.errors import OutputError, TraceError
 
 if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processes that write one
     import numpy as np
@@ -57,9 +57,13 @@ class TraceWriter:
     """Append-only writer; every record is flushed to the OS when written."""
 
     def __init__(self, path: Path, header: Mapping[str, Any], flush_every: int = 10) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self._f: IO[bytes] | None = open(path, "wb")  # noqa: SIM115 - open until close()
+        self.failed: OutputError | None = None
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._f: IO[bytes] | None = open(path, "wb")  # noqa: SIM115 - open until close()
+        except OSError as exc:
+            raise OutputError("the trace", path, exc) from None
         self._packer = msgpack.Packer(use_bin_type=True)
         self._since_flush = 0
         self._flush_every = flush_every
@@ -70,13 +74,29 @@ class TraceWriter:
 
     def _write_bytes(self, data: bytes, flush: bool) -> None:
         if self._f is None:
+            if self.failed is not None:
+                return  # (the failure was raised once, where it happened)
             raise TraceError(f"{self.path}: trace already closed")
-        self._f.write(data)
-        self._f.write(b"\xce" + zlib.crc32(data).to_bytes(4, "big"))
-        self._since_flush += 1
-        if flush or self._since_flush >= self._flush_every:
-            self._f.flush()
-            self._since_flush = 0
+        try:
+            self._f.write(data)
+            self._f.write(b"\xce" + zlib.crc32(data).to_bytes(4, "big"))
+            self._since_flush += 1
+            if flush or self._since_flush >= self._flush_every:
+                self._f.flush()
+                self._since_flush = 0
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """The disk is full (or gone): close the file, keep what reached it, say so once."""
+        self.failed = OutputError("the trace", self.path, exc)
+        f, self._f = self._f, None
+        if f is not None:
+            try:
+                f.close()  # (its unwritten buffer fails again; the descriptor is closed anyway)
+            except OSError:
+                pass
+        raise self.failed
 
     def tick(
         self,
@@ -126,9 +146,12 @@ class TraceWriter:
         self._write({"type": "end", "k": k, "status": status, "reason": reason}, flush=True)
 
     def close(self) -> None:
+        """Flush and close; a failure to write what was left raises ``OutputError`` once."""
         if self._f is not None:
-            self._f.flush()
-            self._f.close()
+            try:
+                self._f.close()
+            except OSError as exc:
+                self._fail(exc)
             self._f = None
 
 

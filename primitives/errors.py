@@ -10,6 +10,7 @@
     ├── PlantError(CosimError)                  the plant could not step a robot
     │   └── FmuCallError(PlantError)            an FMI call failed: .function, .status
     ├── TraceError(CosimError, ValueError)      a trace or run directory that cannot be read
+    ├── OutputError(CosimError, OSError)        a run's output (trace, manifest) cannot be written
     └── RunError(CosimError)                    a run stopped: who failed, at which tick, why
 
 Messages name the file and key, robot, tick or process, and end with a hint when one is known.
@@ -85,6 +86,16 @@ class FmuCallError(PlantError):
 
 class TraceError(CosimError, ValueError):
     """A trace or run directory cannot be read."""
+
+
+class OutputError(CosimError, OSError):
+    """A file of a run (the trace, the manifest, a report) cannot be written: the disk is full,
+    the directory is read-only... The message names the file and the cause in words."""
+
+    def __init__(self, what: str, path: object, exc: OSError) -> None:
+        self.path = str(path)
+        self.cause = exc.strerror or type(exc).__name__
+        super().__init__(f"cannot write {what} {self.path}: {self.cause}")
 
 
 class RunError(CosimError):

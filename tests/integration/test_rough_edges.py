@@ -123,3 +123,44 @@ def test_a_long_run_in_one_process_does_not_grow_in_memory() -> None:
     assert out.returncode == 0, out.stderr
     held = json.loads(out.stdout)
     assert abs(held[2] - held[1]) < 50_000, held
+
+
+@pytest.fixture
+def full_disk(tmp_path: Path):
+    """A 200 KB tmpfs: a run's --out there fills it within a few hundred ticks."""
+    where = tmp_path / "tiny"
+    where.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(where)], capture_output=True
+    )
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {mounted.stderr.decode().strip()}")
+    yield where
+    subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+@pytest.mark.parametrize("layout", ["processes", "inprocess"])
+def test_a_full_disk_is_said_in_a_sentence_and_loses_nothing_written(
+    full_disk: Path, layout: str
+) -> None:
+    """No space left: the run stops at once (no deadline waited out) with one sentence naming
+    the file and the cause; every process ends cleanly (no traceback); the trace reads up to
+    its last written tick; no half-written manifest or summary is left, and its absence is
+    explained."""
+    out = full_disk / "run"
+    run = subprocess.run(
+        [sys.executable, "-m", "formation", "run", "ch3_consensus", "--layout", layout]
+        + ["--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    said = run.stdout + run.stderr
+    assert run.returncode == 1, said
+    assert "Traceback" not in said and "late" not in said and "stalled" not in said, said
+    assert f"cannot write the trace {out / 'trace.msgpack'}: No space left on device" in said
+    assert f"cannot write the manifest {out / 'manifest.json'}: No space left on device" in said
+    assert not list(out.glob("*.tmp")) and not (out / "summary.json").exists()
+    tr = Trace.load(out)
+    assert len(tr.t) > 100 and (tr.tick == range(len(tr.t))).all()
+    assert tr.note is not None and "no end record" in tr.note

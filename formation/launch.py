@@ -25,11 +25,11 @@ from agents.node import AgentNode
 from agents.reference import ReferenceNode
 from bus.keys import run_prefix
 from bus.memory import InMemoryBus
+from formation.files import write_atomic
 from plant.backend import make_backend
 from plant.node import PlantNode, ProgressFn
 from plant.trace import STATE_FIELDS, TRACE_FILE, TraceWriter
 from primitives.errors import OutputError, RunError, ScenarioError
-from primitives.files import write_atomic
 from scenarios.schema import Scenario
 
 MANIFEST_FILE = "manifest.json"

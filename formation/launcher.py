@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.config import BusConfig
+from formation.files import write_atomic
 from formation.launch import (
     RunResult,
     check_fmus,
@@ -31,7 +32,6 @@ from formation.launch import (
 )
 from formation.plans import bus_plan, router_plan
 from formation.roles import EXIT_OUTPUT, PYTHON, StopFlag
-from primitives.files import write_atomic
 from scenarios.controllers import law_directory
 from scenarios.schema import Scenario
 
@@ -296,13 +296,13 @@ def supervise(
     codes = wait_all(procs, stop, restarter=restarter)
     manifest = read_manifest(run_dir)
     if not manifest:
-        error = (
+        lost = (
             f"the plant could not write its output in {run_dir} (its message says which file and "
             "why: above, or in logs/plant.log)"
             if codes.get("plant") == EXIT_OUTPUT
             else "the plant wrote no manifest (it crashed before the end; see logs/plant.log)"
         )
-        manifest = {"status": "aborted", "error": error}
+        manifest = {"status": "aborted", "error": lost}
     planned = restarter.down if restarter is not None else set()
     failed = {
         n: c for n, c in codes.items() if c != 0 and not (n in planned and c == -signal.SIGKILL)

@@ -17,10 +17,10 @@ from formation.figures import (
     figures_torque,
     followers,
 )
+from formation.files import write_atomic
 from formation.metrics import offsets, summarize
 from plant import Trace
 from primitives.errors import OutputError
-from primitives.files import write_atomic
 
 SUMMARY_FILE = "summary.json"
 

@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from formation.files import write_atomic
 from primitives.errors import ScenarioError
-from primitives.files import write_atomic
 
 MAIN_METRICS = (
     "pattern_m_max_last_quarter",

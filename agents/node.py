@@ -239,6 +239,7 @@ class AgentNode(NodeBase):
             if msg.reason == self.robot_id:
                 self.on_killed()
         else:
+            self.send_info(final=True)  # its counters, for the manifest
             self.fail(f"the plant aborted the run: {msg.reason}")
 
     def _unexpected(self, key: str, what: str) -> None:

@@ -118,6 +118,7 @@ class ReferenceNode(NodeBase):
             self.send_info(final=True)
             self.finished = True
         elif msg.event == "abort":
+            self.send_info(final=True)  # its counters, for the manifest
             self.fail(f"the plant aborted the run: {msg.reason}")
 
     def next_deadline(self) -> float | None:

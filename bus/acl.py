@@ -9,7 +9,7 @@ process is its client, so a message that the rules do not allow never leaves the
 What the graph allows (keys as in ``bus.keys``):
 
     plant       puts measurement/<every robot>, clock, control; reads every command, the reference
-                state and every info
+                state, every info and control (where a control it did not send is a forgery)
     reference   puts reference/state; reads clock, control
     agent-<i>   puts robot/<i>/shared and robot/<i>/command; reads its own measurement, the shared
                 keys of its graph neighbours, the reference state if pinned, control
@@ -59,6 +59,7 @@ def permissions(scenario: Any, keys: Keys) -> dict[str, Permissions]:
             *(keys.command(r) for r in ids),
             *((keys.reference_state,) if has_ref else ()),
             keys.info_all,
+            keys.control,
         ),
         tokens=tokens("plant", "plant"),
     )

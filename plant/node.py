@@ -82,6 +82,7 @@ class PlantNode(NodeBase):
         self.rejoin: Rejoin | None = None  # restarted controllers the current tick waits for
         self.rejoins: list[dict[str, Any]] = []  # (manifest) who rejoined when, after what wait
         self.network = None if scenario.network_is_perfect else NetworkRecord(scenario)
+        self._sent_controls: set[tuple[int, str, str]] = set()  # to tell them from forged ones
 
     # --- lifecycle -----------------------------------------------------------------
     def start(self, transport: Transport) -> None:
@@ -91,6 +92,7 @@ class PlantNode(NodeBase):
             self.subscribe(keys.command(r), Command.KIND, r, self._on_command)
         if self.has_reference:
             self.subscribe(keys.reference_state, Reference.KIND, "reference", self._on_reference)
+        self.subscribe(keys.control, Control.KIND, "plant", self._on_control)
         transport.subscribe(keys.info_all, self._on_info_payload)
         self._pub_meas: dict[str, Publisher] = {
             r: transport.publisher(keys.measurement(r)) for r in self.ids
@@ -135,11 +137,13 @@ class PlantNode(NodeBase):
             self._done()
 
     def _all_final(self) -> bool:
-        """Has every participant that is (or was) there sent its final report?"""
+        """Has every participant that is (or was) there sent its final report? (After an abort,
+        only those still there: one that has gone will send none.)"""
+        aborted = self.status == "aborted"
         return all(
             self.infos.get(f"{role}/{ident}", {}).get("final")
             for role, ident in self.expected
-            if ((role, ident) in self.alive or f"{role}/{ident}" in self.infos)
+            if ((role, ident) in self.alive or (f"{role}/{ident}" in self.infos and not aborted))
             and not (role == "agent" and self.faults.down(ident, self.k))
         )
 
@@ -187,7 +191,7 @@ class PlantNode(NodeBase):
         if self.faults.outages:
             self._awaited = sum(1 for r in self.ids if not self.faults.down(r, k))
         for r in self.faults.kills(k):
-            self._pub_control.put(self.send(Control(k, "kill", r)))
+            self._control(k, "kill", r)
         restarts = self.faults.restarts(k)
         if restarts:
             self.phase = "rejoining"
@@ -240,6 +244,15 @@ class PlantNode(NodeBase):
                 self._unexpected(self.keys.command(r), f"command of {r} for tick {tick}")
             return
         if self.phase != "running" or not self.commands.add(r, tick, msg, self.k, self.k):
+            if self.phase == "running" and (tick > self.k or tick <= self.commands.latest(r)):
+                self._forged(  # its controller commands each tick once, once measured for it
+                    f"robot {r}'s commands come from two senders (a second command for tick "
+                    f"{tick} arrived at tick {self.k})"
+                    if tick <= self.k
+                    else f"a command of robot {r} for tick {tick} arrived at tick {self.k}, "
+                    "before that tick's measurement was sent"
+                )
+                return
             self._unexpected(self.keys.command(r), f"command of {r} for tick {tick}")
             return
         self._commanded += 1
@@ -257,8 +270,29 @@ class PlantNode(NodeBase):
             return
         self._try_close()
 
+    def _control(self, k: int, event: str, reason: str = "") -> None:
+        self._sent_controls.add((k, event, reason))
+        self._pub_control.put(self.send(Control(k, event, reason)))
+
+    def _on_control(self, msg: Control) -> None:
+        """The plant alone sends control messages: one it did not send is forged."""
+        if (msg.tick, msg.event, msg.reason) not in self._sent_controls:
+            said = f": {msg.reason!r}" if msg.reason else ""
+            self._forged(
+                f"a control message '{msg.event}' for tick {msg.tick}{said} came from a session "
+                "that is not this plant (every agent that got it has acted on it)"
+            )
+
+    def _forged(self, what: str) -> None:
+        self.reject(self.keys.control, "forged", what, warn=False)
+        self.abort(
+            f"{what}: another session on this network publishes as a participant of this run. "
+            "In the peer layout any process can; run it through a router with credentials "
+            "(formation run --auth, docs/deployment.md) so that only the run's processes publish"
+        )
+
     def _unexpected(self, key: str, what: str) -> None:
-        if self.phase == "done":  # still in flight when the run ended: counted, not a warning
+        if self.phase in ("ending", "done"):  # in flight when the run ended: counted, no warning
             self.reject(key, "after the end", f"{what} after tick {self.k}", warn=False)
             return
         self.reject(key, "unexpected", f"{what} while at tick {self.k}")
@@ -344,7 +378,7 @@ class PlantNode(NodeBase):
             return
         self.phase = "ending"
         self._set_deadline(self._clock() + BYE_TIMEOUT_S)
-        self._pub_control.put(self.send(Control(self.k, "end")))
+        self._control(self.k, "end")
         if self._all_final():
             self._done()
 
@@ -354,8 +388,10 @@ class PlantNode(NodeBase):
         self.finished = True
 
     def abort(self, reason: str) -> None:
-        """Stop the run: record why, tell everyone, finish with an error."""
-        if self.phase == "done":
+        """Stop the run: record why, tell everyone, and finish with an error once every process
+        still there has sent its final report (its counters, for the manifest) or after
+        ``BYE_TIMEOUT_S``."""
+        if self.phase == "done" or self.status == "aborted":
             return
         self.times.end_s = self._clock()
         self.status = "aborted"
@@ -363,11 +399,15 @@ class PlantNode(NodeBase):
             self.writer.end(max(self.k, 0), "aborted", reason)
         except OutputError as exc:
             reason = f"{reason}; {exc}"
-        if self.transport is not None:
-            self._pub_control.put(self.send(Control(max(self.k, 0), "abort", reason)))
-        self.phase = "done"
-        self._deadline = None
-        self.fail(reason)
+        self.error = reason
+        if self.transport is None:
+            self._done()
+            return
+        self._control(max(self.k, 0), "abort", reason)
+        self.phase = "ending"
+        self._set_deadline(self._clock() + BYE_TIMEOUT_S)
+        if self._all_final():
+            self._done()
 
     # --- deadlines -------------------------------------------------------------------
     def next_deadline(self) -> float | None:

@@ -251,3 +251,53 @@ def test_a_restarted_pinned_controller_rejoins_through_the_router_rules(tmp_path
     assert (tmp_path / "a" / "trace.msgpack").read_bytes() == (
         run_inprocess(s, tmp_path / "i").run_dir / "trace.msgpack"
     ).read_bytes()
+
+
+def _peer_rogue(lay) -> ZenohTransport:  # type: ignore[no-untyped-def]
+    """A foreign session on the run's network: a peer connected to the plant, no credentials."""
+    return ZenohTransport(BusConfig(mode="peer", connect=lay.plan["plant"].listen))
+
+
+@pytest.mark.parametrize("forgery", ["racing commands", "an abort"])
+def test_a_forger_in_the_peer_layout_is_named_as_such(start_layout, forgery: str) -> None:  # type: ignore[no-untyped-def]
+    """In the peer layout a foreign session can publish as the run's processes. A second sender
+    of one robot's commands (here answering r2's measurements as fast as it can, as if it were
+    r2), or an abort the plant did not send, stops the run with that diagnosis and the way out
+    (a router with credentials), not blame on innocent robots; every process's counters are in
+    the manifest of the aborted run."""
+    from bus import Control, decode
+
+    s = load_scenario("ch3_consensus", ["time.duration_s=60"])
+    lay = start_layout(s)
+    keys = Keys(run_prefix(lay.run_id))
+    rogue = _peer_rogue(lay)
+    started: list[int] = []
+    try:
+        forge = rogue.publisher(keys.command("r2"))
+        control = rogue.publisher(keys.control)
+
+        def answer(key: str, data: bytes) -> None:
+            k = decode(data, Measurement.KIND, lay.run_id, "plant").tick  # type: ignore[union-attr]
+            started.append(k)
+            if forgery == "racing commands":
+                forge.put(encode(Command("r2", k, (0.1, 0.0)), lay.run_id, "r2"))
+
+        rogue.subscribe(keys.measurement("r2"), answer)
+        if forgery == "an abort":
+            wait_until(lambda: len(started) > 50, 60, "the run to start")
+            control.put(encode(Control(started[-1], "abort", "bye"), lay.run_id, "plant"))
+        assert lay.wait("plant", timeout_s=60) != 0, lay.log("plant")
+    finally:
+        rogue.close()
+    m = lay.manifest()
+    assert m["status"] == "aborted", m["error"]
+    if forgery == "racing commands":
+        assert "robot r2's commands come from two senders" in m["error"], m["error"]
+    else:
+        assert "a control message 'abort' for tick" in m["error"], m["error"]
+        assert "came from a session that is not this plant" in m["error"], m["error"]
+    assert "formation run --auth" in m["error"] and "went away" not in m["error"], m["error"]
+    assert "late" not in m["error"], m["error"]
+    for who in [f"agent/{r}" for r in s.ids] + ["reference/reference"]:
+        assert m["participants"][who].get("final"), (who, m["participants"].get(who))
+    assert m["participants"]["plant"]["rejected"].get("forged") == 1

@@ -1,5 +1,6 @@
 # One image for every service of a run (router, plant, reference, agents): see docker-compose.yml,
-# written by `formation compose SCENARIO`. The build compiles the message path (gcc, Python's
+# written by `formation compose SCENARIO`; and for a sweep's dask scheduler and workers
+# (docs/deployment.md). The build compiles the message path (gcc, Python's
 # headers), which the builtin FMUs need at run time too.
 FROM python:3.11-slim
 RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev \
@@ -7,7 +8,8 @@ RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev \
 # the dependencies and the build's requirements first: a layer that changes with pyproject.toml
 COPY pyproject.toml /src/pyproject.toml
 RUN python -c "import tomllib; p = tomllib.load(open('/src/pyproject.toml', 'rb')); \
-print('\n'.join(p['build-system']['requires'] + p['project']['dependencies']))" > /tmp/req.txt \
+o = p['project']['optional-dependencies']; \
+print('\n'.join(p['build-system']['requires'] + p['project']['dependencies'] + o['cluster']))" > /tmp/req.txt \
     && pip install --no-cache-dir -r /tmp/req.txt && rm /tmp/req.txt
 COPY . /src
 RUN pip install --no-cache-dir --no-build-isolation /src && rm -rf /src \

@@ -290,6 +290,7 @@ class NeuralTorque(_TorqueBase):
         "W_max": 100.0,
         "nn_seed": 0,
     }
+    SEEDED: ClassVar[bool] = True  # its input weights are drawn from the scenario's seed
 
     k_s: float = 2.0
     boundary: float = 0.01

@@ -269,8 +269,21 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ScenarioError([f"--seeds must be >= 1 (got {args.seeds})"], "sweep")
     base = load_scenario(args.scenario, args.overrides)
     out = args.out or Path(base.output.dir) / f"sweep-{base.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
+    if args.cluster is not None and args.cluster.startswith("local:"):
+        n = args.cluster.split(":", 1)[1]
+        if not n.isdigit() or int(n) < 1:
+            raise ScenarioError(
+                [f"--cluster {args.cluster}: local:N needs N >= 1 workers"], "sweep"
+            )
     res = run_sweep(
-        args.scenario, args.grid, args.seeds, out, args.overrides, args.layout, args.workers
+        args.scenario,
+        args.grid,
+        args.seeds,
+        out,
+        args.overrides,
+        args.layout,
+        args.workers,
+        cluster=args.cluster,
     )
     print((out / "summary.md").read_text())
     failed = sum(r["status"] != "ok" for r in res["rows"])

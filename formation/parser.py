@@ -252,6 +252,13 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument(
         "--workers", type=int, default=None, help="parallel runs (default: the number of cores)"
     )
+    p.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS|local:N",
+        help="run on a dask.distributed cluster: a scheduler's address (tcp://HOST:8786), or "
+        "local:N to start N worker processes here (docs/deployment.md)",
+    )
 
     p = sub.add_parser("export", help="export a trace as CSV and/or Parquet")
     p.add_argument("run_dir", type=Path, help="the run directory (it holds trace.msgpack)")

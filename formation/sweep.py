@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from formation.cluster import Job, failed_run, progress_line, run_on_cluster
 from formation.files import write_atomic
 from primitives.errors import ScenarioError
 
@@ -92,10 +93,41 @@ def scenario_key(scenario: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def what_the_seed_drives(scenario: Any) -> list[str] | None:
+    """What of ``scenario`` the seed changes (empty: nothing; None: cannot tell, a law of the
+    user's that does not say whether it draws from the seed, with ``SEEDED``)."""
+    from scenarios.controllers import law_directory, resolve_entry_point
+
+    out = []
+    if "initial" in scenario.raw and any(
+        isinstance(r, dict) and r.get("initial") is None for r in scenario.raw.get("robots", [])
+    ):
+        out.append("the initial poses ([initial])")
+    net = scenario.network
+    if any(
+        s.delay.kind in ("uniform", "geometric", "table") or s.loss.kind != "none"
+        for s in (net.default, *net.links.values())
+    ):
+        out.append("the network's delays and losses")
+    unknown = False
+    for law in sorted({r.controller.law for r in scenario.robots}):
+        try:
+            cls = resolve_entry_point(law, law_directory(scenario))
+        except Exception:  # noqa: BLE001 - the scenario check has already said what is wrong
+            unknown = True
+            continue
+        seeded = getattr(cls, "SEEDED", None)
+        if seeded:
+            out.append(f"{law}'s random draws")
+        elif seeded is None and not law.startswith("agents."):
+            unknown = True
+    return None if unknown and not out else out
+
+
 KEY_FILE = "sweep-key"  # in each run directory: the key of the scenario it ran
 
 
-def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
+def _run_one(args: Job) -> dict[str, Any]:
     """Worker: one run (in its own process), its summary and metrics; a complete run of the
     same resolved scenario already in ``run_dir`` is reused."""
     scenario_arg, overrides, run_dir, layout = args
@@ -110,15 +142,8 @@ def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
     key = scenario_key(scenario)
     summary_file = out / SUMMARY_FILE
     key_file = out / KEY_FILE
-    if summary_file.exists() and key_file.exists() and key_file.read_text().strip() == key:
-        summary = json.loads(summary_file.read_text())
-        if summary.get("complete"):
-            return {
-                "run_dir": run_dir,
-                "metrics": sweep_metrics(summary),
-                "status": "ok",
-                "cached": True,
-            }
+    if (done := stored_result(out, key)) is not None:
+        return done
     if out.exists():  # this scenario's run, cut short: start it afresh
         shutil.rmtree(out)
     if layout == "processes":
@@ -139,6 +164,28 @@ def _run_one(args: tuple[str, list[str], str, str]) -> dict[str, Any]:
     }
 
 
+def stored_result(run_dir: Path, key: str) -> dict[str, Any] | None:
+    """The result of a complete run of the scenario ``key`` stored in ``run_dir``, or None."""
+    from formation.metrics import sweep_metrics
+    from formation.report import SUMMARY_FILE
+
+    summary_file, key_file = run_dir / SUMMARY_FILE, run_dir / KEY_FILE
+    try:
+        if key_file.read_text().strip() != key:
+            return None
+        summary = json.loads(summary_file.read_text())
+    except (OSError, ValueError):
+        return None
+    if not summary.get("complete"):
+        return None
+    return {
+        "run_dir": str(run_dir),
+        "metrics": sweep_metrics(summary),
+        "status": "ok",
+        "cached": True,
+    }
+
+
 def run_sweep(
     scenario_arg: str,
     grid_items: Sequence[str],
@@ -148,54 +195,97 @@ def run_sweep(
     layout: str = "inprocess",
     workers: int | None = None,
     progress: bool = True,
+    cluster: str | None = None,
 ) -> dict[str, Any]:
-    """Run the sweep; returns {"rows": per-run rows, "summary": per-point rows}."""
+    """Run the sweep (on this machine's cores, or on the dask cluster at ``cluster``, which may
+    be ``local:N``); returns {"rows": per-run rows, "summary": per-point rows}."""
     from scenarios import load_scenario
 
     grid = parse_grid(grid_items)
     pts = points(grid, seeds)
     problems = []
+    seedless = True  # no grid point has anything the seed draws
     for p in (
         pts[: max(1, len(pts) // max(1, seeds or 1))] if seeds else pts
     ):  # validate each grid point once
         try:
-            load_scenario(scenario_arg, [*base_overrides, *p.overrides])
+            point = load_scenario(scenario_arg, [*base_overrides, *p.overrides])
         except ScenarioError as exc:
             problems += [f"grid point {p.slug.split('/')[0]}: {x}" for x in exc.problems]
+            continue
+        seedless = seedless and seeds is not None and what_the_seed_drives(point) == []
     if problems:
         raise ScenarioError(sorted(set(problems)), str(scenario_arg))
+    if seeds and seeds > 1 and seedless:
+        print(
+            f"warning: --seeds {seeds}: nothing in this scenario depends on the seed (its initial "
+            "poses are written out, its network draws nothing, its laws draw nothing), so the "
+            f"{seeds} runs of each grid point will be identical. Draw the initial poses from the "
+            "seed with an [initial] table (README, 'Sweeps').",
+            file=sys.stderr,
+        )
     out.mkdir(parents=True, exist_ok=True)
-    jobs = []
+    jobs: list[Job] = []
+    keys: list[str] = []
     for p in pts:  # a run's directory is named by its point and its resolved scenario's key
         overrides = [*base_overrides, *p.overrides]
         key = scenario_key(load_scenario(scenario_arg, overrides))
+        keys.append(key)
         jobs.append((str(scenario_arg), overrides, str(out / "runs" / f"{p.slug}@{key}"), layout))
-    workers = workers or (1 if layout == "processes" else max(1, os.cpu_count() or 1))
     results: list[dict[str, Any]] = [{}] * len(jobs)
+    todo = []
+    for i, (job, key) in enumerate(zip(jobs, keys)):
+        stored = stored_result(Path(job[2]), key)  # resumed here, for a cluster too
+        if stored is None:
+            todo.append(i)
+        else:
+            results[i] = stored
     t0 = time.monotonic()
-    done = 0
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers) as pool:
-        for i, res in pool.imap_unordered(_indexed, list(enumerate(jobs))):
-            results[i] = res
-            done += 1
-            if progress:
-                el = time.monotonic() - t0
-                eta = el / done * (len(jobs) - done)
-                sys.stderr.write(
-                    f"\rsweep: {done}/{len(jobs)} runs ({100 * done / len(jobs):3.0f} %), "
-                    f"{el:5.0f} s elapsed, about {eta:4.0f} s left "
-                )
-                sys.stderr.flush()
+    done = len(jobs) - len(todo)
+
+    def finished(i: int, res: dict[str, Any]) -> None:
+        nonlocal done
+        results[i] = res
+        done += 1
+        if res["status"] != "ok":
+            print(
+                f"\nrun {pts[i].slug} failed ({res['status']}): {res.get('error')} "
+                f"[overrides: {' '.join(jobs[i][1]) or 'none'}]",
+                file=sys.stderr,
+            )
+        if progress:
+            progress_line(done, len(jobs), t0)
+
+    if cluster is not None:
+        resolved = [
+            json.dumps(load_scenario(scenario_arg, jobs[i][1]).to_dict()) for i in todo
+        ]  # (for workers that cannot see the scenario's file)
+        run_on_cluster(
+            [_absolute(jobs[i]) for i in todo],
+            resolved,
+            cluster,
+            out,
+            run_one_safely,
+            lambda j, res: finished(todo[j], res),
+        )
+    else:
+        workers = workers or (1 if layout == "processes" else max(1, os.cpu_count() or 1))
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers) as pool:
+            for i, res in pool.imap_unordered(_indexed, [(i, jobs[i]) for i in todo]):
+                finished(i, res)
     if progress:
         sys.stderr.write("\n")
-    rows = []
+    metric_names: dict[str, None] = {}  # every metric any run has, in order: a failed run's NaN
+    for res in results:
+        metric_names.update(dict.fromkeys(res["metrics"]))
+    rows: list[dict[str, Any]] = []
     for p, res in zip(pts, results):
         row: dict[str, Any] = {k: v for k, v in p.values}
         row["seed"] = p.seed
         row["status"] = res["status"]
-        row["run_dir"] = str(Path(res["run_dir"]).relative_to(out))  # (the sweep moves whole)
-        row.update(res["metrics"])
+        row["run_dir"] = str(Path(jobs[len(rows)][2]).relative_to(out))  # (the sweep moves whole)
+        row.update({m: res["metrics"].get(m, math.nan) for m in metric_names})
         rows.append(row)
     summary = summarize_points(rows, [k for k, _ in grid])
     write_tables(out, rows, summary, [k for k, _ in grid])
@@ -203,9 +293,26 @@ def run_sweep(
     return {"rows": rows, "summary": summary}
 
 
-def _indexed(item: tuple[int, tuple[str, list[str], str, str]]) -> tuple[int, dict[str, Any]]:
+def _absolute(job: Job) -> Job:
+    """The job with its scenario file's and run directory's paths absolute (a worker's working
+    directory is its own)."""
+    scenario, overrides, run_dir, layout = job
+    if Path(scenario).is_file():
+        scenario = str(Path(scenario).resolve())
+    return scenario, overrides, str(Path(run_dir).resolve()), layout
+
+
+def run_one_safely(job: Job) -> dict[str, Any]:
+    """One run; one that raises is a failed result (its error), not the end of the sweep."""
+    try:
+        return _run_one(job)
+    except Exception as exc:  # noqa: BLE001 - any error of one run: reported, the others go on
+        return failed_run(job, exc)
+
+
+def _indexed(item: tuple[int, Job]) -> tuple[int, dict[str, Any]]:
     i, job = item
-    return i, _run_one(job)
+    return i, run_one_safely(job)
 
 
 def summarize_points(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:

@@ -28,6 +28,7 @@ from scenarios.checker import Checker
 from scenarios.controllers import check_laws, read_profile
 from scenarios.events import check_lockstep_needs, check_outages, read_events
 from scenarios.graph import components, unpinned_components
+from scenarios.initial import drawn_initial
 from scenarios.network import read_network
 from scenarios.overrides import apply_overrides
 from scenarios.robots import read_robots
@@ -60,6 +61,7 @@ TOP_KEYS = {
     "output",
     "events",
     "network",
+    "initial",
 }
 
 
@@ -94,6 +96,14 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
     robots = read_robots(c, top, file.parent.resolve() if file.is_file() else None)
     ids = [r.id for r in robots]
     reference = _reference(c, top["reference"], robots) if "reference" in top else None
+    if "initial" in top and isinstance(top.get("robots"), list):
+        given = [
+            isinstance(rr, dict) and rr.get("initial") is not None for rr in top.get("robots", [])
+        ]
+        seed = c.integer(top.get("seed"), "seed", minimum=0, default=0)
+        start = reference.initial if reference is not None else None
+        if len(given) == len(robots):
+            robots = drawn_initial(c, top["initial"], robots, given, seed, start)
     graph = _graph(c, top.get("graph", {}), ids, reference is not None)
     run = _run(c, top.get("run", {}))
     events = read_events(c, top.get("events"), ids, time.dt_s, time.duration_s)

@@ -7,6 +7,7 @@ slot in the formation (``offset``).
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -52,7 +53,7 @@ def read_robots(c: Checker, top: Mapping[str, Any], base: Path | None = None) ->
     seen: set[str] = set()
     robots = []
     for i, rr in enumerate(raw):
-        robot = _robot(c, rr, f"robots[{i}]", defaults, controller, base)
+        robot = _robot(c, rr, f"robots[{i}]", defaults, controller, base, frozenset(top))
         if robot.id:
             if robot.id in seen:
                 c.add(f"robots.{robot.id}", "duplicate robot id")
@@ -68,6 +69,7 @@ def _robot(
     defaults: Mapping[str, Any],
     controller: Mapping[str, Any],
     base: Path | None,
+    top_keys: frozenset[str] = frozenset(),
 ) -> RobotSpec:
     r = c.table(raw, path, ROBOT_KEYS | ALL_MODEL_PARAMS)
     rid = c.string(r.get("id"), f"{path}.id")
@@ -104,7 +106,10 @@ def _robot(
         )
         for k, d in spec.items()
     }
-    initial = c.vector(r.get("initial"), f"{path}.initial", 3)
+    if r.get("initial") is None and "initial" in top_keys:  # drawn ([initial], from the seed)
+        initial: tuple[float, ...] = (math.nan,) * 3
+    else:
+        initial = c.vector(r.get("initial"), f"{path}.initial", 3)
     offset = None if r.get("offset") is None else c.vector(r.get("offset"), f"{path}.offset", 2)
     iv = c.vector(merged.get("initial_velocity"), f"{path}.initial_velocity", 2, default=(0.0, 0.0))
     own_controller = c.table(merged.get("controller", {}), f"{path}.controller", None)

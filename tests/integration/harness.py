@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import shutil
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+
+import pytest
 
 from plant import TRACE_FILE, Trace
 
@@ -118,3 +123,41 @@ def make_certs(out: Path, names: list[str], ca_name: str = "formation-test-ca") 
             "leaf.ext",
         )
     return out
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True)
+
+
+@contextlib.contextmanager
+def network_hosts(n: int) -> Iterator[tuple[str, list[str]]]:
+    """``n`` network namespaces on a bridge, as separate hosts: (subnet, names); host i (from 1)
+    has address SUBNET.i. Skips where there is no root or no iproute2."""
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and iproute2 (ip netns) to make test hosts")
+    tag = f"fc{os.getpid() % 10000}"
+    subnet = f"10.213.{os.getpid() % 250}"
+    names = [f"{tag}-h{i}" for i in range(1, n + 1)]
+    try:
+        _ip("link", "add", f"br-{tag}", "type", "bridge")
+        _ip("link", "set", f"br-{tag}", "up")
+        for i, ns in enumerate(names, start=1):
+            _ip("netns", "add", ns)
+            _ip("link", "add", f"v{tag}{i}", "type", "veth", "peer", "name", "eth0", "netns", ns)
+            _ip("link", "set", f"v{tag}{i}", "master", f"br-{tag}", "up")
+            _ip("netns", "exec", ns, "ip", "addr", "add", f"{subnet}.{i}/24", "dev", "eth0")
+            _ip("netns", "exec", ns, "ip", "link", "set", "eth0", "up")
+            _ip("netns", "exec", ns, "ip", "link", "set", "lo", "up")
+    except subprocess.CalledProcessError as exc:
+        for ns in names:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        subprocess.run(["ip", "link", "del", f"br-{tag}"], capture_output=True)
+        pytest.skip(
+            f"cannot make network namespaces here: {exc.stderr.decode(errors='replace').strip()}"
+        )
+    try:
+        yield subnet, names
+    finally:
+        for ns in names:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        subprocess.run(["ip", "link", "del", f"br-{tag}"], capture_output=True)

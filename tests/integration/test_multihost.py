@@ -9,13 +9,11 @@ containers do (through the router). Needs root and iproute2; CI runs as root.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from harness import network_hosts
 
 from formation.launch import new_run_id, run_inprocess
 from formation.launcher import launch, process_specs, wait_all, write_scenario_files
@@ -26,37 +24,10 @@ from scenarios import load_scenario
 pytestmark = pytest.mark.integration
 
 
-def ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True)
-
-
 @pytest.fixture
 def hosts() -> Iterator[tuple[str, list[str]]]:
-    if os.geteuid() != 0 or shutil.which("ip") is None:
-        pytest.skip("needs root and iproute2 (ip netns) to make test hosts")
-    tag = f"fc{os.getpid() % 10000}"
-    subnet = f"10.213.{os.getpid() % 250}"
-    names = [f"{tag}-h{i}" for i in range(1, 10)]
-    try:
-        ip("link", "add", f"br-{tag}", "type", "bridge")
-        ip("link", "set", f"br-{tag}", "up")
-        for i, ns in enumerate(names, start=1):
-            ip("netns", "add", ns)
-            ip("link", "add", f"v{tag}{i}", "type", "veth", "peer", "name", "eth0", "netns", ns)
-            ip("link", "set", f"v{tag}{i}", "master", f"br-{tag}", "up")
-            ip("netns", "exec", ns, "ip", "addr", "add", f"{subnet}.{i}/24", "dev", "eth0")
-            ip("netns", "exec", ns, "ip", "link", "set", "eth0", "up")
-            ip("netns", "exec", ns, "ip", "link", "set", "lo", "up")
-    except subprocess.CalledProcessError as exc:
-        pytest.skip(
-            f"cannot make network namespaces here: {exc.stderr.decode(errors='replace').strip()}"
-        )
-    try:
-        yield subnet, names
-    finally:
-        for ns in names:
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
-        subprocess.run(["ip", "link", "del", f"br-{tag}"], capture_output=True)
+    with network_hosts(9) as made:
+        yield made
 
 
 def test_hosts_in_namespaces_through_a_router_give_the_inprocess_trace(

@@ -361,3 +361,73 @@ def test_a_law_that_cannot_load_does_not_hide_a_bad_gain() -> None:
         "controller.law: cannot load 'nope:X': No module named 'nope'",
         "controller.alpha: must be finite (got inf)",
     )
+
+
+DRAWN = Path(__file__).resolve().parents[2] / "examples" / "ch3_drawn.toml"
+
+
+def test_initial_poses_drawn_from_the_seed_are_the_thesis_draw_and_change_with_it() -> None:
+    """examples/ch3_drawn.toml draws chapter 3's poses as the thesis did: seed 3 gives exactly
+    the poses written out in ch3_consensus.toml; another seed others, reproducibly."""
+    written = load_scenario("ch3_consensus")
+    drawn = load_scenario(DRAWN)
+    assert [r.initial for r in drawn.robots] == [r.initial for r in written.robots]
+    four = [r.initial for r in load_scenario(DRAWN, ["seed=4"]).robots]
+    assert four == [r.initial for r in load_scenario(DRAWN, ["seed=4"]).robots]
+    assert four != [r.initial for r in drawn.robots]
+    for x, y, th in four:
+        assert -4 <= x <= 0 and -3 <= y <= 3 and abs(th) <= 1.0471975511965976
+    mine = [r for r in load_scenario(DRAWN, ["robots.r2.initial=[9.0, 9.0, 0.0]"]).robots]
+    assert mine[1].initial == (9.0, 9.0, 0.0)  # a robot's own pose wins; the others are drawn
+    around = load_scenario(
+        DRAWN,
+        ['initial={around = "slots", spread_m = 0.25, spread_rad = 0.1}', "seed=7"],
+    )
+    for r in around.robots:
+        assert r.offset is not None
+        assert abs(r.initial[0] - r.offset[0]) <= 0.25 and abs(r.initial[1] - r.offset[1]) <= 0.25
+        assert abs(r.initial[2]) <= 0.1
+
+
+def test_a_bad_initial_table_names_every_problem() -> None:
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(DRAWN, ["initial={x = [1.0, 0.0], y = [0.0], spread_m = 1.0}"])
+    got = "\n".join(exc.value.problems)
+    assert "initial: give either ranges (x, y, theta) or around = 'slots'" in got
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(DRAWN, ["initial={x = [1.0, 0.0], y = [0.0]}"])
+    got = "\n".join(exc.value.problems)
+    assert "initial.x: must be [lo, hi] with lo <= hi" in got
+    assert "initial.y: must be a list of 2 numbers" in got
+    assert "initial.theta: is required" in got
+    import tomllib
+
+    from scenarios.loader import build_scenario
+
+    raw = tomllib.loads(DRAWN.read_text())
+    del raw["reference"], raw["graph"]["pinned"]
+    raw["initial"] = {"around": "slots", "spread_m": 1.0}
+    with pytest.raises(ScenarioError) as exc:
+        build_scenario(raw)
+    assert "initial.around: 'slots' needs a [reference]" in "\n".join(exc.value.problems)
+
+
+def test_the_sweep_says_when_seeds_change_nothing(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    from formation import run_sweep
+    from formation.sweep import what_the_seed_drives
+
+    assert what_the_seed_drives(load_scenario("ch3_consensus")) == []
+    assert what_the_seed_drives(load_scenario(DRAWN)) == ["the initial poses ([initial])"]
+    assert what_the_seed_drives(load_scenario("ch3_consensus", ["network.loss=0.1"])) == [
+        "the network's delays and losses"
+    ]
+    assert what_the_seed_drives(load_scenario("ch5_nn")) == [
+        "agents.torque:NeuralTorque's random draws"
+    ]
+    run_sweep("ch3_consensus", ["controller.alpha=1"], 2, tmp_path / "a", ["time.duration_s=0.1"])
+    assert "nothing in this scenario depends on the seed" in capfd.readouterr().err
+    res = run_sweep(DRAWN, ["controller.alpha=1"], 2, tmp_path / "b", ["time.duration_s=0.1"])
+    assert "nothing in this scenario depends on the seed" not in capfd.readouterr().err
+    assert res["rows"][0]["pattern_m_final"] != res["rows"][1]["pattern_m_final"]

@@ -75,7 +75,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from formation.launch import default_run_dir, new_run_id, run_inprocess
+    from formation.launch import default_run_dir, new_run_id
     from formation.progress import Progress
     from scenarios import load_scenario
 
@@ -95,6 +95,59 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"layout {args.layout}, into {run_dir}",
         file=sys.stderr,
     )
+    viewer = _start_viewer(run_dir, args)
+    try:
+        code = _run_and_report(scenario, run_dir, run_id, progress, args)
+        if viewer is not None and args.view and code not in (130, 143):  # (not after Ctrl-C)
+            _until_stopped(viewer, "the view stays open until Ctrl-C")
+    finally:
+        if viewer is not None:
+            viewer.terminate()
+            viewer.wait(timeout=10)
+    return code
+
+
+def _until_stopped(viewer: Any, say: str) -> None:
+    """Say ``say``, then wait for Ctrl-C or SIGTERM (or the viewer's end)."""
+    import threading
+
+    stop = threading.Event()
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    before = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in sigs}
+    print(say, file=sys.stderr, flush=True)
+    try:
+        while not stop.is_set() and viewer.poll() is None:
+            stop.wait(0.2)
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+
+
+def _start_viewer(run_dir: Path, args: argparse.Namespace) -> Any:
+    """``formation view`` on the run directory, in a process of its own (it reads the trace the
+    plant writes; the run never waits for it), for --view and --foxglove."""
+    if not (args.view or args.foxglove):
+        return None
+    import subprocess
+
+    from formation.roles import PYTHON
+
+    cmd = [*PYTHON, "-m", "formation", "view", str(run_dir), "--view-port", str(args.view_port)]
+    if args.foxglove:
+        cmd += ["--foxglove", "--foxglove-port", str(args.foxglove_port)]
+    if not args.view:
+        cmd.append("--no-page")
+    # its own session: a Ctrl-C that stops the run leaves the page; its stdin: it ends with this
+    # process, however this one ends
+    cmd.append("--until-stdin-closes")
+    return subprocess.Popen(cmd, start_new_session=True, stdin=subprocess.PIPE)
+
+
+def _run_and_report(
+    scenario: Any, run_dir: Path, run_id: str, progress: Any, args: argparse.Namespace
+) -> int:
+    from formation.launch import run_inprocess
+
     if args.layout == "inprocess":
         try:
             with _signals_interrupt():
@@ -291,12 +344,26 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    from formation.view import serve
+
+    return serve(
+        args.run_dir,
+        page_port=None if args.no_page else args.view_port,
+        foxglove_port=args.foxglove_port if args.foxglove else None,
+        open_browser=not args.no_browser,
+        until_stdin_closes=args.until_stdin_closes,
+    )
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     from formation.export import export_csv, export_parquet
     from plant.trace import Trace
 
-    if args.csv is None and args.parquet is None:
-        print("formation export: give --csv FILE and/or --parquet FILE", file=sys.stderr)
+    if args.csv is None and args.parquet is None and args.mcap is None:
+        print(
+            "formation export: give --csv FILE, --parquet FILE and/or --mcap FILE", file=sys.stderr
+        )
         return 2
     trace = Trace.load(args.run_dir)
     if trace.note:
@@ -318,6 +385,11 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.parquet is not None:
         n = export_parquet(trace, args.parquet)
         print(f"wrote {n} rows to {args.parquet}")
+    if args.mcap is not None:
+        from formation.foxglove import export_mcap
+
+        n = export_mcap(Path(args.run_dir), args.mcap)
+        print(f"wrote {n} messages to {args.mcap} (open it in Foxglove)")
     return 0
 
 
@@ -397,6 +469,7 @@ COMMANDS = {
     "fmu": cmd_fmu,
     "report": cmd_report,
     "export": cmd_export,
+    "view": cmd_view,
 }
 
 

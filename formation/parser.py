@@ -103,6 +103,19 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "certificate's common name)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument(
+        "--view",
+        action="store_true",
+        help="show the run in the browser as it happens (formation view; the page stays after "
+        "the run until Ctrl-C)",
+    )
+    p.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="serve the run to Foxglove as it happens (Foxglove WebSocket protocol, "
+        "ws://127.0.0.1:8765 by default)",
+    )
+    _add_view_ports(p)
 
 
 def _add_roles(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -203,6 +216,23 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
 
 
+def _add_view_ports(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--view-port",
+        type=int,
+        default=8642,
+        metavar="PORT",
+        help="the page's port on 127.0.0.1 (default 8642; 0: any free one)",
+    )
+    p.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=8765,
+        metavar="PORT",
+        help="the Foxglove WebSocket server's port (default 8765, Foxglove's; 0: any free one)",
+    )
+
+
 def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Scenarios and results: ``check``, ``report``, ``sweep``, ``export``."""
     p = sub.add_parser(
@@ -216,6 +246,22 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "inspect", help="print an FMU's variables and a suggested fmu_map for a scenario"
     )
     q.add_argument("file", type=Path, help="the .fmu file")
+
+    p = sub.add_parser(
+        "view", help="show a run in the browser: a finished one to replay, or one being written"
+    )
+    p.add_argument("run_dir", type=Path, help="the run directory (it holds trace.msgpack)")
+    p.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="also serve it to Foxglove over its WebSocket protocol (ws://127.0.0.1:8765)",
+    )
+    p.add_argument("--no-page", action="store_true", help="do not serve the page (with --foxglove)")
+    p.add_argument(
+        "--no-browser", action="store_true", help="print the page's address, do not open a browser"
+    )
+    p.add_argument("--until-stdin-closes", action="store_true", help=argparse.SUPPRESS)
+    _add_view_ports(p)
 
     p = sub.add_parser("report", help="write figures and summary of one or more runs")
     p.add_argument(
@@ -260,11 +306,18 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "local:N to start N worker processes here (docs/deployment.md)",
     )
 
-    p = sub.add_parser("export", help="export a trace as CSV and/or Parquet")
+    p = sub.add_parser("export", help="export a trace as CSV, Parquet and/or MCAP (Foxglove)")
     p.add_argument("run_dir", type=Path, help="the run directory (it holds trace.msgpack)")
     p.add_argument(
         "--csv", type=Path, default=None, help="write one row per tick and robot to this file"
     )
     p.add_argument(
         "--parquet", type=Path, default=None, help="write the same table as Parquet to this file"
+    )
+    p.add_argument(
+        "--mcap",
+        type=Path,
+        default=None,
+        help="write the run as an MCAP file of Foxglove's messages (poses, links, telemetry, "
+        "events) to this file",
     )

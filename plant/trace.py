@@ -325,6 +325,48 @@ def _loss_note(
     return "; ".join(notes) or None
 
 
+class TraceTail:
+    """A trace file as it grows (a run still writing it, or done): each ``poll()`` returns the
+    sound records written since the last one; an incomplete last record waits for the next."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.pos = 0  # the byte after the last record returned
+        self._checked: bool | None = None  # (known once the header is in)
+
+    def poll(self) -> list[dict[str, Any]]:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.pos)
+                data = f.read()
+        except OSError:
+            return []  # (not there yet)
+        if not data:
+            return []
+        if self._checked is None:
+            header, _ = _Frames(data, checked=False).next()
+            if header is None:
+                return []
+            if header.get("type") != "header" or header.get("format") != FORMAT:
+                raise TraceError(f"{self.path}: not a formation trace (no header record)")
+            self._checked = header.get("version", 1) >= 2
+        frames = _Frames(data, checked=self._checked)
+        out: list[dict[str, Any]] = []
+        done = 0
+        while frames.pos < len(data):
+            start = frames.pos
+            rec, wrong = frames.next()
+            if rec is None:
+                resume = frames.resync(start) if wrong == "damaged" and frames.checked else None
+                if resume is None:
+                    break  # (the rest is being written)
+                continue
+            out.append(rec)
+            done = frames.pos
+        self.pos += done
+        return out
+
+
 @dataclass
 class Trace:
     """A run's trace as arrays. Index order: [tick, robot, field].

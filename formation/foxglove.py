@@ -1,0 +1,307 @@
+"""A run in Foxglove: its trace as Foxglove's well-known messages, in an MCAP file
+(``formation export RUN --mcap FILE``) or live over the Foxglove WebSocket protocol
+(``formation run --foxglove``, ``formation view RUN --foxglove``).
+
+Topics (frame ``world``, times are simulation time from 0):
+
+    /robots      foxglove.PosesInFrame   every robot's pose (front point, heading)
+    /reference   foxglove.PoseInFrame    the virtual leader (runs that have one)
+    /scene       foxglove.SceneUpdate    the graph's links, coloured as the network treated them
+                                         (grey, orange delayed, red losing, dark red cut), ids
+    /telemetry   formation.Telemetry     JSON: the formation error and, per robot, its state
+                                         (x, y, theta, v, w), its command (command_v, ... or
+                                         command_tau_r, ...) and its law's telemetry (plottable)
+    /events      foxglove.Log            the faults and rejoins, and how the run ended
+
+The messages are foxglove-sdk's (protobuf); the MCAP file is written with the ``mcap`` package.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from formation.view import LINK_CUT, LINK_DELAYED, LINK_LOSING, Links, _error
+from plant.trace import TRACE_FILE, TraceTail, read_records
+
+TELEMETRY_SCHEMA = {
+    "title": "formation.Telemetry",
+    "type": "object",
+    "properties": {
+        "tick": {"type": "integer"},
+        "t": {"type": "number"},
+        "formation_error_m": {"type": ["number", "null"]},
+        "robots": {
+            "type": "object",
+            "additionalProperties": {"type": "object", "additionalProperties": {"type": "number"}},
+        },
+    },
+}
+LINK_COLOURS = {  # r, g, b, a
+    0: (0.6, 0.6, 0.6, 1.0),
+    LINK_DELAYED: (0.9, 0.58, 0.0, 1.0),
+    LINK_LOSING: (0.84, 0.15, 0.16, 1.0),
+    LINK_CUT: (0.45, 0.0, 0.0, 1.0),
+}
+Message = tuple[str, Any, int]  # topic, message (foxglove.messages or a dict for JSON), ns
+
+
+def _messages() -> Any:
+    try:
+        import foxglove.messages as m
+    except ImportError:
+        raise SystemExit(
+            "Foxglove output needs foxglove-sdk and mcap: pip install 'formation-cosim[foxglove]'"
+        ) from None
+    return m
+
+
+class Translator:
+    """Trace records in, Foxglove messages out, as they come. A tick's messages leave when the
+    next record after its link rows arrives (``flush`` sends the last)."""
+
+    def __init__(self) -> None:
+        self.m = _messages()
+        self.header: dict[str, Any] | None = None
+        self._pending: dict[str, Any] | None = None
+
+    def feed(self, rec: dict[str, Any]) -> list[Message]:
+        kind = rec.get("type")
+        if kind == "header":
+            self._begin(rec)
+            return []
+        if self.header is None:
+            return []
+        if kind == "link":
+            self.links.add(rec.get("rows", []))
+            return []
+        out = self.flush() if kind in ("tick", "end") else []
+        if kind == "tick":
+            self._pending = rec
+        elif kind == "event":
+            out.append(self._log(int(rec.get("k", 0)), _event_text(rec), "Warning"))
+        elif kind == "end":
+            status = rec.get("status")
+            text = f"run {status} at tick {rec.get('k')}" + (
+                f": {rec['reason']}" if rec.get("reason") else ""
+            )
+            out.append(self._log(int(rec.get("k", 0)), text, "Info" if status == "ok" else "Error"))
+        return out
+
+    def flush(self) -> list[Message]:
+        rec, self._pending = self._pending, None
+        return [] if rec is None else self._tick(rec)
+
+    def _begin(self, header: dict[str, Any]) -> None:
+        self.header = header
+        scenario = header.get("scenario", {})
+        self.robots = list(header.get("robots", []))
+        self.dt = float(scenario.get("time", {}).get("dt_s", 0.01))
+        self.edges = [tuple(e) for e in scenario.get("graph", {}).get("edges", [])]
+        by_id = {r.get("id"): r for r in scenario.get("robots", [])}
+        offs = [by_id.get(r, {}).get("offset") for r in self.robots]
+        self.offsets = offs if all(o is not None for o in offs) else None
+        fields = header.get("command_fields", {})
+        self.command_fields = {r: fields.get(r, ["u1", "u2"]) for r in self.robots}
+        self.links = Links(header)
+
+    def _ns(self, k: int) -> int:
+        return int(round(k * self.dt * 1e9))
+
+    def _pose(self, x: float, y: float, theta: float) -> Any:
+        m = self.m
+        return m.Pose(
+            position=m.Vector3(x=x, y=y, z=0.0),
+            orientation=m.Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2)),
+        )
+
+    def _stamp(self, ns: int) -> Any:
+        return self.m.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+    def _tick(self, rec: dict[str, Any]) -> list[Message]:
+        m, k = self.m, int(rec["k"])
+        ns, stamp = self._ns(k), self._stamp(self._ns(k))
+        states = rec.get("x") or []
+        out: list[Message] = [
+            (
+                "/robots",
+                m.PosesInFrame(
+                    timestamp=stamp,
+                    frame_id="world",
+                    poses=[self._pose(s[0], s[1], s[2]) for s in states],
+                ),
+                ns,
+            )
+        ]
+        ref = rec.get("ref")
+        if ref is not None:
+            out.append(
+                (
+                    "/reference",
+                    m.PoseInFrame(
+                        timestamp=stamp, frame_id="world", pose=self._pose(ref[0], ref[1], ref[2])
+                    ),
+                    ns,
+                )
+            )
+        out.append(("/scene", self._scene(k, float(rec["t"]), states, stamp), ns))
+        robots: dict[str, dict[str, float]] = {}
+        for rid, s, u, tel in zip(self.robots, states, rec.get("u") or [], rec.get("tel") or []):
+            row = {"x": s[0], "y": s[1], "theta": s[2], "v": s[3], "w": s[4]}
+            row.update({f"command_{f}": val for f, val in zip(self.command_fields[rid], u)})
+            row.update({(f"tel_{key}" if key in row else key): val for key, val in tel.items()})
+            robots[rid] = {key: val for key, val in row.items() if math.isfinite(val)}
+        poses = [[s[0], s[1], s[2]] for s in states]
+        error = _error(poses, ref, self.offsets, rec.get("tel") or [])
+        out.append(
+            (
+                "/telemetry",
+                {"tick": k, "t": float(rec["t"]), "formation_error_m": error, "robots": robots},
+                ns,
+            )
+        )
+        return out
+
+    def _scene(self, k: int, t: float, states: list[Any], stamp: Any) -> Any:
+        m = self.m
+        where = {rid: (s[0], s[1]) for rid, s in zip(self.robots, states)}
+        points, colours = [], []
+        for a, b in self.edges:
+            c = LINK_COLOURS[self.links.status(a, b, k, t)]
+            for rid in (a, b):
+                points.append(m.Point3(x=where[rid][0], y=where[rid][1], z=0.0))
+                colours.append(m.Color(r=c[0], g=c[1], b=c[2], a=c[3]))
+        lines = m.LinePrimitive(
+            type=m.LinePrimitiveLineType.LineList,
+            thickness=0.04,
+            points=points,
+            colors=colours,
+        )
+        texts = [
+            m.TextPrimitive(
+                pose=self._pose(x, y + 0.3, 0.0),
+                billboard=True,
+                font_size=14.0,
+                scale_invariant=True,
+                color=m.Color(r=0.1, g=0.1, b=0.1, a=1.0),
+                text=rid,
+            )
+            for rid, (x, y) in where.items()
+        ]
+        entity = m.SceneEntity(
+            timestamp=stamp, frame_id="world", id="formation", lines=[lines], texts=texts
+        )
+        return m.SceneUpdate(entities=[entity])
+
+    def _log(self, k: int, text: str, level: str) -> Message:
+        m, ns = self.m, self._ns(k)
+        return (
+            "/events",
+            m.Log(
+                timestamp=self._stamp(ns),
+                level=getattr(m.LogLevel, level),
+                message=text,
+                name="formation",
+            ),
+            ns,
+        )
+
+
+def _event_text(rec: dict[str, Any]) -> str:
+    extra = {k: v for k, v in rec.items() if k not in ("type", "k", "robot", "kind")}
+    more = f" {json.dumps(extra, sort_keys=True)}" if extra else ""
+    return f"tick {rec.get('k')}: {rec.get('kind')} {rec.get('robot')}{more}"
+
+
+def export_mcap(run_dir: Path, out: Path) -> int:
+    """Write the run's trace as an MCAP file Foxglove opens as it is; the number of messages."""
+    from mcap.writer import CompressionType, Writer
+
+    path = run_dir / TRACE_FILE if run_dir.is_dir() else run_dir
+    records, _ = read_records(path)
+    tr = Translator()
+    channels: dict[str, int] = {}
+    count = 0
+    with open(out, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="", library="formation-cosim")
+
+        def channel(topic: str, msg: Any) -> int:
+            if topic not in channels:
+                if isinstance(msg, dict):
+                    sid = w.register_schema(
+                        name="formation.Telemetry",
+                        encoding="jsonschema",
+                        data=json.dumps(TELEMETRY_SCHEMA).encode(),
+                    )
+                    channels[topic] = w.register_channel(topic, "json", sid)
+                else:
+                    schema = type(msg).get_schema()
+                    sid = w.register_schema(
+                        name=schema.name, encoding=schema.encoding, data=schema.data
+                    )
+                    channels[topic] = w.register_channel(topic, "protobuf", sid)
+            return channels[topic]
+
+        def write(messages: Iterable[Message]) -> None:
+            nonlocal count
+            for topic, msg, ns in messages:
+                data = json.dumps(msg).encode() if isinstance(msg, dict) else msg.encode()
+                w.add_message(channel(topic, msg), log_time=ns, data=data, publish_time=ns)
+                count += 1
+
+        for rec in records:
+            write(tr.feed(rec))
+        write(tr.flush())
+        w.finish()
+    return count
+
+
+class LiveFoxglove:
+    """The Foxglove WebSocket server for a run directory, fed from its trace as it grows."""
+
+    def __init__(self, run_dir: Path, host: str = "127.0.0.1", port: int = 8765) -> None:
+        import foxglove
+
+        self.ctx = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(
+                name="formation-cosim", host=host, port=port, context=self.ctx
+            )
+        except Exception:  # noqa: BLE001 - the port is taken (the SDK's own error type)
+            self.server = foxglove.start_server(
+                name="formation-cosim", host=host, port=0, context=self.ctx
+            )
+        self.port = self.server.port
+        self.tail = TraceTail(run_dir / TRACE_FILE)
+        self.tr = Translator()
+        self._channels: dict[str, Any] = {}
+
+    def _channel(self, topic: str, msg: Any) -> Any:
+        import foxglove
+        import foxglove.channels as ch
+
+        if topic not in self._channels:
+            if isinstance(msg, dict):
+                self._channels[topic] = foxglove.Channel(
+                    topic, schema=TELEMETRY_SCHEMA, message_encoding="json", context=self.ctx
+                )
+            else:
+                cls = getattr(ch, f"{type(msg).__name__}Channel")
+                self._channels[topic] = cls(topic, context=self.ctx)
+        return self._channels[topic]
+
+    def follow(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            for rec in self.tail.poll():
+                for topic, msg, ns in self.tr.feed(rec):
+                    self._channel(topic, msg).log(msg, log_time=ns)
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        self.server.stop()

@@ -1,0 +1,214 @@
+// formation view: draws a run from /api/meta and /api/ticks (formation/view.py). No libraries.
+"use strict";
+
+const PALETTE = ["#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
+                 "#7f7f7f", "#ff7f0e", "#393b79", "#637939", "#8c6d31"];
+const LINK_STYLE = [  // ok, delayed, losing messages, cut (formation/view.py's LINK_*)
+  { color: "#999", dash: [], width: 1.5 },
+  { color: "#e69500", dash: [8, 5], width: 2 },
+  { color: "#d62728", dash: [2, 4], width: 2.5 },
+  { color: "#d62728", dash: [1, 9], width: 1 },
+];
+const TRAIL_TICKS = 400;
+
+const $ = (id) => document.getElementById(id);
+const world = $("world"), errorCanvas = $("error");
+const state = { meta: null, ticks: [], shown: 0, done: false, status: null, reason: null,
+                rate: 0, playing: false, follow: true, replay: false, lastFrame: null };
+window.formationView = { ready: false };
+
+function colorOf(i) { return PALETTE[i % PALETTE.length]; }
+
+async function getJSON(url) {
+  const r = await fetch(url, { cache: "no-store" });
+  if (!r.ok) throw new Error(url + ": " + r.status);
+  return r.json();
+}
+
+async function loadMeta() {
+  while (true) {
+    try {
+      const m = await getJSON("/api/meta");
+      if (m.ready) return m;
+    } catch (e) { /* the server or the trace is not up yet */ }
+    await new Promise((ok) => setTimeout(ok, 100));
+  }
+}
+
+async function poll() {
+  while (true) {
+    try {
+      const r = await getJSON("/api/ticks?from=" + state.ticks.length);
+      for (const t of r.ticks) state.ticks.push(t);
+      const all = r.from + r.ticks.length >= r.count;  // (the page has every tick written)
+      state.rate = r.rate; state.done = r.done && all; state.status = state.done ? r.status : null;
+      state.reason = r.reason;
+      state.events = r.events;
+      if (state.ticks.length > 0 && !state.started) start();
+      if (r.ticks.length > 0 && r.from + r.ticks.length < r.count) continue;  // more waiting
+      if (state.done) return;
+    } catch (e) { /* retry */ }
+    await new Promise((ok) => setTimeout(ok, 100));
+  }
+}
+
+function start() {
+  state.started = true;
+  if (state.meta.done) {  // a run that had finished when the page opened: at its start, paused
+    state.replay = true; state.follow = false; state.playing = false; state.shown = 0;
+    $("follow").checked = false;
+  }
+  $("play").textContent = state.playing ? "pause" : "play";
+}
+
+function camera(row, meta) {
+  // the view fits the shown tick's robots, the reference and its slots, with a margin
+  const xs = [], ys = [];
+  for (const p of row.p) if (p[0] !== null) { xs.push(p[0]); ys.push(p[1]); }
+  if (row.r) {
+    xs.push(row.r[0]); ys.push(row.r[1]);
+    if (meta.offsets) for (const o of meta.offsets) { xs.push(row.r[0] + o[0]); ys.push(row.r[1] + o[1]); }
+  }
+  let x0 = Math.min(...xs), x1 = Math.max(...xs), y0 = Math.min(...ys), y1 = Math.max(...ys);
+  const span = Math.max(x1 - x0, y1 - y0, 4.0) * 1.25;
+  const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+  const scale = Math.min(world.width, world.height) / span;
+  return {
+    scale,
+    px: (x) => world.width / 2 + (x - cx) * scale,
+    py: (y) => world.height / 2 - (y - cy) * scale,
+  };
+}
+
+function drawWorld(i) {
+  const ctx = world.getContext("2d"), meta = state.meta, row = state.ticks[i];
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
+  ctx.clearRect(0, 0, world.width, world.height);
+  const cam = camera(row, meta), idx = new Map(meta.robots.map((r, j) => [r, j]));
+  // trails
+  const from = Math.max(0, i - TRAIL_TICKS);
+  meta.robots.forEach((_, j) => {
+    ctx.beginPath(); ctx.strokeStyle = colorOf(j) + "66"; ctx.lineWidth = 1.5; ctx.setLineDash([]);
+    for (let k = from; k <= i; k += 2) {
+      const p = state.ticks[k].p[j];
+      if (k === from) ctx.moveTo(cam.px(p[0]), cam.py(p[1])); else ctx.lineTo(cam.px(p[0]), cam.py(p[1]));
+    }
+    ctx.stroke();
+  });
+  if (row.r) {  // the reference's trail, its slots, itself
+    ctx.beginPath(); ctx.strokeStyle = "#0004"; ctx.setLineDash([4, 4]);
+    for (let k = from; k <= i; k += 2) {
+      const r = state.ticks[k].r; if (!r) continue;
+      ctx.lineTo(cam.px(r[0]), cam.py(r[1]));
+    }
+    ctx.stroke(); ctx.setLineDash([]);
+    if (meta.offsets) meta.offsets.forEach((o, j) => {
+      ctx.beginPath(); ctx.strokeStyle = colorOf(j); ctx.lineWidth = 1;
+      ctx.arc(cam.px(row.r[0] + o[0]), cam.py(row.r[1] + o[1]), 6, 0, 2 * Math.PI); ctx.stroke();
+    });
+    star(ctx, cam.px(row.r[0]), cam.py(row.r[1]), 9);
+  }
+  // links, drawn as the network treated them at this tick
+  meta.edges.forEach(([a, b], e) => {
+    const pa = row.p[idx.get(a)], pb = row.p[idx.get(b)], st = LINK_STYLE[row.l ? row.l[e] : 0];
+    ctx.beginPath(); ctx.strokeStyle = st.color; ctx.lineWidth = st.width; ctx.setLineDash(st.dash);
+    ctx.moveTo(cam.px(pa[0]), cam.py(pa[1])); ctx.lineTo(cam.px(pb[0]), cam.py(pb[1])); ctx.stroke();
+  });
+  ctx.setLineDash([]);
+  // robots
+  const drawn = [];
+  const size = Math.max(9, 0.18 * cam.scale);
+  meta.robots.forEach((id, j) => {
+    const [x, y, th] = row.p[j], X = cam.px(x), Y = cam.py(y);
+    ctx.save(); ctx.translate(X, Y); ctx.rotate(-th);
+    ctx.beginPath(); ctx.moveTo(size, 0); ctx.lineTo(-0.7 * size, 0.6 * size);
+    ctx.lineTo(-0.7 * size, -0.6 * size); ctx.closePath();
+    ctx.fillStyle = colorOf(j); ctx.fill(); ctx.restore();
+    ctx.fillStyle = "#222"; ctx.font = "13px system-ui, sans-serif";
+    ctx.fillText(id + (meta.pinned.includes(id) ? " (pinned)" : ""), X + size + 3, Y - size);
+    drawn.push({ id, x, y, theta: th, px: X, py: Y, color: colorOf(j) });
+  });
+  drawn.forEach((r) => {  // each robot's exact point, on top of every triangle and label
+    ctx.beginPath(); ctx.arc(r.px, r.py, 3, 0, 2 * Math.PI); ctx.fillStyle = r.color; ctx.fill();
+  });
+  ctx.fillStyle = "#555"; ctx.fillText("1 m", 14, world.height - 22);
+  ctx.fillRect(14, world.height - 14, cam.scale, 3);
+  window.formationView = { ready: true, index: i, tick: row.k, t: row.t, robots: drawn,
+                           count: state.ticks.length, done: state.done };
+}
+
+function star(ctx, x, y, r) {
+  ctx.beginPath();
+  for (let n = 0; n < 10; n++) {
+    const a = -Math.PI / 2 + n * Math.PI / 5, rr = n % 2 ? r * 0.45 : r;
+    ctx.lineTo(x + rr * Math.cos(a), y + rr * Math.sin(a));
+  }
+  ctx.closePath(); ctx.fillStyle = "#000"; ctx.fill();
+}
+
+function drawError(i) {
+  const ctx = errorCanvas.getContext("2d"), W = errorCanvas.width, H = errorCanvas.height;
+  ctx.clearRect(0, 0, W, H);
+  const L = 60, R = 10, T = 10, B = 28;
+  const rows = state.ticks, tEnd = Math.max(rows[rows.length - 1].t, state.meta.dt);
+  const vals = rows.map((r) => r.e).filter((e) => e !== null && e > 0);
+  ctx.fillStyle = "#222"; ctx.font = "12px system-ui, sans-serif";
+  ctx.fillText("formation error (m, log scale)", L, T + 10);
+  ctx.fillText("time (s)", W - 60, H - 6);
+  if (vals.length === 0) return;
+  const lo = Math.log10(Math.max(Math.min(...vals), 1e-6)), hi = Math.log10(Math.max(...vals));
+  const y = (e) => T + (H - T - B) * (1 - (Math.log10(Math.max(e, 1e-6)) - lo) / Math.max(hi - lo, 1e-9));
+  const x = (t) => L + (W - L - R) * t / tEnd;
+  ctx.strokeStyle = "#ccc"; ctx.beginPath(); ctx.moveTo(L, T); ctx.lineTo(L, H - B); ctx.lineTo(W - R, H - B); ctx.stroke();
+  for (let d = Math.ceil(lo); d <= Math.floor(hi); d++) ctx.fillText("1e" + d, 8, y(10 ** d) + 4);
+  ctx.fillText("0", L - 4, H - B + 14); ctx.fillText(tEnd.toFixed(1), W - R - 30, H - B + 14);
+  ctx.strokeStyle = "#1f77b4"; ctx.lineWidth = 1.5; ctx.beginPath();
+  const step = Math.max(1, Math.floor(i / 2000));
+  for (let k = 0; k <= i; k += step) { const e = rows[k].e; if (e !== null && e > 0) ctx.lineTo(x(rows[k].t), y(e)); }
+  ctx.stroke();
+  ctx.strokeStyle = "#d62728"; ctx.beginPath(); ctx.moveTo(x(rows[i].t), T); ctx.lineTo(x(rows[i].t), H - B); ctx.stroke();
+}
+
+function frame(now) {
+  if (state.meta && state.ticks.length > 0) {
+    const last = state.ticks.length - 1;
+    if (state.follow) state.shown = last;
+    else if (state.playing && state.lastFrame !== null) {
+      const speed = Number($("speed").value);
+      const advance = (now - state.lastFrame) / 1000 * speed / state.meta.dt;
+      state.shownF = Math.min(last, (state.shownF ?? state.shown) + advance);
+      state.shown = Math.floor(state.shownF);
+      if (state.shown >= last && state.done) { state.playing = false; $("play").textContent = "play"; }
+    }
+    state.lastFrame = now;
+    const i = Math.min(state.shown, last), row = state.ticks[i];
+    $("slider").max = last; $("slider").value = i;
+    $("tick").textContent = row.k; $("total").textContent = state.meta.ticks ?? "?";
+    $("time").textContent = row.t.toFixed(2);
+    $("rate").textContent = state.done ? "-" : state.rate.toFixed(0);
+    const st = $("status");
+    st.textContent = state.done ? (state.status === "ok" ? "finished" : "aborted: " + state.reason)
+                                : (state.replay ? "replay" : "running");
+    st.className = state.status === "aborted" ? "aborted" : "";
+    drawWorld(i); drawError(i);
+  }
+  requestAnimationFrame(frame);
+}
+
+$("slider").addEventListener("input", (ev) => {
+  state.follow = false; $("follow").checked = false;
+  state.shown = Number(ev.target.value); state.shownF = state.shown;
+});
+$("play").addEventListener("click", () => {
+  state.playing = !state.playing; state.follow = false; $("follow").checked = false;
+  if (state.playing && state.shown >= state.ticks.length - 1) { state.shown = 0; state.shownF = 0; }
+  state.shownF = state.shown; $("play").textContent = state.playing ? "pause" : "play";
+});
+$("follow").addEventListener("change", (ev) => { state.follow = ev.target.checked; });
+
+(async () => {
+  state.meta = await loadMeta();
+  $("name").textContent = state.meta.name + " (" + state.meta.robots.length + " robots)";
+  requestAnimationFrame(frame);
+  poll();
+})();

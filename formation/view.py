@@ -1,0 +1,316 @@
+"""``formation view``: a run in the browser, as it happens or afterwards.
+
+A small HTTP server (the standard library's) serves one page (``formation/static``: nothing is
+fetched from elsewhere) and what it draws, as JSON read from the run's trace as the plant
+writes it (``plant.TraceTail``). The viewer never joins the run: it reads a file the plant
+writes anyway, in its own process, so a run's trace is the same whether a viewer is open.
+
+    /               the page (robots, trails, the graph's links, the reference, the error)
+    /api/meta       the run: robots, links, pattern, time step, ticks, network effects
+    /api/ticks      ticks from ``?from=K`` (at most ``MAX_TICKS_PER_REPLY``), the run's state
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs, urlparse
+
+from plant.trace import TRACE_FILE, TraceTail
+
+MAX_TICKS_PER_REPLY = 3000
+LINK_OK, LINK_DELAYED, LINK_LOSING, LINK_CUT = 0, 1, 2, 3  # what a link's line shows
+STATIC = {"/": ("view.html", "text/html"), "/view.js": ("view.js", "text/javascript")}
+
+
+@dataclass
+class RunView:
+    """What the page draws of one run, built up from the trace's records as they come."""
+
+    run_dir: Path
+    tail: TraceTail = field(init=False)
+    header: dict[str, Any] | None = None
+    ticks: list[dict[str, Any]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    end: dict[str, Any] | None = None
+    _rate: list[tuple[float, int]] = field(default_factory=list)  # (wall s, ticks) samples
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __post_init__(self) -> None:
+        self.tail = TraceTail(self.run_dir / TRACE_FILE)
+
+    # --- reading -------------------------------------------------------------------
+    def update(self) -> None:
+        with self._lock:
+            for rec in self.tail.poll():
+                kind = rec.get("type")
+                if kind == "header":
+                    self._begin(rec)
+                elif kind == "tick" and self.header is not None:
+                    self._tick(rec)
+                elif kind == "event":
+                    self.events.append(rec)
+                elif kind == "link" and self.header is not None:
+                    self.links.add(rec.get("rows", []))
+                elif kind == "end":
+                    self.end = rec
+            now = time.monotonic()
+            self._rate.append((now, len(self.ticks)))
+            while len(self._rate) > 2 and now - self._rate[1][0] > 1.0:
+                del self._rate[0]
+
+    def _begin(self, header: dict[str, Any]) -> None:
+        self.header = header
+        scenario = header.get("scenario", {})
+        self.robots: list[str] = list(header.get("robots", []))
+        by_id = {r.get("id"): r for r in scenario.get("robots", [])}
+        offs = [by_id.get(r, {}).get("offset") for r in self.robots]
+        self.offsets = offs if all(o is not None for o in offs) else None
+        graph = scenario.get("graph", {})
+        self.edges: list[list[str]] = [list(e) for e in graph.get("edges", [])]
+        self.pinned: list[str] = list(graph.get("pinned", []))
+        self.dt = float(scenario.get("time", {}).get("dt_s", 0.0))
+        self.links = Links(header)
+
+    def _tick(self, rec: dict[str, Any]) -> None:
+        x = rec.get("x") or []
+        poses = [[_num(s[0]), _num(s[1]), _num(s[2])] for s in x]
+        ref = rec.get("ref")
+        self.ticks.append(
+            {
+                "k": int(rec["k"]),
+                "t": float(rec["t"]),
+                "p": poses,
+                "r": None if ref is None else [_num(ref[0]), _num(ref[1]), _num(ref[2])],
+                "e": _error(poses, ref, self.offsets, rec.get("tel") or []),  # type: ignore[arg-type]
+            }
+        )
+
+    # --- answering ---------------------------------------------------------------
+    def meta(self) -> dict[str, Any]:
+        self.update()
+        with self._lock:
+            if self.header is None:
+                return {"ready": False, "run_dir": str(self.run_dir)}
+            scenario = self.header.get("scenario", {})
+            return {
+                "ready": True,
+                "name": scenario.get("name", ""),
+                "run_dir": str(self.run_dir),
+                "robots": self.robots,
+                "edges": self.edges,
+                "pinned": self.pinned,
+                "offsets": self.offsets,
+                "dt": self.dt,
+                "ticks": self.header.get("ticks"),
+                "has_reference": scenario.get("reference") is not None,
+                "done": self.end is not None,
+            }
+
+    def ticks_from(self, first: int) -> dict[str, Any]:
+        self.update()
+        with self._lock:
+            part = self.ticks[first : first + MAX_TICKS_PER_REPLY]
+            for row in part:
+                row["l"] = [self.links.status(a, b, row["k"], row["t"]) for a, b in self.edges]
+            (t0, n0), (t1, n1) = self._rate[0], self._rate[-1]
+            rate = (n1 - n0) / (t1 - t0) if t1 > t0 and n1 > n0 else 0.0
+            return {
+                "from": first,
+                "ticks": part,
+                "count": len(self.ticks),
+                "rate": rate,
+                "done": self.end is not None,
+                "status": None if self.end is None else self.end.get("status"),
+                "reason": None if self.end is None else self.end.get("reason"),
+                "events": [
+                    {"k": e.get("k"), "robot": e.get("robot"), "kind": e.get("kind")}
+                    for e in self.events
+                ],
+            }
+
+
+class Links:
+    """What the network did to each robot-to-robot link at each sending tick: from the trace's
+    link rows (delayed, lost) and the scenario's cut_link events."""
+
+    def __init__(self, header: dict[str, Any]) -> None:
+        scenario = header.get("scenario", {})
+        self.robots = set(header.get("robots", []))
+        self.cuts = [
+            (e.get("from"), e.get("robot"), float(e.get("at_s", 0)), _until(e.get("until_s", -1)))
+            for e in scenario.get("events", [])
+            if e.get("kind") == "cut_link"
+        ]
+        self._at: dict[int, dict[tuple[str, str], int]] = {}
+
+    def add(self, rows: Sequence[Sequence[Any]]) -> None:
+        """Rows (receiver, stream, sent tick, usable-from tick or -1): per sending tick, the
+        worst that happened on each link."""
+        for receiver, stream, sent, usable in rows:
+            if stream not in self.robots:
+                continue
+            status = LINK_LOSING if usable < 0 else LINK_DELAYED if usable > sent else LINK_OK
+            if status:
+                at = self._at.setdefault(int(sent), {})
+                pair = (str(stream), str(receiver))
+                at[pair] = max(at.get(pair, 0), status)
+
+    def status(self, a: str, b: str, k: int, t: float) -> int:
+        """LINK_OK, _DELAYED, _LOSING or _CUT for the link between ``a`` and ``b`` at tick k."""
+        for frm, to, at, until in self.cuts:
+            if {frm, to} == {a, b} and at <= t < until:
+                return LINK_CUT
+        at_k = self._at.get(k)
+        if not at_k:
+            return LINK_OK
+        return max(at_k.get((a, b), 0), at_k.get((b, a), 0))
+
+
+def _until(until_s: Any) -> float:
+    return math.inf if float(until_s) < 0 else float(until_s)  # (-1: to the end)
+
+
+def _num(x: Any) -> float | None:
+    v = float(x)
+    return v if math.isfinite(v) else None  # (JSON has no NaN)
+
+
+def _error(
+    poses: list[list[float]], ref: Any, offsets: list[Any] | None, tel: Sequence[Any]
+) -> float | None:
+    """The formation error the summary reports (formation.metrics): the pattern error
+    max_i ||h_i - p_i - r0|| with a reference and a pattern, else the followers' largest e_norm."""
+    if ref is not None and offsets is not None and all(None not in p for p in poses):
+        e = max(
+            math.hypot(p[0] - o[0] - ref[0], p[1] - o[1] - ref[1])  # type: ignore[operator]
+            for p, o in zip(poses, offsets)
+        )
+        return e if math.isfinite(e) else None
+    errors = [float(m["e_norm"]) for m in tel if isinstance(m, dict) and "e_norm" in m]
+    errors = [e for e in errors if math.isfinite(e)]
+    return max(errors) if errors else None
+
+
+class _Handler(BaseHTTPRequestHandler):
+    view: RunView
+
+    def do_GET(self) -> None:
+        url = urlparse(self.path)
+        if url.path in STATIC:
+            name, kind = STATIC[url.path]
+            body = resources.files("formation").joinpath("static", name).read_bytes()
+            return self._send(200, kind, body)
+        if url.path == "/favicon.ico":
+            return self._send(204, "image/x-icon", b"")
+        if url.path == "/api/meta":
+            return self._json(self.view.meta())
+        if url.path == "/api/ticks":
+            try:
+                first = max(0, int(parse_qs(url.query).get("from", ["0"])[0]))
+            except ValueError:
+                return self._send(400, "text/plain", b"from must be an integer")
+            return self._json(self.view.ticks_from(first))
+        self._send(404, "text/plain", b"not found")
+
+    def _json(self, data: Any) -> None:
+        self._send(200, "application/json", json.dumps(data).encode())
+
+    def _send(self, code: int, kind: str, body: bytes) -> None:
+        self.send_response(code)
+        self.send_header("Content-Type", kind)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(body)
+
+    def log_message(self, format: str, *args: Any) -> None:
+        pass
+
+
+class ViewServer:
+    """The page and its data for one run directory, served on ``host:port`` (0: any free)."""
+
+    def __init__(self, run_dir: Path, host: str = "127.0.0.1", port: int = 0) -> None:
+        handler = type("Handler", (_Handler,), {"view": RunView(run_dir)})
+        self.httpd = ThreadingHTTPServer((host, port), handler)
+        self.httpd.daemon_threads = True
+        self.host = host
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.httpd.server_address[1]}/"
+
+    def serve_forever(self) -> None:
+        self.httpd.serve_forever(poll_interval=0.2)
+
+    def close(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+def serve(
+    run_dir: Path,
+    page_port: int | None = 8642,
+    foxglove_port: int | None = None,
+    open_browser: bool = True,
+    host: str = "127.0.0.1",
+    until_stdin_closes: bool = False,
+) -> int:
+    """``formation view``: serve the page (and/or Foxglove) for ``run_dir`` until Ctrl-C or
+    SIGTERM. A busy port is replaced by a free one, and the address printed says which."""
+    import signal
+    import sys
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    if until_stdin_closes:  # (started by `formation run --view`: it ends with that process)
+
+        def watch() -> None:
+            sys.stdin.buffer.read()
+            stop.set()
+
+        threading.Thread(target=watch, daemon=True).start()
+    servers: list[Any] = []
+    if page_port is not None:
+        try:
+            page = ViewServer(run_dir, host, page_port)
+        except OSError:
+            page = ViewServer(run_dir, host, 0)
+        threading.Thread(target=page.serve_forever, daemon=True).start()
+        servers.append(page)
+        print(f"view: {page.url} ({run_dir})", file=sys.stderr, flush=True)
+        if open_browser and _has_display():
+            import webbrowser
+
+            webbrowser.open(page.url)
+    if foxglove_port is not None:
+        from formation.foxglove import LiveFoxglove
+
+        live = LiveFoxglove(run_dir, host, foxglove_port)
+        threading.Thread(target=live.follow, args=(stop,), daemon=True).start()
+        servers.append(live)
+        print(f"foxglove: ws://{host}:{live.port} ({run_dir})", file=sys.stderr, flush=True)
+    stop.wait()
+    for s in servers:
+        s.close()
+    return 0
+
+
+def _has_display() -> bool:
+    import os
+    import sys
+
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in (
+        "darwin",
+        "win32",
+    )

@@ -1,0 +1,294 @@
+"""``formation view`` in a real browser (Debian's headless Chromium, driven by Playwright): the
+live page follows a run and draws what the trace holds; a finished run replays and seeks; the
+run's trace is the same with the viewer open. And Foxglove: the MCAP export read back, the
+live WebSocket server received by a protocol client."""
+
+from __future__ import annotations
+
+import json
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from formation import run_inprocess
+from plant import Trace
+from scenarios import load_scenario
+
+pytestmark = pytest.mark.integration
+
+BROWSERS = ("chromium", "chromium-browser", "google-chrome")
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    found = next((b for b in map(shutil.which, BROWSERS) if b), None)
+    if found is None:
+        pytest.skip(f"no browser here ({', '.join(BROWSERS)}): apt-get install -y chromium")
+    sync = pytest.importorskip("playwright.sync_api", reason="playwright (the test extra)")
+    with sync.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=found, args=["--no-sandbox"])
+        yield b
+        b.close()
+
+
+class Started:
+    """A ``formation`` command whose stderr is read as it comes (for the addresses it prints)."""
+
+    def __init__(self, args: list[str]) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "formation", *args],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.said: list[str] = []
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.said.append(line)
+            self.lines.put(line)
+
+    def line(self, prefix: str, timeout_s: float = 60) -> str:
+        while True:
+            try:
+                line = self.lines.get(timeout=timeout_s)
+            except queue.Empty:
+                raise AssertionError(f"no '{prefix}' line: {''.join(self.said)}") from None
+            if line.startswith(prefix):
+                return line
+
+    def address(self, prefix: str) -> str:
+        return self.line(prefix).split()[1]
+
+    def stop(self) -> int:
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            code = self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait()
+        self.reader.join(timeout=10)
+        assert self.proc.stderr is not None
+        self.proc.stderr.close()
+        return code
+
+
+DRAWN = """() => {
+  const v = window.formationView, ctx = document.getElementById("world").getContext("2d");
+  return { ...v, pixels: v.robots.map((r) =>
+    Array.from(ctx.getImageData(Math.round(r.px), Math.round(r.py), 1, 1).data)) };
+}"""
+
+
+def check_drawn(view: dict[str, Any], trace: Trace) -> None:
+    """The robots drawn at the shown tick are the trace's, where the page says, in their colour."""
+    i = int(np.nonzero(trace.tick == view["tick"])[0][0])
+    assert [r["id"] for r in view["robots"]] == trace.robots
+    robots = view["robots"]
+    for j, (r, px) in enumerate(zip(robots, view["pixels"])):
+        assert (r["x"], r["y"], r["theta"]) == tuple(trace.state[i, j, :3]), r["id"]
+        # each robot's point is drawn last, in its colour (another's, drawn later, may cover it)
+        on_top = max(
+            k for k, q in enumerate(robots) if np.hypot(q["px"] - r["px"], q["py"] - r["py"]) < 3
+        )
+        c = robots[on_top]["color"]
+        assert px == [int(c[k : k + 2], 16) for k in (1, 3, 5)] + [255], (r["id"], px, c)
+
+
+def test_the_live_view_follows_a_run_and_draws_what_the_trace_holds(
+    browser: Any, tmp_path: Path
+) -> None:
+    out = tmp_path / "live"
+    sets = ["--set", "time.duration_s=30"]
+    run = Started(["run", "ch3_consensus", "--view", "--view-port", "0", "--out", str(out)] + sets)
+    try:
+        url = run.address("view:")
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        page.goto(url)
+        page.wait_for_function("window.formationView.ready && window.formationView.tick > 50")
+        view = page.evaluate(DRAWN)
+        page.screenshot(path=str(tmp_path / "live.png"), full_page=True)
+        check_drawn(view, Trace.load(out))  # (the trace as far as it is written)
+        assert view["robots"][0]["x"] != Trace.load(out).state[0, 0, 0]  # they have moved
+        shown = page.text_content("#tick")
+        assert shown is not None and int(shown) >= 50
+        page.wait_for_function("window.formationView.done", timeout=120_000)
+        assert page.text_content("#status") == "finished"
+        run.line("the view stays open until Ctrl-C")  # (the run and its report are done)
+    finally:
+        code = run.stop()
+    assert code == 0, "".join(run.said)
+    assert (tmp_path / "live.png").stat().st_size > 10_000
+    alone = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=30"]), tmp_path / "i")
+    assert (out / "trace.msgpack").read_bytes() == (alone.run_dir / "trace.msgpack").read_bytes()
+
+
+def test_a_finished_run_replays_and_seeks_with_the_slider(browser: Any, tmp_path: Path) -> None:
+    s = load_scenario(
+        "ch3_consensus",
+        [
+            "time.duration_s=3",
+            "events=[{kind='cut_link', at_s=1.0, until_s=2.0, robot='r2', from='r1'}]",
+        ],
+    )
+    r = run_inprocess(s, tmp_path / "done")
+    trace = Trace.load(r.run_dir)
+    viewer = Started(["view", str(r.run_dir), "--view-port", "0", "--no-browser"])
+    try:
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        page.goto(viewer.address("view:"))
+        page.wait_for_function("window.formationView.ready && window.formationView.count === 301")
+        assert page.text_content("#play") == "play" and page.text_content("#tick") == "0"
+        page.select_option("#speed", "1")  # (3 s of replay: long enough to pause it)
+        page.click("#play")  # it plays, and the slider's position follows
+        page.wait_for_function("window.formationView.tick > 0")
+        page.click("#play")  # paused
+        assert page.text_content("#play") == "play"
+        page.eval_on_selector(
+            "#slider", "(el) => { el.value = 150; el.dispatchEvent(new Event('input')); }"
+        )
+        page.wait_for_function("window.formationView.tick === 150")
+        check_drawn(page.evaluate(DRAWN), trace)
+        assert page.text_content("#tick") == "150" and page.text_content("#time") == "1.50"
+        links = page.evaluate("fetch('/api/ticks?from=150').then((r) => r.json())")
+        assert links["ticks"][0]["l"][0] == 3  # r1-r2, the first edge, is cut at 1.5 s
+        page.screenshot(path=str(tmp_path / "replay.png"), full_page=True)
+        page.eval_on_selector(
+            "#slider", "(el) => { el.value = 20; el.dispatchEvent(new Event('input')); }"
+        )
+        page.wait_for_function("window.formationView.tick === 20")
+        check_drawn(page.evaluate(DRAWN), trace)
+    finally:
+        assert viewer.stop() == 0
+
+
+def test_the_mcap_export_holds_the_trace_in_foxglove_messages(tmp_path: Path) -> None:
+    pytest.importorskip("mcap_protobuf", reason="mcap-protobuf-support (the test extra)")
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from formation.metrics import offsets
+
+    s = load_scenario(
+        "ch3_consensus",
+        [
+            "time.duration_s=2",
+            "network.loss=0.3",
+            (
+                "events=[{kind='cut_link', at_s=0.5, until_s=1.0, robot='r2', from='r1'}, "
+                "{kind='displace', at_s=1.0, robot='r3', dx_m=0.5}]"
+            ),
+        ],
+    )
+    r = run_inprocess(s, tmp_path / "run")
+    trace = Trace.load(r.run_dir)
+    out = tmp_path / "run.mcap"
+    done = subprocess.run(
+        [sys.executable, "-m", "formation", "export", str(r.run_dir), "--mcap", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    from mcap.decoder import DecoderFactory as Factory
+
+    class Json(Factory):
+        def decoder_for(self, message_encoding: str, schema: Any) -> Any:
+            return json.loads if message_encoding == "json" else None
+
+    got: dict[str, list[tuple[int, Any]]] = {}
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), Json()])
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            got.setdefault(channel.topic, []).append((message.log_time, decoded))
+    assert schemas == {
+        "/robots": "foxglove.PosesInFrame",
+        "/reference": "foxglove.PoseInFrame",
+        "/scene": "foxglove.SceneUpdate",
+        "/telemetry": "formation.Telemetry",
+        "/events": "foxglove.Log",
+    }
+    n = len(trace.t)
+    assert all(len(got[t]) == n for t in ("/robots", "/reference", "/scene", "/telemetry"))
+    off = offsets(trace)
+    assert off is not None
+    for i, ((ns, poses), (_, ref), (_, tel)) in enumerate(
+        zip(got["/robots"], got["/reference"], got["/telemetry"])
+    ):
+        assert ns == round(trace.t[i] * 1e9)
+        for j, p in enumerate(poses.poses):
+            x, y, th = trace.state[i, j, :3]
+            assert (p.position.x, p.position.y) == (x, y)
+            assert abs(p.orientation.z - np.sin(th / 2)) < 1e-12
+            assert abs(p.orientation.w - np.cos(th / 2)) < 1e-12
+        assert (ref.pose.position.x, ref.pose.position.y) == tuple(trace.reference[i, :2])
+        e = np.max(np.hypot(*(trace.state[i, :, :2] - off - trace.reference[i, :2]).T))
+        assert tel["formation_error_m"] == pytest.approx(e, abs=1e-12)
+        assert tel["robots"]["r2"]["v"] == trace.state[i, 1, 3]
+    cut = got["/scene"][int(0.75 / 0.01)][1].entities[0].lines[0]
+    assert (round(cut.colors[0].r, 2), round(cut.colors[0].g, 2)) == (0.45, 0.0)  # r1-r2 cut
+    texts = [m.message for _, m in got["/events"]]
+    assert texts[:2] == [
+        'tick 50: cut_link r2 {"from": "r1", "until_s": 1.0}',
+        'tick 100: displace r3 {"dtheta_rad": 0.0, "dx_m": 0.5, "dy_m": 0.0}',
+    ]
+    assert texts[-1] == "run ok at tick 200"
+
+
+def test_foxglove_clients_receive_a_running_simulation(tmp_path: Path) -> None:
+    pytest.importorskip("foxglove", reason="foxglove-sdk (the test extra)")
+    websockets = pytest.importorskip("websockets.sync.client", reason="websockets (the test extra)")
+    from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
+
+    out = tmp_path / "live"
+    run = Started(
+        ["run", "ch3_consensus", "--foxglove", "--foxglove-port", "0", "--out", str(out)]
+        + ["--set", "time.duration_s=60", "--quiet"]
+    )
+    try:
+        address = run.address("foxglove:")
+        with websockets.connect(address, subprotocols=["foxglove.sdk.v1"]) as ws:
+            channels: dict[str, int] = {}
+            while not {"/robots", "/telemetry", "/scene"} <= set(channels):
+                msg = ws.recv(timeout=60)
+                if isinstance(msg, str):
+                    data = json.loads(msg)
+                    if data.get("op") == "advertise":
+                        channels.update({c["topic"]: c["id"] for c in data["channels"]})
+            ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [{"id": 7, "channelId": channels["/robots"]}],
+                    }
+                )
+            )
+            poses: list[tuple[int, Any]] = []
+            while len(poses) < 20:
+                msg = ws.recv(timeout=60)
+                if isinstance(msg, bytes) and msg[0] == 1:  # message data: opcode, id, time
+                    assert int.from_bytes(msg[1:5], "little") == 7
+                    ns = int.from_bytes(msg[5:13], "little")
+                    poses.append((ns, PosesInFrame.FromString(msg[13:])))
+    finally:
+        run.stop()
+    trace = Trace.load(out)
+    for ns, p in poses:
+        i = int(round(ns / 1e9 / 0.01))
+        assert len(p.poses) == 6 and p.frame_id == "world"
+        assert (p.poses[0].position.x, p.poses[0].position.y) == tuple(trace.state[i, 0, :2])

@@ -267,9 +267,12 @@ def serve(
 ) -> int:
     """``formation view``: serve the page (and/or Foxglove) for ``run_dir`` until Ctrl-C or
     SIGTERM. A busy port is replaced by a free one, and the address printed says which."""
+    import os
     import signal
     import sys
 
+    if hasattr(os, "nice"):
+        os.nice(10)  # a run's processes come first
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -48,7 +48,7 @@ async function poll() {
       if (r.ticks.length > 0 && r.from + r.ticks.length < r.count) continue;  // more waiting
       if (state.done) return;
     } catch (e) { /* retry */ }
-    await new Promise((ok) => setTimeout(ok, 100));
+    await new Promise((ok) => setTimeout(ok, 250));
   }
 }
 
@@ -89,7 +89,7 @@ function drawWorld(i) {
   const from = Math.max(0, i - TRAIL_TICKS);
   meta.robots.forEach((_, j) => {
     ctx.beginPath(); ctx.strokeStyle = colorOf(j) + "66"; ctx.lineWidth = 1.5; ctx.setLineDash([]);
-    for (let k = from; k <= i; k += 2) {
+    for (let k = from; k <= i; k += 4) {
       const p = state.ticks[k].p[j];
       if (k === from) ctx.moveTo(cam.px(p[0]), cam.py(p[1])); else ctx.lineTo(cam.px(p[0]), cam.py(p[1]));
     }
@@ -163,13 +163,20 @@ function drawError(i) {
   for (let d = Math.ceil(lo); d <= Math.floor(hi); d++) ctx.fillText("1e" + d, 8, y(10 ** d) + 4);
   ctx.fillText("0", L - 4, H - B + 14); ctx.fillText(tEnd.toFixed(1), W - R - 30, H - B + 14);
   ctx.strokeStyle = "#1f77b4"; ctx.lineWidth = 1.5; ctx.beginPath();
-  const step = Math.max(1, Math.floor(i / 2000));
+  const step = Math.max(1, Math.floor(i / 600));
   for (let k = 0; k <= i; k += step) { const e = rows[k].e; if (e !== null && e > 0) ctx.lineTo(x(rows[k].t), y(e)); }
   ctx.stroke();
   ctx.strokeStyle = "#d62728"; ctx.beginPath(); ctx.moveTo(x(rows[i].t), T); ctx.lineTo(x(rows[i].t), H - B); ctx.stroke();
 }
 
-function frame(now) {
+const FRAME_MS = 250;  // at most four drawings a second, and none when nothing changed: the
+                      // page may share the machine the run is on (docs/performance.md)
+let drawnKey = "";
+
+function frame() {
+  // a timer, not requestAnimationFrame: that would wake the page sixty times a second
+  const now = performance.now();
+  setTimeout(frame, FRAME_MS);
   if (state.meta && state.ticks.length > 0) {
     const last = state.ticks.length - 1;
     if (state.follow) state.shown = last;
@@ -182,6 +189,9 @@ function frame(now) {
     }
     state.lastFrame = now;
     const i = Math.min(state.shown, last), row = state.ticks[i];
+    const key = [i, state.ticks.length, state.done, state.rate.toFixed(0)].join("/");
+    if (key === drawnKey) return;  // (nothing changed: the page touches nothing)
+    drawnKey = key;
     $("slider").max = last; $("slider").value = i;
     $("tick").textContent = row.k; $("total").textContent = state.meta.ticks ?? "?";
     $("time").textContent = row.t.toFixed(2);
@@ -192,7 +202,6 @@ function frame(now) {
     st.className = state.status === "aborted" ? "aborted" : "";
     drawWorld(i); drawError(i);
   }
-  requestAnimationFrame(frame);
 }
 
 $("slider").addEventListener("input", (ev) => {
@@ -209,6 +218,6 @@ $("follow").addEventListener("change", (ev) => { state.follow = ev.target.checke
 (async () => {
   state.meta = await loadMeta();
   $("name").textContent = state.meta.name + " (" + state.meta.robots.length + " robots)";
-  requestAnimationFrame(frame);
+  frame();
   poll();
 })();

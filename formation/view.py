@@ -25,6 +25,7 @@ from typing import Any
 from urllib.parse import parse_qs, urlparse
 
 from plant.trace import TRACE_FILE, TraceTail
+from primitives.errors import TraceError
 
 MAX_TICKS_PER_REPLY = 3000
 LINK_OK, LINK_DELAYED, LINK_LOSING, LINK_CUT = 0, 1, 2, 3  # what a link's line shows
@@ -41,6 +42,7 @@ class RunView:
     ticks: list[dict[str, Any]] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
     end: dict[str, Any] | None = None
+    error: str | None = None
     _rate: list[tuple[float, int]] = field(default_factory=list)  # (wall s, ticks) samples
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -50,7 +52,12 @@ class RunView:
     # --- reading -------------------------------------------------------------------
     def update(self) -> None:
         with self._lock:
-            for rec in self.tail.poll():
+            try:
+                records = self.tail.poll()
+            except TraceError as exc:  # not a trace: the page says so
+                self.error = str(exc)
+                return
+            for rec in records:
                 kind = rec.get("type")
                 if kind == "header":
                     self._begin(rec)
@@ -99,7 +106,7 @@ class RunView:
         self.update()
         with self._lock:
             if self.header is None:
-                return {"ready": False, "run_dir": str(self.run_dir)}
+                return {"ready": False, "run_dir": str(self.run_dir), "error": self.error}
             scenario = self.header.get("scenario", {})
             return {
                 "ready": True,

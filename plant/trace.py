@@ -344,10 +344,10 @@ class TraceTail:
         if not data:
             return []
         if self._checked is None:
-            header, _ = _Frames(data, checked=False).next()
-            if header is None:
-                return []
-            if header.get("type") != "header" or header.get("format") != FORMAT:
+            header, wrong = _Frames(data, checked=False).next()
+            if header is None and wrong == "cut":
+                return []  # (the header is being written)
+            if header is None or header.get("type") != "header" or header.get("format") != FORMAT:
                 raise TraceError(f"{self.path}: not a formation trace (no header record)")
             self._checked = header.get("version", 1) >= 2
         frames = _Frames(data, checked=self._checked)

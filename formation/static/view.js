@@ -30,6 +30,7 @@ async function loadMeta() {
     try {
       const m = await getJSON("/api/meta");
       if (m.ready) return m;
+      $("status").textContent = m.error ? m.error : "waiting for the run to write " + m.run_dir;
     } catch (e) { /* the server or the trace is not up yet */ }
     await new Promise((ok) => setTimeout(ok, 100));
   }

@@ -117,8 +117,11 @@ def test_the_live_view_follows_a_run_and_draws_what_the_trace_holds(
     try:
         url = run.address("view:")
         page = browser.new_page(viewport={"width": 1280, "height": 900})
+        asked: list[str] = []
+        page.on("request", lambda request: asked.append(request.url))
         page.goto(url)
         page.wait_for_function("window.formationView.ready && window.formationView.tick > 50")
+        assert asked and all(u.startswith(url) for u in asked), asked  # nothing from elsewhere
         view = page.evaluate(DRAWN)
         page.screenshot(path=str(tmp_path / "live.png"), full_page=True)
         check_drawn(view, Trace.load(out))  # (the trace as far as it is written)
@@ -171,6 +174,19 @@ def test_a_finished_run_replays_and_seeks_with_the_slider(browser: Any, tmp_path
         )
         page.wait_for_function("window.formationView.tick === 20")
         check_drawn(page.evaluate(DRAWN), trace)
+    finally:
+        assert viewer.stop() == 0
+
+
+def test_a_directory_without_a_trace_is_said_on_the_page(browser: Any, tmp_path: Path) -> None:
+    (tmp_path / "trace.msgpack").write_bytes(b"not a trace at all")
+    viewer = Started(["view", str(tmp_path), "--view-port", "0", "--no-browser"])
+    try:
+        page = browser.new_page()
+        page.goto(viewer.address("view:"))
+        page.wait_for_function(
+            "document.getElementById('status').textContent.includes('not a formation trace')"
+        )
     finally:
         assert viewer.stop() == 0
 

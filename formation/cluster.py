@@ -28,6 +28,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from primitives.errors import RunError
+
 TOKEN_FILE = ".sweep-token"
 Job = tuple[str, list[str], str, str]  # scenario, overrides, run directory, layout
 
@@ -52,8 +54,6 @@ def run_on_cluster(
         ) from None
     import logging
 
-    token = secrets.token_hex(16)
-    (out / TOKEN_FILE).write_text(token + "\n")
     cluster = None
     if address.startswith("local:"):
         n = int(address.split(":", 1)[1])
@@ -66,7 +66,15 @@ def run_on_cluster(
         )
         client = Client(cluster)
     else:
-        client = Client(address, timeout="30s")
+        try:
+            client = Client(address, timeout="10s")
+        except (OSError, ValueError, TypeError) as exc:
+            raise RunError(
+                f"--cluster {address}: cannot reach a dask scheduler there ({exc}); start one "
+                "with `dask scheduler` (docs/deployment.md) or use local:N"
+            ) from None
+    token = secrets.token_hex(16)
+    (out / TOKEN_FILE).write_text(token + "\n")
     try:
         futures = {
             client.submit(

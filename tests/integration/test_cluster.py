@@ -196,3 +196,16 @@ def test_workers_on_other_hosts_one_without_the_sweeps_storage(
     sources = [(d / "manifest.json").read_text() for d in (out / "runs").glob("*/*") if d.is_dir()]
     sent_back = sum("formation-run-" in m for m in sources)
     assert 0 < sent_back < 12, sent_back  # both workers ran some
+
+
+def test_a_scheduler_that_is_not_there_is_said_in_a_sentence(tmp_path: Path) -> None:
+    for address in ("nonsense", "local:0"):
+        done = subprocess.run(
+            [sys.executable, "-m", "formation", "sweep", "ch3_consensus", "--grid"]
+            + ["controller.alpha=1", "--out", str(tmp_path / "s"), "--cluster", address],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr
+        assert f"--cluster {address}: " in done.stderr, done.stderr

@@ -216,17 +216,27 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
 
 
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port (0 to 65535; 0: any free one)")
+    return port
+
+
 def _add_view_ports(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--view-port",
-        type=int,
+        type=_port,
         default=8642,
         metavar="PORT",
         help="the page's port on 127.0.0.1 (default 8642; 0: any free one)",
     )
     p.add_argument(
         "--foxglove-port",
-        type=int,
+        type=_port,
         default=8765,
         metavar="PORT",
         help="the Foxglove WebSocket server's port (default 8765, Foxglove's; 0: any free one)",

@@ -68,6 +68,9 @@ def test_bad_input_exit_codes(tmp_path: Path) -> None:
     assert p.returncode == 2
     p = run("run", "--layout", "sideways")
     assert p.returncode == 2 and "invalid choice" in p.stderr
+    for flag in ("--view-port", "--foxglove-port"):
+        p = run("view", str(tmp_path), flag, "99999")
+        assert p.returncode == 2 and f"argument {flag}: '99999' is not a port" in p.stderr
 
 
 def test_bad_security_inputs_are_named_all_at_once(tmp_path: Path) -> None:

@@ -51,14 +51,21 @@ LINK_COLOURS = {  # r, g, b, a
 Message = tuple[str, Any, int]  # topic, message (foxglove.messages or a dict for JSON), ns
 
 
-def _messages() -> Any:
+def _need(module: str) -> Any:
+    """Import ``module`` of the ``foxglove`` extra, or stop with the way to install it."""
+    import importlib
+
     try:
-        import foxglove.messages as m
+        return importlib.import_module(module)
     except ImportError:
         raise SystemExit(
-            "Foxglove output needs foxglove-sdk and mcap: pip install 'formation-cosim[foxglove]'"
+            f"Foxglove output needs {module.split('.')[0]} (foxglove-sdk and mcap): "
+            "pip install 'formation-cosim[foxglove]'"
         ) from None
-    return m
+
+
+def _messages() -> Any:
+    return _need("foxglove.messages")
 
 
 class Translator:
@@ -220,8 +227,8 @@ def _event_text(rec: dict[str, Any]) -> str:
 
 def export_mcap(run_dir: Path, out: Path) -> int:
     """Write the run's trace as an MCAP file Foxglove opens as it is; the number of messages."""
-    from mcap.writer import CompressionType, Writer
-
+    writer = _need("mcap.writer")
+    CompressionType, Writer = writer.CompressionType, writer.Writer
     path = run_dir / TRACE_FILE if run_dir.is_dir() else run_dir
     records, _ = read_records(path)
     tr = Translator()
@@ -266,7 +273,7 @@ class LiveFoxglove:
     """The Foxglove WebSocket server for a run directory, fed from its trace as it grows."""
 
     def __init__(self, run_dir: Path, host: str = "127.0.0.1", port: int = 8765) -> None:
-        import foxglove
+        foxglove = _need("foxglove")
 
         self.ctx = foxglove.Context()
         try:

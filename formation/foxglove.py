@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from formation.view import LINK_CUT, LINK_DELAYED, LINK_LOSING, Links, _error
+from formation.view import LINK_CUT, LINK_DELAYED, LINK_LOSING, Links, formation_error
 from plant.trace import TRACE_FILE, TraceTail, read_records
 
 TELEMETRY_SCHEMA = {
@@ -164,7 +164,7 @@ class Translator:
             row.update({(f"tel_{key}" if key in row else key): val for key, val in tel.items()})
             robots[rid] = {key: val for key, val in row.items() if math.isfinite(val)}
         poses = [[s[0], s[1], s[2]] for s in states]
-        error = _error(poses, ref, self.offsets, rec.get("tel") or [])
+        error = formation_error(poses, ref, self.offsets, rec.get("tel") or [])
         out.append(
             (
                 "/telemetry",

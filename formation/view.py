@@ -97,7 +97,7 @@ class RunView:
                 "t": float(rec["t"]),
                 "p": poses,
                 "r": None if ref is None else [_num(ref[0]), _num(ref[1]), _num(ref[2])],
-                "e": _error(poses, ref, self.offsets, rec.get("tel") or []),  # type: ignore[arg-type]
+                "e": formation_error(poses, ref, self.offsets, rec.get("tel") or []),  # type: ignore[arg-type]
             }
         )
 
@@ -191,7 +191,7 @@ def _num(x: Any) -> float | None:
     return v if math.isfinite(v) else None  # (JSON has no NaN)
 
 
-def _error(
+def formation_error(
     poses: list[list[float]], ref: Any, offsets: list[Any] | None, tel: Sequence[Any]
 ) -> float | None:
     """The formation error the summary reports (formation.metrics): the pattern error

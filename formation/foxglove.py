@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from formation.view import LINK_CUT, LINK_DELAYED, LINK_LOSING, Links, formation_error
+from formation.view import LINK_CUT, LINK_DELAYED, LINK_LOSING, RunLayout, formation_error
 from plant.trace import TRACE_FILE, TraceTail, read_records
 
 TELEMETRY_SCHEMA = {
@@ -85,7 +85,7 @@ class Translator:
         if self.header is None:
             return []
         if kind == "link":
-            self.links.add(rec.get("rows", []))
+            self.layout.links.add(rec.get("rows", []))
             return []
         out = self.flush() if kind in ("tick", "end") else []
         if kind == "tick":
@@ -106,19 +106,10 @@ class Translator:
 
     def _begin(self, header: dict[str, Any]) -> None:
         self.header = header
-        scenario = header.get("scenario", {})
-        self.robots = list(header.get("robots", []))
-        self.dt = float(scenario.get("time", {}).get("dt_s", 0.01))
-        self.edges = [tuple(e) for e in scenario.get("graph", {}).get("edges", [])]
-        by_id = {r.get("id"): r for r in scenario.get("robots", [])}
-        offs = [by_id.get(r, {}).get("offset") for r in self.robots]
-        self.offsets = offs if all(o is not None for o in offs) else None
-        fields = header.get("command_fields", {})
-        self.command_fields = {r: fields.get(r, ["u1", "u2"]) for r in self.robots}
-        self.links = Links(header)
+        self.layout = RunLayout.of(header)
 
     def _ns(self, k: int) -> int:
-        return int(round(k * self.dt * 1e9))
+        return int(round(k * self.layout.dt * 1e9))
 
     def _pose(self, x: float, y: float, theta: float) -> Any:
         m = self.m
@@ -158,13 +149,14 @@ class Translator:
             )
         out.append(("/scene", self._scene(k, float(rec["t"]), states, stamp), ns))
         robots: dict[str, dict[str, float]] = {}
-        for rid, s, u, tel in zip(self.robots, states, rec.get("u") or [], rec.get("tel") or []):
+        lay = self.layout
+        for rid, s, u, tel in zip(lay.robots, states, rec.get("u") or [], rec.get("tel") or []):
             row = {"x": s[0], "y": s[1], "theta": s[2], "v": s[3], "w": s[4]}
-            row.update({f"command_{f}": val for f, val in zip(self.command_fields[rid], u)})
+            row.update({f"command_{f}": val for f, val in zip(lay.command_fields[rid], u)})
             row.update({(f"tel_{key}" if key in row else key): val for key, val in tel.items()})
             robots[rid] = {key: val for key, val in row.items() if math.isfinite(val)}
         poses = [[s[0], s[1], s[2]] for s in states]
-        error = formation_error(poses, ref, self.offsets, rec.get("tel") or [])
+        error = formation_error(poses, ref, lay.offsets, rec.get("tel") or [])
         out.append(
             (
                 "/telemetry",
@@ -176,10 +168,10 @@ class Translator:
 
     def _scene(self, k: int, t: float, states: list[Any], stamp: Any) -> Any:
         m = self.m
-        where = {rid: (s[0], s[1]) for rid, s in zip(self.robots, states)}
+        where = {rid: (s[0], s[1]) for rid, s in zip(self.layout.robots, states)}
         points, colours = [], []
-        for a, b in self.edges:
-            c = LINK_COLOURS[self.links.status(a, b, k, t)]
+        for a, b in self.layout.edges:
+            c = LINK_COLOURS[self.layout.links.status(a, b, k, t)]
             for rid in (a, b):
                 points.append(m.Point3(x=where[rid][0], y=where[rid][1], z=0.0))
                 colours.append(m.Color(r=c[0], g=c[1], b=c[2], a=c[3]))

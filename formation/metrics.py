@@ -15,7 +15,7 @@ Leader-follower runs (ch. 2) use each follower's telemetry ``e_norm`` = ||p^d_j 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -37,10 +37,16 @@ def wrap(a: FloatArray) -> FloatArray:
 
 
 def offsets(trace: Trace) -> FloatArray | None:
-    robots = {r["id"]: r for r in trace.scenario.get("robots", [])}
+    return offsets_of(trace.scenario, trace.robots)
+
+
+def offsets_of(scenario: Mapping[str, Any], robots: Sequence[str]) -> FloatArray | None:
+    """The pattern's offsets of ``robots`` (rows, in that order) in a resolved scenario as a
+    trace header holds it; None unless every robot has one."""
+    by_id = {r["id"]: r for r in scenario.get("robots", [])}
     out = []
-    for rid in trace.robots:
-        off = robots.get(rid, {}).get("offset")
+    for rid in robots:
+        off = by_id.get(rid, {}).get("offset")
         if off is None:
             return None
         out.append(off)

@@ -66,7 +66,7 @@ class RunView:
                 elif kind == "event":
                     self.events.append(rec)
                 elif kind == "link" and self.header is not None:
-                    self.links.add(rec.get("rows", []))
+                    self.layout.links.add(rec.get("rows", []))
                 elif kind == "end":
                     self.end = rec
             now = time.monotonic()
@@ -76,16 +76,7 @@ class RunView:
 
     def _begin(self, header: dict[str, Any]) -> None:
         self.header = header
-        scenario = header.get("scenario", {})
-        self.robots: list[str] = list(header.get("robots", []))
-        by_id = {r.get("id"): r for r in scenario.get("robots", [])}
-        offs = [by_id.get(r, {}).get("offset") for r in self.robots]
-        self.offsets = offs if all(o is not None for o in offs) else None
-        graph = scenario.get("graph", {})
-        self.edges: list[list[str]] = [list(e) for e in graph.get("edges", [])]
-        self.pinned: list[str] = list(graph.get("pinned", []))
-        self.dt = float(scenario.get("time", {}).get("dt_s", 0.0))
-        self.links = Links(header)
+        self.layout = RunLayout.of(header)
 
     def _tick(self, rec: dict[str, Any]) -> None:
         x = rec.get("x") or []
@@ -97,7 +88,7 @@ class RunView:
                 "t": float(rec["t"]),
                 "p": poses,
                 "r": None if ref is None else [_num(ref[0]), _num(ref[1]), _num(ref[2])],
-                "e": formation_error(poses, ref, self.offsets, rec.get("tel") or []),  # type: ignore[arg-type]
+                "e": formation_error(poses, ref, self.layout.offsets, rec.get("tel") or []),  # type: ignore[arg-type]
             }
         )
 
@@ -112,11 +103,11 @@ class RunView:
                 "ready": True,
                 "name": scenario.get("name", ""),
                 "run_dir": str(self.run_dir),
-                "robots": self.robots,
-                "edges": self.edges,
-                "pinned": self.pinned,
-                "offsets": self.offsets,
-                "dt": self.dt,
+                "robots": self.layout.robots,
+                "edges": self.layout.edges,
+                "pinned": self.layout.pinned,
+                "offsets": self.layout.offsets,
+                "dt": self.layout.dt,
                 "ticks": self.header.get("ticks"),
                 "has_reference": scenario.get("reference") is not None,
                 "done": self.end is not None,
@@ -127,7 +118,8 @@ class RunView:
         with self._lock:
             part = self.ticks[first : first + MAX_TICKS_PER_REPLY]
             for row in part:
-                row["l"] = [self.links.status(a, b, row["k"], row["t"]) for a, b in self.edges]
+                lay = self.layout
+                row["l"] = [lay.links.status(a, b, row["k"], row["t"]) for a, b in lay.edges]
             (t0, n0), (t1, n1) = self._rate[0], self._rate[-1]
             rate = (n1 - n0) / (t1 - t0) if t1 > t0 and n1 > n0 else 0.0
             return {
@@ -143,6 +135,38 @@ class RunView:
                     for e in self.events
                 ],
             }
+
+
+@dataclass
+class RunLayout:
+    """What a trace's header says of the run that the page and Foxglove draw."""
+
+    robots: list[str]
+    edges: list[list[str]]
+    pinned: list[str]
+    offsets: list[list[float]] | None  # each robot's pattern slot, in ``robots``' order
+    dt: float
+    command_fields: dict[str, list[str]]
+    links: Links
+
+    @classmethod
+    def of(cls, header: dict[str, Any]) -> RunLayout:
+        from formation.metrics import offsets_of
+
+        scenario = header.get("scenario", {})
+        robots = list(header.get("robots", []))
+        graph = scenario.get("graph", {})
+        offs = offsets_of(scenario, robots)
+        fields = header.get("command_fields", {})
+        return cls(
+            robots=robots,
+            edges=[list(e) for e in graph.get("edges", [])],
+            pinned=list(graph.get("pinned", [])),
+            offsets=None if offs is None else offs.tolist(),
+            dt=float(scenario.get("time", {}).get("dt_s", 0.01)),
+            command_fields={r: list(fields.get(r, ["u1", "u2"])) for r in robots},
+            links=Links(header),
+        )
 
 
 class Links:

@@ -54,7 +54,7 @@ _encode_tick = msgspec.msgpack.Encoder().encode
 
 
 class TraceWriter:
-    """Append-only writer; every record is flushed to the OS when written."""
+    """Append-only writer: tick records are flushed every ``flush_every``, the others at once."""
 
     def __init__(self, path: Path, header: Mapping[str, Any], flush_every: int = 10) -> None:
         self.path = path

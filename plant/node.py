@@ -246,11 +246,12 @@ class PlantNode(NodeBase):
         if self.phase != "running" or not self.commands.add(r, tick, msg, self.k, self.k):
             if self.phase == "running" and (tick > self.k or tick <= self.commands.latest(r)):
                 self._forged(  # its controller commands each tick once, once measured for it
+                    self.keys.command(r),
                     f"robot {r}'s commands come from two senders (a second command for tick "
                     f"{tick} arrived at tick {self.k})"
                     if tick <= self.k
                     else f"a command of robot {r} for tick {tick} arrived at tick {self.k}, "
-                    "before that tick's measurement was sent"
+                    "before that tick's measurement was sent",
                 )
                 return
             self._unexpected(self.keys.command(r), f"command of {r} for tick {tick}")
@@ -279,12 +280,13 @@ class PlantNode(NodeBase):
         if (msg.tick, msg.event, msg.reason) not in self._sent_controls:
             said = f": {msg.reason!r}" if msg.reason else ""
             self._forged(
+                self.keys.control,
                 f"a control message '{msg.event}' for tick {msg.tick}{said} came from a session "
-                "that is not this plant (every agent that got it has acted on it)"
+                "that is not this plant (every agent that got it has acted on it)",
             )
 
-    def _forged(self, what: str) -> None:
-        self.reject(self.keys.control, "forged", what, warn=False)
+    def _forged(self, key: str, what: str) -> None:
+        self.reject(key, "forged", what, warn=False)
         self.abort(
             f"{what}: another session on this network publishes as a participant of this run. "
             "In the peer layout any process can; run it through a router with credentials "

@@ -14,7 +14,7 @@ print('\n'.join(p['build-system']['requires'] + p['project']['dependencies'] + o
 COPY . /src
 RUN pip install --no-cache-dir --no-build-isolation /src && rm -rf /src \
     && FORMATION_FMU_CACHE=/opt/formation/fmus python -c \
-       "from plant.fmus import builtin_fmu; [builtin_fmu(m) for m in ('kinematic', 'dynamic', 'single_integrator', 'kinematic-fmi3')]" \
+       "from plant.fmu.builtin import builtin_fmu; [builtin_fmu(m) for m in ('kinematic', 'dynamic', 'single_integrator', 'kinematic-fmi3')]" \
     && chmod -R a+rX /opt/formation \
     && useradd --uid 1000 --create-home formation && mkdir /runs && chown formation:formation /runs
 COPY docker/entrypoint /usr/local/bin/formation-entrypoint

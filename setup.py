@@ -29,8 +29,8 @@ HERE = Path(__file__).resolve().parent
 GROUP = "formation_message_path"  # the name of the shared library of the compiled modules
 
 # the message path: the transport's callbacks, the codec, the nodes and their inbox, the link
-# model, the plant's dynamics and faults, the reference plan and the base's numerics (the
-# control laws stay Python: users write their own)
+# model, the plant's dynamics and faults, its FMU robots' side of each tick, the reference plan
+# and the base's numerics (the control laws stay Python: users write their own)
 COMPILED = [
     "bus/codec.py",
     "bus/node.py",
@@ -44,6 +44,8 @@ COMPILED = [
     "plant/timing.py",
     "plant/native.py",
     "plant/dynamics.py",
+    "plant/fmu/robot.py",
+    "plant/fmu/host.py",
     "primitives/integrate.py",
     "primitives/geometry.py",
     "primitives/profiles.py",
@@ -51,9 +53,10 @@ COMPILED = [
 
 
 # C written by hand: the lockstep messages' canonical msgpack (bus/codec.py checks anything else
-# in Python, and everything wherever this is not built); an FMU robot's tick in one call
-# (plant/fmu.py takes fmpy's calls where it is not built)
-C_EXTENSIONS = {"bus._wire": "bus/_wire.c", "plant._fmi_step": "plant/_fmi_step.c"}
+# in Python, and everything wherever this is not built); an FMU robot's tick in one call and
+# the channel between the plant and its FMU host (plant/fmu: fmpy's calls and a pipe where it is
+# not built)
+C_EXTENSIONS = {"bus._wire": "bus/_wire.c", "plant.fmu._fmi_step": "plant/fmu/_fmi_step.c"}
 
 
 def _module(path: str) -> str:

@@ -38,16 +38,15 @@ def cmd_check(args: argparse.Namespace) -> int:
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
-    fmus = {r.id: r for r in scenario.robots if r.backend == "fmu"}
-    unmapped: dict[str, dict[str, Any]] = {}
-    if fmus:  # every FMU opened and its mapping checked, every problem at once
-        from plant.fmu import validate_instances, validate_mapping
+    fmus: Any = None
+    if any(r.backend == "fmu" for r in scenario.robots):
+        # every FMU opened and its mapping checked (every problem at once), then tried by how
+        # its robot moves
+        from plant.fmu.motion import check_fleet
 
-        problems = validate_mapping(fmus)
-        if not problems:
-            problems, unmapped = validate_instances(fmus, scenario.time.substeps)
-        if problems:
-            raise ScenarioError(problems, scenario.source)
+        fmus = check_fleet(scenario)
+        if fmus.problems:
+            raise ScenarioError(fmus.problems, scenario.source)
     from agents.check import check_scenario_laws
 
     problems = check_scenario_laws(scenario)  # deterministic, explicit state, finite outputs
@@ -56,10 +55,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     print(json.dumps(scenario.to_dict(), indent=2))
     for n in scenario.notes:
         print(f"note: {n}")
-    for rid, free in unmapped.items():
-        if free:
-            listed = ", ".join(f"{k} = {v}" for k, v in free.items())
-            print(f"robot {rid}: parameters of its FMU nothing maps (they keep these): {listed}")
+    if fmus is not None:
+        _print_fmu_check(fmus)
     sp = graphs.spectra(scenario.ids, scenario.graph.edges, scenario.graph.pinned)
     some = len(scenario.ids) > graphs.DENSE_MAX  # (then the two smallest and the largest)
     label = "extreme eigenvalues" if some else "eigenvalues"
@@ -72,6 +69,23 @@ def cmd_check(args: argparse.Namespace) -> int:
         f"{scenario.time.dt_s:g} s)"
     )
     return 0
+
+
+def _print_fmu_check(fmus: Any) -> None:
+    """What ``formation check`` found of the FMU robots: units, unmapped parameters, motion."""
+    for rid, units in fmus.units.items():
+        by_source: dict[str, list[str]] = {}
+        for var, (unit, source) in units.items():
+            by_source.setdefault(source, []).append(f"{var} {unit}")
+        if by_source:
+            said = "; ".join(f"{', '.join(vs)} ({source})" for source, vs in by_source.items())
+            print(f"robot {rid}: units of its FMU's variables: {said}")
+    for rid, free in fmus.unmapped.items():
+        if free:
+            listed = ", ".join(f"{k} = {v}" for k, v in free.items())
+            print(f"robot {rid}: parameters of its FMU nothing maps (they keep these): {listed}")
+    for line in fmus.lines:
+        print(line)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -220,7 +234,7 @@ def _report(run_dirs: Sequence[Path], out: Path | None, show: bool) -> None:
 
 
 def cmd_fmu(args: argparse.Namespace) -> int:
-    from plant.fmu_inspect import describe
+    from plant.fmu.inspect import describe
 
     sys.stdout.write(describe(args.file))
     return 0

@@ -26,7 +26,7 @@ from agents.reference import ReferenceNode
 from bus.keys import run_prefix
 from bus.memory import InMemoryBus
 from formation.files import write_atomic
-from plant.backend import make_backend
+from plant.backend import make_backends
 from plant.node import PlantNode, ProgressFn
 from plant.trace import STATE_FIELDS, TRACE_FILE, TraceWriter
 from primitives.errors import OutputError, RunError, ScenarioError
@@ -72,24 +72,31 @@ def _command_fields(model: str) -> list[str]:
     return ["v", "w"] if model == "kinematic" else ["tau_r", "tau_l"]
 
 
-def check_fmus(scenario: Scenario) -> None:
-    """Every problem of the scenario's FMUs and their mappings, at once (before anything of a
-    run is written)."""
-    if any(r.backend == "fmu" for r in scenario.robots):
-        from plant.fmu import validate_mapping
+def check_fmus(scenario: Scenario) -> dict[str, Any]:
+    """Every FMU robot's mapping resolved against its FMU (once, for the run), or a
+    ScenarioError with every problem at once (before anything of a run is written)."""
+    from plant.backend import resolve_fmus
 
-        problems = validate_mapping({r.id: r for r in scenario.robots})
-        if problems:
-            raise ScenarioError(problems, scenario.source)
+    return resolve_fmus(scenario)
 
 
 def make_plant(
-    scenario: Scenario, run_id: str, prefix: str, run_dir: Path, progress: ProgressFn | None
+    scenario: Scenario,
+    run_id: str,
+    prefix: str,
+    run_dir: Path,
+    progress: ProgressFn | None,
+    resolved: dict[str, Any] | None = None,
 ) -> PlantNode:
-    """The plant node with its backends and trace writer (FMUs checked first, all at once)."""
-    check_fmus(scenario)
-    backends = {r.id: make_backend(r, scenario.time.substeps) for r in scenario.robots}
-    writer = TraceWriter(run_dir / TRACE_FILE, trace_header(scenario))
+    """The plant node with its backends (FMUs resolved first, every problem at once, unless
+    ``resolved`` has them) and trace writer."""
+    backends = make_backends(scenario, check_fmus(scenario) if resolved is None else resolved)
+    try:
+        writer = TraceWriter(run_dir / TRACE_FILE, trace_header(scenario))
+    except BaseException:
+        for b in backends.values():
+            b.close()
+        raise
     return PlantNode(scenario, run_id, prefix, backends, writer, progress=progress)
 
 
@@ -218,10 +225,10 @@ def run_inprocess(
     run_id = run_id or new_run_id()
     prefix = run_prefix(run_id)
     run_dir = run_dir or default_run_dir(scenario, run_id)
-    check_fmus(scenario)  # (no run directory for a run that cannot start)
+    resolved = check_fmus(scenario)  # (no run directory for a run that cannot start)
     run_dir.mkdir(parents=True, exist_ok=True)
     bus = InMemoryBus()
-    plant = make_plant(scenario, run_id, prefix, run_dir, progress)
+    plant = make_plant(scenario, run_id, prefix, run_dir, progress, resolved)
     nodes: list[Any] = [AgentNode(scenario, r, run_id, prefix) for r in scenario.ids]
     if scenario.reference is not None:
         nodes.append(ReferenceNode(scenario, run_id, prefix))

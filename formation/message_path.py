@@ -38,6 +38,7 @@ NOT_COMPILED = (
     "not compiled at install (no C compiler or Python headers, mypyc refused the code, or "
     "FORMATION_PURE_PYTHON=1; `pip install -v -e .` shows which)"
 )
+FMU_HOST_ENV = "FORMATION_FMU_HOST"  # (plant.fmu.host.HOST_MODULE_ENV)
 PROBE = "bus.codec"  # a compiled module every process imports: what it is, the rest is
 
 
@@ -126,6 +127,8 @@ def choose(env: Mapping[str, str] | None = None) -> str:
     env = os.environ if env is None else env
     if _chosen is not None:
         return _chosen
+    # the FMU host a plant starts is an entry point too (plant/fmu/host.py runs this module)
+    os.environ.setdefault(FMU_HOST_ENV, "formation.fmu_host")
     compiled, why, names, c_names = check(ROOT, RECORD, env)
     if compiled or not names:
         _chosen = COMPILED if compiled else f"python ({why})"

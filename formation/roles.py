@@ -49,6 +49,9 @@ class StopFlag:
     def __init__(self) -> None:
         self.signal: str | None = None
         self.wake: Callable[[], None] | None = None
+        # called at once from the handler: what must give up a wait that holds the serving loop
+        # (an FMU host stuck in a call)
+        self.hooks: list[Callable[[], None]] = []
 
     def install(self) -> StopFlag:
         if threading.current_thread() is threading.main_thread():
@@ -58,6 +61,8 @@ class StopFlag:
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         self.signal = signal.Signals(signum).name
+        for hook in self.hooks:
+            hook()
         if self.wake is not None:
             # from another thread: the handler runs on the main thread, which may hold the
             # lock that waking takes (then a call from here would never return)
@@ -131,9 +136,11 @@ def plant_main(
     """
     from formation.launch import make_plant  # (the plant's side only)
 
-    stop = StopFlag().install()
     run_dir.mkdir(parents=True, exist_ok=True)
+    # (a stop signal while the FMUs are made interrupts their making: Python's own handlers)
     plant = make_plant(scenario, run_id, run_prefix(run_id), run_dir, progress)
+    stop = StopFlag().install()
+    stop.hooks.append(plant.interrupt)
     recorded = False
     unwritten = False  # the trace or the manifest could not be written
 

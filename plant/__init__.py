@@ -1,7 +1,7 @@
 """The plant: every robot's dynamics (native models or FMUs), the plant node that steps them in
 lockstep, and the trace it writes (``Trace.load(run_dir)`` reads one back)."""
 
-from plant.backend import RobotBackend, make_backend
+from plant.backend import Fleet, RobotBackend, make_backend, make_backends, resolve_fmus
 from plant.dynamics import DynamicParams
 from plant.faults import FaultPlan
 from plant.native import DynamicRobot, KinematicRobot, SingleIntegrator
@@ -13,6 +13,7 @@ __all__ = [
     "DynamicParams",
     "DynamicRobot",
     "FaultPlan",
+    "Fleet",
     "KinematicRobot",
     "PlantNode",
     "RobotBackend",
@@ -20,5 +21,7 @@ __all__ = [
     "Trace",
     "TraceWriter",
     "make_backend",
+    "make_backends",
     "read_records",
+    "resolve_fmus",
 ]

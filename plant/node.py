@@ -22,7 +22,7 @@ from bus.inbox import Inbox
 from bus.messages import Clock, Command, Control, Info, Measurement, Reference
 from bus.node import NodeBase
 from bus.transport import Publisher, Transport
-from plant.backend import RobotBackend
+from plant.backend import Fleet, RobotBackend
 from plant.faults import FaultPlan, Rejoin
 from plant.network import NetworkRecord
 from plant.timing import RunTimes
@@ -54,7 +54,7 @@ class PlantNode(NodeBase):
         self.scenario = scenario
         self.ids = scenario.ids
         self.backends = backends
-        self._robots = [backends[r] for r in self.ids]
+        self.fleet = Fleet(backends, self.ids)
         self._truth: list[tuple[float, ...]] = []  # every robot's true state at the current tick
         self.writer = writer
         self.progress = progress
@@ -104,8 +104,7 @@ class PlantNode(NodeBase):
 
     def close(self) -> None:
         """Release the backends (FMU instances) and close the trace."""
-        for b in self.backends.values():
-            b.close()
+        self.fleet.close()
         try:
             self.writer.close()
         except OutputError as exc:  # what was left to write did not fit: the run did not end well
@@ -227,7 +226,7 @@ class PlantNode(NodeBase):
         if self._pub_clock is not None:
             self._pub_clock.put(self.send(Clock(k)))
         # the states of tick k: measured once, sent (as sensed) and then recorded with the commands
-        self._truth = [b.measure() for b in self._robots]
+        self._truth = self.fleet.measure()
         faults = self.faults
         for r, x in zip(self.ids, self._truth):
             if not faults.down(r, k):
@@ -339,6 +338,12 @@ class PlantNode(NodeBase):
         states = self._truth  # (nothing moved the robots since they were measured for tick k)
         us = [c.u for c in cmds]
         self.faults.remember(self.ids, us)
+        stepping: PlantError | None = None
+        if k < self.K:  # the robots' step begins: FMU hosts make theirs while the tick is written
+            try:
+                self.fleet.start(us, t, self.dt)
+            except PlantError as exc:
+                stepping = exc
         # the record goes before the next tick begins (that writes its events; a rejoin may be
         # recorded at once or later): any other order would depend on timing
         try:
@@ -358,13 +363,19 @@ class PlantNode(NodeBase):
             self._finish()
             return
         try:
-            for b, u in zip(self._robots, us):
-                b.step(u, t, self.dt)
+            if stepping is not None:
+                raise stepping
+            self.fleet.finish(t, self.dt)
             self._begin_tick(k + 1)
         except PlantError as exc:
             self.abort(f"{exc} (the run stops at tick {k}; the trace up to it is kept)")
         except OutputError as exc:
             self._cannot_write(exc)
+
+    def interrupt(self) -> None:
+        """A stop signal came (from the signal's handler, any thread): give up a call an FMU
+        robot's host may be stuck in, so that the stop is handled at once."""
+        self.fleet.cancel()
 
     def rate(self) -> float:
         return self.times.rate(self._clock())

@@ -15,6 +15,7 @@ from typing import Any
 
 from scenarios.checker import Checker, join
 from scenarios.controllers import read_controller
+from scenarios.fmu_map import WHEELS, read_fmu_map
 from scenarios.schema import BACKENDS, FRICTION_AND_DISTURBANCE, MODEL_PARAMS, RobotSpec
 
 ROBOT_KEYS = {
@@ -31,7 +32,6 @@ ROBOT_KEYS = {
 RESERVED_IDS = ("reference", "plant")
 # what an id may hold: it becomes a zenoh key segment, a file and a process name, a column
 SAFE_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
-WHEELS = ("wheel_radius_m", "half_axle_m")  # kinematic FMU robots with wheel-speed inputs
 ALL_MODEL_PARAMS = frozenset(k for spec in MODEL_PARAMS.values() for k in spec)
 # model -> the physical parameters of the other models (an error on a robot of this one)
 NOT_OF_MODEL = {
@@ -124,13 +124,13 @@ def _robot(
     if fmu and not fmu.startswith("builtin:") and base is not None:
         fmu = str(base / Path(fmu).expanduser())  # (an absolute path stays as it is)
     fmu_map = merged.get("fmu_map")
-    if fmu_map is not None and not _is_fmu_map(fmu_map):
-        c.add(
-            f"{path}.fmu_map",
-            "must be a table of FMU variable names: tables (inputs, outputs, initial, "
-            "parameters, displace) and strings (substeps, pose, angles)",
-        )
-        fmu_map = None
+    if backend == "fmu" and fmu_map is not None:
+        _, problems = read_fmu_map(fmu_map, f"{path}.fmu_map", model, params)
+        for problem in problems:
+            key, _, message = problem.partition(": ")
+            c.add(key, message)
+        if problems:
+            fmu_map = None
     if backend != "fmu" and "fmu" in r:
         c.add(f"{path}.fmu", "is given but the backend is not 'fmu'")
     return RobotSpec(
@@ -144,11 +144,4 @@ def _robot(
         (iv[0], iv[1]),
         fmu if backend == "fmu" else "",
         fmu_map if backend == "fmu" else None,
-    )
-
-
-def _is_fmu_map(raw: Any) -> bool:
-    return isinstance(raw, dict) and all(
-        isinstance(v, str) or (isinstance(v, dict) and all(isinstance(n, str) for n in v.values()))
-        for v in raw.values()
     )

@@ -63,6 +63,34 @@ def run_scenario(_run_cache: RunFn) -> RunFn:
 
 
 @pytest.fixture(scope="session")
+def unitbot(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Path]:
+    """Robot FMUs built from tests/fixtures/unitbot (C of its own, in its own units): ``unitbot(
+    wheels=False, declared=True, w_rad=False)`` builds one (once a session) and returns its
+    path: wheel speeds in rpm and a pose in cm and degrees (``wheels``), or v in m/s and w in
+    deg/s (rad/s with ``w_rad``) with the heading in degrees; its model description declares
+    its units (``declared``) or none."""
+    import importlib.util
+
+    if shutil.which("gcc") is None and shutil.which("cc") is None:
+        pytest.skip("no C compiler: the unit robots' FMUs cannot be built")
+    where = Path(__file__).resolve().parent / "fixtures" / "unitbot" / "build.py"
+    spec = importlib.util.spec_from_file_location("unitbot_build", where)
+    assert spec is not None and spec.loader is not None
+    builder = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(builder)
+    dest = tmp_path_factory.mktemp("unitbot")
+    built: dict[tuple[bool, bool, bool], Path] = {}
+
+    def make(wheels: bool = False, declared: bool = True, w_rad: bool = False) -> Path:
+        key = (wheels, declared, w_rad)
+        if key not in built:
+            built[key] = builder.build(dest, wheels, declared, w_rad)
+        return built[key]
+
+    return make
+
+
+@pytest.fixture(scope="session")
 def diffdrive_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The hand-written robot FMU of tests/fixtures/diffdrive (not made by the project's FMU
     code): its C source compiled with gcc against fmpy's FMI headers, zipped with its model

@@ -12,8 +12,8 @@ import pytest
 
 from formation import run_inprocess
 from plant import Trace
-from plant.fmus import builtin_fmu
-from primitives import FmuCallError, ScenarioError
+from plant.fmu.builtin import builtin_fmu
+from primitives import ScenarioError
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.fmu
@@ -255,25 +255,29 @@ def test_fmi_3_co_simulation(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("fmu", ["builtin:dynamic", "builtin:kinematic-fmi3"])
 def test_the_one_call_tick_is_fmpy_s_three_calls(fmu: str) -> None:
-    """plant._fmi_step (where the compiled message path is built) makes the tick's set, doStep
-    and get in one call: twin robots, one through it and one through fmpy, give the same
-    measurements bit for bit, and a failing doStep is named as fmpy's path names it."""
+    """plant.fmu._fmi_step (where the compiled message path is built) makes the tick's set,
+    doStep and get in one call: twin instances, one through it and one through fmpy, give the
+    same outputs bit for bit, and a failing doStep is named as fmpy's path names it."""
     from formation.message_path import status
-    from plant.fmu import FmuRobot
+    from plant.fmu.instance import FmiFailure, FmuInstance
+    from plant.fmu.mapping import resolve
 
-    s = load_scenario("ch4_adaptive", ['robot.backend="fmu"', f'robot.fmu="{fmu}"'])
-    fast, slow = FmuRobot(s.robots[0], 2), FmuRobot(s.robots[0], 2)
+    name = "ch4_adaptive" if fmu.endswith("dynamic") else "ch3_consensus"
+    s = load_scenario(name, ['robot.backend="fmu"', f'robot.fmu="{fmu}"'])
+    m, problems = resolve(s.robots[0], 2)
+    assert m is not None, problems
+    fast, slow = FmuInstance(m.plan()), FmuInstance(m.plan(), one_call=False)
     try:
-        if fast._fast is None:
-            pytest.skip(f"plant._fmi_step is not in use here ({status()})")
-        slow._fast = None
+        if fast.stepper is None:
+            pytest.skip(f"plant.fmu._fmi_step is not in use here ({status()})")
+        assert slow.stepper is None
         for k in range(300):
             u = (0.3 + 0.01 * (k % 7), -0.2 + 0.02 * (k % 5))
-            fast.step(u, k * 0.01, 0.01)
-            slow.step(u, k * 0.01, 0.01)
-            assert fast.measure() == slow.measure()
-        with pytest.raises(FmuCallError, match=r"DoStep returned status 3 at tick 300"):
-            fast.step((0.0, 0.0), 3.0, -0.01)  # (a negative step: the FMU refuses it)
+            assert tuple(fast.step(*u, k * 0.01, 0.01)) == tuple(slow.step(*u, k * 0.01, 0.01))
+        for one in (fast, slow):  # (a negative step: the FMU refuses it)
+            with pytest.raises(FmiFailure) as info:
+                one.step(0.0, 0.0, 3.0, -0.01)
+            assert info.value.function.endswith("DoStep") and "status 3" in info.value.status
     finally:
         fast.close()
         slow.close()

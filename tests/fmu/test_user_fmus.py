@@ -94,7 +94,7 @@ def test_torque_inputs_without_velocity_outputs_measure_the_pose_s_velocity(
 ) -> None:
     """A dynamic robot through the builtin FMU with its v, w outputs left out: the plant measures
     the axle midpoint's velocity over each tick (chapter 4 runs on it, close to the native)."""
-    from plant.fmus import builtin_fmu
+    from plant.fmu.builtin import builtin_fmu
 
     fmu = shutil.copy(builtin_fmu("dynamic"), tmp_path / "dyn.fmu")
     fmu_map = (
@@ -133,9 +133,10 @@ def formation(*args: str, cwd: Path | None = None) -> subprocess.CompletedProces
 
 def test_check_opens_every_fmu_and_reports_every_problem(diffdrive: Path, tmp_path: Path) -> None:
     bad = MAP.replace('"PSI"', '"psi"').replace('omega_L = "omegaLeft"', 'omega_L = "X"')
+    bad = bad.replace('wheel_radius_m = "wheelRadius", ', "")
     sets = ["--set", 'robots.r1.backend="fmu"', "--set", f'robots.r1.fmu="{tmp_path}/none.fmu"']
     sets += ["--set", 'robots.r2.backend="fmu"', "--set", f'robots.r2.fmu="{diffdrive}"']
-    sets += ["--set", f"robots.r2.fmu_map={bad}"]
+    sets += ["--set", f"robots.r2.fmu_map={bad}", "--set", "robots.r2.half_axle_m=0.2"]
     out = formation("check", "ch3_consensus", *sets)
     assert out.returncode == 2
     assert "robots.r1.fmu: no such file" in out.stderr
@@ -144,6 +145,32 @@ def test_check_opens_every_fmu_and_reports_every_problem(diffdrive: Path, tmp_pa
     assert "robots.r2.wheel_radius_m: wheel-speed inputs need the robot's wheel_radius_m" in (
         out.stderr
     )
+
+
+def test_what_a_mapping_gets_wrong_without_its_fmu_is_found_with_the_scenario(
+    tmp_path: Path,
+) -> None:
+    """A mapping's keys, roles, units and values are checked as the scenario is read, every
+    problem at once, each under its key."""
+    fmu_map = (
+        '{inputs = {v = "a", omega = "b"}, outputs = {x = "X", v = "V"}, pose = "middle", '
+        'units = {X = "furlong"}, set = {flag = "yes"}, parameters = {wheel_radius_m = "r"}, '
+        'colour = "red"}'
+    )
+    sets = ['robots.r1.backend="fmu"', 'robots.r1.fmu="x.fmu"', f"robots.r1.fmu_map={fmu_map}"]
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("ch3_consensus", sets)
+    joined = "\n".join(info.value.problems)
+    for expected in (
+        "robots.r1.fmu_map.inputs: got v, omega: map one of",
+        "robots.r1.fmu_map.outputs.w: map both v and w, or neither",
+        "robots.r1.fmu_map.pose: 'middle' is not one of 'front', 'axle'",
+        "robots.r1.fmu_map.units.X: unknown unit 'furlong' (known: rad, deg",
+        "robots.r1.fmu_map.set.flag: must be true, false or a finite number (got 'yes')",
+        "robots.r1.fmu_map.parameters.wheel_radius_m: the robot has no wheel_radius_m: give it",
+        "robots.r1.fmu_map.colour: unknown key",
+    ):
+        assert expected in joined, joined
 
 
 def test_check_lists_the_fmu_s_parameters_nothing_maps(diffdrive: Path) -> None:
@@ -183,7 +210,9 @@ def test_inspect_prints_the_variables_and_a_mapping_that_works(
     assert 'inputs = { omega_R = "omegaRight", omega_L = "omegaLeft" }' in suggested
     assert 'outputs = { x = "X", y = "Y", theta = "PSI" }' in suggested
     assert 'initial = { x = "X_start", y = "Y_start", theta = "PSI_start" }' in suggested
-    assert 'angles = "deg"' in suggested
+    assert "# units declared by the FMU (read from it): omegaRight deg/s, omegaLeft deg/s" in (
+        suggested
+    )
     missing = formation("fmu", "inspect", str(tmp_path / "nope.fmu"))
     assert missing.returncode == 2 and "no such file" in missing.stderr
 

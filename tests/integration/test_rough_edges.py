@@ -91,7 +91,7 @@ def test_a_command_that_is_not_finite_is_named_as_rejected(tmp_path: Path) -> No
 
 
 MEMORY_PROBE = """
-import sys, tempfile, tracemalloc
+import gc, sys, tempfile, tracemalloc
 from pathlib import Path
 from formation.message_path import choose
 choose()
@@ -101,6 +101,7 @@ from scenarios import load_scenario
 held = []
 close = PlantNode.close
 def measured_close(self):
+    gc.collect()  # (what the run holds, not garbage the cyclic collector has yet to free)
     held.append(tracemalloc.get_traced_memory()[0])
     close(self)
 PlantNode.close = measured_close

@@ -11,7 +11,10 @@ import re
 from pathlib import Path
 from typing import Any
 
+from plant.fmu.instance import NUMERIC
 from primitives.errors import ScenarioError
+from primitives.units import ANGLE, ANGULAR_SPEED, LENGTH, QUANTITIES, SPEED
+from scenarios.fmu_map import ROLE_QUANTITY
 
 # role -> the name tokens that suggest it (names are split at '.', '_' and case changes)
 OUTPUT_TOKENS = {
@@ -80,13 +83,63 @@ def suggest_map(variables: list[Any]) -> dict[str, Any]:
             initial[role] = hits[0].name
     if initial:
         out["initial"] = initial
-    sub = [p for p in params if _tokens(p.name) & {"substeps", "nsteps", "steps", "substep"}]
+    counts = [v for v in variables if v.causality == "parameter" and v.type in NUMERIC]
+    sub = [p for p in counts if _tokens(p.name) & {"substeps", "nsteps", "steps", "substep"}]
     if sub:
         out["substeps"] = sub[0].name
-    theta = next((v for v in outputs if v.name == mapped_outputs.get("theta")), None)
-    if theta is not None and (getattr(theta, "unit", None) or "").lower() in ("deg", "degree"):
-        out["angles"] = "deg"
     return out
+
+
+def declared_unit(v: Any) -> str | None:
+    unit: str | None = getattr(v, "unit", None) or getattr(
+        getattr(v, "declaredType", None), "unit", None
+    )
+    return unit
+
+
+def _guess_unit(v: Any, quantity: str) -> str:
+    """The unit a variable that declares none likely has, by its name and description."""
+    words = _tokens(v.name) | {w.lower() for w in re.split(r"\W+", v.description or "") if w}
+    deg = bool(words & {"deg", "degree", "degrees"})
+    if quantity == ANGLE:
+        return "deg" if deg else "rad"
+    if quantity == ANGULAR_SPEED:
+        return "rpm" if words & {"rpm", "rev"} else "deg/s" if deg else "rad/s"
+    if quantity == LENGTH:
+        return "cm" if "cm" in words else "mm" if "mm" in words else "m"
+    if quantity == SPEED:
+        return "km/h" if words & {"kmh", "kph"} else "m/s"
+    return QUANTITIES[quantity][0]
+
+
+def suggest_units(
+    variables: list[Any], suggestion: dict[str, Any]
+) -> tuple[dict[str, str], dict[str, str]]:
+    """The units of the variables a suggested mapping names: (guessed for those that declare
+    none, declared by the others)."""
+    by_name = {v.name: v for v in variables}
+    roles: list[tuple[str, str]] = []  # (variable, quantity)
+    inputs = suggestion.get("inputs", {})
+    kind = tuple(inputs)
+    for role, name in inputs.items():
+        quantity = ROLE_QUANTITY.get(role) or (SPEED if role == "u1" else None)
+        if kind == ("u1", "u2"):
+            quantity = None  # (what u1, u2 are depends on the robot's model)
+        if quantity:
+            roles.append((name, quantity))
+    for section in ("outputs", "initial"):
+        roles += [(n, ROLE_QUANTITY[r]) for r, n in suggestion.get(section, {}).items()]
+    guessed, declared = {}, {}
+    for name, quantity in roles:
+        v = by_name.get(name)
+        if v is None:
+            continue
+        unit = declared_unit(v)
+        if unit:
+            declared[name] = unit
+        else:
+            guessed[name] = _guess_unit(v, quantity)
+    return guessed, declared
 
 
 def _suggest_inputs(inputs: list[Any]) -> dict[str, str]:
@@ -119,7 +172,7 @@ def describe(path: Path) -> str:
     variables = read_variables(path)
     rows = [("name", "causality", "variability", "type", "unit", "start", "description")]
     for v in variables:
-        unit = getattr(v, "unit", None) or getattr(getattr(v, "declaredType", None), "unit", None)
+        unit = declared_unit(v)
         rows.append(
             (
                 v.name,
@@ -134,13 +187,21 @@ def describe(path: Path) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]) - 1)]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r[:-1], widths)) + "  " + r[-1] for r in rows]
     suggestion = suggest_map(variables)
+    guessed, declared = suggest_units(variables, suggestion)
     lines += [
         "",
-        "# a suggested mapping (check it: `formation check SCENARIO` opens the FMU); x, y are",
-        '# the front point unless pose = "axle"; inputs: u1, u2 | v, w | tau_R, tau_L |',
-        "# omega_R, omega_L (wheel speeds, with the robot's wheel_radius_m and half_axle_m)",
+        "# a suggested mapping (check it: `formation check SCENARIO` opens the FMU and tries it by",
+        '# how the robot moves); x, y are the front point unless pose = "axle"; inputs: u1, u2 |',
+        "# v, w | tau_R, tau_L | omega_R, omega_L (wheel speeds, with the robot's wheel_radius_m",
+        "# and half_axle_m)",
         "[robots.fmu_map]",
         *(f"{k} = {_toml_value(v)}" for k, v in suggestion.items()),
-        '# pose = "axle"',
     ]
+    if guessed:
+        lines.append("# units not declared by the FMU, guessed from names: check them")
+        lines.append(f"units = {_toml_value(guessed)}")
+    if declared:
+        listed = ", ".join(f"{n} {u}" for n, u in declared.items())
+        lines.append(f"# units declared by the FMU (read from it): {listed}")
+    lines.append('# pose = "axle"')
     return "\n".join(lines) + "\n"

@@ -1,4 +1,4 @@
-"""The project's own robot FMUs (FMI 2.0 co-simulation), built from plant/fmu_src/robot.c.
+"""The project's own robot FMUs (FMI 2.0 and 3.0 co-simulation), built from plant/fmu/src/robot.c.
 
 ``builtin_fmu("kinematic" | "dynamic")`` returns the path of the FMU, building it with gcc on
 first use into a cache keyed by the hash of the source (``$FORMATION_FMU_CACHE``, default
@@ -19,8 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from primitives.errors import PlantError
+from scenarios.fmu_map import FmuMapSpec
 
-SRC = Path(__file__).resolve().parent / "fmu_src" / "robot.c"
+SRC = Path(__file__).resolve().parent / "src" / "robot.c"
 
 
 @dataclass(frozen=True)
@@ -124,6 +125,19 @@ for _m in BUILTIN_MAP.values():
     _m["initial"] = {"x": "x0", "y": "y0", "theta": "theta0", "v": "v0", "w": "w0"}
     _m["substeps"] = {"substeps": "substeps"}
     _m["displace"] = {"dx": "dx", "dy": "dy", "dtheta": "dtheta"}
+
+
+def builtin_map(model: str) -> FmuMapSpec:
+    """The mapping of the builtin FMU of ``model`` (``kinematic-fmi3``: the kinematic one's)."""
+    m = BUILTIN_MAP.get(model.removesuffix("-fmi3"), {})
+    return FmuMapSpec(
+        inputs=m.get("inputs", {}),
+        outputs=m.get("outputs"),
+        initial=m.get("initial", {}),
+        parameters=m.get("parameters", {}),
+        displace=m.get("displace", {}),
+        substeps=m.get("substeps", {}).get("substeps"),
+    )
 
 
 def model_description(model: str, guid: str) -> str:
@@ -259,7 +273,7 @@ _FMI3_INIT = """fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
     return fmi3OK;
 }"""
 
-# the integrator is plant/fmu_src/unicycle_rk4.h, shared with the FMI 2.0 robot
+# the integrator is plant/fmu/src/unicycle_rk4.h, shared with the FMI 2.0 robot
 _FMI3_STEP = """    Model* m = (Model*)instance;
     if (!(communicationStepSize > 0.0)) return fmi3Error;
     if (m->dx != 0.0 || m->dy != 0.0 || m->dtheta != 0.0) {
@@ -283,7 +297,8 @@ def builtin_fmu3_kinematic() -> Path:
     src_key = (
         _FMI3_INIT
         + _FMI3_STEP
-        + repr([(v.name, v.causality, v.start) for v in MODELS["kinematic"]])
+        + repr([(v.name, v.causality, v.start, v.unit) for v in MODELS["kinematic"]])
+        + repr(SI_BASE_UNITS)
     ).encode() + header.read_bytes()
     digest = hashlib.sha256(src_key + fmpy.__version__.encode()).hexdigest()[:16]
     out = cache_dir() / digest / "formation_kinematic3.fmu"
@@ -293,7 +308,7 @@ def builtin_fmu3_kinematic() -> Path:
     md = _fmi3_model_description(ident, digest)
     templates = Path(fmpy.__file__).resolve().parent / "templates"
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates)), trim_blocks=True)
-    xml = env.get_template("modelDescription.xml").render(modelDescription=md)
+    xml = _with_units(env.get_template("modelDescription.xml").render(modelDescription=md))
     c = _fmi3_source(
         env.get_template("model.c").render(modelDescription=md, fmpyVersion=fmpy.__version__)
     )
@@ -311,6 +326,27 @@ def builtin_fmu3_kinematic() -> Path:
             },
         )
     return out
+
+
+# the base units of the SI units the builtin FMI 3.0 robot declares
+SI_BASE_UNITS = {"m": 'm="1"', "rad": 'rad="1"', "m/s": 'm="1" s="-1"', "rad/s": 'rad="1" s="-1"'}
+
+
+def _with_units(xml: str) -> str:
+    """fmpy's FMI 3.0 model description (its template writes no units) with the variables'
+    units and their definitions (fmpy's ModelDescription is not written by a template of ours)."""
+    units = {v.name: v.unit for v in MODELS["kinematic"] if v.unit}
+    for name, unit in units.items():
+        tag = f'<Float64 name="{name}" '
+        if tag not in xml:
+            raise PlantError("fmpy's FMI 3.0 template changed: cannot declare the robot's units")
+        xml = xml.replace(tag, f'{tag}unit="{unit}" ', 1)
+    defs = "".join(
+        f'\n    <Unit name="{u}"><BaseUnit {SI_BASE_UNITS[u]}/></Unit>'
+        for u in sorted(set(units.values()))
+    )
+    end = xml.index(">", xml.index("<CoSimulation")) + 1
+    return xml[:end] + f"\n\n  <UnitDefinitions>{defs}\n  </UnitDefinitions>" + xml[end:]
 
 
 def _fmi3_model_description(ident: str, digest: str) -> Any:

@@ -44,6 +44,7 @@ COMPILED = [
     "plant/timing.py",
     "plant/native.py",
     "plant/dynamics.py",
+    "plant/backend.py",
     "plant/fmu/robot.py",
     "plant/fmu/host.py",
     "primitives/integrate.py",

@@ -13,6 +13,8 @@ once. ``status()`` says what runs; the manifest records it.
 
 Importing this module changes nothing; a script of yours that imports the packages without
 calling ``choose()`` gets what Python finds (the compiled modules, after an install).
+``choose()`` also sets, for this process and those it starts, what every process of a run
+shares: the FMU host's entry point, and numpy's BLAS on one thread.
 """
 
 from __future__ import annotations
@@ -129,6 +131,9 @@ def choose(env: Mapping[str, str] | None = None) -> str:
         return _chosen
     # the FMU host a plant starts is an entry point too (plant/fmu/host.py runs this module)
     os.environ.setdefault(FMU_HOST_ENV, "formation.fmu_host")
+    # numpy's OpenBLAS starts a pool of threads that spin for a while on the run's cores; no
+    # process of a run does linear algebra that a pool would speed up
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     compiled, why, names, c_names = check(ROOT, RECORD, env)
     if compiled or not names:
         _chosen = COMPILED if compiled else f"python ({why})"

@@ -17,6 +17,7 @@ from primitives.errors import ScenarioError
 from scenarios.schema import RobotSpec, Scenario
 
 if TYPE_CHECKING:
+    from plant.fmu.host import Host
     from plant.fmu.mapping import ResolvedMap
 
 
@@ -95,7 +96,7 @@ def make_backends(
     except BaseException:
         for b in backends.values():
             b.close()
-        if host is not None and hasattr(host, "shutdown"):
+        if host is not None:
             host.shutdown()
         raise
     return backends
@@ -107,7 +108,7 @@ class Fleet:
 
     def __init__(self, backends: Mapping[str, RobotBackend], ids: Sequence[str]) -> None:
         self.robots = [backends[r] for r in ids]
-        hosts: list[Any] = []
+        hosts: list[Host] = []
         for b in self.robots:
             host = getattr(b, "host", None)
             if host is not None and all(host is not h for h in hosts):
@@ -142,6 +143,4 @@ class Fleet:
         for b in self.robots:
             b.close()
         for host in self.hosts:
-            shutdown = getattr(host, "shutdown", None)
-            if shutdown is not None:
-                shutdown()
+            host.shutdown()

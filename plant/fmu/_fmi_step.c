@@ -216,6 +216,8 @@ enum { WAIT_OK = 0, WAIT_TIMEOUT = 1, WAIT_DIED = 2, WAIT_CANCELLED = 3, WAIT_SI
 #define HEADER 128           /* bytes before the arrays */
 #define PLANT_SPIN_S 50e-6   /* the plant spins this long for an answer, then sleeps */
 #define SLICE_S 0.02         /* a sleeping wait looks at deadlines, signals and the host this often */
+#define EARLY_GAP_S 400e-6   /* requests this close: the host wakes before the next one is due */
+#define EARLY_S 25e-6        /* and spins from this long before it to this long after */
 
 typedef struct {
     uint32_t req;     /* raised by the plant for each request (a futex) */
@@ -241,6 +243,8 @@ typedef struct {
     pid_t pid;         /* plant side: the host's process, watched while waiting */
     uint32_t seq;      /* plant: the last request made; host: the last one seen */
     volatile int cancelled;
+    double gap_s;      /* host: the usual time from an answer to the next request */
+    double done_s;     /* host: when it last answered a step */
     double waited_s;   /* plant: the time its steps waited for the host, in all */
     unsigned long long steps;
     PyObject *failure;
@@ -300,6 +304,8 @@ static int Channel_init(Channel *self, PyObject *args, PyObject *kw) {
     self->pid = (pid_t)pid;
     self->seq = 0;  /* (a fresh channel: a request may already wait for the host) */
     self->cancelled = 0;
+    self->gap_s = 1.0;
+    self->done_s = 0.0;
     Py_XSETREF(self->failure, Py_NewRef(Py_None));
     return 0;
 }
@@ -469,12 +475,26 @@ static PyObject *Channel_cancel(Channel *self, PyObject *unused) {
     Py_RETURN_NONE;
 }
 
-/* host: wait for the next request (asleep: the plant's tick writes its trace meanwhile, and a
- * host that spun would take a core from the processes of a run) */
+/* host: wait for the next request. Asleep; but where requests come quickly and regularly (a
+ * fast run in one process), it sleeps until shortly before the next one is due and spins from
+ * then: a sleeping processor takes tens of microseconds to wake (on a virtual machine more), and
+ * the plant would wait them out every tick. Where ticks are slower (processes: a millisecond
+ * and more) it just sleeps, leaving the cores to the run's processes. */
 static uint32_t wait_request(Channel *self) {
     Header *hd = self->hd;
     uint32_t seq;
+    double gap = self->gap_s;
+    if (self->done_s > 0 && gap < EARLY_GAP_S) {
+        double due = self->done_s + gap, now = now_s();
+        if (due - EARLY_S > now) futex_wait(&hd->req, self->seq, due - EARLY_S - now);
+        double until = due + EARLY_S;
+        while ((seq = load(&hd->req)) == self->seq && now_s() < until) cpu_relax();
+    }
     while ((seq = load(&hd->req)) == self->seq) futex_wait(&hd->req, self->seq, -1.0);
+    if (self->done_s > 0) {
+        double since = now_s() - self->done_s;
+        self->gap_s = self->gap_s >= 1.0 ? since : 0.875 * self->gap_s + 0.125 * since;
+    }
     return seq;
 }
 
@@ -532,6 +552,7 @@ static PyObject *Channel_serve(Channel *self, PyObject *list) {
             hd->robot = -1;
             hd->call[0] = 0;
         }
+        self->done_s = now_s();
         store(&hd->resp, seq);
         futex_wake(&hd->resp);
     }

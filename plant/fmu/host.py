@@ -29,9 +29,14 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Final, Protocol
+from typing import TYPE_CHECKING, Any, Final
+
+from mypy_extensions import mypyc_attr
 
 from primitives.errors import FmuCallError
+
+if TYPE_CHECKING:
+    from plant.fmu.robot import FmuRobot as Client  # the robot a host runs an FMU for
 
 ISOLATION_ENV: Final = "FORMATION_FMU_ISOLATION"  # "off": the FMUs run in the plant's process
 OP_STEP, OP_PIPE, OP_QUIT = 1, 2, 3
@@ -40,17 +45,6 @@ HEADER_ROBOT, HEADER_CALL, CALL_LEN = 16, 48, 32  # (the channel's header: plant
 # the module the host process runs: this one, or the application's entry point, which chooses the
 # message path first (``formation.message_path.choose`` says which, for the processes it starts)
 HOST_MODULE_ENV: Final = "FORMATION_FMU_HOST"
-
-
-class Client(Protocol):
-    """What a host knows of an FMU robot it runs: who it is, for messages, and where its tick's
-    outputs go."""
-
-    robot_id: str
-    fmu_name: str
-    tick: int
-
-    def stepped(self, outputs: tuple[float, ...]) -> None: ...
 
 
 @dataclass
@@ -106,26 +100,40 @@ def isolation_off() -> bool:
     return os.environ.get(ISOLATION_ENV, "").strip().lower() in ("off", "0", "no", "false")
 
 
-class Host(Protocol):
-    """Where FMU instances run."""
+@mypyc_attr(allow_interpreted_subclasses=True)  # (the check's simulated host is one)
+class Host:
+    """Where FMU instances run: ``open`` an instance from a resolved mapping's plan for a
+    robot; ``queue`` each robot's inputs of a tick, ``start`` the tick and ``flush`` it (each
+    robot's outputs go to its ``stepped``); ``set_real``; ``release`` an instance; ``cancel``
+    what it is doing (a stop signal)."""
 
-    isolated: bool
+    isolated = False
 
     def open(
         self, client: Client, plan: dict[str, Any], timeout_s: float
-    ) -> tuple[int, list[float]]: ...
+    ) -> tuple[int, list[float]]:
+        raise NotImplementedError
 
-    def queue(self, index: int, in0: float, in1: float) -> None: ...
+    def queue(self, index: int, in0: float, in1: float) -> None:
+        raise NotImplementedError
 
-    def start(self, t: float, h: float) -> None: ...
+    def start(self, t: float, h: float) -> None:
+        pass
 
-    def flush(self, t: float, h: float) -> None: ...
+    def flush(self, t: float, h: float) -> None:
+        raise NotImplementedError
 
-    def set_real(self, index: int, refs: list[int], values: list[float]) -> None: ...
+    def set_real(self, index: int, refs: list[int], values: list[float]) -> None:
+        raise NotImplementedError
 
-    def release(self, index: int) -> None: ...
+    def release(self, index: int) -> None:
+        pass
 
-    def cancel(self) -> None: ...
+    def cancel(self) -> None:
+        pass
+
+    def shutdown(self) -> None:
+        pass
 
 
 def make_host(capacity: int, tick_timeout_s: float) -> Host:
@@ -153,7 +161,7 @@ class _Batch:
         return out
 
 
-class LocalHost:
+class LocalHost(Host):
     """FMU instances in this process: no isolation (a crash ends the plant, a hang hangs it)."""
 
     isolated = False
@@ -184,9 +192,6 @@ class LocalHost:
     def queue(self, index: int, in0: float, in1: float) -> None:
         self.batch.add(index, in0, in1)
 
-    def start(self, t: float, h: float) -> None:
-        pass  # (in this process the tick is made at flush)
-
     def flush(self, t: float, h: float) -> None:
         from plant.fmu.instance import FmiFailure
 
@@ -216,11 +221,8 @@ class LocalHost:
             self.instances[index] = None
             self.clients[index] = None
 
-    def cancel(self) -> None:
-        pass  # (a call in this process cannot be given up)
 
-
-class FmuHost:
+class FmuHost(Host):
     """FMU instances in a child process (see the module's docstring)."""
 
     isolated = True
@@ -469,12 +471,14 @@ def _has_fileno(stream: Any) -> bool:
 
 
 def _die_with_parent() -> None:
-    """Linux: SIGKILL this process when the plant ends (however it ends)."""
+    """Linux: SIGKILL this process when the plant ends (however it ends); and wake from a timed
+    sleep when asked, not up to 50 us later (the channel's waits are timed to the tick)."""
     try:
         import ctypes
 
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        libc.prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, in ns
     except (OSError, AttributeError):
         pass
 

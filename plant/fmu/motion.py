@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
-from plant.fmu.host import Client, Host
+from plant.fmu.host import Host
 from plant.fmu.mapping import ResolvedMap, Variable
 from plant.fmu.robot import FmuRobot
 from primitives.errors import FmuCallError, PlantError, ScenarioError
@@ -109,7 +109,7 @@ class Truth:
     half_axle: float = 1.0  # its half axle, as a factor of the robot's
 
 
-class SimulatedHost:
+class SimulatedHost(Host):
     """A host whose one instance is the robot's native model behind ``truth``: what a real FMU
     would do if the mistake ``truth`` describes were in the mapping."""
 
@@ -119,7 +119,7 @@ class SimulatedHost:
         self.spec, self.m, self.truth, self.substeps = spec, resolved, truth, substeps
         self.axle = resolved.axle if truth.axle is None else truth.axle
         self.d = float(spec.params.get("d_m", 0.0))
-        self.client: Client | None = None
+        self.client: FmuRobot | None = None
         self.queued: tuple[float, float] | None = None
         self.robot: Any = None
 
@@ -127,7 +127,7 @@ class SimulatedHost:
         return self.truth.units.get(var.vr, var.unit)
 
     def open(
-        self, client: Client, plan: dict[str, Any], timeout_s: float
+        self, client: FmuRobot, plan: dict[str, Any], timeout_s: float
     ) -> tuple[int, list[float]]:
         from plant.backend import make_backend
 
@@ -173,9 +173,6 @@ class SimulatedHost:
     def queue(self, index: int, in0: float, in1: float) -> None:
         self.queued = (in0, in1)
 
-    def start(self, t: float, h: float) -> None:
-        pass
-
     def flush(self, t: float, h: float) -> None:
         if self.queued is None:
             return
@@ -195,12 +192,6 @@ class SimulatedHost:
         self.client.stepped(tuple(self.outputs()))
 
     def set_real(self, index: int, refs: list[int], values: list[float]) -> None:
-        pass
-
-    def release(self, index: int) -> None:
-        pass
-
-    def cancel(self) -> None:
         pass
 
 

@@ -200,9 +200,7 @@ class FmuRobot:
 
     def _release_host(self) -> None:
         if self._own_host and self.index < 0:
-            shutdown = getattr(self.host, "shutdown", None)
-            if shutdown is not None:
-                shutdown()
+            self.host.shutdown()
 
 
 class MotionGuard:

@@ -28,7 +28,8 @@ def test_units_declared_in_the_model_description_are_read(
 ) -> None:
     """Chapter 3 with every robot a wheeled FMU whose variables mix rpm, cm, mm and degrees,
     declared through UnitDefinitions: within the integrators' error of native robots integrated
-    finely (the FMU's RK4 runs on the axle midpoint, at time.substeps steps a tick)."""
+    finely (the FMU's RK4 runs on the axle midpoint, at time.substeps steps a tick: 1.7e-8 m over
+    10 s at 4 steps, 4.4e-6 at 1 and 5.9e-11 at 16, falling as h^4)."""
     base = ["time.duration_s=10", "time.substeps=4"]
     native = run_inprocess(
         load_scenario("ch3_consensus", ["time.duration_s=10", "time.substeps=40"]),
@@ -41,7 +42,7 @@ def test_units_declared_in_the_model_description_are_read(
     )
     assert native.ok and r.ok, r.error
     a, b = Trace.load(native.run_dir), Trace.load(r.run_dir)
-    assert np.abs(a.state[:, :, :3] - b.state[:, :, :3]).max() < 1e-6
+    assert np.abs(a.state[:, :, :3] - b.state[:, :, :3]).max() < 1e-7
 
 
 def test_an_fmu_that_declares_no_units_is_mapped_per_variable(

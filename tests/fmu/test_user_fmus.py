@@ -250,3 +250,6 @@ def test_an_fmu_exported_by_pythonfmu_runs_through_the_same_mapping(tmp_path: Pa
     a, b = Trace.load(native.run_dir), Trace.load(user.run_dir)
     assert np.abs(a.state[:, :, :3] - b.state[:, :, :3]).max() < 1e-8
     assert user.manifest["fmus"]["r1"]["velocities"] == "commanded"
+    checked = formation("check", "ch3_consensus", *[x for o in sets[1:4] for x in ("--set", o)])
+    assert checked.returncode == 0, checked.stderr
+    assert "robot r1: its FMU moves as its model does (3 test commands" in checked.stdout

@@ -3,7 +3,8 @@
 ``check_controller(law, obs)`` raises ``ControllerCheckError`` with every failed property: the
 output is a pair of finite floats; the law does not change its inputs (its state and its
 observation compare equal before and after ``update``, and a state that cannot be compared is a
-failure too); it tolerates no neighbours and no reference; it is deterministic for equal inputs.
+failure too), over several consecutive updates, each fed the state the last one returned; it
+tolerates no neighbours and no reference; it is deterministic for equal inputs.
 """
 
 from __future__ import annotations
@@ -123,6 +124,7 @@ def check_controller(law: Any, obs: Observation) -> None:
         and (out1.command != out2.command or dict(out1.telemetry) != dict(out2.telemetry))
     ):
         problems.append("update is not deterministic for equal inputs")
+    problems += _chain_problems(law, obs)
     alone = replace(obs, neighbours={}, reference=None, motion=None)
     try:
         _, out3 = law.update(law.init_state(obs.own), alone)
@@ -133,6 +135,57 @@ def check_controller(law: Any, obs: Observation) -> None:
         )
     if problems:
         raise ControllerCheckError(problems)
+
+
+CHAIN = 5  # consecutive updates the check runs, each from the state the last one returned
+
+
+def _chain_problems(law: Any, obs: Observation) -> list[str]:
+    """Updates 1 to ``CHAIN`` on consecutive ticks, each fed the state the last returned: none
+    may change the state it was given (a law that makes its state at the first update and
+    changes that object in place at the next one would give other runs in other layouts), and
+    the chain gives the same commands run again from the start."""
+
+    def chain() -> tuple[list[Any], list[str]]:
+        state, outs, problems = law.init_state(obs.own), [], []
+        for i in range(CHAIN):
+            step = replace(obs, tick=obs.tick + i, t_s=obs.t_s + i * 0.01)
+            before = copy.deepcopy(state)
+            new, out = law.update(state, step)
+            same = _same(state, before)
+            if same is None:
+                problems.append(
+                    f"the state update {i} returned ({type(state).__name__}) cannot be compared "
+                    "with a copy of itself: make it a value (numbers, tuples, frozen dataclasses, "
+                    "numpy arrays)"
+                )
+                break
+            if not same:
+                problems.append(
+                    f"update {i + 1} changed in place the state "
+                    + ("init_state" if i == 0 else f"update {i}")
+                    + " returned (return a new state instead)"
+                )
+                break
+            outs.append(out)
+            state = new
+        return outs, problems
+
+    try:
+        first, problems = chain()
+        if problems:
+            return problems
+        again, _ = chain()
+    except Exception as exc:  # noqa: BLE001 - any crash is a finding
+        return [f"{CHAIN} consecutive updates raised {type(exc).__name__}: {exc}"]
+    for i, (a, b) in enumerate(zip(first, again)):
+        if (
+            isinstance(a, Output)
+            and isinstance(b, Output)
+            and (a.command != b.command or dict(a.telemetry) != dict(b.telemetry))
+        ):
+            return [f"update {i + 1} of a run from the start is not deterministic for equal inputs"]
+    return []
 
 
 def start_observation(scenario: Scenario, robot_id: str) -> Observation:

@@ -14,10 +14,13 @@ pinned robots.
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import time
+import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Final
 
 from agents.contract import NeighbourState, Observation, ReferenceMotion, ReferenceState, RobotState
@@ -33,6 +36,16 @@ from scenarios.schema import Scenario, is_down
 OWN_HISTORY_TICKS: Final = (
     10_000  # own measurements kept (own-via-network, range): beyond any delay
 )
+log = logging.getLogger("formation.agent")
+
+
+def where_it_raised(exc: BaseException) -> str:
+    """The last frame of an exception's traceback, as ``(file.py, line 12, in update)``."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    if not frames:
+        return ""
+    f = frames[-1]
+    return f" ({Path(f.filename).name}, line {f.lineno}, in {f.name})"
 
 
 def _kill_this_process() -> None:
@@ -112,6 +125,13 @@ class AgentNode(NodeBase):
         self.free = scenario.run.free_running  # free-running: act at once on the newest inputs
         self._started = False
         self._start_deadline = clock() + scenario.run.start_timeout_s
+        self._clock = clock
+        # a tick whose inputs are not all in after half the tick's deadline is reported to the
+        # plant (whom it waits for), so that the plant can tell the robot that stopped answering
+        # from those that wait for it
+        self._report_after_s = scenario.run.tick_timeout_s / 2
+        self._waiting_since: float | None = None
+        self._broken = False  # its law raised: it acts no more (the plant ends the run)
 
     # --- lifecycle -----------------------------------------------------------------
     def start(self, transport: Transport) -> None:
@@ -135,8 +155,8 @@ class AgentNode(NodeBase):
         if kind != "alive":
             return
         if not present:
-            if role == "plant" and not self.finished:
-                self.fail(f"the plant went away (tick {self.k})")
+            if role == "plant":
+                self.lose_plant()
             return
         needed = {("plant", "plant")} | {("agent", j) for j in self.neighbours}
         if not self._ready_sent and needed <= self.alive:
@@ -145,10 +165,28 @@ class AgentNode(NodeBase):
             self.declare_ready()
 
     def next_deadline(self) -> float | None:
-        return None if self._started else self._start_deadline
+        lost = self.plant_loss_due()
+        if lost is not None:
+            return lost
+        if not self._started:
+            return self._start_deadline
+        if self._waiting_since is not None:
+            return self._waiting_since + self._report_after_s
+        return None
 
     def on_deadline(self, now_s: float) -> None:
-        if self._started or now_s < self._start_deadline:
+        lost = self.plant_loss_due()
+        if lost is not None:
+            if now_s >= lost:
+                self.name_plant_loss(f" (tick {self.k})")
+            return
+        if self._started:
+            since = self._waiting_since
+            if since is not None and now_s >= since + self._report_after_s:
+                self._waiting_since = None  # (once a tick)
+                self.send_report({"waiting": {"tick": self.k, "for": self._missing(self.k)}})
+            return
+        if now_s < self._start_deadline:
             return
         if self._ready_sent and ("plant", "plant") in self.alive:
             return  # the plant's barrier decides (a restarted controller may wait long)
@@ -165,6 +203,8 @@ class AgentNode(NodeBase):
             self._free_step(msg)
             return
         robot, tick = msg.robot, msg.tick
+        if self._broken:
+            return
         if (
             not self._started
             and robot == self.robot_id
@@ -172,22 +212,37 @@ class AgentNode(NodeBase):
             and tick != self.k
         ):
             self._join_at(tick)  # a restarted controller: its first tick
+        key = self.keys.measurement(self.robot_id)
         if robot != self.robot_id or tick != self.k or self._meas is not None:
-            self._unexpected(
-                self.keys.measurement(self.robot_id), f"measurement for {robot} tick {tick}"
-            )
+            if (
+                self._started
+                and robot == self.robot_id
+                and (tick < self.k or (tick == self.k and self._meas is not None))
+            ):
+                self._forged_seen(
+                    key,
+                    f"robot {robot}'s measurements come from two senders (a second one for tick "
+                    f"{tick} arrived at tick {self.k})",
+                )
+                return
+            self._unexpected(key, f"measurement for {robot} tick {tick}")
             return
         own = _state(msg.state)
-        if not self._started:  # the law starts from the robot's state now (fresh law state)
-            self._law_state = self.law.init_state(own)
+        try:
+            if not self._started:  # the law starts from the robot's state now (fresh state)
+                self._law_state = self.law.init_state(own)
+            extra = self.law.shared(self._law_state, own)
+        except Exception as exc:  # noqa: BLE001 - a user's law: whatever it raises ends the run
+            self._law_failed(tick, "init_state" if not self._started else "shared", exc)
+            return
         self._started = True
         self._meas = msg
         self._measured = own
+        self._waiting_since = self._clock()
         if self._own_via_network or self._range is not None:
             self._own[tick] = msg
             for s in [s for s in self._own if s < tick - OWN_HISTORY_TICKS]:
                 del self._own[s]
-        extra = self.law.shared(self._law_state, own)
         self._pub_shared.put(self.send(Shared(self.robot_id, tick, msg.state, extra)))
         self._arrived(tick)
 
@@ -215,6 +270,17 @@ class AgentNode(NodeBase):
         if last is None:
             return
         if not self.shared_in.add(j, tick, nb, -1, last):
+            # in lockstep a robot shares each tick's state once, and at most a tick ahead
+            if self._started and (tick <= self.shared_in.latest(j) or tick > last):
+                self._forged_seen(
+                    self.keys.shared(j),
+                    f"robot {j}'s shared states come from two senders (a second one for tick "
+                    f"{tick} arrived at tick {self.k})"
+                    if tick <= self.shared_in.latest(j)
+                    else f"a shared state of robot {j} for tick {tick} arrived at tick {self.k}, "
+                    "before that robot could have sent it",
+                )
+                return
             self._unexpected(self.keys.shared(j), f"shared of {j} tick {tick}")
             return
         self._arrived(tick)
@@ -240,10 +306,42 @@ class AgentNode(NodeBase):
                 self.on_killed()
         else:
             self.send_info(final=True)  # its counters, for the manifest
-            self.fail(f"the plant aborted the run: {msg.reason}")
+            self.fail(self.error or f"the plant aborted the run: {msg.reason}")
 
     def _unexpected(self, key: str, what: str) -> None:
         self.reject(key, "unexpected", f"{what} while at tick {self.k}")
+
+    def _forged_seen(self, key: str, what: str) -> None:
+        """Another session publishes as a participant: counted, and the plant told (it ends the
+        run saying so)."""
+        self.reject(key, "forged", what, warn=False)
+        self.send_report({"alarm": {"kind": "forged", "key": key, "text": what}})
+
+    def _law_failed(self, k: int, call: str, exc: Exception) -> None:
+        """The law raised: its traceback to this process's log, one line to the plant (which
+        ends the run with it); this controller acts no more."""
+        law = self.scenario.robot(self.robot_id).controller.law
+        what = (
+            f"robot {self.robot_id}: its law {law} raised {type(exc).__name__} at tick {k} in "
+            f"{call}: {exc}{where_it_raised(exc)}"
+        )
+        log.error("%s", what, exc_info=exc)
+        self.error = what
+        self._broken = True
+        self._waiting_since = None
+        self.send_report({"alarm": {"kind": "law", "tick": k, "text": what}})
+
+    def _missing(self, k: int) -> list[str]:
+        """The inputs tick k still waits for: neighbours (their shared state), the reference."""
+        out = [
+            j
+            for j in self.neighbours
+            if not self.shared_in.holds(j, k)
+            and not (self._outages and is_down(self._outages, j, k))
+        ]
+        if self.pinned and not self.reference_in.holds("reference", k):
+            out.append("reference")
+        return out
 
     # --- the tick --------------------------------------------------------------------
     def _arrived(self, tick: int) -> None:
@@ -289,7 +387,9 @@ class AgentNode(NodeBase):
             got_o = newest_usable(self._own, self._own_link, k, self._exact)
             # before the first one arrives, the robot knows where it started (constant history)
             own = _state(got_o[1].state if got_o is not None else min(self._own.items())[1].state)
-        self._act(k, own, neighbours, reference)
+        self._waiting_since = None
+        if not self._act(k, own, neighbours, reference):
+            return
         self._meas = None
         self.k = k + 1
         self._count_early(k + 1)
@@ -307,18 +407,24 @@ class AgentNode(NodeBase):
         neighbours: dict[str, NeighbourState],
         reference: ReferenceState | None,
         extra_telemetry: dict[str, float] | None = None,
-    ) -> None:
-        """Run the law on tick k's observation and publish the command."""
+    ) -> bool:
+        """Run the law on tick k's observation and publish the command (False: the law raised)."""
         motion = None
         if self.plan is not None:
             p = self.plan.state(k)
             motion = ReferenceMotion(p[2], p[3], p[4], p[5], p[6], k)
         obs = Observation(k, k * self.dt, own, neighbours, reference, motion)
-        self._law_state, out = self.law.update(self._law_state, obs)
-        telemetry = (
-            out.telemetry if extra_telemetry is None else {**out.telemetry, **extra_telemetry}
-        )
-        self._pub_command.put(self.send(Command(self.robot_id, k, out.command, telemetry)))
+        try:
+            self._law_state, out = self.law.update(self._law_state, obs)
+            telemetry = (
+                out.telemetry if extra_telemetry is None else {**out.telemetry, **extra_telemetry}
+            )
+            command = Command(self.robot_id, k, out.command, telemetry)
+        except Exception as exc:  # noqa: BLE001 - a user's law: whatever it raises ends the run
+            self._law_failed(k, "update", exc)
+            return False
+        self._pub_command.put(self.send(command))
+        return True
 
     def _free_step(self, msg: Measurement) -> None:
         """Free-running: share, then act at once on the newest neighbour states and reference
@@ -329,14 +435,19 @@ class AgentNode(NodeBase):
                 self.keys.measurement(self.robot_id), f"measurement for {msg.robot} tick {k}"
             )
             return
+        if self._broken:
+            return
         own = _state(msg.state)
-        if not self._started:
-            self._law_state = self.law.init_state(own)
-            self._started = True
+        try:
+            if not self._started:
+                self._law_state = self.law.init_state(own)
+            extra = self.law.shared(self._law_state, own)
+        except Exception as exc:  # noqa: BLE001 - a user's law: whatever it raises ends the run
+            self._law_failed(k, "init_state" if not self._started else "shared", exc)
+            return
+        self._started = True
         self.k = k
-        self._pub_shared.put(
-            self.send(Shared(self.robot_id, k, msg.state, self.law.shared(self._law_state, own)))
-        )
+        self._pub_shared.put(self.send(Shared(self.robot_id, k, msg.state, extra)))
         neighbours = {}
         for j in self.neighbours:
             got = self.shared_in.kept(j)

@@ -97,8 +97,8 @@ class ReferenceNode(NodeBase):
         self.watch_tokens()
 
     def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
-        if not present and kind == "alive" and role == "plant" and not self.finished:
-            self.fail("the plant went away")
+        if not present and kind == "alive" and role == "plant":
+            self.lose_plant()
             return
         if self._ready_sent or not present:
             return
@@ -122,9 +122,17 @@ class ReferenceNode(NodeBase):
             self.fail(f"the plant aborted the run: {msg.reason}")
 
     def next_deadline(self) -> float | None:
+        lost = self.plant_loss_due()
+        if lost is not None:
+            return lost
         return None if self._started else self._start_deadline
 
     def on_deadline(self, now_s: float) -> None:
+        lost = self.plant_loss_due()
+        if lost is not None:
+            if now_s >= lost:
+                self.name_plant_loss("")
+            return
         if not self._started and now_s >= self._start_deadline:
             missing = _missing_text(self)
             self.fail(

@@ -66,7 +66,14 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--password",
         default=os.environ.get("FORMATION_ZENOH_PASSWORD"),
-        help="zenoh password (usrpwd auth)",
+        help="zenoh password (usrpwd auth; on a command line any user of the machine can read it: "
+        "prefer --password-file)",
+    )
+    g.add_argument(
+        "--password-file",
+        type=Path,
+        default=os.environ.get("FORMATION_ZENOH_PASSWORD_FILE"),
+        help="a file holding the zenoh password (usrpwd auth), readable by its owner only",
     )
     g.add_argument(
         "--auth-file",
@@ -108,8 +115,13 @@ def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
         problems.append(f"--lease-ms must be > 0 (got {args.lease_ms})")
     if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
         problems.append(f"--zenoh-config {args.zenoh_config}: no such file")
-    if (args.user is None) != (args.password is None):
-        problems.append("--user and --password go together")
+    password_file = Path(args.password_file) if args.password_file else None
+    if args.password is not None and password_file is not None:
+        problems.append("--password and --password-file: give one")
+    if (args.user is None) != (args.password is None and password_file is None):
+        problems.append("--user and --password (or --password-file) go together")
+    if password_file is not None:
+        problems.extend(secret_file_problems(password_file, "--password-file"))
     if args.auth_file is not None and not Path(args.auth_file).is_file():
         problems.append(f"--auth-file {args.auth_file}: no such file")
     if args.acl_file is not None:
@@ -134,12 +146,30 @@ def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
         gossip=args.gossip,
         user=args.user,
         password=args.password,
+        password_file=password_file,
         auth_file=Path(args.auth_file) if args.auth_file else None,
         acl_file=Path(args.acl_file) if args.acl_file else None,
         tls_ca=Path(args.tls_ca) if args.tls_ca else None,
         tls_cert=Path(args.tls_cert) if args.tls_cert else None,
         tls_key=Path(args.tls_key) if args.tls_key else None,
     )
+
+
+def secret_file_problems(path: Path, flag: str) -> list[str]:
+    """What is wrong with a file that holds a secret: missing, empty, or readable by others."""
+    try:
+        mode = path.stat().st_mode
+        empty = not path.read_text().strip()
+    except OSError as exc:
+        return [f"{flag} {path}: {exc.strerror or exc}"]
+    problems = []
+    if mode & 0o077:
+        problems.append(
+            f"{flag} {path}: readable by other users (mode {mode & 0o777:o}): chmod 600 {path}"
+        )
+    if empty:
+        problems.append(f"{flag} {path}: empty")
+    return problems
 
 
 def acl_file_problems(path: Path) -> list[str]:

@@ -244,7 +244,10 @@ def decode_checked(payload: bytes, kind: str, run: str, sender: str | None) -> t
         raise DecodeError(f"bad tick {_short(tick)}")
     if type(sent_ns) is not int:
         raise DecodeError(f"bad send time {_short(sent_ns)}")
-    return _message(kind, got_sender, tick, body), sent_ns
+    try:
+        return _message(kind, got_sender, tick, body), sent_ns
+    except DecodeError as exc:  # a message of this run, from its sender, that says nothing usable
+        raise DecodeError(str(exc), "refused") from None
 
 
 def _pair(body: Any, what: str) -> tuple[Any, Any]:

@@ -11,6 +11,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
+from typing import Any
 
 from bus.transport import PayloadHandler, TokenHandler, TransportBase, key_matches
 
@@ -43,6 +44,7 @@ class InMemoryBus:
         self._tokens: dict[str, InMemoryTransport] = {}
         self._watchers: list[tuple[str, TokenHandler, InMemoryTransport]] = []
         self.delivered = 0
+        self.current: Callable[[], None] | None = None  # the event being delivered (a watchdog's)
 
     def endpoint(self, name: str) -> InMemoryTransport:
         return InMemoryTransport(self, name)
@@ -81,14 +83,26 @@ class InMemoryBus:
         n = 0
         q = self._queue
         while q and (max_events is None or n < max_events):
-            q.popleft()()
+            event = self.current = q.popleft()
+            event()
             n += 1
+        self.current = None
         self.delivered += n
         return n
 
     @property
     def idle(self) -> bool:
         return not self._queue
+
+    @staticmethod
+    def receiver(event: Callable[[], None] | None) -> str | None:
+        """The name of the endpoint an event is delivered to (None if it is no delivery)."""
+        args: tuple[Any, ...] = getattr(event, "args", ())
+        if len(args) >= 1 and isinstance(args[0], _Sub):
+            return args[0].owner.name
+        if len(args) >= 2 and isinstance(args[1], InMemoryTransport):
+            return args[1].name
+        return None
 
 
 @dataclass

@@ -13,7 +13,7 @@ import os
 import socket
 from collections import Counter
 from collections.abc import Callable
-from time import monotonic_ns, process_time
+from time import monotonic, monotonic_ns, process_time
 from typing import Any, Final
 
 from mypy_extensions import mypyc_attr
@@ -28,6 +28,9 @@ from primitives.stats import Histogram
 log = logging.getLogger("formation.bus")
 
 MAX_EXAMPLES: Final = 5  # rejected messages quoted in the manifest
+# a process that goes away is named after this long: what else went with it tells the cause (the
+# router, when every other process went at once)
+GONE_GRACE_S: Final = 0.3
 
 
 _POLICIES = {
@@ -104,6 +107,8 @@ class NodeBase:
         self.error: str | None = None
         self._info_pub: Publisher | None = None
         self._encoder = Encoder(run_id, ident)
+        self.via_router = False  # it reaches the others through a router (set by its process)
+        self._plant_lost_at: float | None = None
 
     # --- receiving -----------------------------------------------------------------
     def subscribe(
@@ -124,6 +129,7 @@ class NodeBase:
                 msg, sent_ns = decoder.decode(payload)
             except DecodeError as exc:
                 self.reject(k, exc.category, str(exc))
+                self.refused(k, exc.category, str(exc))
                 return
             lat.add(now - sent_ns)
             handler(msg)
@@ -152,6 +158,9 @@ class NodeBase:
             self.reject_examples.append(f"{key}: {why}")
         if warn:
             log.warning("%s ignored a message on %s (%s): %s", self.name, key, category, why)
+
+    def refused(self, key: str, category: str, why: str) -> None:
+        """Hook: a message on a key of this node's was refused (counted already)."""
 
     # --- tokens --------------------------------------------------------------------
     def watch_tokens(self) -> None:
@@ -231,6 +240,12 @@ class NodeBase:
         if self._info_pub is not None:
             self._info_pub.put(self.send(Info(self.role, self.ident, self.info(final))))
 
+    def send_report(self, report: dict[str, Any]) -> None:
+        """Tell the plant something it must act on (on the info key, beside the counters): an
+        ``alarm`` (a law that raised, a forgery seen), or what a tick ``waiting`` waits for."""
+        if self._info_pub is not None:
+            self._info_pub.put(self.send(Info(self.role, self.ident, {"report": report})))
+
     def send(self, msg: Message) -> bytes:
         """``msg`` encoded as this node sends it."""
         return self._encoder.encode(msg)
@@ -256,3 +271,24 @@ class NodeBase:
     def fail(self, reason: str) -> None:
         self.error = reason
         self.finished = True
+
+    # --- the plant gone ----------------------------------------------------------------
+    def lose_plant(self) -> None:
+        """The plant's token went: say so after ``GONE_GRACE_S``, when what went with it shows
+        whether the plant ended or the router every process reaches did."""
+        if self._plant_lost_at is None and not self.finished:
+            self._plant_lost_at = monotonic()
+            self.wake()
+
+    def plant_loss_due(self) -> float | None:
+        return None if self._plant_lost_at is None else self._plant_lost_at + GONE_GRACE_S
+
+    def name_plant_loss(self, when: str) -> None:
+        self._plant_lost_at = None
+        if self.finished or ("plant", "plant") in self.alive:
+            return
+        others = [x for x in self.alive if x != (self.role, self.ident)]
+        if not others and self.via_router:
+            self.fail(f"the router went away{when}: every process of the run lost it at once")
+        else:
+            self.fail(f"the plant went away{when}")

@@ -38,11 +38,12 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
     except Exception as exc:  # noqa: BLE001 - zenoh raises ZError; anything here is a bad file
         raise BusError(f"zenoh config {bc.config_file}: {exc}") from None
 
-    def put(key: str, value: Any) -> None:
+    def put(key: str, value: Any, secret: bool = False) -> None:
         try:
             conf.insert_json5(key, json.dumps(value))
         except Exception as exc:  # noqa: BLE001 - ZError for a bad key or value
-            raise BusError(f"zenoh config {key} = {value!r}: {exc}") from None
+            shown = "(a secret)" if secret else repr(value)
+            raise BusError(f"zenoh config {key} = {shown}: {exc}") from None
 
     put("mode", bc.mode)
     if bc.config_file is None:
@@ -74,7 +75,7 @@ def zenoh_config(bc: BusConfig) -> zenoh.Config:
         put("transport/link/tx/lease", bc.lease_ms)
     if bc.user is not None:
         put("transport/auth/usrpwd/user", bc.user)
-        put("transport/auth/usrpwd/password", bc.password)
+        put("transport/auth/usrpwd/password", bc.secret(), secret=True)
     if bc.auth_file is not None:
         put("transport/auth/usrpwd/dictionary_file", str(bc.auth_file))
     if bc.tls_ca is not None:

@@ -89,7 +89,7 @@ def _print_fmu_check(fmus: Any) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from formation.launch import default_run_dir, new_run_id
+    from formation.launch import claim_run_dir, default_run_dir, new_run_id
     from formation.progress import Progress
     from scenarios import load_scenario
 
@@ -103,6 +103,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise ScenarioError(problems, f"--tls {args.tls}")
     run_id = new_run_id()
     run_dir = args.out or default_run_dir(scenario, run_id)
+    claim_run_dir(run_dir, args.force)
     progress = Progress(scenario.time.dt_s, enabled=not args.quiet)
     print(
         f"running {scenario.name} ({len(scenario.robots)} robots, {scenario.time.ticks} ticks), "
@@ -192,35 +193,59 @@ def _run_and_report(
 
 @contextlib.contextmanager
 def _signals_interrupt() -> Iterator[None]:
-    """SIGTERM raises ``Interrupted`` in this process (as Ctrl-C raises KeyboardInterrupt), so
-    that a run in this process ends its trace and writes its manifest either way."""
+    """SIGTERM and SIGHUP raise ``Interrupted`` in this process (as Ctrl-C raises
+    KeyboardInterrupt), so that a run in this process ends its trace and writes its manifest
+    however it is stopped (a closed terminal, a dropped SSH session: SIGHUP)."""
     from formation.launch import Interrupted
+    from formation.roles import terminal_gone
 
     def handler(signum: int, frame: Any) -> None:
+        if signum == signal.SIGHUP:
+            terminal_gone()
         raise Interrupted(signal.Signals(signum).name)
 
-    before = signal.signal(signal.SIGTERM, handler)
+    before = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, before)
+        for sig, handler_before in before.items():
+            signal.signal(sig, handler_before)
 
 
 def _after_run(result: Any, args: argparse.Namespace) -> int:
-    """Report a finished run (unless --no-report); its exit status."""
+    """Report a finished run (unless --no-report); its exit status (not 0 if the report could
+    not be written)."""
+    unreported = False
     if not args.no_report:
         try:
             _report([result.run_dir], None, show=True)
-        except (TraceError, OutputError) as exc:
-            print(f"no report: {exc}", file=sys.stderr)
+        except OutputError as exc:
+            _say(f"formation {args.command}: the run's report could not be written: {exc}", True)
+            unreported = True
+        except TraceError as exc:
+            _say(f"no report: {exc}", err=True)
     if result.status == "interrupted":  # as a shell reports a signal: 128 + its number
-        print(f"formation {args.command}: {result.error}; run directory: {result.run_dir}")
-        return 143 if "SIGTERM" in (result.error or "") else 130
+        _say(f"formation {args.command}: {result.error}; run directory: {result.run_dir}")
+        return 128 + _signal_of(result.error or "").value
     if not result.ok:
-        print(f"formation {args.command}: FAILED: {result.error}", file=sys.stderr)
+        _say(f"formation {args.command}: FAILED: {result.error}", err=True)
         return 1
-    print(f"run directory: {result.run_dir}")
-    return 0
+    _say(f"run directory: {result.run_dir}")
+    return 1 if unreported else 0
+
+
+def _signal_of(error: str) -> signal.Signals:
+    """The stop signal an interrupted run's error names (SIGINT if none)."""
+    for sig in (signal.SIGHUP, signal.SIGTERM, signal.SIGINT):
+        if sig.name in error:
+            return sig
+    return signal.SIGINT
+
+
+def _say(text: str, err: bool = False) -> None:
+    """Print, where there is still somewhere to print to (a terminal may have hung up)."""
+    with contextlib.suppress(OSError, ValueError):
+        print(text, file=sys.stderr if err else sys.stdout, flush=True)
 
 
 def _report(run_dirs: Sequence[Path], out: Path | None, show: bool) -> None:
@@ -258,7 +283,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_realnet(args: argparse.Namespace) -> int:
-    from formation.launch import default_run_dir, new_run_id
+    from formation.launch import claim_run_dir, default_run_dir, new_run_id
     from formation.netemu import link_problems
     from formation.realnet import realnet_problems, run_realnet
     from scenarios import load_scenario
@@ -268,6 +293,7 @@ def cmd_realnet(args: argparse.Namespace) -> int:
     overrides = list(args.overrides) + ([] if args.lockstep else ["run.clock=wall"])
     scenario = load_scenario(args.scenario, overrides)
     run_dir = args.out or default_run_dir(scenario, new_run_id())
+    claim_run_dir(run_dir, args.force)
     clock = "lockstep" if not scenario.run.free_running else "free-running"
     print(
         f"running {scenario.name} ({len(scenario.robots)} robots, {clock}) over links of "
@@ -280,19 +306,22 @@ def cmd_realnet(args: argparse.Namespace) -> int:
 
 
 def cmd_secure(args: argparse.Namespace) -> int:
-    from formation.security import ACL_FILE, CREDENTIALS_FILE, write_security
+    from formation.security import ACL_FILE, CREDENTIALS_FILE, SECRETS_DIR, write_security
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
     creds = write_security(scenario, args.out, args.run_id)
-    print(f"wrote {args.out / CREDENTIALS_FILE} ({len(creds)} users) and {args.out / ACL_FILE}")
+    print(
+        f"wrote {args.out / CREDENTIALS_FILE} ({len(creds)} users), {args.out / ACL_FILE} and "
+        f"each user's password in {args.out / SECRETS_DIR}/ (readable by you only)"
+    )
     print(
         "router:  formation router --listen tcp/0.0.0.0:7447 --auth-file "
         f"{args.out / CREDENTIALS_FILE} --acl-file {args.out / ACL_FILE}"
     )
     print(
-        "each process: --mode client --connect tcp/ROUTER_HOST:7447 --user NAME --password "
-        "PASSWORD (its line of the credentials file)"
+        "each process: --mode client --connect tcp/ROUTER_HOST:7447 --user NAME --password-file "
+        f"{args.out / SECRETS_DIR}/NAME (copy that file to the process's host, mode 600)"
     )
     return 0
 
@@ -382,6 +411,13 @@ def cmd_export(args: argparse.Namespace) -> int:
     trace = Trace.load(args.run_dir)
     if trace.note:
         print(f"warning: {trace.note}", file=sys.stderr)
+    if len(trace.t) == 0:
+        print(
+            f"formation export: {args.run_dir} holds no tick (the run stopped before its first: "
+            f"{(trace.end or {}).get('reason') or 'no end record'}): nothing to export",
+            file=sys.stderr,
+        )
+        return 1
     if trace.end is None:
         print(
             f"warning: the run is incomplete (no end record): {len(trace.t)} ticks exported",
@@ -423,12 +459,13 @@ def _role_setup(args: argparse.Namespace) -> tuple[Scenario, str, BusConfig]:
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
-    from formation.launch import default_run_dir
+    from formation.launch import claim_run_dir, default_run_dir
     from formation.progress import Progress
     from formation.roles import plant_main
 
     scenario, run_id, bus = _role_setup(args)
     run_dir = args.out or default_run_dir(scenario, run_id)
+    claim_run_dir(run_dir, args.force)
     progress = Progress(scenario.time.dt_s, enabled=not args.quiet)
     if not args.quiet:
         print(
@@ -490,6 +527,9 @@ COMMANDS = {
 def run(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` and run the command; its exit status. (``formation.__main__`` calls it once
     the message path is chosen.)"""
+    from formation.roles import die_with_launcher
+
+    die_with_launcher()  # (a process a launcher started ends with it)
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)

@@ -11,15 +11,19 @@ Every layout writes the same run directory::
 
 from __future__ import annotations
 
+import ctypes
 import datetime as _dt
 import json
 import platform
+import signal
 import subprocess
 import sys
+import threading
+import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from agents.node import AgentNode
 from agents.reference import ReferenceNode
@@ -45,6 +49,41 @@ class RunResult:
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+
+# what a run writes in its directory: a directory holding any of the first three holds a run
+RUN_RESULTS = (TRACE_FILE, MANIFEST_FILE, "summary.json")
+RUN_FILES = (
+    *RUN_RESULTS,
+    "trace.header",
+    "scenario.json",
+    "scenario-agents.json",
+    "credentials",
+    "acl.json",
+    "sweep-key",
+)
+RUN_DIRS = ("figures", "logs", "secrets")
+
+
+def claim_run_dir(run_dir: Path, force: bool) -> None:
+    """Make ``run_dir`` this run's: refused (naming what it holds) if it holds a run, unless
+    ``force``, which removes that run's files first, so that two runs' files are never mixed."""
+    import shutil
+
+    held = [f for f in RUN_RESULTS if (run_dir / f).exists()]
+    if not held:
+        return
+    if not force:
+        problem = (
+            f"--out {run_dir} holds a run already ({', '.join(held)}): give another directory, "
+            "or --force to replace that run"
+        )
+        raise ScenarioError([problem], "run directory")
+    for name in RUN_FILES:
+        (run_dir / name).unlink(missing_ok=True)
+    for name in RUN_DIRS:
+        if (run_dir / name).is_dir():
+            shutil.rmtree(run_dir / name)
 
 
 def new_run_id() -> str:
@@ -256,12 +295,21 @@ def run_inprocess(
 
     kills: dict[str, int] = {}
     interrupted: str | None = None
+    watchdog = Watchdog(bus, scenario.run.tick_timeout_s)
     try:
         for node in list(nodes):
             start(node)
-        while not plant.finished:
-            if bus.pump() == 0:
-                break
+        with watchdog:
+            while not plant.finished:
+                try:
+                    if bus.pump() == 0:
+                        break
+                except Stalled:  # a controller held the run up: the tick's deadline, as elsewhere
+                    name = watchdog.stalled or ""
+                    for node, ep in zip(list(nodes), list(endpoints)):
+                        if node.name == name:
+                            ep.close()  # (it gets nothing more: its law is not run again)
+                    plant.stalled(name)
         if not plant.finished:
             failed = [f"{n.name}: {n.error}" for n in nodes if n.error]
             where = f"tick {plant.k}" if plant.phase == "running" else plant.phase
@@ -310,6 +358,61 @@ def try_write_manifest(run_dir: Path, manifest: dict[str, Any]) -> str | None:
     except OutputError as exc:
         return str(exc)
     return None
+
+
+class Stalled(BaseException):
+    """Raised into a run in this process by its ``Watchdog``: a controller's handler held the
+    run up longer than ``run.tick_timeout_s``."""
+
+
+class Watchdog:
+    """Watches a run in this process: where one controller's (or the reference's) handler
+    takes longer than the tick's deadline (a law that is slow or stuck), it raises ``Stalled``
+    in the run's thread, so that ``run.tick_timeout_s`` holds here as it does where the plant
+    waits for processes. A law stuck in native code that never returns cannot be interrupted
+    in one process (the processes layout ends such a run at the deadline)."""
+
+    POLL_S = 0.05
+
+    def __init__(self, bus: InMemoryBus, limit_s: float) -> None:
+        self.bus = bus
+        self.limit_s = limit_s
+        self.stalled: str | None = None
+        self._target = threading.get_ident()
+        self._main = threading.current_thread() is threading.main_thread()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="formation-watchdog", daemon=True)
+        self._before: Any = None
+
+    def __enter__(self) -> Self:
+        if self._main:  # a signal breaks a sleep the exception alone would wait out
+            self._before = signal.signal(signal.SIGUSR1, lambda *_: None)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        if self._main:
+            signal.signal(signal.SIGUSR1, self._before)
+
+    def _watch(self) -> None:
+        seen: Any = None
+        since = time.monotonic()
+        while not self._stop.wait(self.POLL_S):
+            event, now = self.bus.current, time.monotonic()
+            if event is None or event is not seen:
+                seen, since = event, now
+                continue
+            name = InMemoryBus.receiver(event) or ""
+            if now - since < self.limit_s or self.stalled or not name.startswith(("agent", "ref")):
+                continue
+            self.stalled = name
+            ctypes.pythonapi.PyThreadState_SetAsyncExc(
+                ctypes.c_ulong(self._target), ctypes.py_object(Stalled)
+            )
+            if self._main:
+                signal.pthread_kill(self._target, signal.SIGUSR1)
 
 
 class Interrupted(KeyboardInterrupt):

@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -31,11 +32,12 @@ from formation.launch import (
     try_write_manifest,
 )
 from formation.plans import bus_plan, router_plan
-from formation.roles import EXIT_OUTPUT, PYTHON, StopFlag
+from formation.roles import EXIT_OUTPUT, LAUNCHER_ENV, PYTHON, StopFlag
 from scenarios.controllers import law_directory
 from scenarios.schema import Scenario
 
 SCENARIO_FILE = "scenario.json"
+STOP_WAIT_S = 10.0  # a plant told to stop that has not ended after this long is killed
 
 
 AGENT_SCENARIO_FILE = "scenario-agents.json"  # the same without what only the plant may know
@@ -114,12 +116,16 @@ def process_specs(
 
 
 def launch(
-    specs: Sequence[ProcessSpec], plant_stderr: Any = None
+    specs: Sequence[ProcessSpec], echo_plant: Any = None
 ) -> dict[str, subprocess.Popen[bytes]]:
-    """Start the processes (in order, honouring each one's delay)."""
+    """Start the processes (in order, honouring each one's delay), each in a session of its own
+    (a Ctrl-C at the terminal reaches the launcher, which stops the run in order) and stopping
+    when the launcher ends. The plant's output goes to its log and, with ``echo_plant`` (a
+    binary stream), there too."""
     procs: dict[str, subprocess.Popen[bytes]] = {}
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
+    env[LAUNCHER_ENV] = str(os.getpid())
     start = time.monotonic()
     for sp in sorted(specs, key=lambda s: s.delay_s):
         wait = start + sp.delay_s - time.monotonic()
@@ -128,16 +134,50 @@ def launch(
         assert sp.log is not None
         sp.log.parent.mkdir(parents=True, exist_ok=True)
         log = open(sp.log, "wb")  # noqa: SIM115 - the child writes it for its whole life
-        stderr = plant_stderr if (sp.role == "plant" and plant_stderr is not None) else log
+        plant = sp.role == "plant"
         procs[sp.name] = subprocess.Popen(
             [*sp.prefix, *PYTHON, "-m", "formation", *sp.args],
             stdout=log,
-            stderr=stderr,
+            stderr=subprocess.PIPE if plant else log,
             stdin=subprocess.DEVNULL,
             env={**env, **sp.extra_env},
+            start_new_session=True,
         )
-        log.close()
+        if plant:
+            Tee(procs[sp.name], log, echo_plant).start()
+        else:
+            log.close()
     return procs
+
+
+class Tee(threading.Thread):
+    """Copies a process's stderr to its log (always) and to a stream (while it can)."""
+
+    def __init__(self, proc: subprocess.Popen[bytes], log: Any, echo: Any) -> None:
+        super().__init__(name=f"tee-{proc.pid}", daemon=True)
+        self.source = proc.stderr
+        self.log = log
+        self.echo = echo
+
+    def run(self) -> None:
+        assert self.source is not None
+        fd = self.source.fileno()
+        try:
+            while chunk := os.read(fd, 65536):
+                try:
+                    self.log.write(chunk)
+                    self.log.flush()
+                except OSError:
+                    pass  # (its disk may be full: what the plant says still reaches the echo)
+                if self.echo is not None:
+                    try:
+                        self.echo.write(chunk)
+                        self.echo.flush()
+                    except (OSError, ValueError):
+                        self.echo = None  # (a terminal that hung up)
+        finally:
+            self.log.close()
+            self.source.close()
 
 
 class Restarter:
@@ -187,24 +227,25 @@ def wait_all(
     grace_s: float = 8.0,
     restarter: Restarter | None = None,
 ) -> dict[str, int]:
-    """Wait for the plant, then the others; forward a stop signal; kill what hangs."""
-    forwarded = False
+    """Wait for the plant, then the others; pass a stop on to the plant first (it ends the run:
+    its trace, its manifest, every controller told), then to what is left; kill what hangs."""
+    forwarded_at: float | None = None
     plant = procs["plant"]
     while plant.poll() is None:
         if restarter is not None:
             restarter.check(procs)
-        if stop and not forwarded:
-            for p in procs.values():
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-            forwarded = True
-        time.sleep(0.05)
-    end = time.monotonic() + grace_s
+        if stop and forwarded_at is None:
+            plant.send_signal(signal.Signals[stop.signal or "SIGTERM"])
+            forwarded_at = time.monotonic()
+        elif forwarded_at is not None and time.monotonic() > forwarded_at + STOP_WAIT_S:
+            plant.kill()  # (a plant that does not stop)
+        time.sleep(0.02 if stop else 0.05)
+    end = time.monotonic() + (min(grace_s, 3.0) if stop else grace_s)
     for name, p in procs.items():
         if name == "router":
             continue
         while p.poll() is None and time.monotonic() < end:
-            time.sleep(0.05)
+            time.sleep(0.02)
     if "router" in procs and procs["router"].poll() is None:
         procs["router"].send_signal(signal.SIGTERM)  # its clients are done
         try:
@@ -220,9 +261,7 @@ def wait_all(
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-            codes[name] = -9
-        else:
-            codes[name] = int(p.returncode)
+        codes[name] = int(p.returncode)
     return codes
 
 
@@ -291,7 +330,8 @@ def supervise(
     with the launcher's view (every process, its exit code; planned deaths are not failures)."""
     stop = StopFlag().install()
     t0 = time.monotonic()
-    procs = launch(specs, plant_stderr=None if quiet else sys.stderr)
+    echo = None if quiet else getattr(sys.stderr, "buffer", None)
+    procs = launch(specs, echo_plant=echo)
     restarter = Restarter(scenario, specs) if scenario.outages() else None
     codes = wait_all(procs, stop, restarter=restarter)
     manifest = read_manifest(run_dir)

@@ -33,7 +33,13 @@ def _add_run_dir(p: argparse.ArgumentParser) -> None:
         "--out",
         type=Path,
         default=None,
-        help="run directory (default: runs/<scenario>-<time>-<id>)",
+        help="run directory (default: runs/<scenario>-<time>-<id>); one that holds a run is "
+        "refused, unless --force",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="--out may hold a run: its files are removed first (never two runs' files mixed)",
     )
 
 

@@ -62,7 +62,8 @@ def router_plan(
     """Every process a client of one router at ``host`` (as across containers or hosts).
 
     With ``auth_dir``, the router accepts only the usrpwd credentials it lists in
-    ``auth_dir/credentials`` (written there, mode 0600): one user and a random password per process;
+    ``auth_dir/credentials`` (written there, mode 0600): one user and a random password per process,
+    which reads its own from ``auth_dir/secrets/<name>`` (mode 0600, never on a command line);
     and it enforces the access-control rules of the graph (``auth_dir/acl.json``, see ``bus.acl``)
     on the keys of ``run_id`` (of any run if None).
 
@@ -104,7 +105,7 @@ def router_plan(
             connect=(f"{proto}/{host}:{port}",),
             lease_ms=lease_ms,
             user=n if creds else None,
-            password=creds.get(n),
+            password_file=creds.get(n),
             **tls(n),
         )
     return plan

@@ -104,14 +104,16 @@ def report(
     summaries = []
     written: list[Path] = []
     traces: list[Trace] = []
+    where: Path | None = None  # what is being written (an OSError may not say)
     try:
         for run_dir in run_dirs:
             trace = Trace.load(run_dir)
             summary = summarize(trace)
             target = out / run_dir.name if (out and len(run_dirs) > 1) else (out or run_dir)
+            where = target
             target.mkdir(parents=True, exist_ok=True)
             write_atomic(target / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n", "the summary")
-            figs = target / "figures"
+            figs = where = target / "figures"
             if len(trace.t) > 0:
                 if trace.reference is not None and offsets(trace) is not None:
                     written += figures_consensus(trace, figs)
@@ -124,11 +126,10 @@ def report(
             traces.append(trace)
         if len(run_dirs) > 1:
             name = ("compare-" + "-".join(d.name for d in run_dirs))[:120]
-            written += compare_figures(
-                traces, [d.name for d in run_dirs], out or run_dirs[0].parent / name
-            )
+            where = out or run_dirs[0].parent / name
+            written += compare_figures(traces, [d.name for d in run_dirs], where)
     except OSError as exc:  # a figure (matplotlib writes it) or a directory
         if isinstance(exc, OutputError):
             raise
-        raise OutputError("the report", exc.filename or "its directory", exc) from None
+        raise OutputError("the report's figures in", exc.filename or where, exc) from None
     return summaries, written

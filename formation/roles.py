@@ -31,6 +31,9 @@ from scenarios.schema import Scenario
 # so that a user's folder named like a package of ours (scenarios/, say) never shadows it
 PYTHON = (sys.executable, "-P")
 EXIT_OUTPUT = 74  # the plant could not write its output (sysexits' EX_IOERR)
+# set by a launcher for the processes it starts: its pid (they stop when it ends)
+LAUNCHER_ENV = "FORMATION_LAUNCHER_PID"
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 
 LINGER_S = 3.0  # how long a finished process keeps serving, so that its last messages leave
 # how long, after the end, a controller or the reference waits for the plant to go
@@ -55,12 +58,14 @@ class StopFlag:
 
     def install(self) -> StopFlag:
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
+            for sig in STOP_SIGNALS:
                 signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         self.signal = signal.Signals(signum).name
+        if signum == signal.SIGHUP:
+            terminal_gone()
         for hook in self.hooks:
             hook()
         if self.wake is not None:
@@ -74,6 +79,51 @@ class StopFlag:
     def __bool__(self) -> bool:
         return self.signal is not None
 
+    def reason(self) -> str:
+        """Why this process stops: the signal, and whether the launcher that started it ended."""
+        launcher = _launcher_pid
+        if launcher is not None and os.getppid() != launcher:
+            return f"stopped by {self.signal}: the launcher that started it (pid {launcher}) ended"
+        return f"stopped by {self.signal}"
+
+
+_launcher_pid: int | None = None
+
+
+def die_with_launcher() -> None:
+    """A process a launcher started stops (SIGTERM, as a stop) when that launcher ends, however
+    it ends (Linux's parent-death signal): no run goes on headless. Its own children do not
+    inherit the request."""
+    global _launcher_pid
+    pid = os.environ.pop(LAUNCHER_ENV, None)
+    if not pid or not pid.isdigit():
+        return
+    _launcher_pid = int(pid)
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != _launcher_pid:  # (it ended before this process asked)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def terminal_gone() -> None:
+    """After SIGHUP the terminal is gone: what this process writes to it goes nowhere, rather
+    than failing (every write to a hung-up terminal raises)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+    except OSError:
+        return
+    for fd in (1, 2):
+        try:
+            if os.isatty(fd):
+                os.dup2(devnull, fd)
+        except OSError:
+            pass
+    os.close(devnull)
+
 
 def serve(node: Node, transport: Transport, stop: StopFlag, on_stop: Callable[[str], None]) -> None:
     """Run a node until it finishes: dispatch events, fire deadlines, honour signals."""
@@ -85,7 +135,7 @@ def serve(node: Node, transport: Transport, stop: StopFlag, on_stop: Callable[[s
             if node.finished:
                 return
             if stop:
-                on_stop(f"stopped by {stop.signal}")
+                on_stop(stop.reason())
                 return
             deadline = node.next_deadline()
             now = time.monotonic()
@@ -139,6 +189,7 @@ def plant_main(
     run_dir.mkdir(parents=True, exist_ok=True)
     # (a stop signal while the FMUs are made interrupts their making: Python's own handlers)
     plant = make_plant(scenario, run_id, run_prefix(run_id), run_dir, progress)
+    plant.via_router = bus.mode == "client"
     stop = StopFlag().install()
     stop.hooks.append(plant.interrupt)
     recorded = False
@@ -157,17 +208,25 @@ def plant_main(
                 plant.error = f"{plant.error}; {exc}" if plant.error else str(exc)
 
     try:
+
+        def stopped(reason: str) -> None:
+            plant.abort(reason)
+            if plant.status == "aborted" and plant.error == reason:
+                plant.status = "interrupted"  # (a stop, not a failure of the run's)
+
         with open_transport(bus) as transport:  # type: ignore[attr-defined]
             try:
-                serve(plant, transport, stop, plant.abort)
+                serve(plant, transport, stop, stopped)
             finally:
                 record()
             if after is not None:
                 after(run_dir)
-            for sig in (signal.SIGTERM, signal.SIGINT):  # nothing is left to stop: leave as done
+            for sig in STOP_SIGNALS:  # nothing is left to stop: leave as done
                 signal.signal(sig, signal.SIG_IGN)
     finally:
         record()
+    if plant.status == "interrupted":
+        return 128 + signal.Signals[stop.signal or "SIGTERM"].value
     if plant.error:
         with contextlib.suppress(OSError):  # (its log may be on the disk that is full)
             print(f"formation plant: run failed: {plant.error}", file=sys.stderr, flush=True)
@@ -212,6 +271,7 @@ def yield_on_wakeup() -> None:
 
 
 def _peer_main(node: Any, bus: BusConfig, label: str) -> int:
+    node.via_router = bus.mode == "client"
     stop = StopFlag().install()
     if not node.scenario.run.free_running:
         yield_on_wakeup()  # before the session: zenoh's threads inherit it

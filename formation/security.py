@@ -8,6 +8,7 @@ says which of the certificates a mutual-TLS run needs are missing.
 from __future__ import annotations
 
 import json
+import os
 import secrets
 from pathlib import Path
 
@@ -38,6 +39,7 @@ def tls_problems(scenario: Scenario, tls_dir: Path) -> list[str]:
 
 
 CREDENTIALS_FILE = "credentials"
+SECRETS_DIR = "secrets"  # one file a process, its password alone: what its --password-file reads
 
 
 ACL_FILE = "acl.json"
@@ -45,20 +47,25 @@ ACL_FILE = "acl.json"
 
 def write_security(
     scenario: Scenario, out_dir: Path, run_id: str | None = None, tls: bool = False
-) -> dict[str, str]:
-    """A router's security files for ``scenario``, in ``out_dir``; returns user -> password.
+) -> dict[str, Path]:
+    """A router's security files for ``scenario``, in ``out_dir``; returns user -> the file of
+    its password.
 
     ``credentials``: one usrpwd user per process (``plant``, ``reference``, ``agent-<id>``) with a
-    random password, mode 0600. ``acl.json``: the graph's access-control rules (``bus.acl``) on
-    the keys of ``run_id``, or of any run if None; with ``tls``, a process must also present a
-    client certificate whose common name is its name.
+    random password, mode 0600 (what the router accepts). ``secrets/<user>``: that user's password
+    alone, mode 0600 (what its process reads, ``--password-file``: no password is ever on a
+    command line, where any user of the machine can read it). ``acl.json``: the graph's
+    access-control rules (``bus.acl``) on the keys of ``run_id``, or of any run if None; with
+    ``tls``, a process must also present a client certificate whose common name is its name.
     """
     creds = {n: secrets.token_hex(12) for n in process_names(scenario)}
     out_dir.mkdir(parents=True, exist_ok=True)
-    auth_file = out_dir / CREDENTIALS_FILE
-    auth_file.touch(mode=0o600)
-    auth_file.chmod(0o600)
-    auth_file.write_text("".join(f"{u}:{p}\n" for u, p in creds.items()))
+    _write_private(out_dir / CREDENTIALS_FILE, "".join(f"{u}:{p}\n" for u, p in creds.items()))
+    (out_dir / SECRETS_DIR).mkdir(mode=0o700, exist_ok=True)
+    files = {}
+    for user, password in creds.items():
+        files[user] = out_dir / SECRETS_DIR / user
+        _write_private(files[user], password + "\n")
     keys = Keys(run_prefix(run_id) if run_id else run_prefix("*"))
     (out_dir / ACL_FILE).write_text(
         json.dumps(
@@ -66,4 +73,12 @@ def write_security(
         )
         + "\n"
     )
-    return creds
+    return files
+
+
+def _write_private(path: Path, text: str) -> None:
+    """Write a file only its owner can read (made so before anything is in it)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)

@@ -98,6 +98,7 @@ class RunView:
         with self._lock:
             if self.header is None:
                 return {"ready": False, "run_dir": str(self.run_dir), "error": self.error}
+            note = self.tail.note
             scenario = self.header.get("scenario", {})
             return {
                 "ready": True,
@@ -111,6 +112,7 @@ class RunView:
                 "ticks": self.header.get("ticks"),
                 "has_reference": scenario.get("reference") is not None,
                 "done": self.end is not None,
+                "note": note,
             }
 
     def ticks_from(self, first: int) -> dict[str, Any]:

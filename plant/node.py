@@ -20,7 +20,7 @@ from typing import Any, Final
 from bus.codec import decode
 from bus.inbox import Inbox
 from bus.messages import Clock, Command, Control, Info, Measurement, Reference
-from bus.node import NodeBase
+from bus.node import GONE_GRACE_S, NodeBase
 from bus.transport import Publisher, Transport
 from plant.backend import Fleet, RobotBackend
 from plant.faults import FaultPlan, Rejoin
@@ -83,6 +83,11 @@ class PlantNode(NodeBase):
         self.rejoins: list[dict[str, Any]] = []  # (manifest) who rejoined when, after what wait
         self.network = None if scenario.network_is_perfect else NetworkRecord(scenario)
         self._sent_controls: set[tuple[int, str, str]] = set()  # to tell them from forged ones
+        self._command_keys: dict[str, str] = {}  # command key -> robot
+        # (agents' reports) robot -> (a tick, the inputs it still waited for half its deadline in)
+        self.waiting: dict[str, tuple[int, list[str]]] = {}
+        self._gone: list[str] = []  # who went away, not yet named (GONE_GRACE_S)
+        self._gone_at: float | None = None
 
     # --- lifecycle -----------------------------------------------------------------
     def start(self, transport: Transport) -> None:
@@ -90,6 +95,7 @@ class PlantNode(NodeBase):
         keys = self.keys
         for r in self.ids:
             self.subscribe(keys.command(r), Command.KIND, r, self._on_command)
+            self._command_keys[keys.command(r)] = r
         if self.has_reference:
             self.subscribe(keys.reference_state, Reference.KIND, "reference", self._on_reference)
         self.subscribe(keys.control, Control.KIND, "plant", self._on_control)
@@ -131,9 +137,49 @@ class PlantNode(NodeBase):
         ):
             self.reject(key, "wrong_sender", f"info from {role}/{ident}, not a participant")
             return
+        report = msg.data.get("report")
+        if isinstance(report, dict):
+            self._on_report(role, ident, report)
+            return
         self.infos[f"{role}/{ident}"] = dict(msg.data)
         if self.phase == "ending" and self._all_final():
             self._done()
+
+    def _on_report(self, role: str, ident: str, report: dict[str, Any]) -> None:
+        """What a participant says the plant must act on: a tick it waits for (kept for the
+        diagnosis of a missed deadline), or an alarm (a law that raised, a forgery it saw)."""
+        waiting = report.get("waiting")
+        if isinstance(waiting, dict) and role == "agent":
+            tick, sources = waiting.get("tick"), waiting.get("for")
+            if isinstance(tick, int) and isinstance(sources, list):
+                self.waiting[ident] = (tick, [str(x) for x in sources])
+            return
+        alarm = report.get("alarm")
+        if not isinstance(alarm, dict) or self.phase in ("ending", "done"):
+            return
+        text = str(alarm.get("text", ""))
+        who = f"robot {ident}" if role == "agent" else role
+        try:
+            if alarm.get("kind") == "forged":
+                self._forged(str(alarm.get("key", "")), f"{who} saw it: {text}")
+            else:
+                self.abort(
+                    f"{text} (the run stops at tick {max(self.k, 0)}; the trace keeps the ticks "
+                    "before it)"
+                )
+        except OutputError as exc:
+            self._cannot_write(exc)
+
+    def refused(self, key: str, category: str, why: str) -> None:
+        """A message on one of this plant's keys was refused: a robot's command that is not a
+        valid one (not finite numbers, say) stops the run at once."""
+        robot = self._command_keys.get(key)
+        if robot is None or category != "refused" or self.free or self.phase != "running":
+            return
+        self.abort(
+            f"tick {self.k}: the command of robot {robot} was refused ({why}): the run stops at "
+            f"tick {self.k}"
+        )
 
     def _all_final(self) -> bool:
         """Has every participant that is (or was) there sent its final report? (After an abort,
@@ -177,8 +223,10 @@ class PlantNode(NodeBase):
             restarting = self.rejoin is not None and ident in self.rejoin.robots
             if role == "agent" and (self.faults.down(ident, self.k) or restarting):
                 return  # a planned kill (or a restarted process not yet joined)
-            who = f"robot {ident}" if role == "agent" else role
-            self.abort(f"{who} went away at tick {self.k} (its process ended or lost its session)")
+            self._gone.append(f"robot {ident}" if role == "agent" else role)
+            if self._gone_at is None:
+                self._gone_at = self._clock()
+                self.wake()
         elif not present and kind == "alive" and self.phase == "ending" and self._all_final():
             self._done()
 
@@ -424,7 +472,33 @@ class PlantNode(NodeBase):
 
     # --- deadlines -------------------------------------------------------------------
     def next_deadline(self) -> float | None:
+        if self._gone_at is not None:
+            gone = self._gone_at + GONE_GRACE_S
+            return gone if self._deadline is None else min(gone, self._deadline)
         return self._deadline
+
+    def _name_the_gone(self) -> None:
+        """Who went away, named once what went with them is known."""
+        gone, self._gone, self._gone_at = self._gone, [], None
+        if self.phase not in ("running", "rejoining") or not gone:
+            return
+        others = sorted(self.expected)
+        still = [x for x in others if x in self.alive]
+        if len(gone) > 1 and not still:
+            via = (
+                "the router they all reach went away (or this plant's link to it)"
+                if self.via_router
+                else "this plant lost its network"
+            )
+            self.abort(f"every other process of the run went away at once at tick {self.k}: {via}")
+            return
+        names = ", ".join(gone)
+        self.abort(
+            f"{names} went away at tick {self.k} (its process ended or lost its session)"
+            if len(gone) == 1
+            else f"{names} went away at tick {self.k} (their processes ended or lost their "
+            "sessions)"
+        )
 
     def _set_deadline(self, t: float) -> None:
         """Move the next deadline; wake the serving loop if it is now earlier (the loop sleeps
@@ -435,6 +509,12 @@ class PlantNode(NodeBase):
             self.wake()
 
     def on_deadline(self, now_s: float) -> None:
+        if self._gone_at is not None and now_s >= self._gone_at + GONE_GRACE_S:
+            try:
+                self._name_the_gone()
+            except OutputError as exc:
+                self._cannot_write(exc)
+            return
         if self._deadline is None or now_s < self._deadline:
             return
         if self.phase == "waiting":
@@ -450,10 +530,7 @@ class PlantNode(NodeBase):
         elif self.phase == "running" and self.free:
             self._close_free()
         elif self.phase == "running":
-            self.abort(
-                f"tick {self.k} missed its deadline of {self.scenario.run.tick_timeout_s:g} s: "
-                f"no usable command from {self._late()}"
-            )
+            self.abort(self._missed())
         elif self.phase == "ending":
             self._done()
 
@@ -478,6 +555,21 @@ class PlantNode(NodeBase):
         """Whose messages the current tick waits for, and why they are not there."""
         return self._late() if self.phase == "running" else self.phase
 
+    def _missed(self, stalled: str | None = None) -> str:
+        """Why tick k missed its deadline (``stalled``: the robot whose controller is known to
+        be stuck, where the layout can tell)."""
+        head = f"tick {self.k} missed its deadline of {self.scenario.run.tick_timeout_s:g} s: "
+        if stalled is not None:
+            return head + self._no_answer(stalled)
+        return head + self._late()
+
+    @staticmethod
+    def _no_answer(r: str) -> str:
+        return (
+            f"robot {r} did not answer (its process is there and had every input of the tick: "
+            "its law is slow or stuck, or its process stopped)"
+        )
+
     def _why_no_command(self, r: str) -> str:
         rejected = self.last_rejected.get(self.keys.command(r))
         if rejected is not None:  # it came, and was refused
@@ -485,17 +577,47 @@ class PlantNode(NodeBase):
         return f"robot {r} ({'late' if ('agent', r) in self.alive else 'gone'})"
 
     def _late(self) -> str:
-        """Who the barrier of tick k waits for, and whether their process is there."""
+        """Who the barrier of tick k waits for, and why: the robots that did not answer (their
+        process is there and waits for nothing: they are the cause), those that wait for them
+        (their reports say whom for), those whose process has gone or whose command was
+        refused."""
         k = self.k
         late = [r for r in self.ids if not self.commands.holds(r, k) and not self.faults.down(r, k)]
-        parts = [self._why_no_command(r) for r in late]
+        waits = {r: w[1] for r, w in self.waiting.items() if w[0] == k and r in late}
+        quiet = [
+            r
+            for r in late
+            if r not in waits
+            and ("agent", r) in self.alive
+            and self.keys.command(r) not in self.last_rejected
+        ]
+        parts = [self._no_answer(r) for r in quiet]
+        parts += [self._why_no_command(r) for r in late if r not in waits and r not in quiet]
+        for r in late:
+            if r in waits:
+                whom = ", ".join(waits[r]) or "nothing it names"
+                parts.append(f"robot {r} waited for {whom}")
         if self.has_reference and not self.reference_in.holds("reference", k):
             parts.append(
                 "reference ("
                 + ("late" if ("reference", "reference") in self.alive else "gone")
                 + ")"
             )
-        return ", ".join(parts)
+        return "; ".join(parts) if parts else "nothing it can name"
+
+    def stalled(self, name: str) -> None:
+        """The layout saw the controller ``name`` (``agent/r3``) hold up the run longer than
+        the tick's deadline (in one process, where the plant cannot wait apart from it)."""
+        if self.phase in ("ending", "done"):
+            return
+        robot = name.split("/", 1)[1] if name.startswith("agent/") else None
+        if robot is None or self.phase != "running":
+            self.abort(
+                f"tick {max(self.k, 0)} missed its deadline of "
+                f"{self.scenario.run.tick_timeout_s:g} s: {name} held up the run"
+            )
+            return
+        self.abort(self._missed(stalled=robot))
 
     # --- what the manifest says --------------------------------------------------------
     def timings(self) -> dict[str, Any]:

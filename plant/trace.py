@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import io
 import math
+import os
 import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -43,6 +44,8 @@ FORMAT = "formation-trace"
 VERSION = 2
 READS = (1, 2)  # version 1: the same records without their checksums
 TRACE_FILE = "trace.msgpack"
+# the header record again, beside the trace: what a trace whose header is damaged is read with
+HEADER_COPY = "trace.header"
 STATE_FIELDS = ("x", "y", "theta", "v", "w")
 REFERENCE_FIELDS = ("x", "y", "theta", "v", "w", "dv", "dw")
 
@@ -67,7 +70,24 @@ class TraceWriter:
         self._packer = msgpack.Packer(use_bin_type=True)
         self._since_flush = 0
         self._flush_every = flush_every
-        self._write({"type": "header", "format": FORMAT, "version": VERSION, **header}, flush=True)
+        record = self._packer.pack(
+            {"type": "header", "format": FORMAT, "version": VERSION, **header}
+        )
+        self._write_bytes(record, flush=True)
+        self._copy_header(record)
+
+    def _copy_header(self, record: bytes) -> None:
+        """The header record, framed as in the trace, into its own file (written whole or not at
+        all): the scenario of a trace whose header is damaged."""
+        copy = self.path.with_name(HEADER_COPY)
+        tmp = copy.with_name(copy.name + ".tmp")
+        try:
+            with open(tmp, "wb") as f:
+                f.write(record + b"\xce" + zlib.crc32(record).to_bytes(4, "big"))
+            os.replace(tmp, copy)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            self._fail(exc)
 
     def _write(self, record: Mapping[str, Any], flush: bool) -> None:
         self._write_bytes(self._packer.pack(record), flush)
@@ -265,9 +285,7 @@ def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
         data = path.read_bytes()
     except OSError as exc:
         raise TraceError(f"{path}: cannot read the trace: {exc.strerror or exc}") from None
-    header, _ = _Frames(data, checked=False).next()
-    if header is None or header.get("type") != "header" or header.get("format") != FORMAT:
-        raise TraceError(f"{path}: not a formation trace (no header record)")
+    header, recovered = _header(path, data)
     if header.get("version") not in READS:
         raise TraceError(
             f"{path}: trace version {header.get('version')!r}, this reader reads "
@@ -278,6 +296,13 @@ def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
     damaged: list[tuple[int, int, int | None]] = []  # offset, bytes, the tick before
     cut: tuple[int, int] | None = None  # offset, bytes present
     last_tick: int | None = None
+    if recovered is not None:  # (the header read from its copy: the records after it are read)
+        records.append(header)
+        resume = frames.resync(0)
+        damaged.append((0, (resume or len(data)), None))
+        if resume is None:
+            return records, recovered
+        frames.seek(resume)
     while frames.pos < len(data):
         start = frames.pos
         rec, wrong = frames.next()
@@ -294,7 +319,45 @@ def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
             break
     if not records or records[0].get("type") != "header":
         raise TraceError(f"{path}: not a formation trace (no sound header record)")
-    return records, _loss_note(records, damaged, cut, last_tick)
+    note = _loss_note(records, damaged, cut, last_tick)
+    if recovered is not None:
+        note = f"{recovered}; {note}" if note else recovered
+    return records, note
+
+
+def _is_header(rec: dict[str, Any] | None) -> bool:
+    return rec is not None and rec.get("type") == "header" and rec.get("format") == FORMAT
+
+
+def _header(path: Path, data: bytes) -> tuple[dict[str, Any], str | None]:
+    """A trace's header record, and None; or, where it is damaged, the copy of it beside the
+    trace (``HEADER_COPY``) and a note that says so."""
+    first, _ = _Frames(data, checked=True).next()
+    if _is_header(first):
+        assert first is not None
+        return first, None
+    plain, _ = _Frames(data, checked=False).next()  # (version 1: no checksums)
+    if _is_header(plain) and plain is not None and plain.get("version") == 1:
+        return plain, None
+    copy = path.with_name(HEADER_COPY)
+    if not copy.exists():
+        raise TraceError(
+            f"{path}: not a formation trace (no sound header record, and no copy of it, "
+            f"{HEADER_COPY}, beside it)"
+        )
+    try:
+        kept, _ = _Frames(copy.read_bytes(), checked=True).next()
+    except OSError:
+        kept = None
+    if not _is_header(kept) or kept is None:
+        raise TraceError(
+            f"{path}: its header record is damaged and there is no sound copy of it "
+            f"({HEADER_COPY}) beside it: the run's scenario is lost with it, and its ticks "
+            "cannot be read without it"
+        )
+    return kept, (
+        f"the trace's header record is damaged: its copy beside it ({HEADER_COPY}) is read instead"
+    )
 
 
 def _loss_note(
@@ -333,6 +396,7 @@ class TraceTail:
         self.path = path
         self.pos = 0  # the byte after the last record returned
         self._checked: bool | None = None  # (known once the header is in)
+        self.note: str | None = None  # what was lost (a damaged header, read from its copy)
 
     def poll(self) -> list[dict[str, Any]]:
         try:
@@ -343,16 +407,25 @@ class TraceTail:
             return []  # (not there yet)
         if not data:
             return []
-        if self._checked is None:
-            header, wrong = _Frames(data, checked=False).next()
-            if header is None and wrong == "cut":
-                return []  # (the header is being written)
-            if header is None or header.get("type") != "header" or header.get("format") != FORMAT:
-                raise TraceError(f"{self.path}: not a formation trace (no header record)")
-            self._checked = header.get("version", 1) >= 2
-        frames = _Frames(data, checked=self._checked)
         out: list[dict[str, Any]] = []
-        done = 0
+        skip = 0
+        if self._checked is None:
+            first, wrong = _Frames(data, checked=False).next()
+            if first is None and wrong == "cut":
+                return []  # (the header is being written)
+            header, recovered = _header(self.path, data)
+            self._checked = header.get("version", 1) >= 2
+            if recovered is not None:  # (its copy: the records after the damaged one follow)
+                self.note = recovered
+                out.append(header)
+                resume = _Frames(data, checked=self._checked).resync(0)
+                if resume is None:
+                    return out  # (nothing sound after it yet: read again from the start)
+                skip = resume
+        frames = _Frames(data, checked=self._checked)
+        if skip:
+            frames.seek(skip)
+        done = skip
         while frames.pos < len(data):
             start = frames.pos
             rec, wrong = frames.next()

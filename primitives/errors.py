@@ -58,7 +58,9 @@ class DecodeError(BusError, ValueError):
 
     Attributes:
         category: ``malformed``, ``wrong_schema``, ``wrong_kind``, ``wrong_run``,
-            ``wrong_sender`` or ``unexpected`` (well-formed, but not due now).
+            ``wrong_sender``, ``refused`` (a message of the run, from its sender, whose body is
+            not usable: numbers that are not finite, say) or ``unexpected`` (well-formed, but
+            not due now).
     """
 
     def __init__(self, message: str, category: str = "malformed") -> None:

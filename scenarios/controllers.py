@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import re
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -15,14 +16,24 @@ from primitives.profiles import PROFILE, PROFILE_PARAMS, STEP_PARAMS, Profile, S
 from scenarios.checker import Checker, join
 from scenarios.schema import ControllerSpec, Scenario
 
+# what an entry point may be: dotted Python names, ``package.module:Name`` (nothing else reaches
+# the importer: no path, no relative name)
+ENTRY_POINT = re.compile(
+    r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*"
+)
+
 
 def resolve_entry_point(entry: str, beside: Path | None = None) -> Any:
     """Import ``"module:attr"`` and return the attribute. A module that is not importable but
     stands as ``module.py`` in ``beside`` (the scenario file's directory) is loaded from there:
-    a law of the user's next to the scenario that names it."""
+    a law of the user's next to the scenario that names it. The name is checked before anything
+    is imported (``ValueError``)."""
+    if not isinstance(entry, str) or not ENTRY_POINT.fullmatch(entry):
+        shown = entry.encode("unicode_escape").decode("ascii") if isinstance(entry, str) else entry
+        raise ValueError(
+            f"entry point must look like 'package.module:Name', Python names only (got {shown!r})"
+        )
     module_name, _, attr = entry.partition(":")
-    if not module_name or not attr:
-        raise ValueError(f"entry point must look like 'module:Name' (got {entry!r})")
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
@@ -106,11 +117,22 @@ def read_controller(
 
     law = c.string(raw.get("law"), at("law"))
     params = {k: v for k, v in raw.items() if k != "law"}
+    if raw.get("law") == "":
+        c.add(at("law"), "is empty: name a law ('package.module:Name')")
     if not law:
+        return ControllerSpec(law, params)
+    if not ENTRY_POINT.fullmatch(law):
+        c.add(
+            at("law"),
+            f"{law.encode('unicode_escape').decode('ascii')!r} is not a law's name: give "
+            "'package.module:Name' (Python names only, a module beside the scenario file or "
+            "importable)",
+        )
+        _check_without_the_law(c, params, at)
         return ControllerSpec(law, params)
     try:
         cls = resolve_entry_point(law, beside)
-    except (ImportError, AttributeError, ValueError) as exc:
+    except (ImportError, AttributeError, ValueError, TypeError) as exc:
         c.add(at("law"), f"cannot load {law!r}: {exc}")
         _check_without_the_law(c, params, at)
         return ControllerSpec(law, params)

@@ -74,6 +74,12 @@ def _robot(
     r = c.table(raw, path, ROBOT_KEYS | ALL_MODEL_PARAMS)
     rid = c.string(r.get("id"), f"{path}.id")
     listed = path  # robots[i]: where an id that cannot be a key is named
+    if r.get("id") == "":
+        c.add(
+            f"{listed}.id",
+            "is empty: ids are zenoh key segments and file names: use 1 to 32 of A-Z, a-z, 0-9, "
+            "'_' and '-'",
+        )
     if rid:
         path = f"robots.{rid}"
         if rid in RESERVED_IDS:

@@ -200,7 +200,8 @@ function frame() {
     const st = $("status");
     st.textContent = state.done ? (state.status === "ok" ? "finished" : "aborted: " + state.reason)
                                 : (state.replay ? "replay" : "running");
-    st.className = state.status === "aborted" ? "aborted" : "";
+    if (state.meta.note) st.textContent += " (" + state.meta.note + ")";  // what the trace lost
+    st.className = state.status === "aborted" || state.meta.note ? "aborted" : "";
     drawWorld(i); drawError(i);
   }
 }

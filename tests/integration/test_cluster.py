@@ -89,7 +89,7 @@ def test_a_failing_run_is_one_failed_row_and_the_others_go_on(
     status = {r["controller.alpha"]: r["status"] for r in res["rows"]}
     assert status == {"1": "ok", "1e308": "aborted"}, status
     said = capfd.readouterr().err
-    assert "run alpha=1e308 failed (aborted): " in said and "rejected" in said, said
+    assert "run alpha=1e308 failed (aborted): " in said and "was refused" in said, said
     assert "[overrides: time.duration_s=1 run.tick_timeout_s=1 controller.alpha=1e308]" in said
 
 

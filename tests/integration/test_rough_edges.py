@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -74,8 +75,9 @@ def test_a_run_in_one_process_stopped_by_a_signal_keeps_its_manifest_and_end(
 
 
 def test_a_command_that_is_not_finite_is_named_as_rejected(tmp_path: Path) -> None:
-    """A gain that overflows: each agent's command arrives and is refused. The run says so,
-    with the robot, the tick and the value, in both layouts (not "late", not "stalled")."""
+    """A gain that overflows: each agent's command arrives and is refused. The run stops at
+    once, saying so with the robot, the tick and the value, in both layouts (not "late", not
+    "stalled")."""
     from formation import run_inprocess, run_processes
     from scenarios import load_scenario
 
@@ -83,10 +85,9 @@ def test_a_command_that_is_not_finite_is_named_as_rejected(tmp_path: Path) -> No
     for run in (run_inprocess, run_processes):
         r = run(s, tmp_path / run.__name__)
         assert not r.ok
-        assert "tick 0" in (r.error or "")
-        assert (
-            "robot r1 (its command arrived and was rejected: command: non-finite number in ("
-            in (r.error or "")
+        assert re.match(
+            r"tick 0: the command of robot r\d was refused \(command: non-finite number in \(",
+            r.error or "",
         ), r.error
 
 
@@ -165,3 +166,72 @@ def test_a_full_disk_is_said_in_a_sentence_and_loses_nothing_written(
     tr = Trace.load(out)
     assert len(tr.t) > 100 and (tr.tick == range(len(tr.t))).all()
     assert tr.note is not None and "no end record" in tr.note
+
+
+def test_a_damaged_header_is_read_from_its_copy_and_the_loss_named(tmp_path: Path) -> None:
+    """One flipped bit in a trace's header record lost the whole trace ("not a formation
+    trace"); its copy beside the trace (trace.header) now gives the scenario, every tick is
+    read, the note names the loss, and the viewer says it."""
+    from formation import run_inprocess
+    from formation.view import RunView
+    from scenarios import load_scenario
+
+    r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=2"]), tmp_path / "r")
+    intact = Trace.load(r.run_dir)
+    path = r.run_dir / "trace.msgpack"
+    data = bytearray(path.read_bytes())
+    data[40] ^= 0x10  # (inside the header record)
+    path.write_bytes(bytes(data))
+    tr = Trace.load(r.run_dir)
+    assert tr.note is not None and "the trace's header record is damaged: its copy beside it" in (
+        tr.note
+    )
+    assert tr.robots == intact.robots and (tr.state == intact.state).all()
+    assert tr.end is not None and tr.end["status"] == "ok"
+    view = RunView(r.run_dir)
+    meta = view.meta()
+    assert meta["ready"] and "header record is damaged" in (meta["note"] or "")
+    (r.run_dir / "trace.header").unlink()
+    with pytest.raises(Exception, match="not a formation trace"):
+        Trace.load(r.run_dir)
+
+
+def test_exporting_a_trace_with_no_tick_says_so_and_fails(tmp_path: Path) -> None:
+    from plant.trace import TraceWriter
+
+    w = TraceWriter(tmp_path / "trace.msgpack", {"robots": ["r1"], "ticks": 10})
+    w.end(0, "aborted", "stopped before its first tick")
+    w.close()
+    out = subprocess.run(
+        [sys.executable, "-m", "formation", "export", str(tmp_path), "--csv", str(tmp_path / "c")],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 1
+    assert "holds no tick (the run stopped before its first: stopped before its first tick)" in (
+        out.stderr
+    )
+    assert not (tmp_path / "c").exists()
+
+
+def test_a_report_that_cannot_be_written_names_its_path_and_fails(
+    full_disk: Path, tmp_path: Path
+) -> None:
+    """A full disk while the figures are written said "cannot write the report its directory"
+    with no path, and exited 0."""
+    run = subprocess.run(
+        [sys.executable, "-m", "formation", "run", "ch3_consensus", "--layout", "inprocess"]
+        + ["--out", str(full_disk / "run"), "--set", "time.duration_s=0.5"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 1, run.stdout + run.stderr
+    figures = full_disk / "run" / "figures"
+    assert (
+        f"the run's report could not be written: cannot write the report's figures in {figures}"
+        in run.stderr
+    ), run.stderr
+    assert "No space left on device" in run.stderr
+    assert "run directory:" in run.stdout  # (the run itself is complete)
+    assert Trace.load(full_disk / "run").complete

@@ -14,7 +14,7 @@ import pytest
 import zenoh
 from harness import free_port, make_certs, same_trace, wait_until
 
-from bus import BusConfig, Command, Keys, Measurement, encode, run_prefix
+from bus import BusConfig, Command, Keys, Measurement, Shared, encode, run_prefix
 from bus.zenoh_transport import ZenohTransport, zenoh_config
 from formation import run_inprocess, run_processes
 from plant import Trace
@@ -94,8 +94,8 @@ def test_access_control_stops_a_compromised_agent_at_the_graph(
     start_layout, tmp_path: Path
 ) -> None:  # type: ignore[no-untyped-def]
     """A rogue holding agent r1's credentials (a compromised robot) reads what r1's graph
-    neighbours share, and nothing else; its forged commands for r2 never reach the plant; the
-    run's trace is the clean one."""
+    neighbours share, and nothing else; its forged commands and shared states as r2 never reach
+    anyone; the run's trace is the clean one."""
     s = load_scenario("ch3_consensus", ["time.duration_s=10"])
     lay = start_layout(s, auth=True)
     keys = Keys(run_prefix(lay.run_id))
@@ -117,10 +117,13 @@ def test_access_control_stops_a_compromised_agent_at_the_graph(
         wait_until(lambda: got[keys.shared("r2")] > 0, 60, "the run to start")
         forge = rogue.publisher(keys.command("r2"))
         spoof = rogue.publisher(keys.measurement("r3"))
+        share = rogue.publisher(keys.shared("r2"))
         time.sleep(0.3)
         for k in range(40):
             forge.put(encode(Command("r2", k, (9.0, 9.0)), lay.run_id, "r2"))
             spoof.put(encode(Measurement("r3", k, (0.0, 0.0, 0.0)), lay.run_id, "plant"))
+            fake = Shared("r2", k, (9.0, 9.0, 0.0, 0.0, 0.0), {})
+            share.put(encode(fake, lay.run_id, "r2"))
             time.sleep(0.01)
         assert lay.wait("plant", timeout_s=120) == 0, lay.log("plant")
     finally:
@@ -254,18 +257,21 @@ def test_a_restarted_pinned_controller_rejoins_through_the_router_rules(tmp_path
 
 
 def _peer_rogue(lay) -> ZenohTransport:  # type: ignore[no-untyped-def]
-    """A foreign session on the run's network: a peer connected to the plant, no credentials."""
-    return ZenohTransport(BusConfig(mode="peer", connect=lay.plan["plant"].listen))
+    """A foreign session on the run's network: a peer connected to the plant and to every
+    agent, no credentials."""
+    ends = [e for name, bc in lay.plan.items() if name != "reference" for e in bc.listen]
+    return ZenohTransport(BusConfig(mode="peer", connect=tuple(ends)))
 
 
-@pytest.mark.parametrize("forgery", ["racing commands", "an abort"])
+@pytest.mark.parametrize("forgery", ["racing commands", "an abort", "racing shared states"])
 def test_a_forger_in_the_peer_layout_is_named_as_such(start_layout, forgery: str) -> None:  # type: ignore[no-untyped-def]
     """In the peer layout a foreign session can publish as the run's processes. A second sender
-    of one robot's commands (here answering r2's measurements as fast as it can, as if it were
-    r2), or an abort the plant did not send, stops the run with that diagnosis and the way out
-    (a router with credentials), not blame on innocent robots; every process's counters are in
-    the manifest of the aborted run."""
-    from bus import Control, decode
+    of one robot's commands or shared states (here answering r2's measurements as fast as it
+    can, as if it were r2: its shared states moved robots 0.58 m off the clean run, the run "ok",
+    before), or an abort the plant did not send, stops the run with that diagnosis and the way
+    out (a router with credentials), not blame on innocent robots; every process's counters are
+    in the manifest of the aborted run."""
+    from bus import Control, Shared, decode
 
     s = load_scenario("ch3_consensus", ["time.duration_s=60"])
     lay = start_layout(s)
@@ -274,6 +280,7 @@ def test_a_forger_in_the_peer_layout_is_named_as_such(start_layout, forgery: str
     started: list[int] = []
     try:
         forge = rogue.publisher(keys.command("r2"))
+        share = rogue.publisher(keys.shared("r2"))
         control = rogue.publisher(keys.control)
 
         def answer(key: str, data: bytes) -> None:
@@ -281,6 +288,9 @@ def test_a_forger_in_the_peer_layout_is_named_as_such(start_layout, forgery: str
             started.append(k)
             if forgery == "racing commands":
                 forge.put(encode(Command("r2", k, (0.1, 0.0)), lay.run_id, "r2"))
+            elif forgery == "racing shared states":
+                fake = Shared("r2", k, (9.0, 9.0, 0.0, 0.0, 0.0), {})
+                share.put(encode(fake, lay.run_id, "r2"))
 
         rogue.subscribe(keys.measurement("r2"), answer)
         if forgery == "an abort":
@@ -293,6 +303,8 @@ def test_a_forger_in_the_peer_layout_is_named_as_such(start_layout, forgery: str
     assert m["status"] == "aborted", m["error"]
     if forgery == "racing commands":
         assert "robot r2's commands come from two senders" in m["error"], m["error"]
+    elif forgery == "racing shared states":
+        assert "saw it: robot r2's shared states come from two senders" in m["error"], m["error"]
     else:
         assert "a control message 'abort' for tick" in m["error"], m["error"]
         assert "came from a session that is not this plant" in m["error"], m["error"]
@@ -300,4 +312,61 @@ def test_a_forger_in_the_peer_layout_is_named_as_such(start_layout, forgery: str
     assert "late" not in m["error"], m["error"]
     for who in [f"agent/{r}" for r in s.ids] + ["reference/reference"]:
         assert m["participants"][who].get("final"), (who, m["participants"].get(who))
-    assert m["participants"]["plant"]["rejected"].get("forged") == 1
+    if forgery != "racing shared states":
+        assert m["participants"]["plant"]["rejected"].get("forged") == 1
+    else:  # (a neighbour of r2's saw it first: it told the plant)
+        seen = [m["participants"][f"agent/{r}"]["rejected"].get("forged", 0) for r in s.ids]
+        assert sum(seen) >= 1, seen
+
+
+def _children(pid: int) -> list[int]:
+    """Every process descended from ``pid`` (as ps sees them)."""
+    out = subprocess.run(["ps", "-e", "-o", "pid=,ppid="], capture_output=True, text=True)
+    parent = {}
+    for line in out.stdout.split("\n"):
+        if line.strip():
+            p, pp = map(int, line.split())
+            parent[p] = pp
+    found, frontier = [], [pid]
+    while frontier:
+        here = frontier.pop()
+        kids = [p for p, pp in parent.items() if pp == here]
+        found += kids
+        frontier += kids
+    return found
+
+
+def test_no_password_is_on_a_command_line_or_in_the_manifest(tmp_path: Path) -> None:
+    """`formation run --auth`: while it runs, no process's command line (what `ps` and
+    /proc/PID/cmdline show any user) holds a password, nor does the manifest after; each
+    password is in a file only its owner reads; an intruder who reads every command line, and
+    tries each word of them as the plant's password, cannot join the router."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "formation", "run", "ch3_consensus", "--auth", "--quiet"]
+    cmd += ["--out", str(out), "--no-report", "--set", "time.duration_s=20"]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_until(lambda: (out / "trace.msgpack").exists(), 60, "the run to start")
+        passwords = set(credentials(out).values())
+        lines = []
+        for pid in [launcher.pid, *_children(launcher.pid)]:
+            try:
+                lines.append(
+                    Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+                )
+            except OSError:
+                pass
+        assert len(lines) >= 9  # the launcher, the router, the plant, the reference, six agents
+        assert any("--password-file" in line for line in lines)
+        for line in lines:
+            assert not any(pw in line for pw in passwords), line
+        for f in (out / "secrets").iterdir():
+            assert f.stat().st_mode & 0o077 == 0 and f.read_text().strip() in passwords
+        endpoint = next(w for line in lines for w in line.split() if w.startswith("tcp/127.0.0.1:"))
+        words = {w for line in lines for w in line.split()}
+        assert not any(try_open(endpoint, "plant", w) for w in words)
+    finally:
+        done = launcher.communicate(timeout=120)
+    assert launcher.returncode == 0, done[1]
+    manifest = (out / "manifest.json").read_text()
+    assert not any(pw in manifest for pw in passwords)

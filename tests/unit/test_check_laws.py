@@ -39,3 +39,21 @@ def test_check_passes_the_shipped_laws() -> None:
         [sys.executable, "-m", "formation", "check", "ch5_nn"], capture_output=True, text=True
     )
     assert out.returncode == 0, out.stderr
+
+
+def test_check_finds_a_state_changed_in_place_at_a_later_update() -> None:
+    """A law that makes its state at its first update (from None) and changes that same object
+    at the next one passed a check of one update from the initial state."""
+    env = {**os.environ, "PYTHONPATH": f"{LAWS}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    out = subprocess.run(
+        [sys.executable, "-m", "formation", "check", "ch3_consensus"]
+        + ["--set", 'robots.r2.controller.law="careless_laws:InPlace"'],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert (
+        "robots.r2.controller (careless_laws:InPlace): update 2 changed in place the state "
+        "update 1 returned (return a new state instead)" in out.stderr
+    ), out.stderr

@@ -218,14 +218,21 @@ def test_export_says_when_a_run_was_aborted_or_is_incomplete(tmp_path: Path) -> 
     from plant import TRACE_FILE
     from scenarios import load_scenario
 
-    s = load_scenario("ch3_consensus", ["controller.alpha=1e308", "run.tick_timeout_s=0.5"])
-    r = run_inprocess(s, tmp_path / "aborted")
+    # (a mass of 1e-300 kg: the FMU's doStep fails some ticks in)
+    sets = ["time.duration_s=1", 'robot.backend="fmu"', "robots.r3.mass_kg=1e-300"]
+    r = run_inprocess(load_scenario("ch4_adaptive", sets), tmp_path / "aborted")
     assert not r.ok
     cmd = [sys.executable, "-m", "formation", "export"]
     out = subprocess.run(
         [*cmd, str(r.run_dir), "--csv", str(tmp_path / "a.csv")], capture_output=True, text=True
     )
-    assert out.returncode == 0 and "warning: the run was aborted at tick 0: " in out.stderr
+    assert out.returncode == 0 and "warning: the run was aborted at tick " in out.stderr
+    s = load_scenario("ch3_consensus", ["controller.alpha=1e308", "run.tick_timeout_s=0.5"])
+    r = run_inprocess(s, tmp_path / "at-once")  # (aborted before its first tick closed)
+    out = subprocess.run(
+        [*cmd, str(r.run_dir), "--csv", str(tmp_path / "n.csv")], capture_output=True, text=True
+    )
+    assert out.returncode == 1 and "holds no tick" in out.stderr
     ok = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=1"]), tmp_path / "ok")
     data = (ok.run_dir / TRACE_FILE).read_bytes()
     (ok.run_dir / TRACE_FILE).write_bytes(data[: len(data) // 2])  # cut: no end record

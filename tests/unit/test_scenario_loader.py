@@ -431,3 +431,26 @@ def test_the_sweep_says_when_seeds_change_nothing(
     res = run_sweep(DRAWN, ["controller.alpha=1"], 2, tmp_path / "b", ["time.duration_s=0.1"])
     assert "nothing in this scenario depends on the seed" not in capfd.readouterr().err
     assert res["rows"][0]["pattern_m_final"] != res["rows"][1]["pattern_m_final"]
+
+
+def test_an_empty_robot_id_is_refused_by_the_id_rule() -> None:
+    """An empty id passed check and in-process runs and crashed every process of the processes
+    layout with a zenoh key error."""
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("ch3_consensus", ['robots.r1.id=""'])
+    assert "robots[0].id: is empty: ids are zenoh key segments and file names" in str(info.value)
+
+
+@pytest.mark.parametrize("law", ["../../etc/passwd:X", "os.path:", "a b:c", "mod:1x", "m:"])
+def test_a_law_s_name_is_checked_before_anything_is_imported(law: str) -> None:
+    """A name that is not ``package.module:Name`` is refused under its key, nothing imported
+    (it crashed check and run with a TypeError)."""
+    import sys
+
+    before = set(sys.modules)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("ch3_consensus", [f'controller.law="{law}"'])
+    assert f"controller.law: {law!r} is not a law's name: give 'package.module:Name'" in str(
+        info.value
+    )
+    assert set(sys.modules) == before

@@ -461,8 +461,9 @@ def _role_setup(args: argparse.Namespace) -> tuple[Scenario, str, BusConfig]:
 def cmd_plant(args: argparse.Namespace) -> int:
     from formation.launch import claim_run_dir, default_run_dir
     from formation.progress import Progress
-    from formation.roles import plant_main
+    from formation.roles import echo_to, plant_main
 
+    echo_to(args.echo_fd)
     scenario, run_id, bus = _role_setup(args)
     run_dir = args.out or default_run_dir(scenario, run_id)
     claim_run_dir(run_dir, args.force)

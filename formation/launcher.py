@@ -15,7 +15,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -116,12 +115,12 @@ def process_specs(
 
 
 def launch(
-    specs: Sequence[ProcessSpec], echo_plant: Any = None
+    specs: Sequence[ProcessSpec], echo_plant: int | None = None
 ) -> dict[str, subprocess.Popen[bytes]]:
     """Start the processes (in order, honouring each one's delay), each in a session of its own
     (a Ctrl-C at the terminal reaches the launcher, which stops the run in order) and stopping
-    when the launcher ends. The plant's output goes to its log and, with ``echo_plant`` (a
-    binary stream), there too."""
+    when the launcher ends. Each writes its log; the plant's says what it says to the file
+    descriptor ``echo_plant`` too (the launcher's terminal), while it can."""
     procs: dict[str, subprocess.Popen[bytes]] = {}
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
@@ -133,51 +132,25 @@ def launch(
             time.sleep(wait)
         assert sp.log is not None
         sp.log.parent.mkdir(parents=True, exist_ok=True)
-        log = open(sp.log, "wb")  # noqa: SIM115 - the child writes it for its whole life
-        plant = sp.role == "plant"
-        procs[sp.name] = subprocess.Popen(
-            [*sp.prefix, *PYTHON, "-m", "formation", *sp.args],
-            stdout=log,
-            stderr=subprocess.PIPE if plant else log,
-            stdin=subprocess.DEVNULL,
-            env={**env, **sp.extra_env},
-            start_new_session=True,
-        )
-        if plant:
-            Tee(procs[sp.name], log, echo_plant).start()
-        else:
-            log.close()
+        echo = echo_plant if sp.role == "plant" else None
+        with open(sp.log, "wb") as log:  # (the child writes it for its whole life)
+            procs[sp.name] = subprocess.Popen(
+                [
+                    *sp.prefix,
+                    *PYTHON,
+                    "-m",
+                    "formation",
+                    *sp.args,
+                    *(["--echo-fd", str(echo)] if echo is not None else []),
+                ],
+                stdout=log,
+                stderr=log,
+                stdin=subprocess.DEVNULL,
+                env={**env, **sp.extra_env},
+                start_new_session=True,
+                pass_fds=(echo,) if echo is not None else (),
+            )
     return procs
-
-
-class Tee(threading.Thread):
-    """Copies a process's stderr to its log (always) and to a stream (while it can)."""
-
-    def __init__(self, proc: subprocess.Popen[bytes], log: Any, echo: Any) -> None:
-        super().__init__(name=f"tee-{proc.pid}", daemon=True)
-        self.source = proc.stderr
-        self.log = log
-        self.echo = echo
-
-    def run(self) -> None:
-        assert self.source is not None
-        fd = self.source.fileno()
-        try:
-            while chunk := os.read(fd, 65536):
-                try:
-                    self.log.write(chunk)
-                    self.log.flush()
-                except OSError:
-                    pass  # (its disk may be full: what the plant says still reaches the echo)
-                if self.echo is not None:
-                    try:
-                        self.echo.write(chunk)
-                        self.echo.flush()
-                    except (OSError, ValueError):
-                        self.echo = None  # (a terminal that hung up)
-        finally:
-            self.log.close()
-            self.source.close()
 
 
 class Restarter:
@@ -323,6 +296,13 @@ def law_path(scenario: Scenario) -> dict[str, str]:
     return {"PYTHONPATH": os.pathsep.join(filter(None, [str(where), os.environ.get("PYTHONPATH")]))}
 
 
+def _stderr_fd() -> int | None:
+    try:
+        return sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
 def supervise(
     scenario: Scenario, specs: Sequence[ProcessSpec], run_dir: Path, quiet: bool = False
 ) -> RunResult:
@@ -330,8 +310,7 @@ def supervise(
     with the launcher's view (every process, its exit code; planned deaths are not failures)."""
     stop = StopFlag().install()
     t0 = time.monotonic()
-    echo = None if quiet else getattr(sys.stderr, "buffer", None)
-    procs = launch(specs, echo_plant=echo)
+    procs = launch(specs, echo_plant=None if quiet else _stderr_fd())
     restarter = Restarter(scenario, specs) if scenario.outages() else None
     codes = wait_all(procs, stop, restarter=restarter)
     manifest = read_manifest(run_dir)

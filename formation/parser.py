@@ -158,6 +158,13 @@ def _add_roles(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                 default=None,
                 help="seconds to wait for every participant",
             )
+            p.add_argument(
+                "--echo-fd",
+                type=int,
+                default=None,
+                help="write what it says (progress, errors) to this open file descriptor too "
+                "(a launcher's terminal), beside its stderr",
+            )
         add_bus_arguments(p)
 
 

@@ -109,6 +109,47 @@ def die_with_launcher() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
+class Echo:
+    """This process's stderr (its log) and, while it can be written, a second stream (the
+    terminal of the launcher that started it): a terminal that hangs up, or a launcher that
+    ends, never fails a write of this process's."""
+
+    def __init__(self, log: Any, echo_fd: int) -> None:
+        self.log = log
+        try:
+            self.echo: Any = os.fdopen(echo_fd, "w", buffering=1, closefd=True)
+        except OSError:
+            self.echo = None
+
+    def write(self, text: str) -> int:
+        n = self.log.write(text)
+        if self.echo is not None:
+            try:
+                self.echo.write(text)
+                self.echo.flush()
+            except (OSError, ValueError):
+                self.echo = None
+        return n
+
+    def flush(self) -> None:
+        self.log.flush()
+
+    def fileno(self) -> int:
+        return int(self.log.fileno())
+
+    def isatty(self) -> bool:  # (a progress line redraws itself where the echo is a terminal)
+        try:
+            return self.echo is not None and bool(self.echo.isatty())
+        except (OSError, ValueError):
+            return False
+
+
+def echo_to(fd: int | None) -> None:
+    """What this process writes to stderr goes to its terminal (``fd``) too (``--echo-fd``)."""
+    if fd is not None:
+        sys.stderr = Echo(sys.stderr, fd)  # type: ignore[assignment]
+
+
 def terminal_gone() -> None:
     """After SIGHUP the terminal is gone: what this process writes to it goes nowhere, rather
     than failing (every write to a hung-up terminal raises)."""

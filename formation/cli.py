@@ -371,16 +371,25 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             raise ScenarioError(
                 [f"--cluster {args.cluster}: local:N needs N >= 1 workers"], "sweep"
             )
-    res = run_sweep(
-        args.scenario,
-        args.grid,
-        args.seeds,
-        out,
-        args.overrides,
-        args.layout,
-        args.workers,
-        cluster=args.cluster,
-    )
+    from formation.sweep import SweepInterrupted
+
+    try:
+        res = run_sweep(
+            args.scenario,
+            args.grid,
+            args.seeds,
+            out,
+            args.overrides,
+            args.layout,
+            args.workers,
+            cluster=args.cluster,
+        )
+    except SweepInterrupted as exc:
+        _say(
+            f"\nformation sweep: {exc} (kept in {exc.out}: the same command runs the rest)",
+            err=True,
+        )
+        return 130
     print((out / "summary.md").read_text())
     failed = sum(r["status"] != "ok" for r in res["rows"])
     print(f"{len(res['rows'])} runs ({failed} failed); tables and figures in {out}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import datetime as _dt
+import functools
 import json
 import platform
 import signal
@@ -158,19 +159,29 @@ def versions() -> dict[str, str]:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             out[dist] = "not installed"
+    commit = _git_commit()
+    if commit:
+        out["git"] = commit
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def _git_commit() -> str | None:
+    """The checkout's commit, once a process (git in a session of its own: a Ctrl-C at the
+    terminal is the run's to handle, not git's to print about)."""
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],
             cwd=Path(__file__).resolve().parent,
             capture_output=True,
+            stdin=subprocess.DEVNULL,
             text=True,
             timeout=5,
+            start_new_session=True,
         )
-        if rev.returncode == 0:
-            out["git"] = rev.stdout.strip()
     except (OSError, subprocess.SubprocessError):
-        pass
-    return out
+        return None
+    return rev.stdout.strip() if rev.returncode == 0 else None
 
 
 def write_manifest(run_dir: Path, data: dict[str, Any]) -> Path:

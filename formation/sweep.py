@@ -23,9 +23,10 @@ import multiprocessing as mp
 import os
 import re
 import shutil
+import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -150,6 +151,8 @@ def _run_one(args: Job) -> dict[str, Any]:
         from formation.launcher import run_processes
 
         result = run_processes(scenario, out, quiet=True)
+        if result.status == "interrupted":  # (a stop signal: the sweep stops, its runs kept)
+            raise KeyboardInterrupt(result.error)
     else:
         result = run_inprocess(scenario, out)
     summary = summarize(Trace.load(out))
@@ -270,10 +273,14 @@ def run_sweep(
         )
     else:
         workers = workers or (1 if layout == "processes" else max(1, os.cpu_count() or 1))
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers) as pool:
-            for i, res in pool.imap_unordered(_indexed, [(i, jobs[i]) for i in todo]):
-                finished(i, res)
+        try:
+            if workers == 1:  # (here: a Ctrl-C stops the run in progress as it stops any run)
+                for i in todo:
+                    finished(i, run_one_safely(jobs[i]))
+            else:
+                _on_a_pool(workers, [(i, jobs[i]) for i in todo], finished)
+        except KeyboardInterrupt:
+            raise SweepInterrupted(done, len(jobs), out) from None
     if progress:
         sys.stderr.write("\n")
     metric_names: dict[str, None] = {}  # every metric any run has, in order: a failed run's NaN
@@ -291,6 +298,46 @@ def run_sweep(
     write_tables(out, rows, summary, [k for k, _ in grid])
     plot_sweep(out, summary, grid)
     return {"rows": rows, "summary": summary}
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep: the runs done are kept (the same command resumes the rest)."""
+
+    def __init__(self, done: int, total: int, out: Path) -> None:
+        super().__init__(f"interrupted after {done} of {total} runs")
+        self.done, self.total, self.out = done, total, out
+
+
+def _on_a_pool(
+    workers: int, items: list[tuple[int, Job]], finished: Callable[[int, dict[str, Any]], None]
+) -> None:
+    """The runs on a pool of worker processes; on Ctrl-C, each worker's run is stopped (a stop
+    signal: a run in processes stops them in order), and what does not end is killed."""
+    ctx = mp.get_context("spawn")
+    pool = ctx.Pool(workers, initializer=_leave_ctrl_c_to_the_sweep)
+    try:
+        for i, res in pool.imap_unordered(_indexed, items):
+            finished(i, res)
+    except KeyboardInterrupt:
+        procs = list(getattr(pool, "_pool", []))
+        for proc in procs:
+            if proc.is_alive() and proc.pid is not None:
+                os.kill(proc.pid, signal.SIGTERM)
+        end = time.monotonic() + 10
+        for proc in procs:
+            proc.join(max(0.0, end - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+        pool.terminate()
+        pool.join()
+        raise
+    pool.close()
+    pool.join()
+
+
+def _leave_ctrl_c_to_the_sweep() -> None:
+    """A pool worker does not take a terminal's Ctrl-C: the sweep stops its workers itself."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _absolute(job: Job) -> Job:

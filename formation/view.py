@@ -312,7 +312,13 @@ def serve(
     if until_stdin_closes:  # (started by `formation run --view`: it ends with that process)
 
         def watch() -> None:
-            sys.stdin.buffer.read()
+            # (the descriptor, not sys.stdin: a daemon thread blocked in a buffered read holds
+            # its lock, and the interpreter's end cannot take it: "Fatal Python error")
+            try:
+                while os.read(0, 4096):
+                    pass
+            except OSError:
+                pass
             stop.set()
 
         threading.Thread(target=watch, daemon=True).start()

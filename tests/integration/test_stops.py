@@ -184,3 +184,56 @@ def test_ctrl_c_is_named_and_exit_codes_are_recorded_as_they_are(tmp_path: Path)
     assert codes["plant"] == 130, codes
     log = (out / "logs" / "plant.log").read_text()
     assert "plant of ch3_consensus" in log or "tick " in log, log
+
+
+def _ends_quietly(err: str) -> None:
+    assert "Fatal Python error" not in err and "fatal:" not in err.lower(), err
+    assert "Traceback" not in err, err
+
+
+def test_a_viewed_run_ends_without_noise(tmp_path: Path) -> None:
+    """ "Fatal Python error: _enter_buffered_busy" came from the viewer's process at every Ctrl-C
+    of a --view run and at the normal end of a --foxglove run."""
+    out = tmp_path / "fox"
+    done = subprocess.run(
+        [sys.executable, "-m", "formation", "run", "ch3_consensus", "--layout", "inprocess"]
+        + ["--set", "time.duration_s=3", "--foxglove", "--foxglove-port", "0", "--quiet"]
+        + ["--no-report", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    _ends_quietly(done.stderr)
+    out = tmp_path / "view"
+    proc = start(out, "--set", "time.duration_s=2", "--view", "--view-port", "0", "--no-report")
+    wait_until(lambda: (out / "manifest.json").exists(), 60, "the run to end")
+    time.sleep(1.0)  # (the page stays until Ctrl-C)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    _ends_quietly(err)
+
+
+@pytest.mark.parametrize("layout", ["inprocess", "processes"])
+def test_ctrl_c_stops_a_sweep_and_keeps_its_runs(tmp_path: Path, layout: str) -> None:
+    """A sweep's Ctrl-C printed "fatal: out of memory" twice (and in processes, went on to the
+    next run). It stops the sweep: exit 130, the runs done kept for the same command to resume."""
+    out = tmp_path / "sweep"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "formation", "sweep", "ch3_consensus", "--layout", layout]
+        + ["--grid", "network.delay=0,1,2", "--seeds", "2", "--set", "time.duration_s=30"]
+        + ["--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    wait_until(lambda: any(out.glob("runs/*/*/trace.msgpack")), 60, "a run to start")
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert time.monotonic() - t0 < 15
+    assert re.search(r"formation sweep: interrupted after \d+ of 6 runs \(kept in ", err), err
+    _ends_quietly(err)

@@ -16,6 +16,7 @@ import json
 import math
 import threading
 import time
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -27,7 +28,7 @@ from urllib.parse import parse_qs, urlparse
 from plant.trace import TRACE_FILE, TraceTail
 from primitives.errors import TraceError
 
-MAX_TICKS_PER_REPLY = 3000
+MAX_TICKS_PER_REPLY = 1000
 LINK_OK, LINK_DELAYED, LINK_LOSING, LINK_CUT = 0, 1, 2, 3  # what a link's line shows
 STATIC = {"/": ("view.html", "text/html"), "/view.js": ("view.js", "text/javascript")}
 
@@ -39,7 +40,7 @@ class RunView:
     run_dir: Path
     tail: TraceTail = field(init=False)
     header: dict[str, Any] | None = None
-    ticks: list[dict[str, Any]] = field(default_factory=list)
+    ticks: TickStore = field(default_factory=lambda: TickStore(0))
     events: list[dict[str, Any]] = field(default_factory=list)
     end: dict[str, Any] | None = None
     error: str | None = None
@@ -52,11 +53,25 @@ class RunView:
     # --- reading -------------------------------------------------------------------
     def update(self) -> None:
         with self._lock:
-            try:
-                records = self.tail.poll()
-            except TraceError as exc:  # not a trace: the page says so
-                self.error = str(exc)
-                return
+            end = time.monotonic() + 0.5  # (a long trace is read over several requests)
+            read = False
+            while time.monotonic() < end and self._read():
+                read = True
+            if read:
+                _give_back_memory()
+            now = time.monotonic()
+            self._rate.append((now, len(self.ticks)))
+            while len(self._rate) > 2 and now - self._rate[1][0] > 1.0:
+                del self._rate[0]
+
+    def _read(self) -> bool:
+        """The trace's next records, added; False once there are none (or it is no trace)."""
+        try:
+            records = self.tail.poll()
+        except TraceError as exc:  # not a trace: the page says so
+            self.error = str(exc)
+            return False
+        if records:
             for rec in records:
                 kind = rec.get("type")
                 if kind == "header":
@@ -69,28 +84,19 @@ class RunView:
                     self.layout.links.add(rec.get("rows", []))
                 elif kind == "end":
                     self.end = rec
-            now = time.monotonic()
-            self._rate.append((now, len(self.ticks)))
-            while len(self._rate) > 2 and now - self._rate[1][0] > 1.0:
-                del self._rate[0]
+        return bool(records)
 
     def _begin(self, header: dict[str, Any]) -> None:
         self.header = header
         self.layout = RunLayout.of(header)
+        self.ticks = TickStore(len(self.layout.robots))
 
     def _tick(self, rec: dict[str, Any]) -> None:
         x = rec.get("x") or []
         poses = [[_num(s[0]), _num(s[1]), _num(s[2])] for s in x]
         ref = rec.get("ref")
-        self.ticks.append(
-            {
-                "k": int(rec["k"]),
-                "t": float(rec["t"]),
-                "p": poses,
-                "r": None if ref is None else [_num(ref[0]), _num(ref[1]), _num(ref[2])],
-                "e": formation_error(poses, ref, self.layout.offsets, rec.get("tel") or []),  # type: ignore[arg-type]
-            }
-        )
+        error = formation_error(poses, ref, self.layout.offsets, rec.get("tel") or [])  # type: ignore[arg-type]
+        self.ticks.append(int(rec["k"]), float(rec["t"]), x, ref, error)
 
     # --- answering ---------------------------------------------------------------
     def meta(self) -> dict[str, Any]:
@@ -118,7 +124,7 @@ class RunView:
     def ticks_from(self, first: int) -> dict[str, Any]:
         self.update()
         with self._lock:
-            part = self.ticks[first : first + MAX_TICKS_PER_REPLY]
+            part = self.ticks.rows(first, first + MAX_TICKS_PER_REPLY)
             for row in part:
                 lay = self.layout
                 row["l"] = [lay.links.status(a, b, row["k"], row["t"]) for a, b in lay.edges]
@@ -137,6 +143,63 @@ class RunView:
                     for e in self.events
                 ],
             }
+
+
+def _give_back_memory() -> None:
+    """Return the heap's free pages to the system (the records a read made and dropped): what
+    the viewer holds is what it keeps, not the high-water mark of its reading (glibc only)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+class TickStore:
+    """What the page draws of every tick, packed (a few doubles a robot and tick, not Python
+    objects: a long run's viewer stays small): tick, time, each robot's pose, the reference's,
+    the formation error; NaN where a value is missing or not finite."""
+
+    def __init__(self, robots: int) -> None:
+        self.n = robots
+        self.k = array("q")
+        self.t = array("d")
+        self.poses = array("d")  # x, y, theta of each robot, tick after tick
+        self.ref = array("d")  # x, y, theta of the reference (NaN: none)
+        self.error = array("d")
+
+    def __len__(self) -> int:
+        return len(self.k)
+
+    def append(self, k: int, t: float, x: Sequence[Any], ref: Any, error: float | None) -> None:
+        self.k.append(k)
+        self.t.append(t)
+        for j in range(self.n):
+            s = x[j] if j < len(x) else (math.nan,) * 3
+            self.poses.extend((float(s[0]), float(s[1]), float(s[2])))
+        self.ref.extend((math.nan,) * 3 if ref is None else (ref[0], ref[1], ref[2]))
+        self.error.append(math.nan if error is None else error)
+
+    def rows(self, first: int, stop: int) -> list[dict[str, Any]]:
+        """Ticks ``first`` to ``stop`` (excluded) as the page takes them."""
+        out = []
+        for i in range(first, min(stop, len(self.k))):
+            p = self.poses[3 * self.n * i : 3 * self.n * (i + 1)]
+            r = self.ref[3 * i : 3 * i + 3]
+            out.append(
+                {
+                    "k": self.k[i],
+                    "t": self.t[i],
+                    "p": [
+                        [_num(p[3 * j]), _num(p[3 * j + 1]), _num(p[3 * j + 2])]
+                        for j in range(self.n)
+                    ],
+                    "r": None if math.isnan(r[0]) else [_num(r[0]), _num(r[1]), _num(r[2])],
+                    "e": _num(self.error[i]),
+                }
+            )
+        return out
 
 
 @dataclass
@@ -235,8 +298,13 @@ def formation_error(
 
 class _Handler(BaseHTTPRequestHandler):
     view: RunView
+    hosts: frozenset[str] = frozenset()  # the Host headers it answers (its own addresses)
 
     def do_GET(self) -> None:
+        # a page elsewhere may point a name of its own at this machine (DNS rebinding) and read
+        # what is served here: only this server's own addresses are answered
+        if self.headers.get("Host", "").lower() not in self.hosts:
+            return self._send(421, "text/plain", b"not this server's address")
         url = urlparse(self.path)
         if url.path in STATIC:
             name, kind = STATIC[url.path]
@@ -277,6 +345,9 @@ class ViewServer:
         self.httpd = ThreadingHTTPServer((host, port), handler)
         self.httpd.daemon_threads = True
         self.host = host
+        bound = self.httpd.server_address[1]
+        names = {"127.0.0.1", "localhost", "[::1]", host.lower()}
+        handler.hosts = frozenset(f"{n}:{bound}" for n in names)  # type: ignore[attr-defined]
 
     @property
     def url(self) -> str:

@@ -398,13 +398,25 @@ class TraceTail:
         self._checked: bool | None = None  # (known once the header is in)
         self.note: str | None = None  # what was lost (a damaged header, read from its copy)
 
+    CHUNK = 1 << 20  # bytes a poll reads at most (a long trace is read a part at a time)
+
     def poll(self) -> list[dict[str, Any]]:
-        try:
-            with open(self.path, "rb") as f:
-                f.seek(self.pos)
-                data = f.read()
-        except OSError:
-            return []  # (not there yet)
+        """The sound records written since the last poll (of the next ``CHUNK`` bytes at most:
+        poll again while it returns some)."""
+        limit = self.CHUNK
+        while True:
+            try:
+                with open(self.path, "rb") as f:
+                    f.seek(self.pos)
+                    data = f.read(limit)
+            except OSError:
+                return []  # (not there yet)
+            out = self._records(data)
+            if out or len(data) < limit:
+                return out
+            limit *= 2  # (a record longer than a chunk)
+
+    def _records(self, data: bytes) -> list[dict[str, Any]]:
         if not data:
             return []
         out: list[dict[str, Any]] = []

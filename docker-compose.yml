@@ -17,7 +17,7 @@ services:
     build:
       context: .
       network: host
-    command: ["formation", "router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["formation", "router", "--listen", "tcp/0.0.0.0:7447", "--until-run", "compose-ch3_consensus"]
     healthcheck:
       test: ["CMD", "python3", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
       interval: 1s
@@ -25,7 +25,7 @@ services:
       retries: 60
   plant:
     <<: *formation
-    command: ["formation", "plant", "ch3_consensus", "--run-id", "compose-ch3_consensus", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/ch3_consensus"]
+    command: ["formation", "plant", "ch3_consensus", "--run-id", "compose-ch3_consensus", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/ch3_consensus", "--force"]
   reference:
     <<: *formation
     command: ["formation", "reference", "ch3_consensus", "--run-id", "compose-ch3_consensus", "--mode", "client", "--connect", "tcp/router:7447"]

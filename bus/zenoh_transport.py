@@ -19,6 +19,7 @@ import ctypes
 import json
 import os
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from threading import get_ident
@@ -29,6 +30,10 @@ import zenoh
 from bus.config import BusConfig
 from bus.transport import PayloadHandler, Publisher, TokenHandler, TransportBase
 from primitives.errors import BusError
+
+# a router watching a run's end ends this long after the plant went at the latest (the others'
+# last messages: their final reports, their own ends)
+ROUTER_LINGER_S: Final = 10.0
 
 
 def zenoh_config(bc: BusConfig) -> zenoh.Config:
@@ -125,8 +130,13 @@ def _open_session(conf: zenoh.Config) -> zenoh.Session:
             os.environ.pop("ZENOH_RUNTIME", None)
 
 
-def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
-    """A zenoh router (a session in router mode) until ``should_stop()`` is true.
+def run_router(
+    config: BusConfig, should_stop: Any, ready: Any = None, until_gone: str | None = None
+) -> None:
+    """A zenoh router (a session in router mode) until ``should_stop()`` is true, or, with
+    ``until_gone`` (a liveliness token's key: a run's plant), until that token has come and
+    gone and the other tokens under it (the run's processes, ``until_gone``'s prefix) have gone
+    too, or ``ROUTER_LINGER_S`` after it: a router started for one run ends with the run.
 
     Clients connect to it; it routes between them (no zenohd needed).
     """
@@ -139,12 +149,35 @@ def run_router(config: BusConfig, should_stop: Any, ready: Any = None) -> None:
         raise BusError(
             f"cannot start the zenoh router (listen {list(config.listen)}): {exc}"
         ) from None
+    seen: dict[str, bool] = {}  # token -> present
+    gone_at: list[float] = []
+    lock = threading.Lock()
     try:
+        if until_gone is not None:
+            prefix = until_gone.split("/alive/", 1)[0]
+
+            def on_token(sample: zenoh.Sample) -> None:
+                key, present = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
+                with lock:
+                    seen[key] = present
+                    if key == until_gone and not present and not gone_at:
+                        gone_at.append(time.monotonic())
+
+            watch = session.liveliness().declare_subscriber(
+                f"{prefix}/alive/*/*", zenoh.handlers.Callback(on_token), history=True
+            )
         if ready is not None:
             ready()
         while not should_stop():
             threading.Event().wait(0.1)
+            with lock:
+                if gone_at and (
+                    not any(seen.values()) or time.monotonic() > gone_at[0] + ROUTER_LINGER_S
+                ):
+                    return
     finally:
+        if until_gone is not None:
+            watch.undeclare()
         session.close()
 
 

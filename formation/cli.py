@@ -279,7 +279,7 @@ def cmd_router(args: argparse.Namespace) -> int:
         raise ScenarioError([str(exc)], "bus flags") from None
     if not bus.listen:
         bus = dataclasses.replace(bus, listen=("tcp/0.0.0.0:7447",))
-    return router_main(bus)
+    return router_main(bus, args.until_run)
 
 
 def cmd_realnet(args: argparse.Namespace) -> int:

@@ -115,10 +115,11 @@ def compose_files(
         "      condition: service_healthy",
         "",
         "services:",
-        *_router(published=bool(remote)),
+        *_router(published=bool(remote), run_id=run_id),
         "  plant:",
         "    <<: *formation",
-        f"    command: {_cmd(['plant', *here, '--out', f'/runs/{scenario.name}'])}",
+        # (each `up` replaces the run of the last one in ./runs/<scenario>)
+        f"    command: {_cmd(['plant', *here, '--out', f'/runs/{scenario.name}', '--force'])}",
     ]
     if scenario.reference is not None:
         main += ["  reference:", "    <<: *formation", f"    command: {_cmd(['reference', *here])}"]
@@ -160,12 +161,15 @@ def remote_path(main: Path) -> Path:
     return main.with_name(main.stem + ".remote" + (main.suffix or ".yml"))
 
 
-def _router(published: bool) -> list[str]:
+def _router(published: bool, run_id: str) -> list[str]:
+    # it ends with the run, as every other service does: `docker compose up` returns whether or
+    # not compose saw each container's exit
+    command = ["router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}", "--until-run", run_id]
     lines = [
         "  router:",
         f"    image: {IMAGE}",
         *_BUILD,
-        f"    command: {_cmd(['router', '--listen', f'tcp/0.0.0.0:{ROUTER_PORT}'])}",
+        f"    command: {_cmd(command)}",
         "    healthcheck:",
         f"      test: {json.dumps(HEALTHCHECK)}",
         "      interval: 1s",

@@ -171,6 +171,13 @@ def _add_roles(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Around a run: ``router``, ``realnet``, ``secure``, ``compose``."""
     p = sub.add_parser("router", help="run a zenoh router (for containers and several hosts)")
+    p.add_argument(
+        "--until-run",
+        default=None,
+        metavar="RUN_ID",
+        help="end once the run RUN_ID is over (its plant came and went, and then its other "
+        "processes; at most 10 s after the plant): a router of one run ends with it",
+    )
     add_bus_arguments(p)
 
     p = sub.add_parser(

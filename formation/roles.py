@@ -389,10 +389,15 @@ def reference_main(scenario: Scenario, run_id: str, bus: BusConfig) -> int:
     return _peer_main(node, bus, "reference")
 
 
-def router_main(bus: BusConfig) -> int:
+def router_main(bus: BusConfig, until_run: str | None = None) -> int:
+    """A zenoh router until stopped, or (``until_run``) until that run is over."""
+    from bus.keys import Keys
     from bus.zenoh_transport import run_router
 
     stop = StopFlag().install()
     print(f"formation router: listening on {', '.join(bus.listen)}", file=sys.stderr, flush=True)
-    run_router(bus, lambda: bool(stop))
+    plant = Keys(run_prefix(until_run)).alive("plant", "plant") if until_run else None
+    run_router(bus, lambda: bool(stop), until_gone=plant)
+    if until_run:
+        print(f"formation router: the run {until_run} is over", file=sys.stderr, flush=True)
     return 0

@@ -246,7 +246,8 @@ def test_a_user_scenario_and_its_fmus_are_mounted_into_the_containers(
     for r, fmu in (("r1", "models/diffdrive.fmu"), ("r2", str(elsewhere / "other.fmu"))):
         sets += [f'robots.{r}.backend="fmu"', f'robots.{r}.fmu="{fmu}"']
         sets += [f"robots.{r}.fmu_map={fmu_map}"]
-        sets += [f"robots.{r}.wheel_radius_m=0.05", f"robots.{r}.half_axle_m=0.5"]
+        # (the FMU's own wheel radius and half track: a model that differs stops the run)
+        sets += [f"robots.{r}.wheel_radius_m=0.1", f"robots.{r}.half_axle_m=0.25"]
     mine = p.directory / "mine.toml"  # with a law of the user's beside it (examples/)
     mine.write_text((ROOT / "examples" / "integral_consensus.toml").read_text())
     shutil.copy(ROOT / "examples" / "my_laws.py", p.directory / "my_laws.py")
@@ -335,3 +336,29 @@ def test_robots_on_a_second_host_join_the_router_of_the_first(
     assert len(b_containers) == 3
     assert {hosts[f"agent/r{i}"] for i in (4, 5, 6)} <= {c[:12] for c in b_containers}
     assert not list(b.run_dir("ch3_consensus").parent.iterdir())  # B writes nothing
+
+
+def test_compose_up_returns_by_itself_three_times_in_a_row(
+    projects: list[Project], tmp_path: Path
+) -> None:
+    """`docker compose up --build --exit-code-from plant` now and then never returned: every
+    service but the router ended, compose missed the exits and waited until killed. Every
+    service, the router too, now ends by itself when the run is over: three runs in a row each
+    return with the plant's status, every container exited 0."""
+    p = new_project(projects, tmp_path, "thrice")
+    for i in range(3):
+        t0 = time.monotonic()
+        up = p.up("--exit-code-from", "plant", timeout_s=300)
+        assert up.returncode == 0, (i, up.stdout[-3000:], up.stderr[-3000:])
+        states = subprocess.run(
+            ["docker", "inspect", "--format", "{{.Name}} {{.State.Status}} {{.State.ExitCode}}"]
+            + p.containers(),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        ).stdout.split("\n")
+        routers = [s for s in states if "router" in s]
+        assert routers and all(s.endswith("exited 0") for s in routers), states
+        assert all(s.endswith("exited 0") for s in states if s.strip()), states
+        assert Trace.load(p.run_dir("ch3_consensus")).complete
+        print(f"compose up {i + 1}: {time.monotonic() - t0:.1f} s")

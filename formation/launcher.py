@@ -132,7 +132,8 @@ def launch(
             time.sleep(wait)
         assert sp.log is not None
         sp.log.parent.mkdir(parents=True, exist_ok=True)
-        echo = echo_plant if sp.role == "plant" else None
+        # (a copy: the child's own 2 is its log, and a descriptor given as 2 would be that)
+        echo = os.dup(echo_plant) if echo_plant is not None and sp.role == "plant" else None
         with open(sp.log, "wb") as log:  # (the child writes it for its whole life)
             procs[sp.name] = subprocess.Popen(
                 [
@@ -150,6 +151,8 @@ def launch(
                 start_new_session=True,
                 pass_fds=(echo,) if echo is not None else (),
             )
+        if echo is not None:
+            os.close(echo)
     return procs
 
 

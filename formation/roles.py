@@ -122,17 +122,22 @@ class Echo:
             self.echo = None
 
     def write(self, text: str) -> int:
-        n = self.log.write(text)
-        if self.echo is not None:
+        if self.echo is not None:  # first: a log on a full disk must not silence the terminal
             try:
                 self.echo.write(text)
                 self.echo.flush()
             except (OSError, ValueError):
                 self.echo = None
-        return n
+        try:
+            return int(self.log.write(text))
+        except (OSError, ValueError):
+            return len(text)
 
     def flush(self) -> None:
-        self.log.flush()
+        try:
+            self.log.flush()
+        except (OSError, ValueError):
+            pass
 
     def fileno(self) -> int:
         return int(self.log.fileno())

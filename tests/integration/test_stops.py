@@ -136,8 +136,9 @@ def test_a_controller_that_stops_answering_is_named_apart_from_those_that_wait(
     assert re.match(r"tick \d+ missed its deadline of 2 s: robot r3 did not answer \(", error), (
         error
     )
-    for j in neighbours:
-        assert f"robot {j} waited for r3" in error, error
+    # its neighbours wait for its shared state, unless it stopped after sharing the tick's
+    waited = [j for j in neighbours if f"robot {j} waited for r3" in error]
+    assert waited == neighbours or "had every input of the tick" in error, error
     others = {"r1", "r2", "r4", "r5", "r6"} - set(neighbours)
     assert not any(f"robot {j} " in error for j in others), error
 

@@ -35,7 +35,7 @@ from formation.message_path import choose
 MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
 from formation import run_processes
-from formation.compose import compose_file
+from formation.deploy.compose import compose_file
 from scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

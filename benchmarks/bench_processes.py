@@ -42,7 +42,7 @@ MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
 from bus.zenoh_transport import DEFAULT_RUNTIME
 from formation import ring_scenario, run_processes
-from formation.plans import bus_plan
+from formation.run.wiring import bus_plan
 from scenarios import Scenario, build_scenario, load_scenario
 
 HERE = Path(__file__).resolve().parent

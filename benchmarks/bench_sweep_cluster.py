@@ -22,7 +22,7 @@ from formation.message_path import choose
 MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
 from formation import run_sweep
-from formation.cluster import pack
+from formation.experiments.cluster import pack
 
 
 def sweep_rate(runs: int, duration: float, workers: int, cluster: str | None) -> float:
@@ -63,7 +63,7 @@ def run_size(duration: float) -> int:
         r = run_inprocess(
             load_scenario("ch3_consensus", [f"time.duration_s={duration}"]), Path(tmp) / "r"
         )
-        from formation.report import report
+        from formation.observe.report import report
 
         report([r.run_dir])
         return len(pack(r.run_dir))

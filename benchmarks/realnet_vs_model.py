@@ -31,8 +31,8 @@ from formation.message_path import choose
 MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
 from formation import run_inprocess
-from formation.metrics import consensus_errors, message_ages
-from formation.realnet import realnet_problems, run_realnet
+from formation.deploy.realnet import realnet_problems, run_realnet
+from formation.observe.metrics import consensus_errors, message_ages
 from plant import Trace
 from scenarios import load_scenario
 

@@ -211,7 +211,7 @@ def announce_and_wait(
 
 
 def batch() -> None:
-    """SCHED_BATCH, as formation.roles.yield_on_wakeup sets it (before the session)."""
+    """SCHED_BATCH, as formation.run.process.yield_on_wakeup sets it (before the session)."""
     if BATCH:
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 

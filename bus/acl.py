@@ -1,7 +1,7 @@
 """Access-control rules for a run, generated from its scenario (issue 8, item 5).
 
 Every process of a run is a zenoh user (``plant``, ``reference``, ``agent-<id>``; see
-``formation.security.process_names``). ``permissions`` says, from the graph, which keys each may
+``formation.run.security.process_names``). ``permissions`` says, from the graph, which keys each may
 publish and subscribe to; ``access_control`` turns that into the ``access_control`` section of the
 router's zenoh config, deny by default. The router is the one enforcement point: every other
 process is its client, so a message that the rules do not allow never leaves the router.

@@ -15,15 +15,15 @@ __version__ = "0.1.0"
 
 # name -> the module that defines it
 _API = {
-    "RunResult": "formation.launch",
-    "run_inprocess": "formation.launch",
-    "run_processes": "formation.launcher",
-    "run_sweep": "formation.sweep",
-    "summarize": "formation.metrics",
-    "report": "formation.report",
-    "export_csv": "formation.export",
-    "export_parquet": "formation.export",
-    "ring_scenario": "formation.generate",
+    "RunResult": "formation.run.inprocess",
+    "run_inprocess": "formation.run.inprocess",
+    "run_processes": "formation.run.processes",
+    "run_sweep": "formation.experiments.sweep",
+    "summarize": "formation.observe.metrics",
+    "report": "formation.observe.report",
+    "export_csv": "formation.observe.export",
+    "export_parquet": "formation.observe.export",
+    "ring_scenario": "formation.experiments.generate",
 }
 __all__ = [
     "RunResult",

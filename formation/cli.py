@@ -89,15 +89,15 @@ def _print_fmu_check(fmus: Any) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from formation.launch import claim_run_dir, default_run_dir, new_run_id
-    from formation.progress import Progress
+    from formation.run.inprocess import claim_run_dir, default_run_dir, new_run_id
+    from formation.run.progress import Progress
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
     for n in scenario.notes:
         print(f"note: {n}", file=sys.stderr)
     if args.tls is not None:
-        from formation.security import tls_problems
+        from formation.run.security import tls_problems
 
         if problems := tls_problems(scenario, args.tls):
             raise ScenarioError(problems, f"--tls {args.tls}")
@@ -145,7 +145,7 @@ def _start_viewer(run_dir: Path, args: argparse.Namespace) -> Any:
         return None
     import subprocess
 
-    from formation.roles import PYTHON
+    from formation.run.process import PYTHON
 
     cmd = [*PYTHON, "-m", "formation", "view", str(run_dir), "--view-port", str(args.view_port)]
     if args.foxglove:
@@ -161,14 +161,14 @@ def _start_viewer(run_dir: Path, args: argparse.Namespace) -> Any:
 def _run_and_report(
     scenario: Any, run_dir: Path, run_id: str, progress: Any, args: argparse.Namespace
 ) -> int:
-    from formation.launch import run_inprocess
+    from formation.run.inprocess import run_inprocess
 
     if args.layout == "inprocess":
         try:
             with _signals_interrupt():
                 result = run_inprocess(scenario, run_dir, progress=progress, run_id=run_id)
         except KeyboardInterrupt as exc:
-            from formation.launch import RunResult, read_manifest
+            from formation.run.inprocess import RunResult, read_manifest
 
             manifest = read_manifest(run_dir)
             result = RunResult(run_dir, "interrupted", manifest.get("error"), manifest)
@@ -176,7 +176,7 @@ def _run_and_report(
                 print(f"formation run: interrupted ({getattr(exc, 'signal', 'SIGINT')})")
                 return 130
     else:
-        from formation.launcher import run_processes
+        from formation.run.processes import run_processes
 
         result = run_processes(
             scenario,
@@ -196,8 +196,8 @@ def _signals_interrupt() -> Iterator[None]:
     """SIGTERM and SIGHUP raise ``Interrupted`` in this process (as Ctrl-C raises
     KeyboardInterrupt), so that a run in this process ends its trace and writes its manifest
     however it is stopped (a closed terminal, a dropped SSH session: SIGHUP)."""
-    from formation.launch import Interrupted
-    from formation.roles import terminal_gone
+    from formation.run.inprocess import Interrupted
+    from formation.run.process import terminal_gone
 
     def handler(signum: int, frame: Any) -> None:
         if signum == signal.SIGHUP:
@@ -249,7 +249,7 @@ def _say(text: str, err: bool = False) -> None:
 
 
 def _report(run_dirs: Sequence[Path], out: Path | None, show: bool) -> None:
-    from formation.report import report, summary_table
+    from formation.observe.report import report, summary_table
 
     summaries, written = report(run_dirs, out)
     if show:
@@ -271,7 +271,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from formation.roles import router_main
+    from formation.run.process import router_main
 
     try:
         bus = bus_config_from_args(args)
@@ -283,9 +283,9 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_realnet(args: argparse.Namespace) -> int:
-    from formation.launch import claim_run_dir, default_run_dir, new_run_id
-    from formation.netemu import link_problems
-    from formation.realnet import realnet_problems, run_realnet
+    from formation.deploy.netemu import link_problems
+    from formation.deploy.realnet import realnet_problems, run_realnet
+    from formation.run.inprocess import claim_run_dir, default_run_dir, new_run_id
     from scenarios import load_scenario
 
     if problems := link_problems(args.delay_ms, args.loss) + realnet_problems():
@@ -306,7 +306,7 @@ def cmd_realnet(args: argparse.Namespace) -> int:
 
 
 def cmd_secure(args: argparse.Namespace) -> int:
-    from formation.security import ACL_FILE, CREDENTIALS_FILE, SECRETS_DIR, write_security
+    from formation.run.security import ACL_FILE, CREDENTIALS_FILE, SECRETS_DIR, write_security
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
@@ -327,7 +327,7 @@ def cmd_secure(args: argparse.Namespace) -> int:
 
 
 def cmd_compose(args: argparse.Namespace) -> int:
-    from formation.compose import compose_files, remote_path
+    from formation.deploy.compose import compose_files, remote_path
     from scenarios import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
@@ -356,7 +356,7 @@ def cmd_compose(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     import datetime as dt
 
-    from formation.sweep import run_sweep
+    from formation.experiments.sweep import run_sweep
     from scenarios import load_scenario
 
     if not args.grid:
@@ -371,7 +371,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             raise ScenarioError(
                 [f"--cluster {args.cluster}: local:N needs N >= 1 workers"], "sweep"
             )
-    from formation.sweep import SweepInterrupted
+    from formation.experiments.sweep import SweepInterrupted
 
     try:
         res = run_sweep(
@@ -397,7 +397,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from formation.view import serve
+    from formation.observe.page import serve
 
     return serve(
         args.run_dir,
@@ -409,7 +409,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from formation.export import export_csv, export_parquet
+    from formation.observe.export import export_csv, export_parquet
     from plant.trace import Trace
 
     if args.csv is None and args.parquet is None and args.mcap is None:
@@ -445,7 +445,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         n = export_parquet(trace, args.parquet)
         print(f"wrote {n} rows to {args.parquet}")
     if args.mcap is not None:
-        from formation.foxglove import export_mcap
+        from formation.observe.foxglove import export_mcap
 
         n = export_mcap(Path(args.run_dir), args.mcap)
         print(f"wrote {n} messages to {args.mcap} (open it in Foxglove)")
@@ -468,9 +468,9 @@ def _role_setup(args: argparse.Namespace) -> tuple[Scenario, str, BusConfig]:
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
-    from formation.launch import claim_run_dir, default_run_dir
-    from formation.progress import Progress
-    from formation.roles import echo_to, plant_main
+    from formation.run.inprocess import claim_run_dir, default_run_dir
+    from formation.run.process import echo_to, plant_main
+    from formation.run.progress import Progress
 
     echo_to(args.echo_fd)
     scenario, run_id, bus = _role_setup(args)
@@ -488,7 +488,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    from formation.roles import agent_main
+    from formation.run.process import agent_main
 
     scenario, run_id, bus = _role_setup(args)
     if args.robot not in scenario.ids:
@@ -497,7 +497,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
             str(args.scenario),
         )
     if args.restart_planned:
-        from formation.roles import supervise_agent
+        from formation.run.process import supervise_agent
 
         argv = [a for a in args.argv if a != "--restart-planned"]
         return supervise_agent(argv, scenario, args.robot, run_id, bus)
@@ -505,7 +505,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
 
 def cmd_reference(args: argparse.Namespace) -> int:
-    from formation.roles import reference_main
+    from formation.run.process import reference_main
 
     scenario, run_id, bus = _role_setup(args)
     if scenario.reference is None:
@@ -537,7 +537,7 @@ COMMANDS = {
 def run(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` and run the command; its exit status. (``formation.__main__`` calls it once
     the message path is chosen.)"""
-    from formation.roles import die_with_launcher
+    from formation.run.process import die_with_launcher
 
     die_with_launcher()  # (a process a launcher started ends with it)
     parser = build_parser()

@@ -130,7 +130,7 @@ def choose(env: Mapping[str, str] | None = None) -> str:
     if _chosen is not None:
         return _chosen
     # the FMU host a plant starts is an entry point too (plant/fmu/host.py runs this module)
-    os.environ.setdefault(FMU_HOST_ENV, "formation.fmu_host")
+    os.environ.setdefault(FMU_HOST_ENV, "formation.run.fmu_host")
     # numpy's OpenBLAS starts a pool of threads that spin for a while on the run's cores; no
     # process of a run does linear algebra that a pool would speed up
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -20,7 +20,10 @@ def join(path: str, key: str) -> str:
 class Checker:
     """Collects problems while reading raw data."""
 
-    def __init__(self) -> None:
+    def __init__(self, recorded: bool = False) -> None:
+        # a run's record (a trace header): what needs the user's code (a law's module) is taken
+        # as recorded, so a run reads on a machine without it
+        self.recorded = recorded
         self.problems: list[str] = []
         self.notes: list[str] = []  # what is allowed but worth saying (``formation check``)
         self._seen: set[str] = set()

@@ -130,6 +130,8 @@ def read_controller(
         )
         _check_without_the_law(c, params, at)
         return ControllerSpec(law, params)
+    if c.recorded:
+        return ControllerSpec(law, params)
     try:
         cls = resolve_entry_point(law, beside)
     except (ImportError, AttributeError, ValueError, TypeError) as exc:

@@ -87,9 +87,12 @@ def shipped_scenarios() -> list[Path]:
     )
 
 
-def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
-    """Validate raw scenario data (as read from TOML) and return the resolved ``Scenario``."""
-    c = Checker()
+def build_scenario(
+    raw: dict[str, Any], source: str = "<memory>", recorded: bool = False
+) -> Scenario:
+    """Validate raw scenario data (as read from TOML) and return the resolved ``Scenario``
+    (``recorded``: data a run recorded, whose laws are not imported)."""
+    c = Checker(recorded)
     top = c.table(raw, "", TOP_KEYS)
     time = _time(c, top.get("time", {}))
     file = Path(source)
@@ -133,7 +136,7 @@ def build_scenario(raw: dict[str, Any], source: str = "<memory>") -> Scenario:
         source=source,
         raw=raw,
     )
-    if not c.problems:
+    if not c.problems and not recorded:
         check_laws(c, scenario)
     if c.problems:
         raise ScenarioError(c.problems, source)
@@ -335,5 +338,7 @@ def _read_text(p: Path, asked: str | Path | None, source: str) -> str:
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<resolved>") -> Scenario:
-    """Rebuild a scenario from ``Scenario.to_dict()`` output (as stored in a trace header)."""
-    return build_scenario(copy.deepcopy(dict(data)), source)
+    """Rebuild a scenario from ``Scenario.to_dict()`` output (as a trace header stores it): a
+    run's record, read where the laws it ran may not be importable (they are not imported; the
+    laws' parameters are the recorded ones)."""
+    return build_scenario(copy.deepcopy(dict(data)), source, recorded=True)

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 from harness import Layout
 
-from formation.launch import new_run_id
-from formation.launcher import launch, process_specs, write_scenario_files
-from formation.plans import bus_plan, router_plan
+from formation.run.inprocess import new_run_id
+from formation.run.processes import launch, process_specs, write_scenario_files
+from formation.run.wiring import bus_plan, router_plan
 from scenarios import Scenario
 
 

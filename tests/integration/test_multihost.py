@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 from harness import network_hosts
 
-from formation.launch import new_run_id, run_inprocess
-from formation.launcher import launch, process_specs, wait_all, write_scenario_files
-from formation.plans import router_plan
-from formation.roles import StopFlag
+from formation.run.inprocess import new_run_id, run_inprocess
+from formation.run.process import StopFlag
+from formation.run.processes import launch, process_specs, wait_all, write_scenario_files
+from formation.run.wiring import router_plan
 from scenarios import load_scenario
 
 pytestmark = pytest.mark.integration

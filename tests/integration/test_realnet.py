@@ -1,5 +1,5 @@
 """A real network with real delay and loss (issue 7, the real-network check): every robot in
-its own network namespace behind an emulated link (formation.netemu: TUN devices, user-space
+its own network namespace behind an emulated link (formation.deploy.netemu: TUN devices, user-space
 delay and Bernoulli packet drops; this kernel has no netem). Needs root, iproute2 and
 /dev/net/tun, which this machine and CI have.
 
@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from formation import run_inprocess
-from formation.realnet import realnet_problems, run_realnet
+from formation.deploy.realnet import realnet_problems, run_realnet
 from plant import Trace
 from scenarios import load_scenario
 

@@ -173,7 +173,7 @@ def test_a_damaged_header_is_read_from_its_copy_and_the_loss_named(tmp_path: Pat
     trace"); its copy beside the trace (trace.header) now gives the scenario, every tick is
     read, the note names the loss, and the viewer says it."""
     from formation import run_inprocess
-    from formation.view import RunView
+    from formation.observe.page import RunView
     from scenarios import load_scenario
 
     r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=2"]), tmp_path / "r")

@@ -184,7 +184,7 @@ def test_the_generated_rules_cover_exactly_what_each_process_declares(tmp_path: 
 def test_a_mutual_tls_run_is_unaffected_and_shuts_out_foreign_certificates(tmp_path: Path) -> None:
     """`formation run --auth --tls DIR` with the user's certificates: the trace is the clean one;
     a session with a certificate from another CA, or none, cannot join the router."""
-    from formation.security import process_names
+    from formation.run.security import process_names
 
     s = load_scenario("ch3_consensus", ["time.duration_s=1"])
     certs = make_certs(tmp_path / "certs", ["router", *process_names(s)])

@@ -19,8 +19,8 @@ from typing import Any
 import pytest
 
 from bus import BusConfig, NodeBase, ZenohTransport
-from formation import roles
-from formation.roles import StopFlag, serve
+from formation.run import process as roles
+from formation.run.process import StopFlag, serve
 
 PROMPT_S = 0.5  # "at once": well under the 30 s sleep
 RUNTIME_BEFORE = os.environ.get("ZENOH_RUNTIME")  # read at collection, before any session opens
@@ -138,7 +138,7 @@ def test_a_stop_signal_ends_the_wait_for_the_plant_to_go_at_once(
 def test_the_plant_wakes_the_loop_when_its_next_deadline_moves_earlier(tmp_path: Path) -> None:
     """As when the run starts (the start deadline gives way to the first tick's) or ends (the
     last reports are awaited for less than a tick's timeout)."""
-    from formation.launch import make_plant
+    from formation.run.inprocess import make_plant
     from scenarios import load_scenario
 
     plant = make_plant(

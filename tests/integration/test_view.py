@@ -196,7 +196,7 @@ def test_the_mcap_export_holds_the_trace_in_foxglove_messages(tmp_path: Path) ->
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
 
-    from formation.metrics import offsets
+    from formation.observe.metrics import offsets
 
     s = load_scenario(
         "ch3_consensus",

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formation.metrics import follower_summary, settling_time
+from formation.observe.metrics import follower_summary, settling_time
 
 FOLLOWERS = ("F1", "F2", "F3", "F4")
 BIO3 = [f"robots.{f}.controller.law=agents.leader_follower:Bio3Backstepping" for f in FOLLOWERS]

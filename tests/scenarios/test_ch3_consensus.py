@@ -13,7 +13,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formation.metrics import consensus_errors, decay_rate, lambda_min_h, settling_time, summarize
+from formation.observe.layout import layout_of
+from formation.observe.metrics import (
+    consensus_errors,
+    decay_rate,
+    lambda_min_h,
+    settling_time,
+    summarize,
+)
 
 SPEC_A1 = {"pattern": 18.4, "centroid": 20.6, "heading": 14.1, "w": 5.6}
 SPEC_A2 = {"pattern": 9.2, "centroid": 10.3}
@@ -27,7 +34,7 @@ def test_law_3a_alpha_1_reproduces_the_spec(run_scenario) -> None:  # type: igno
     _, tr = run_scenario("ch3_consensus")
     e = consensus_errors(tr)
     t = tr.t
-    lam = lambda_min_h(tr.scenario)
+    lam = lambda_min_h(layout_of(tr).scenario)
     assert lam == pytest.approx(0.268, abs=1e-3)
     rate = decay_rate(t, e["pattern_m"], 2.0, 15.0)
     assert abs(rate - 1.0 * lam) <= 0.03 * lam, rate
@@ -51,7 +58,7 @@ def test_law_3a_alpha_1_reproduces_the_spec(run_scenario) -> None:  # type: igno
 def test_law_3a_alpha_2_doubles_the_rate(run_scenario) -> None:  # type: ignore[no-untyped-def]
     _, tr = run_scenario("ch3_consensus", ["controller.alpha=2", "time.duration_s=30"])
     e = consensus_errors(tr)
-    lam = lambda_min_h(tr.scenario)
+    lam = lambda_min_h(layout_of(tr).scenario)
     rate = decay_rate(tr.t, e["pattern_m"], 2.0, 15.0)
     assert abs(rate - 2.0 * lam) <= 0.03 * 2.0 * lam, rate
     assert within(settling_time(tr.t, e["pattern_m"], 0.02), SPEC_A2["pattern"], 0.10)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formation.metrics import consensus_errors, settling_time, velocity_error
+from formation.observe.metrics import consensus_errors, settling_time, velocity_error
 
 TRUE = {"m": 10.0, "I0": 5.0, "md": 2.0}
 
@@ -87,7 +87,7 @@ def test_neural_network_5_60(run_scenario) -> None:  # type: ignore[no-untyped-d
 def test_no_true_parameter_reaches_an_agent() -> None:
     from agents import AgentNode
     from bus import InMemoryBus
-    from formation.launch import make_plant
+    from formation.run.inprocess import make_plant
     from scenarios import load_scenario
     from scenarios.schema import PLANT_ONLY_PARAMS
 

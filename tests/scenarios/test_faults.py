@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from formation.metrics import consensus_errors
+from formation.observe.metrics import consensus_errors
 
 
 def test_cut_link_loses_exactly_the_scheduled_messages_and_recovers(run_scenario) -> None:  # type: ignore[no-untyped-def]

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from formation import run_sweep
-from formation.metrics import consensus_errors, decay_rate, disagreement
+from formation.observe.metrics import consensus_errors, decay_rate, disagreement
 
 H = 0.033
 

@@ -142,7 +142,7 @@ def test_a_consensus_controller_process_imports_neither_numpy_nor_the_plant() ->
         "import sys\n"
         "from formation.message_path import choose\n"
         "choose()\n"
-        "import formation.cli, formation.roles, bus.zenoh_transport\n"
+        "import formation.cli, formation.run.process, bus.zenoh_transport\n"
         "from agents import AgentNode, ReferenceNode\n"
         "from bus.codec import latency_summary\n"
         "from primitives import Histogram\n"
@@ -154,7 +154,7 @@ def test_a_consensus_controller_process_imports_neither_numpy_nor_the_plant() ->
         "latency_summary({'shared': h})\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'scipy', "
         "'matplotlib', 'fmpy', 'plant')\n"
-        "             or m in ('formation.launch', 'formation.launcher')))\n"
+        "             or m in ('formation.run.inprocess', 'formation.run.processes')))\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True

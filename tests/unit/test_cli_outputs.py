@@ -130,7 +130,7 @@ def test_the_link_emulator_names_bad_flags() -> None:
         [
             sys.executable,
             "-m",
-            "formation.netemu",
+            "formation.deploy.netemu",
             "--hub",
             "h",
             "--spokes",
@@ -201,7 +201,7 @@ def test_to_pandas_is_the_long_table(tmp_path: Path) -> None:
 
 
 def test_sweep_figures_label_their_axes_in_words_and_units() -> None:
-    from formation.sweep import axis_label, metric_label
+    from formation.experiments.sweep import axis_label, metric_label
 
     assert axis_label("network.delay") == "delay (ticks)"
     assert axis_label("controller.beta") == "controller.beta"  # (unknown keys as written)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from formation.compose import compose_file, compose_files
+from formation.deploy.compose import compose_file, compose_files
 from scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]

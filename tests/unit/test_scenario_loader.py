@@ -416,7 +416,7 @@ def test_the_sweep_says_when_seeds_change_nothing(
     tmp_path: Path, capfd: pytest.CaptureFixture[str]
 ) -> None:
     from formation import run_sweep
-    from formation.sweep import what_the_seed_drives
+    from formation.experiments.sweep import what_the_seed_drives
 
     assert what_the_seed_drives(load_scenario("ch3_consensus")) == []
     assert what_the_seed_drives(load_scenario(DRAWN)) == ["the initial poses ([initial])"]

@@ -1,7 +1,7 @@
 """A run over a real network with real delay and loss (``formation realnet``).
 
 The hub namespace holds the router, the plant and the reference; each robot's controller runs in
-its own namespace and reaches the router over its own emulated link (``formation.netemu``): a
+its own namespace and reaches the router over its own emulated link (``formation.deploy.netemu``): a
 measurement or a command crosses one link, a neighbour's shared state two (robot j to the hub,
 the hub to robot i). Needs root, iproute2 and /dev/net/tun.
 
@@ -21,11 +21,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Self
 
-from formation.launch import RunResult, new_run_id, write_manifest
-from formation.launcher import process_specs, supervise, write_scenario_files
-from formation.netemu import hub_address, ip
-from formation.plans import router_plan
-from formation.roles import PYTHON
+from formation.deploy.netemu import hub_address, ip
+from formation.run.inprocess import RunResult, new_run_id, write_manifest
+from formation.run.process import PYTHON
+from formation.run.processes import process_specs, supervise, write_scenario_files
+from formation.run.wiring import router_plan
 from primitives.errors import CosimError
 from scenarios.schema import Scenario
 
@@ -87,7 +87,7 @@ def run_realnet(
             [
                 *PYTHON,
                 "-m",
-                "formation.netemu",
+                "formation.deploy.netemu",
                 "--hub",
                 ns.hub,
                 "--spokes",

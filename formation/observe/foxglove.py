@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from formation.view import LINK_CUT, LINK_DELAYED, LINK_LOSING, RunLayout, formation_error
+from formation.observe.layout import LINK_CUT, LINK_DELAYED, LINK_LOSING, RunLayout, formation_error
 from plant.trace import TRACE_FILE, TraceTail, read_records
 
 TELEMETRY_SCHEMA = {

@@ -230,7 +230,7 @@ def plant_main(
     written, before the session closes: the other processes wait for the plant to go, so that
     a container runtime stopping everything once one of them has exited stops nothing early.
     """
-    from formation.launch import make_plant  # (the plant's side only)
+    from formation.run.inprocess import make_plant  # (the plant's side only)
 
     run_dir.mkdir(parents=True, exist_ok=True)
     # (a stop signal while the FMUs are made interrupts their making: Python's own handlers)
@@ -283,7 +283,7 @@ def plant_main(
 def _write_plant_manifest(
     plant: Any, scenario: Scenario, layout: str, run_id: str, bus: BusConfig, run_dir: Path
 ) -> None:
-    from formation.launch import plant_manifest, write_manifest
+    from formation.run.inprocess import plant_manifest, write_manifest
 
     manifest = plant_manifest(plant, scenario, layout, run_id, run_prefix(run_id))
     manifest["bus"] = {

@@ -5,8 +5,8 @@ Every layout writes the same run directory::
 
     RUN_DIR/trace.msgpack    the trace (plant.trace)
     RUN_DIR/manifest.json    resolved scenario, seed, versions, processes, timings, counters
-    RUN_DIR/summary.json     metrics (formation.metrics), written by ``formation report``
-    RUN_DIR/figures/*.png    the figures (formation.report)
+    RUN_DIR/summary.json     metrics (formation.observe.metrics), written by ``formation report``
+    RUN_DIR/figures/*.png    the figures (formation.observe.report)
 """
 
 from __future__ import annotations

@@ -15,13 +15,14 @@ Leader-follower runs (ch. 2) use each follower's telemetry ``e_norm`` = ||p^d_j 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from formation.observe.layout import layout_of
 from plant.trace import Trace
+from scenarios import Scenario
 from scenarios import graph as graphs
 
 FloatArray = NDArray[np.float64]
@@ -37,20 +38,10 @@ def wrap(a: FloatArray) -> FloatArray:
 
 
 def offsets(trace: Trace) -> FloatArray | None:
-    return offsets_of(trace.scenario, trace.robots)
-
-
-def offsets_of(scenario: Mapping[str, Any], robots: Sequence[str]) -> FloatArray | None:
-    """The pattern's offsets of ``robots`` (rows, in that order) in a resolved scenario as a
-    trace header holds it; None unless every robot has one."""
-    by_id = {r["id"]: r for r in scenario.get("robots", [])}
-    out = []
-    for rid in robots:
-        off = by_id.get(rid, {}).get("offset")
-        if off is None:
-            return None
-        out.append(off)
-    return np.asarray(out, dtype=np.float64)
+    """The pattern's offsets of the trace's robots (rows, in its order); None unless each
+    has one."""
+    offs = layout_of(trace).offsets
+    return None if offs is None else np.asarray(offs, dtype=np.float64)
 
 
 def settling_time(t: FloatArray, e: FloatArray, threshold: float) -> float:
@@ -115,13 +106,12 @@ def consensus_errors(trace: Trace) -> dict[str, FloatArray]:
     }
 
 
-def lambda_min_h(scenario: Mapping[str, Any]) -> float:
-    ids = [r["id"] for r in scenario.get("robots", [])]
-    edges = [tuple(e) for e in scenario.get("graph", {}).get("edges", [])]
-    pinned = scenario.get("graph", {}).get("pinned", [])
-    if not pinned:
+def lambda_min_h(scenario: Scenario) -> float:
+    """lambda_min(L + B) of the scenario's graph with its pinned robots; NaN with none pinned."""
+    if not scenario.graph.pinned:
         return math.nan
-    return graphs.spectra(ids, edges, pinned).lambda_min_h  # type: ignore[arg-type]
+    edges = [(a, b) for a, b in scenario.graph.edges]
+    return graphs.spectra(list(scenario.ids), edges, list(scenario.graph.pinned)).lambda_min_h
 
 
 def velocity_error(trace: Trace) -> FloatArray:
@@ -212,8 +202,9 @@ def message_ages(trace: Trace) -> dict[str, dict[str, float]]:
 def summarize(trace: Trace) -> dict[str, Any]:
     """The summary of a run: errors, settling times, decay rate, peak velocities."""
     t = trace.t
+    scenario = layout_of(trace).scenario
     out: dict[str, Any] = {
-        "scenario": trace.scenario.get("name"),
+        "scenario": scenario.name,
         "complete": trace.complete,
         "ticks": len(t),
         "duration_s": float(t[-1]) if len(t) else 0.0,
@@ -257,12 +248,12 @@ def summarize(trace: Trace) -> dict[str, Any]:
     late = t >= 0.75 * t[-1]
     out["max_last_quarter"] = {k: float(errs[k][late].max()) for k in THRESHOLDS}
     out["settling_s"] = {f"{k}<{v:g}": settling_time(t, errs[k], v) for k, v in THRESHOLDS.items()}
-    lam = lambda_min_h(trace.scenario)
+    lam = lambda_min_h(scenario)
     out["lambda_min_h"] = lam
     t0, t1 = exponential_window(t, errs["pattern_m"])
     out["decay_window_s"] = [t0, t1]
     out["decay_rate"] = decay_rate(t, errs["pattern_m"], t0, t1) if math.isfinite(t0) else math.nan
-    ctrl = trace.scenario.get("robots", [{}])[0].get("controller", {})
+    ctrl = scenario.robots[0].controller.params
     if "alpha" in ctrl and math.isfinite(lam):
         out["alpha_lambda_min_h"] = float(ctrl["alpha"]) * lam
     return out

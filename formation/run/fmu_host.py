@@ -1,5 +1,5 @@
 """The process that hosts a run's FMUs apart from the plant (``plant.fmu.host``), as the
-application starts it (``python -m formation.fmu_host``): the message path chosen first, as in
+application starts it (``python -m formation.run.fmu_host``): the message path chosen first, as in
 every process of a run, so that a process never runs compiled code older than its sources."""
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from formation.cluster import Job, failed_run, progress_line, run_on_cluster
+from formation.experiments.cluster import Job, failed_run, progress_line, run_on_cluster
 from formation.files import write_atomic
 from primitives.errors import ScenarioError
 
@@ -132,9 +132,9 @@ def _run_one(args: Job) -> dict[str, Any]:
     """Worker: one run (in its own process), its summary and metrics; a complete run of the
     same resolved scenario already in ``run_dir`` is reused."""
     scenario_arg, overrides, run_dir, layout = args
-    from formation.launch import run_inprocess
-    from formation.metrics import summarize, sweep_metrics
-    from formation.report import SUMMARY_FILE
+    from formation.observe.metrics import summarize, sweep_metrics
+    from formation.observe.report import SUMMARY_FILE
+    from formation.run.inprocess import run_inprocess
     from plant.trace import Trace
     from scenarios import load_scenario
 
@@ -148,7 +148,7 @@ def _run_one(args: Job) -> dict[str, Any]:
     if out.exists():  # this scenario's run, cut short: start it afresh
         shutil.rmtree(out)
     if layout == "processes":
-        from formation.launcher import run_processes
+        from formation.run.processes import run_processes
 
         result = run_processes(scenario, out, quiet=True)
         if result.status == "interrupted":  # (a stop signal: the sweep stops, its runs kept)
@@ -169,8 +169,8 @@ def _run_one(args: Job) -> dict[str, Any]:
 
 def stored_result(run_dir: Path, key: str) -> dict[str, Any] | None:
     """The result of a complete run of the scenario ``key`` stored in ``run_dir``, or None."""
-    from formation.metrics import sweep_metrics
-    from formation.report import SUMMARY_FILE
+    from formation.observe.metrics import sweep_metrics
+    from formation.observe.report import SUMMARY_FILE
 
     summary_file, key_file = run_dir / SUMMARY_FILE, run_dir / KEY_FILE
     try:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.config import BusConfig
-from formation.security import ACL_FILE, CREDENTIALS_FILE, process_names, write_security
+from formation.run.security import ACL_FILE, CREDENTIALS_FILE, process_names, write_security
 from scenarios.schema import Scenario
 
 

@@ -14,7 +14,7 @@ interface moves to another namespace). Packets keep their order in each directio
     hub namespace                          robot i's namespace
     10.215.i.1  tun <-- emulator --> tun  10.215.i.2
 
-Run ``python -m formation.netemu --hub NS --spokes NS1,NS2,... --delay-ms D --loss P``: it prints
+Run ``python -m formation.deploy.netemu --hub NS --spokes NS1,... --delay-ms D --loss P``: it prints
 ``ready`` once the links are up and, on SIGTERM, one JSON line of counters.
 """
 
@@ -158,7 +158,7 @@ def link_problems(delay_ms: float, loss: float) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m formation.netemu", description=__doc__.split("\n\n")[0]
+        prog="python -m formation.deploy.netemu", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--hub", required=True, help="the hub's network namespace")
     p.add_argument("--spokes", required=True, help="comma-separated namespaces, robot 1 first")

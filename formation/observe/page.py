@@ -1,6 +1,7 @@
 """``formation view``: a run in the browser, as it happens or afterwards.
 
-A small HTTP server (the standard library's) serves one page (``formation/static``: nothing is
+A small HTTP server (the standard library's) serves one page (``formation/observe/static``:
+nothing is
 fetched from elsewhere) and what it draws, as JSON read from the run's trace as the plant
 writes it (``plant.TraceTail``). The viewer never joins the run: it reads a file the plant
 writes anyway, in its own process, so a run's trace is the same whether a viewer is open.
@@ -25,11 +26,11 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, urlparse
 
+from formation.observe.layout import RunLayout, formation_error
 from plant.trace import TRACE_FILE, TraceTail
-from primitives.errors import TraceError
+from primitives.errors import ScenarioError, TraceError
 
 MAX_TICKS_PER_REPLY = 1000
-LINK_OK, LINK_DELAYED, LINK_LOSING, LINK_CUT = 0, 1, 2, 3  # what a link's line shows
 STATIC = {"/": ("view.html", "text/html"), "/view.js": ("view.js", "text/javascript")}
 
 
@@ -87,15 +88,19 @@ class RunView:
         return bool(records)
 
     def _begin(self, header: dict[str, Any]) -> None:
+        try:
+            self.layout = RunLayout.of(header)
+        except ScenarioError as exc:  # a header that is no run's: the page says so
+            self.error = f"the trace's header holds no scenario this version reads: {exc}"
+            return
         self.header = header
-        self.layout = RunLayout.of(header)
         self.ticks = TickStore(len(self.layout.robots))
 
     def _tick(self, rec: dict[str, Any]) -> None:
         x = rec.get("x") or []
         poses = [[_num(s[0]), _num(s[1]), _num(s[2])] for s in x]
         ref = rec.get("ref")
-        error = formation_error(poses, ref, self.layout.offsets, rec.get("tel") or [])  # type: ignore[arg-type]
+        error = formation_error(poses, ref, self.layout.offsets, rec.get("tel") or [])
         self.ticks.append(int(rec["k"]), float(rec["t"]), x, ref, error)
 
     # --- answering ---------------------------------------------------------------
@@ -105,10 +110,9 @@ class RunView:
             if self.header is None:
                 return {"ready": False, "run_dir": str(self.run_dir), "error": self.error}
             note = self.tail.note
-            scenario = self.header.get("scenario", {})
             return {
                 "ready": True,
-                "name": scenario.get("name", ""),
+                "name": self.layout.scenario.name,
                 "run_dir": str(self.run_dir),
                 "robots": self.layout.robots,
                 "edges": self.layout.edges,
@@ -116,7 +120,7 @@ class RunView:
                 "offsets": self.layout.offsets,
                 "dt": self.layout.dt,
                 "ticks": self.header.get("ticks"),
-                "has_reference": scenario.get("reference") is not None,
+                "has_reference": self.layout.scenario.reference is not None,
                 "done": self.end is not None,
                 "note": note,
             }
@@ -202,98 +206,9 @@ class TickStore:
         return out
 
 
-@dataclass
-class RunLayout:
-    """What a trace's header says of the run that the page and Foxglove draw."""
-
-    robots: list[str]
-    edges: list[list[str]]
-    pinned: list[str]
-    offsets: list[list[float]] | None  # each robot's pattern slot, in ``robots``' order
-    dt: float
-    command_fields: dict[str, list[str]]
-    links: Links
-
-    @classmethod
-    def of(cls, header: dict[str, Any]) -> RunLayout:
-        from formation.metrics import offsets_of
-
-        scenario = header.get("scenario", {})
-        robots = list(header.get("robots", []))
-        graph = scenario.get("graph", {})
-        offs = offsets_of(scenario, robots)
-        fields = header.get("command_fields", {})
-        return cls(
-            robots=robots,
-            edges=[list(e) for e in graph.get("edges", [])],
-            pinned=list(graph.get("pinned", [])),
-            offsets=None if offs is None else offs.tolist(),
-            dt=float(scenario.get("time", {}).get("dt_s", 0.01)),
-            command_fields={r: list(fields.get(r, ["u1", "u2"])) for r in robots},
-            links=Links(header),
-        )
-
-
-class Links:
-    """What the network did to each robot-to-robot link at each sending tick: from the trace's
-    link rows (delayed, lost) and the scenario's cut_link events."""
-
-    def __init__(self, header: dict[str, Any]) -> None:
-        scenario = header.get("scenario", {})
-        self.robots = set(header.get("robots", []))
-        self.cuts = [
-            (e.get("from"), e.get("robot"), float(e.get("at_s", 0)), _until(e.get("until_s", -1)))
-            for e in scenario.get("events", [])
-            if e.get("kind") == "cut_link"
-        ]
-        self._at: dict[int, dict[tuple[str, str], int]] = {}
-
-    def add(self, rows: Sequence[Sequence[Any]]) -> None:
-        """Rows (receiver, stream, sent tick, usable-from tick or -1): per sending tick, the
-        worst that happened on each link."""
-        for receiver, stream, sent, usable in rows:
-            if stream not in self.robots:
-                continue
-            status = LINK_LOSING if usable < 0 else LINK_DELAYED if usable > sent else LINK_OK
-            if status:
-                at = self._at.setdefault(int(sent), {})
-                pair = (str(stream), str(receiver))
-                at[pair] = max(at.get(pair, 0), status)
-
-    def status(self, a: str, b: str, k: int, t: float) -> int:
-        """LINK_OK, _DELAYED, _LOSING or _CUT for the link between ``a`` and ``b`` at tick k."""
-        for frm, to, at, until in self.cuts:
-            if {frm, to} == {a, b} and at <= t < until:
-                return LINK_CUT
-        at_k = self._at.get(k)
-        if not at_k:
-            return LINK_OK
-        return max(at_k.get((a, b), 0), at_k.get((b, a), 0))
-
-
-def _until(until_s: Any) -> float:
-    return math.inf if float(until_s) < 0 else float(until_s)  # (-1: to the end)
-
-
 def _num(x: Any) -> float | None:
     v = float(x)
     return v if math.isfinite(v) else None  # (JSON has no NaN)
-
-
-def formation_error(
-    poses: list[list[float]], ref: Any, offsets: list[Any] | None, tel: Sequence[Any]
-) -> float | None:
-    """The formation error the summary reports (formation.metrics): the pattern error
-    max_i ||h_i - p_i - r0|| with a reference and a pattern, else the followers' largest e_norm."""
-    if ref is not None and offsets is not None and all(None not in p for p in poses):
-        e = max(
-            math.hypot(p[0] - o[0] - ref[0], p[1] - o[1] - ref[1])  # type: ignore[operator]
-            for p, o in zip(poses, offsets)
-        )
-        return e if math.isfinite(e) else None
-    errors = [float(m["e_norm"]) for m in tel if isinstance(m, dict) and "e_norm" in m]
-    errors = [e for e in errors if math.isfinite(e)]
-    return max(errors) if errors else None
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -308,7 +223,7 @@ class _Handler(BaseHTTPRequestHandler):
         url = urlparse(self.path)
         if url.path in STATIC:
             name, kind = STATIC[url.path]
-            body = resources.files("formation").joinpath("static", name).read_bytes()
+            body = resources.files("formation.observe").joinpath("static", name).read_bytes()
             return self._send(200, kind, body)
         if url.path == "/favicon.ico":
             return self._send(204, "image/x-icon", b"")
@@ -407,7 +322,7 @@ def serve(
 
             webbrowser.open(page.url)
     if foxglove_port is not None:
-        from formation.foxglove import LiveFoxglove
+        from formation.observe.foxglove import LiveFoxglove
 
         live = LiveFoxglove(run_dir, host, foxglove_port)
         threading.Thread(target=live.follow, args=(stop,), daemon=True).start()

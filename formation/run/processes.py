@@ -2,7 +2,8 @@
 
 It writes the resolved scenario into the run directory (and a copy without what only the
 plant may know, for the others), starts every process (``python -m formation ROLE ...``: a new
-interpreter, no session open in the launcher) with the bus plan of ``formation.plans``, restarts
+interpreter, no session open in the launcher) with the bus plan of
+``formation.run.wiring``, restarts
 the controllers the fault plan restarts, shows the plant's progress, collects exit codes and
 completes the manifest.
 """
@@ -23,15 +24,15 @@ from typing import Any
 
 from bus.config import BusConfig
 from formation.files import write_atomic
-from formation.launch import (
+from formation.run.inprocess import (
     RunResult,
     check_fmus,
     new_run_id,
     read_manifest,
     try_write_manifest,
 )
-from formation.plans import bus_plan, router_plan
-from formation.roles import EXIT_OUTPUT, LAUNCHER_ENV, PYTHON, StopFlag
+from formation.run.process import EXIT_OUTPUT, LAUNCHER_ENV, PYTHON, StopFlag
+from formation.run.wiring import bus_plan, router_plan
 from scenarios.controllers import law_directory
 from scenarios.schema import Scenario
 

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from formation.metrics import consensus_errors, offsets
+from formation.observe.layout import layout_of
+from formation.observe.metrics import consensus_errors, offsets
 from plant import Trace
 
 
@@ -62,7 +63,7 @@ def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
     ref = trace.reference
     assert ref is not None
     written: list[Path] = []
-    edges = [tuple(e) for e in trace.scenario.get("graph", {}).get("edges", [])]
+    edges = layout_of(trace).scenario.graph.edges
     idx = {rid: j for j, rid in enumerate(trace.robots)}
 
     fig, ax = plt.subplots(figsize=(9, 6))
@@ -134,18 +135,18 @@ def followers(trace: Trace) -> list[int]:
 
 
 def _leader_column(trace: Trace) -> int:
-    robots = {r["id"]: r for r in trace.scenario.get("robots", [])}
+    scenario = layout_of(trace).scenario
     for j, rid in enumerate(trace.robots):
-        if "leader" not in robots.get(rid, {}).get("controller", {}):
+        if "leader" not in scenario.robot(rid).controller.params:
             return j
     return 0
 
 
 def _leaders(trace: Trace) -> dict[int, int]:
-    robots = {r["id"]: r for r in trace.scenario.get("robots", [])}
+    scenario = layout_of(trace).scenario
     out = {}
     for j, rid in enumerate(trace.robots):
-        ld = robots.get(rid, {}).get("controller", {}).get("leader")
+        ld = scenario.robot(rid).controller.params.get("leader")
         if ld in trace.robots:
             out[j] = trace.robots.index(ld)
     return out

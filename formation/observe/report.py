@@ -1,5 +1,6 @@
 """Figures and summary of a run, from its trace (``formation report RUN_DIR``): the summary
-(``formation.metrics``) as ``summary.json`` and a table, the figures (``formation.figures``)."""
+(``formation.observe.metrics``) as ``summary.json`` and a table, the figures
+(``formation.observe.figures``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from formation.figures import (
+from formation.files import write_atomic
+from formation.observe.figures import (
     compare_figures,
     figure_velocities,
     figures_consensus,
@@ -17,8 +19,7 @@ from formation.figures import (
     figures_torque,
     followers,
 )
-from formation.files import write_atomic
-from formation.metrics import offsets, summarize
+from formation.observe.metrics import offsets, summarize
 from plant import Trace
 from primitives.errors import OutputError
 

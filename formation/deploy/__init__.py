@@ -1,0 +1,1 @@
+"""Running elsewhere: compose files, real networks of namespaces, the link emulator."""

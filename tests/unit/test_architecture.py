@@ -1,12 +1,18 @@
-"""The layout's rules, checked on the source: which package may import which, no import
-cycles, importing changes nothing, the numeric cores import no I/O, only the transport imports
-zenoh, and a controller process imports neither numpy nor the plant.
+"""The layout's rules, checked on the source: which package may import which (and, inside the
+application, which room which), no import cycle anywhere (imports inside functions included),
+importing changes nothing, the numeric cores import no I/O, only the transport imports zenoh,
+and a controller process imports neither numpy nor the plant.
 
     formation                 the application: imported by nothing of the project
     agents     plant          never each other
     scenarios
     bus
     primitives                imports nothing of the project
+
+    formation's rooms         cli, parser, __main__: any room
+      experiments  deploy     experiments: run and observe; deploy: run
+      run          observe    never each other
+      files, message_path     (shared helpers of the rooms)
 """
 
 from __future__ import annotations
@@ -26,6 +32,17 @@ ALLOWED = {  # package -> the packages of the project it may import (itself incl
     "plant": {"primitives", "bus", "scenarios", "plant"},
     "agents": {"primitives", "bus", "scenarios", "agents"},
     "formation": set(PACKAGES),
+}
+ROOMS = {  # a room of the application -> the modules of formation it may import beyond itself
+    "formation.run": {"formation.files", "formation.message_path"},
+    "formation.observe": {"formation.files"},
+    "formation.experiments": {
+        "formation.run",
+        "formation.observe",
+        "formation.files",
+        "formation.message_path",
+    },
+    "formation.deploy": {"formation.run"},
 }
 NUMERIC_CORES = (
     "agents/laws.py",
@@ -52,7 +69,7 @@ def modules() -> dict[str, Path]:
 def imports(path: Path, top_level_only: bool = False) -> set[str]:
     """The absolute modules ``path`` imports (anywhere in it, or at its top level only)."""
     tree = ast.parse(path.read_text())
-    nodes = tree.body if top_level_only else list(ast.walk(tree))
+    nodes = tree.body if top_level_only else list(_walk_run(tree))
     out: set[str] = set()
     for node in nodes:
         if isinstance(node, ast.Import):
@@ -60,6 +77,18 @@ def imports(path: Path, top_level_only: bool = False) -> set[str]:
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             out.add(node.module)
             out |= {f"{node.module}.{a.name}" for a in node.names}
+    return out
+
+
+def _walk_run(node: ast.AST) -> list[ast.AST]:
+    """Every node that can run: what stands under ``if TYPE_CHECKING:`` never does."""
+    out = [node]
+    for child in ast.iter_child_nodes(node):
+        if isinstance(child, ast.If) and getattr(child.test, "id", None) == "TYPE_CHECKING":
+            for other in child.orelse:
+                out += _walk_run(other)
+            continue
+        out += _walk_run(child)
     return out
 
 
@@ -80,10 +109,30 @@ def test_each_package_imports_only_the_packages_below_it() -> None:
     assert not wrong, "\n".join(wrong)
 
 
+def _room(module: str) -> str | None:
+    return next((r for r in ROOMS if module == r or module.startswith(r + ".")), None)
+
+
+def test_each_room_of_the_application_imports_only_the_rooms_it_may() -> None:
+    wrong = []
+    for name, path in modules().items():
+        room = _room(name)
+        if room is None:
+            continue
+        for m in imports(path):
+            if project(m) != "formation" or _room(m) == room:
+                continue
+            if not any(m == a or m.startswith(a + ".") for a in ROOMS[room]):
+                wrong.append(f"{path.relative_to(ROOT)} imports {m}")
+    assert not wrong, "\n".join(wrong)
+
+
 def test_no_import_cycle() -> None:
+    """Imports inside functions count: a cycle that only runs later is still a cycle. (A
+    module's own packages are not counted: Python has them initialised before it.)"""
     mods = modules()
     graph = {
-        name: {m for m in imports(path, top_level_only=True) if m in mods and m != name}
+        name: {m for m in imports(path) if m in mods and not name.startswith(m + ".") and m != name}
         for name, path in mods.items()
     }
     done: set[str] = set()

@@ -49,9 +49,6 @@ class RobotState(msgspec.Struct, frozen=True, gc=False):
     def of(cls, values: tuple[float, ...]) -> RobotState:
         return cls(values[0], values[1], values[2], values[3], values[4])
 
-    def as_tuple(self) -> tuple[float, float, float, float, float]:
-        return (self.x_m, self.y_m, self.theta_rad, self.v_mps, self.w_radps)
-
 
 class NeighbourState(msgspec.Struct, frozen=True, gc=False):
     """A neighbour's last-known shared state; its age at tick k is ``k - stamp_tick``."""

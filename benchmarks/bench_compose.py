@@ -35,7 +35,7 @@ from formation.message_path import choose
 MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
 from formation import run_processes
-from formation.deploy.compose import compose_file
+from formation.deploy.compose import compose_files
 from scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,7 +66,7 @@ def composed(name: str, sets: list[str], host_network: bool) -> float:
         (d / "runs").mkdir()
         os.chmod(d / "runs", 0o777)
         files = ["-f", str(d / "docker-compose.yml")]
-        (d / "docker-compose.yml").write_text(compose_file(scenario, name, sets))
+        (d / "docker-compose.yml").write_text(compose_files(scenario, name, sets)[0])
         if host_network:
             services = ["router", "plant", *(["reference"] if scenario.reference else [])]
             services += [f"agent-{r.lower()}" for r in scenario.ids]

@@ -332,7 +332,3 @@ def _short(x: Any) -> str:
 def latency_summary(samples_ns: Mapping[str, Histogram]) -> dict[str, dict[str, float]]:
     """p50/p99/max one-way latency (ms) per message kind, from receive-minus-send times."""
     return {kind: h.summary(1e6) for kind, h in samples_ns.items() if h.n}
-
-
-def counters_summary(counts: Mapping[str, int]) -> str:
-    return ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()) if v)

@@ -90,10 +90,6 @@ class InMemoryBus:
         self.delivered += n
         return n
 
-    @property
-    def idle(self) -> bool:
-        return not self._queue
-
     @staticmethod
     def receiver(event: Callable[[], None] | None) -> str | None:
         """The name of the endpoint an event is delivered to (None if it is no delivery)."""

@@ -32,7 +32,7 @@ from typing import IO, TYPE_CHECKING, Any
 import msgpack
 import msgspec
 
-from primitives.errors import OutputError, TraceError
+from primitives.errors import MissingExtra, OutputError, TraceError
 
 if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processes that write one
     import numpy as np
@@ -616,9 +616,8 @@ class Trace:
         try:
             import pandas as pd  # optional; imported only when asked
         except ImportError:
-            raise ImportError(
-                "Trace.to_pandas needs pandas: pip install 'formation-cosim[pandas]' (or use "
-                "to_columns(), a dict of numpy arrays)"
+            raise MissingExtra(
+                "Trace.to_pandas", "pandas", "pandas", "or to_columns(), a dict of numpy arrays"
             ) from None
 
         return pd.DataFrame(self.to_columns())

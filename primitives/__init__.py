@@ -13,6 +13,7 @@ from primitives.errors import (
     CosimError,
     DecodeError,
     FmuCallError,
+    MissingExtra,
     OutputError,
     PlantError,
     RunError,
@@ -28,7 +29,7 @@ from primitives.geometry import (
 )
 from primitives.integrate import integrate, rk4_step, rk4_unicycle
 from primitives.profiles import Held, Profile, Step
-from primitives.stats import Histogram, percentile, summary
+from primitives.stats import Histogram
 
 __all__ = [
     "BusError",
@@ -38,6 +39,7 @@ __all__ = [
     "FmuCallError",
     "Held",
     "Histogram",
+    "MissingExtra",
     "OutputError",
     "PlantError",
     "Profile",
@@ -47,12 +49,10 @@ __all__ = [
     "TraceError",
     "front_point_velocity",
     "integrate",
-    "percentile",
     "rk4_step",
     "rk4_unicycle",
     "rotate",
     "rotate_back",
-    "summary",
     "velocities_for_front_point",
     "wrap_angle",
 ]

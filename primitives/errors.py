@@ -25,6 +25,16 @@ class CosimError(Exception):
     """Base class of every error this package raises on purpose."""
 
 
+class MissingExtra(CosimError, ImportError):
+    """What was asked for needs an optional part of the package that is not installed: the
+    message names it and how to install it (``pip install 'formation-cosim[EXTRA]'``)."""
+
+    def __init__(self, what: str, needs: str, extra: str, instead: str = "") -> None:
+        self.extra = extra
+        hint = f"pip install 'formation-cosim[{extra}]'"
+        super().__init__(f"{what} needs {needs}: {hint}" + (f" ({instead})" if instead else ""))
+
+
 class ScenarioError(CosimError, ValueError):
     """A scenario (file, overrides or resolved values) is invalid.
 

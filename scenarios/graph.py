@@ -87,10 +87,6 @@ class GraphSpectra:
     def lambda_min_h(self) -> float:
         return self.h[0] if self.h else 0.0
 
-    @property
-    def lambda_max_h(self) -> float:
-        return self.h[-1] if self.h else 0.0
-
 
 DENSE_MAX = 2000  # above this many robots the spectra are computed sparse, the extremes only
 

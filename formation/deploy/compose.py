@@ -149,13 +149,6 @@ def compose_files(
     return "\n".join(main) + "\n", "\n".join(second) + "\n"
 
 
-def compose_file(
-    scenario: Scenario, scenario_arg: str | None, overrides: Sequence[str] = ()
-) -> str:
-    """The compose file of the run, every process on one engine."""
-    return compose_files(scenario, scenario_arg, overrides)[0]
-
-
 def remote_path(main: Path) -> Path:
     """Where the remote robots' file goes: beside the main one (``docker-compose.remote.yml``)."""
     return main.with_name(main.stem + ".remote" + (main.suffix or ".yml"))

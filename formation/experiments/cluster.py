@@ -26,12 +26,20 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
-from primitives.errors import RunError
+from primitives.errors import MissingExtra, RunError
 
 TOKEN_FILE = ".sweep-token"
-Job = tuple[str, list[str], str, str]  # scenario, overrides, run directory, layout
+
+
+class Job(NamedTuple):
+    """One run of a sweep, as a worker gets it."""
+
+    scenario: str  # a file or a shipped scenario's name
+    overrides: list[str]
+    run_dir: str
+    layout: str
 
 
 def run_on_cluster(
@@ -48,10 +56,7 @@ def run_on_cluster(
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
-        raise SystemExit(
-            "formation sweep --cluster needs dask.distributed: "
-            "pip install 'formation-cosim[cluster]'"
-        ) from None
+        raise MissingExtra("formation sweep --cluster", "dask.distributed", "cluster") from None
     import logging
 
     cluster = None
@@ -122,7 +127,7 @@ def cluster_task(
         _, _, run_dir, layout = job
         scenario = Path(tmp) / "scenario.json"
         scenario.write_text(resolved)
-        res = run_one((str(scenario), [], str(Path(tmp) / "run"), layout))
+        res = run_one(Job(str(scenario), [], str(Path(tmp) / "run"), layout))
         res["run_dir"] = run_dir
         res["files"] = pack(Path(tmp) / "run")
         return res
@@ -131,7 +136,7 @@ def cluster_task(
 def failed_run(job: Job, exc: BaseException) -> dict[str, Any]:
     """The row of a run that raised instead of ending: its error, no metrics."""
     return {
-        "run_dir": job[2],
+        "run_dir": job.run_dir,
         "metrics": {},
         "status": "error",
         "error": f"{type(exc).__name__}: {exc}",

@@ -234,11 +234,13 @@ def run_sweep(
         overrides = [*base_overrides, *p.overrides]
         key = scenario_key(load_scenario(scenario_arg, overrides))
         keys.append(key)
-        jobs.append((str(scenario_arg), overrides, str(out / "runs" / f"{p.slug}@{key}"), layout))
+        jobs.append(
+            Job(str(scenario_arg), overrides, str(out / "runs" / f"{p.slug}@{key}"), layout)
+        )
     results: list[dict[str, Any]] = [{}] * len(jobs)
     todo = []
     for i, (job, key) in enumerate(zip(jobs, keys)):
-        stored = stored_result(Path(job[2]), key)  # resumed here, for a cluster too
+        stored = stored_result(Path(job.run_dir), key)  # resumed here, for a cluster too
         if stored is None:
             todo.append(i)
         else:
@@ -346,7 +348,7 @@ def _absolute(job: Job) -> Job:
     scenario, overrides, run_dir, layout = job
     if Path(scenario).is_file():
         scenario = str(Path(scenario).resolve())
-    return scenario, overrides, str(Path(run_dir).resolve()), layout
+    return Job(scenario, overrides, str(Path(run_dir).resolve()), layout)
 
 
 def run_one_safely(job: Job) -> dict[str, Any]:

@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 
 from plant.trace import Trace
+from primitives.errors import MissingExtra
 
 
 def export_csv(trace: Trace, path: Path) -> int:
@@ -37,8 +38,12 @@ def export_csv(trace: Trace, path: Path) -> int:
 
 
 def export_parquet(trace: Trace, path: Path) -> int:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    """The long table (one row per tick and robot) as Parquet (the ``parquet`` extra)."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise MissingExtra("formation export --parquet", "pyarrow", "parquet") from None
 
     cols = trace.to_columns()
     table = pa.table({k: pa.array(v) for k, v in cols.items()})

@@ -28,6 +28,7 @@ from typing import Any
 
 from formation.observe.layout import LINK_CUT, LINK_DELAYED, LINK_LOSING, RunLayout, formation_error
 from plant.trace import TRACE_FILE, TraceTail, read_records
+from primitives.errors import MissingExtra
 
 TELEMETRY_SCHEMA = {
     "title": "formation.Telemetry",
@@ -58,9 +59,8 @@ def _need(module: str) -> Any:
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise SystemExit(
-            f"Foxglove output needs {module.split('.')[0]} (foxglove-sdk and mcap): "
-            "pip install 'formation-cosim[foxglove]'"
+        raise MissingExtra(
+            "Foxglove output", f"{module.split('.')[0]} (foxglove-sdk and mcap)", "foxglove"
         ) from None
 
 

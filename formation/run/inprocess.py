@@ -34,7 +34,7 @@ from formation.files import write_atomic
 from plant.backend import make_backends
 from plant.node import PlantNode, ProgressFn
 from plant.trace import STATE_FIELDS, TRACE_FILE, TraceWriter
-from primitives.errors import OutputError, RunError, ScenarioError
+from primitives.errors import OutputError, ScenarioError
 from scenarios.schema import Scenario
 
 MANIFEST_FILE = "manifest.json"
@@ -432,8 +432,3 @@ class Interrupted(KeyboardInterrupt):
     def __init__(self, signal: str) -> None:
         super().__init__(signal)
         self.signal = signal
-
-
-def raise_for_status(result: RunResult) -> None:
-    if not result.ok:
-        raise RunError(result.error or "the run did not finish")

@@ -240,3 +240,35 @@ def test_export_says_when_a_run_was_aborted_or_is_incomplete(tmp_path: Path) -> 
         [*cmd, str(ok.run_dir), "--csv", str(tmp_path / "b.csv")], capture_output=True, text=True
     )
     assert out.returncode == 0 and "warning: the run is incomplete (no end record)" in out.stderr
+
+
+def test_a_missing_extra_is_named_with_its_install_line(tmp_path: Path) -> None:
+    """An optional part that is not installed (pyarrow, the Foxglove SDK) is an ImportError
+    that names the extra (not a SystemExit from library code); the command says it and exits 1,
+    the CSV written before it kept."""
+    from formation import run_inprocess
+    from primitives import MissingExtra
+    from scenarios import load_scenario
+
+    r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=0.2"]), tmp_path / "r")
+    code = (
+        "import sys\n"
+        "sys.modules['pyarrow'] = None\n"  # (an import of it now fails, as where it is missing)
+        "from formation.message_path import choose\n"
+        "choose()\n"
+        "from formation.cli import run\n"
+        "sys.exit(run(sys.argv[1:]))\n"
+    )
+    csv_out, parquet = tmp_path / "t.csv", tmp_path / "t.parquet"
+    done = subprocess.run(
+        [sys.executable, "-c", code, "export", str(r.run_dir), "--csv", str(csv_out)]
+        + ["--parquet", str(parquet)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 1, done.stderr
+    assert "pyarrow: pip install 'formation-cosim[parquet]'" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr and csv_out.stat().st_size > 0
+    assert not parquet.exists()
+    assert issubclass(MissingExtra, ImportError)

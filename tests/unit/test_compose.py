@@ -11,14 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from formation.deploy.compose import compose_file, compose_files
+from formation.deploy.compose import compose_files
 from scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_repository_compose_file_is_the_generated_one() -> None:
-    text = compose_file(load_scenario("ch3_consensus"), "ch3_consensus")
+    text = compose_files(load_scenario("ch3_consensus"), "ch3_consensus")[0]
     assert (ROOT / "docker-compose.yml").read_text() == text, (
         "regenerate: formation compose ch3_consensus --out docker-compose.yml"
     )
@@ -35,9 +35,9 @@ def test_compose_file_passes_the_compose_spec_schema(tmp_path: Path) -> None:
     ):
         f = tmp_path / f"{name}-{len(sets[0])}.yml"
         f.write_text(
-            compose_file(
+            compose_files(
                 load_scenario(name, [o for o in sets if o.startswith("events")]), name, sets
-            )
+            )[0]
         )
         out = subprocess.run(
             [exe, "--builtin-schema", "vendor.compose-spec", str(f)], capture_output=True, text=True
@@ -55,7 +55,7 @@ def test_compose_file_passes_the_compose_spec_schema(tmp_path: Path) -> None:
 
 def test_one_service_per_role_differing_only_in_command() -> None:
     s = load_scenario("ch2_five")
-    text = compose_file(s, "ch2_five")
+    text = compose_files(s, "ch2_five")[0]
     body = text.split("\nservices:\n", 1)[1]
     services = [
         ln.strip()[:-1]
@@ -82,7 +82,7 @@ def test_a_planned_kill_is_survived_inside_the_container() -> None:
         "events=[{kind='kill_agent', at_s=2.0, until_s=3.0, robot='r3'}, "
         "{kind='kill_agent', at_s=4.0, robot='r5'}]"
     )
-    text = compose_file(load_scenario("ch3_consensus", [kill]), "ch3_consensus", [kill])
+    text = compose_files(load_scenario("ch3_consensus", [kill]), "ch3_consensus", [kill])[0]
     services = _services(text)
     # restarted or held for good, the agent's supervisor does it: the container outlives the kill
     assert [n for n, b in services.items() if "--restart-planned" in b] == ["agent-r3", "agent-r5"]
@@ -90,7 +90,7 @@ def test_a_planned_kill_is_survived_inside_the_container() -> None:
 
 
 def test_the_image_is_built_once_and_the_router_is_awaited() -> None:
-    text = compose_file(load_scenario("ch3_consensus"), "ch3_consensus")
+    text = compose_files(load_scenario("ch3_consensus"), "ch3_consensus")[0]
     services = _services(text)
     assert [n for n, b in services.items() if "build:" in b] == ["router"]
     assert "healthcheck:" in services["router"]

@@ -129,14 +129,16 @@ def test_the_latency_histogram_is_close_and_constant_in_size() -> None:
     exact percentiles, the exact count and maximum, and no bigger after a million values."""
     import random
 
-    from primitives import Histogram, summary
+    import numpy as np
+
+    from primitives import Histogram
 
     rng = random.Random(7)
     values = [int(rng.lognormvariate(11, 1.2)) for _ in range(20_000)]
     h = Histogram()
     for v in values:
         h.add(v)
-    exact = summary(values)
+    exact = {"max": max(values), **{f"p{q}": float(np.percentile(values, q)) for q in (50, 99)}}
     got = h.summary()
     assert got["n"] == len(values) and got["max"] == exact["max"]
     for q in ("p50", "p99"):

@@ -132,7 +132,7 @@ def _run_one(args: Job) -> dict[str, Any]:
     """Worker: one run (in its own process), its summary and metrics; a complete run of the
     same resolved scenario already in ``run_dir`` is reused."""
     scenario_arg, overrides, run_dir, layout = args
-    from formation.observe.metrics import summarize, sweep_metrics
+    from formation.observe.metrics import summarize
     from formation.observe.report import SUMMARY_FILE
     from formation.run.inprocess import run_inprocess
     from plant.trace import Trace
@@ -156,11 +156,11 @@ def _run_one(args: Job) -> dict[str, Any]:
     else:
         result = run_inprocess(scenario, out)
     summary = summarize(Trace.load(out))
-    write_atomic(summary_file, json.dumps(summary, indent=2) + "\n", "the summary")
+    write_atomic(summary_file, json.dumps(summary.to_dict(), indent=2) + "\n", "the summary")
     write_atomic(key_file, key + "\n", "the sweep key")  # last: a run cut short is run again
     return {
         "run_dir": run_dir,
-        "metrics": sweep_metrics(summary),
+        "metrics": summary.sweep_metrics(),
         "status": result.status,
         "error": result.error,
         "cached": False,
@@ -169,8 +169,8 @@ def _run_one(args: Job) -> dict[str, Any]:
 
 def stored_result(run_dir: Path, key: str) -> dict[str, Any] | None:
     """The result of a complete run of the scenario ``key`` stored in ``run_dir``, or None."""
-    from formation.observe.metrics import sweep_metrics
     from formation.observe.report import SUMMARY_FILE
+    from formation.observe.summary import Summary
 
     summary_file, key_file = run_dir / SUMMARY_FILE, run_dir / KEY_FILE
     try:
@@ -183,7 +183,7 @@ def stored_result(run_dir: Path, key: str) -> dict[str, Any] | None:
         return None
     return {
         "run_dir": str(run_dir),
-        "metrics": sweep_metrics(summary),
+        "metrics": Summary.from_dict(summary).sweep_metrics(),
         "status": "ok",
         "cached": True,
     }

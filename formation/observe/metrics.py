@@ -21,13 +21,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation.observe.layout import layout_of
+from formation.observe.summary import ERRORS, FOLLOWER, RECOVERY, VELOCITY, ErrorSummary, Summary
 from plant.trace import Trace
 from scenarios import Scenario
 from scenarios import graph as graphs
 
 FloatArray = NDArray[np.float64]
-
-THRESHOLDS = {"pattern_m": 0.02, "centroid_m": 0.01, "heading_rad": 0.01, "turn_rate_radps": 0.01}
 
 
 def wrap(a: FloatArray) -> FloatArray:
@@ -131,25 +130,10 @@ def disagreement(trace: Trace) -> FloatArray:
     )
 
 
-def sweep_metrics(summary: dict[str, Any]) -> dict[str, float]:
-    """The flat numbers a sweep tabulates for one run."""
-    out: dict[str, float] = {}
-    for section in ("final", "max_last_quarter"):
-        for k, v in summary.get(section, {}).items():
-            out[f"{k}_{section}"] = v
-    for k, v in summary.get("settling_s", {}).items():
-        out[f"settling_{k.split('<')[0]}_s"] = v
-    if "decay_rate" in summary:
-        out["decay_rate"] = summary["decay_rate"]
-    for k, v in summary.get("disagreement", {}).items():
-        out[f"disagreement_{k}"] = v
-    out["peak_abs_v_mps"] = summary.get("peak_abs_v_mps", math.nan)
-    out["peak_abs_w_radps"] = summary.get("peak_abs_w_radps", math.nan)
-    return out
-
-
-def follower_summary(trace: Trace, threshold_m: float = 0.02) -> dict[str, Any]:
-    """Per follower: settling of ||p^d - p|| below ``threshold_m``, final and late errors."""
+def follower_summary(trace: Trace) -> dict[str, Any]:
+    """Per follower: settling of ||p^d - p|| below FOLLOWER's bound, final and late errors;
+    after the first event, its recovery below RECOVERY's."""
+    threshold_m = FOLLOWER.below
     t = trace.t
     e = trace.telemetry["e_norm"]
     late = t >= 0.75 * t[-1]
@@ -162,7 +146,7 @@ def follower_summary(trace: Trace, threshold_m: float = 0.02) -> dict[str, Any]:
             continue
         before = t < first_event
         out[rid] = {
-            f"settling_s<{threshold_m:g}": settling_time(t[before], col[before], threshold_m),
+            FOLLOWER.key: settling_time(t[before], col[before], threshold_m),
             "final_m": float(col[-1]),
             "max_last_quarter_m": float(np.nanmax(col[late])),
             "initial_command": [float(x) for x in trace.command[0, j]],
@@ -170,8 +154,8 @@ def follower_summary(trace: Trace, threshold_m: float = 0.02) -> dict[str, Any]:
         }
         if math.isfinite(first_event):
             after = t >= first_event
-            out[rid][f"recovery_s<{threshold_m:g}"] = (
-                settling_time(t[after], col[after], threshold_m) - first_event
+            out[rid][RECOVERY.key] = (
+                settling_time(t[after], col[after], RECOVERY.below) - first_event
             )
     return out
 
@@ -199,61 +183,73 @@ def message_ages(trace: Trace) -> dict[str, dict[str, float]]:
     return out
 
 
-def summarize(trace: Trace) -> dict[str, Any]:
+def summarize(trace: Trace) -> Summary:
     """The summary of a run: errors, settling times, decay rate, peak velocities."""
     t = trace.t
-    scenario = layout_of(trace).scenario
-    out: dict[str, Any] = {
-        "scenario": scenario.name,
-        "complete": trace.complete,
-        "ticks": len(t),
-        "duration_s": float(t[-1]) if len(t) else 0.0,
-        "peak_abs_v_mps": float(np.abs(trace.state[:, :, 3]).max()) if len(t) else math.nan,
-        "peak_abs_w_radps": float(np.abs(trace.state[:, :, 4]).max()) if len(t) else math.nan,
-        "peak_abs_command": [float(x) for x in np.abs(trace.command).max(axis=(0, 1))]
-        if len(t)
-        else [],
-    }
-    if trace.note:
-        out["trace_note"] = trace.note
-    if "cmd_age_ticks" in trace.telemetry:
-        out["message_age_ticks"] = message_ages(trace)
-    if trace.end is not None and trace.end.get("status") != "ok":
-        out["aborted"] = trace.end.get("reason")
-    if "e_norm" in trace.telemetry:
-        out["followers"] = follower_summary(trace)
-    if "ut_v" in trace.telemetry and len(t) > 1:
-        ut = velocity_error(trace)
-        late = t >= 2.0 / 3.0 * t[-1]
-        out["velocity_error"] = {
-            "initial": float(ut[0]),
-            "settling_s<0.01": settling_time(t, ut, 0.01),
-            "max_abs_ut_v_last_third": float(np.nanmax(np.abs(trace.telemetry["ut_v"][late]))),
-            "max_abs_ut_w_last_third": float(np.nanmax(np.abs(trace.telemetry["ut_w"][late]))),
-            "peak_abs_torque_nm": float(np.abs(trace.command).max()),
-        }
-    if trace.reference is None and len(t) > 1:
-        dis = disagreement(trace)
-        out["disagreement"] = {
-            "initial": float(dis[0]),
-            "final": float(dis[-1]),
-            "decay_rate": decay_rate(t, dis, 0.1 * t[-1], 0.9 * t[-1]),
-        }
+    n = len(t)
+    errors = None
     try:
         errs = consensus_errors(trace)
     except ValueError:
-        return out
-    out["initial"] = {k: float(errs[k][0]) for k in THRESHOLDS}
-    out["final"] = {k: float(errs[k][-1]) for k in THRESHOLDS}
+        errs = None
+    if errs is not None:
+        errors = _error_summary(trace, t, errs)
+    return Summary(
+        scenario=layout_of(trace).scenario.name,
+        complete=trace.complete,
+        ticks=n,
+        duration_s=float(t[-1]) if n else 0.0,
+        peak_abs_v_mps=float(np.abs(trace.state[:, :, 3]).max()) if n else math.nan,
+        peak_abs_w_radps=float(np.abs(trace.state[:, :, 4]).max()) if n else math.nan,
+        peak_abs_command=[float(x) for x in np.abs(trace.command).max(axis=(0, 1))] if n else [],
+        trace_note=trace.note or None,
+        message_age_ticks=message_ages(trace) if "cmd_age_ticks" in trace.telemetry else None,
+        aborted=trace.end.get("reason")
+        if trace.end is not None and trace.end.get("status") != "ok"
+        else None,
+        followers=follower_summary(trace) if "e_norm" in trace.telemetry else None,
+        velocity_error=_velocity_summary(trace) if "ut_v" in trace.telemetry and n > 1 else None,
+        disagreement=_disagreement_summary(trace) if trace.reference is None and n > 1 else None,
+        errors=errors,
+    )
+
+
+def _velocity_summary(trace: Trace) -> dict[str, float]:
+    t = trace.t
+    ut = velocity_error(trace)
+    late = t >= 2.0 / 3.0 * t[-1]
+    return {
+        "initial": float(ut[0]),
+        VELOCITY.key: settling_time(t, ut, VELOCITY.below),
+        "max_abs_ut_v_last_third": float(np.nanmax(np.abs(trace.telemetry["ut_v"][late]))),
+        "max_abs_ut_w_last_third": float(np.nanmax(np.abs(trace.telemetry["ut_w"][late]))),
+        "peak_abs_torque_nm": float(np.abs(trace.command).max()),
+    }
+
+
+def _disagreement_summary(trace: Trace) -> dict[str, float]:
+    t = trace.t
+    dis = disagreement(trace)
+    return {
+        "initial": float(dis[0]),
+        "final": float(dis[-1]),
+        "decay_rate": decay_rate(t, dis, 0.1 * t[-1], 0.9 * t[-1]),
+    }
+
+
+def _error_summary(trace: Trace, t: FloatArray, errs: dict[str, FloatArray]) -> ErrorSummary:
+    scenario = layout_of(trace).scenario
     late = t >= 0.75 * t[-1]
-    out["max_last_quarter"] = {k: float(errs[k][late].max()) for k in THRESHOLDS}
-    out["settling_s"] = {f"{k}<{v:g}": settling_time(t, errs[k], v) for k, v in THRESHOLDS.items()}
     lam = lambda_min_h(scenario)
-    out["lambda_min_h"] = lam
     t0, t1 = exponential_window(t, errs["pattern_m"])
-    out["decay_window_s"] = [t0, t1]
-    out["decay_rate"] = decay_rate(t, errs["pattern_m"], t0, t1) if math.isfinite(t0) else math.nan
-    ctrl = scenario.robots[0].controller.params
-    if "alpha" in ctrl and math.isfinite(lam):
-        out["alpha_lambda_min_h"] = float(ctrl["alpha"]) * lam
-    return out
+    alpha = scenario.robots[0].controller.params.get("alpha")
+    return ErrorSummary(
+        initial={th.error: float(errs[th.error][0]) for th in ERRORS},
+        final={th.error: float(errs[th.error][-1]) for th in ERRORS},
+        max_last_quarter={th.error: float(errs[th.error][late].max()) for th in ERRORS},
+        settling_s={th.error: settling_time(t, errs[th.error], th.below) for th in ERRORS},
+        lambda_min_h=lam,
+        decay_window_s=(t0, t1),
+        decay_rate=decay_rate(t, errs["pattern_m"], t0, t1) if math.isfinite(t0) else math.nan,
+        alpha_lambda_min_h=float(alpha) * lam if alpha is not None and math.isfinite(lam) else None,
+    )

@@ -20,87 +20,88 @@ from formation.observe.figures import (
     followers,
 )
 from formation.observe.metrics import offsets, summarize
+from formation.observe.summary import ERRORS, FOLLOWER, RECOVERY, VELOCITY, ErrorSummary, Summary
 from plant import Trace
 from primitives.errors import OutputError
 
 SUMMARY_FILE = "summary.json"
 
 
-def summary_table(summary: dict[str, Any]) -> str:
+def summary_table(summary: Summary) -> str:
     """A short plain-text table of the summary."""
     lines = [
-        f"run of {summary.get('scenario')}: {summary.get('ticks')} ticks, "
-        f"{summary.get('duration_s'):g} s" + ("" if summary.get("complete") else "  (INCOMPLETE)")
+        f"run of {summary.scenario}: {summary.ticks} ticks, {summary.duration_s:g} s"
+        + ("" if summary.complete else "  (INCOMPLETE)")
     ]
-    if "settling_s" in summary:
-        lines.append(f"  {'error':<18}{'initial':>12}{'final':>12}{'settling':>12}")
-        for (key, thr), (_, ts) in zip(
-            (
-                ("pattern_m", "2 cm"),
-                ("centroid_m", "1 cm"),
-                ("heading_rad", "0.01 rad"),
-                ("turn_rate_radps", "0.01 rad/s"),
-            ),
-            summary["settling_s"].items(),
-        ):
-            tsx = "never" if not math.isfinite(ts) else f"{ts:.2f} s"
-            lines.append(
-                f"  {key:<18}{summary['initial'][key]:>12.4g}{summary['final'][key]:>12.3g}"
-                f"{tsx:>12}  (< {thr})"
-            )
-        rate = summary.get("decay_rate", math.nan)
-        t0, t1 = summary.get("decay_window_s", [math.nan, math.nan])
-        lam = summary.get("alpha_lambda_min_h")
-        extra = f" (alpha*lambda_min(L+B) = {lam:.4f})" if lam is not None else ""
-        if math.isfinite(rate):
-            lines.append(
-                f"  decay rate of the pattern error, fitted over {t0:.1f}-{t1:.1f} s (where it "
-                f"decays exponentially): {rate:.4f} 1/s{extra}"
-            )
-        else:
-            lines.append(f"  decay rate of the pattern error: none (it does not decay){extra}")
-    for rid, f in summary.get("followers", {}).items():
-        settle = next(v for k, v in f.items() if k.startswith("settling_s"))
-        rec = next((v for k, v in f.items() if k.startswith("recovery_s")), None)
-        tx = "never" if not math.isfinite(settle) else f"{settle:.2f} s"
-        rx = (
-            ""
-            if rec is None
-            else ("  recovery never" if not math.isfinite(rec) else f"  recovery {rec:.2f} s")
-        )
-        u0 = ", ".join(f"{x:.2f}" for x in f["initial_command"])
-        lines.append(
-            f"  follower {rid:<4} ||p^d - p|| < 2 cm at {tx:>8}{rx}; final {f['final_m']:.2g} m; "
-            f"initial (v, w) = ({u0}); peak |w| {f['peak_abs_w_radps']:.2f}"
-        )
-    ve = summary.get("velocity_error")
+    if summary.errors is not None:
+        lines += _error_lines(summary.errors)
+    for rid, f in (summary.followers or {}).items():
+        lines.append(_follower_line(rid, f))
+    ve = summary.velocity_error
     if ve:
-        s = ve["settling_s<0.01"]
+        s = ve[VELOCITY.key]
         lines.append(
-            f"  velocity error |u~|_inf: {ve['initial']:.3g} at t = 0, < 0.01 from "
-            f"{'never' if not math.isfinite(s) else f'{s:.2f} s'};"
-            f" last third |u~_v| <= {ve['max_abs_ut_v_last_third']:.2g}, |u~_w| <= "
+            f"  velocity error |u~|_inf: {ve['initial']:.3g} at t = 0, < {VELOCITY.shown} from "
+            f"{_when(s)}; last third |u~_v| <= {ve['max_abs_ut_v_last_third']:.2g}, |u~_w| <= "
             f"{ve['max_abs_ut_w_last_third']:.2g}; peak torque {ve['peak_abs_torque_nm']:.3g} N m"
         )
     lines.append(
-        f"  peak |v| = {summary.get('peak_abs_v_mps', math.nan):.3g} m/s, peak |w| = "
-        f"{summary.get('peak_abs_w_radps', math.nan):.3g} rad/s"
+        f"  peak |v| = {summary.peak_abs_v_mps:.3g} m/s, peak |w| = "
+        f"{summary.peak_abs_w_radps:.3g} rad/s"
     )
-    for name, a in summary.get("message_age_ticks", {}).items():
+    for name, a in (summary.message_age_ticks or {}).items():
         lines.append(
             f"  free-running: age of {name} when used: p50 {a['p50']:g}, p99 {a['p99']:g}, max "
             f"{a['max']:g} ticks"
         )
-    if summary.get("trace_note"):
-        lines.append(f"  note: {summary['trace_note']}")
-    if summary.get("aborted"):
-        lines.append(f"  aborted: {summary['aborted']}")
+    if summary.trace_note:
+        lines.append(f"  note: {summary.trace_note}")
+    if summary.aborted:
+        lines.append(f"  aborted: {summary.aborted}")
     return "\n".join(lines)
 
 
-def report(
-    run_dirs: Sequence[Path], out: Path | None = None
-) -> tuple[list[dict[str, Any]], list[Path]]:
+def _when(t: float) -> str:
+    return "never" if not math.isfinite(t) else f"{t:.2f} s"
+
+
+def _error_lines(errors: ErrorSummary) -> list[str]:
+    lines = [f"  {'error':<18}{'initial':>12}{'final':>12}{'settling':>12}"]
+    for th in ERRORS:
+        lines.append(
+            f"  {th.error:<18}{errors.initial[th.error]:>12.4g}{errors.final[th.error]:>12.3g}"
+            f"{_when(errors.settling_s[th.error]):>12}  (< {th.shown})"
+        )
+    rate = errors.decay_rate
+    t0, t1 = errors.decay_window_s
+    lam = errors.alpha_lambda_min_h
+    extra = f" (alpha*lambda_min(L+B) = {lam:.4f})" if lam is not None else ""
+    if math.isfinite(rate):
+        lines.append(
+            f"  decay rate of the pattern error, fitted over {t0:.1f}-{t1:.1f} s (where it "
+            f"decays exponentially): {rate:.4f} 1/s{extra}"
+        )
+    else:
+        lines.append(f"  decay rate of the pattern error: none (it does not decay){extra}")
+    return lines
+
+
+def _follower_line(rid: str, f: dict[str, Any]) -> str:
+    rec = f.get(RECOVERY.key)
+    rx = (
+        ""
+        if rec is None
+        else ("  recovery never" if not math.isfinite(rec) else f"  recovery {rec:.2f} s")
+    )
+    u0 = ", ".join(f"{x:.2f}" for x in f["initial_command"])
+    return (
+        f"  follower {rid:<4} ||p^d - p|| < {FOLLOWER.shown} at {_when(f[FOLLOWER.key]):>8}{rx}; "
+        f"final {f['final_m']:.2g} m; initial (v, w) = ({u0}); peak |w| "
+        f"{f['peak_abs_w_radps']:.2f}"
+    )
+
+
+def report(run_dirs: Sequence[Path], out: Path | None = None) -> tuple[list[Summary], list[Path]]:
     """Write summary.json and figures for each run (into its own directory, or ``out``)."""
     summaries = []
     written: list[Path] = []
@@ -113,7 +114,9 @@ def report(
             target = out / run_dir.name if (out and len(run_dirs) > 1) else (out or run_dir)
             where = target
             target.mkdir(parents=True, exist_ok=True)
-            write_atomic(target / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n", "the summary")
+            write_atomic(
+                target / SUMMARY_FILE, json.dumps(summary.to_dict(), indent=2) + "\n", "the summary"
+            )
             figs = where = target / "figures"
             if len(trace.t) > 0:
                 if trace.reference is not None and offsets(trace) is not None:

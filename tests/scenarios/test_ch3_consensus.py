@@ -105,9 +105,10 @@ def test_same_seed_same_trace_bit_for_bit(run_scenario) -> None:  # type: ignore
 def test_summary_reports_the_same_numbers(run_scenario) -> None:  # type: ignore[no-untyped-def]
     _, tr = run_scenario("ch3_consensus", ["time.duration_s=25"])
     s = summarize(tr)
-    assert s["complete"] and s["ticks"] == 2501
-    assert within(s["settling_s"]["pattern_m<0.02"], 18.4, 0.1)
-    assert s["peak_abs_v_mps"] == pytest.approx(17.0, abs=0.5)  # the spec's warning: up to 17 m/s
+    assert s.complete and s.ticks == 2501 and s.errors is not None
+    assert within(s.errors.settling_s["pattern_m"], 18.4, 0.1)
+    assert s.to_dict()["settling_s"]["pattern_m<0.02"] == s.errors.settling_s["pattern_m"]
+    assert s.peak_abs_v_mps == pytest.approx(17.0, abs=0.5)  # the spec's warning: up to 17 m/s
 
 
 def test_the_summary_fits_the_decay_where_it_is_exponential(tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -125,7 +126,8 @@ def test_the_summary_fits_the_decay_where_it_is_exponential(tmp_path) -> None:  
     ]
     for sets, bound in ((path, 0.01), (["time.duration_s=60"], 0.02)):
         r = run_inprocess(load_scenario("ch3_consensus", sets), tmp_path / str(len(sets)))
-        s = summarize(Trace.load(r.run_dir))
-        t0, t1 = s["decay_window_s"]
+        e = summarize(Trace.load(r.run_dir)).errors
+        assert e is not None and e.alpha_lambda_min_h is not None
+        t0, t1 = e.decay_window_s
         assert 0 < t0 < t1 <= 150
-        assert abs(s["decay_rate"] / s["alpha_lambda_min_h"] - 1) < bound, s["decay_rate"]
+        assert abs(e.decay_rate / e.alpha_lambda_min_h - 1) < bound, e.decay_rate

@@ -273,3 +273,21 @@ def test_a_cut_file_says_exactly_what_it_lost(
     assert f"stops after tick {last}; ticks {last + 1} to 100 ({100 - last}) are missing" in (
         t.note or ""
     )
+
+
+def test_a_summary_reads_back_from_its_json_as_it_was(tmp_path: Path) -> None:
+    """summary.json is Summary.to_dict(); Summary.from_dict of it gives the same summary (and
+    the same sweep figures), for a run with a reference and one without."""
+    import json
+
+    from formation import run_inprocess, summarize
+    from formation.observe.summary import Summary
+    from plant import Trace
+    from scenarios import load_scenario
+
+    for name in ("ch3_consensus", "ch2_pair"):
+        r = run_inprocess(load_scenario(name, ["time.duration_s=1"]), tmp_path / name)
+        s = summarize(Trace.load(r.run_dir))
+        back = Summary.from_dict(json.loads(json.dumps(s.to_dict())))
+        assert json.dumps(back.to_dict()) == json.dumps(s.to_dict())
+        assert json.dumps(back.sweep_metrics()) == json.dumps(s.sweep_metrics())

@@ -20,13 +20,17 @@ _API = {
     "run_processes": "formation.run.processes",
     "run_sweep": "formation.experiments.sweep",
     "summarize": "formation.observe.metrics",
+    "Summary": "formation.observe.summary",
+    "RunLayout": "formation.observe.layout",
     "report": "formation.observe.report",
     "export_csv": "formation.observe.export",
     "export_parquet": "formation.observe.export",
     "ring_scenario": "formation.experiments.generate",
 }
 __all__ = [
+    "RunLayout",
     "RunResult",
+    "Summary",
     "export_csv",
     "export_parquet",
     "report",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from typing import TextIO
@@ -35,3 +36,9 @@ class Progress:
                 self._last_line = now
                 self.stream.write(text + "\n")
                 self.stream.flush()
+
+
+def say(text: str, err: bool = False) -> None:
+    """Print, where there is still somewhere to print to (a terminal may have hung up)."""
+    with contextlib.suppress(OSError, ValueError):
+        print(text, file=sys.stderr if err else sys.stdout, flush=True)

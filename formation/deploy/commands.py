@@ -1,0 +1,35 @@
+"""``formation compose``: the compose files of a run."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from primitives.errors import ScenarioError
+
+
+def cmd_compose(args: argparse.Namespace) -> int:
+    from formation.deploy.compose import compose_files, remote_path
+    from scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    remote = [r.strip() for r in args.remote.split(",") if r.strip()]
+    unknown = [r for r in remote if r not in scenario.ids]
+    if unknown:
+        raise ScenarioError(
+            [f"--remote {r!r}: no such robot (robots: {', '.join(scenario.ids)})" for r in unknown],
+            str(args.scenario),
+        )
+    if remote and args.out is None:
+        raise ScenarioError(["--remote writes two files: give --out FILE"], "formation compose")
+    remote_file = remote_path(args.out).name if args.out is not None else ""
+    text, second = compose_files(scenario, args.scenario, args.overrides, remote, remote_file)
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    args.out.write_text(text)
+    print(f"wrote {args.out}", file=sys.stderr)
+    if second is not None:
+        remote_path(args.out).write_text(second)
+        print(f"wrote {remote_path(args.out)} (its agents: {', '.join(remote)})", file=sys.stderr)
+    return 0

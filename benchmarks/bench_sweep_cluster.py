@@ -35,7 +35,6 @@ def sweep_rate(runs: int, duration: float, workers: int, cluster: str | None) ->
             Path(tmp) / "sweep",
             [f"time.duration_s={duration}"],
             workers=workers,
-            progress=False,
             cluster=cluster,
         )
         return runs / (time.perf_counter() - t0)

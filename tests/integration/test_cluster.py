@@ -30,7 +30,7 @@ TABLES = ("results.csv", "summary.csv", "summary.md")
 def pool_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The 12-run sweep on the local pool: what every cluster must give."""
     out = tmp_path_factory.mktemp("pool") / "sweep"
-    run_sweep(SCENARIO, GRID, 2, out, ["time.duration_s=4"], progress=False)
+    run_sweep(SCENARIO, GRID, 2, out, ["time.duration_s=4"])
     return out
 
 
@@ -83,7 +83,6 @@ def test_a_failing_run_is_one_failed_row_and_the_others_go_on(
         None,
         tmp_path / "sweep",
         ["time.duration_s=1", "run.tick_timeout_s=1"],
-        progress=False,
         cluster="local:2",
     )
     status = {r["controller.alpha"]: r["status"] for r in res["rows"]}
@@ -117,7 +116,6 @@ def test_a_worker_killed_mid_sweep_is_replaced_and_the_sweep_completes(
             2,
             out,
             ["time.duration_s=4"],
-            progress=False,
             cluster=cluster.scheduler_address,
         )
         killer.join()

@@ -79,7 +79,6 @@ def test_chapter_3_formation_error_grows_with_the_delay(tmp_path: Path) -> None:
         None,
         tmp_path / "sweep",
         ["time.duration_s=30"],
-        progress=False,
     )
     errors = [float(r["pattern_m_max_last_quarter_mean"]) for r in res["summary"]]
     assert all(b > a for a, b in itertools.pairwise(errors)), errors
@@ -93,7 +92,6 @@ def test_chapter_3_formation_error_grows_with_the_delay(tmp_path: Path) -> None:
         None,
         tmp_path / "sweep",
         ["time.duration_s=30"],
-        progress=False,
     )
     assert [
         r["pattern_m_max_last_quarter_mean"] for r in again["summary"]
@@ -105,7 +103,6 @@ def test_chapter_3_formation_error_grows_with_the_delay(tmp_path: Path) -> None:
         None,
         tmp_path / "sweep",
         ["time.duration_s=20"],
-        progress=False,
     )
     assert [float(r["pattern_m_max_last_quarter_mean"]) for r in changed["summary"]] != errors
     assert len(list((tmp_path / "sweep" / "runs").iterdir())) == 10

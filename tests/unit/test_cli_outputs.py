@@ -201,7 +201,7 @@ def test_to_pandas_is_the_long_table(tmp_path: Path) -> None:
 
 
 def test_sweep_figures_label_their_axes_in_words_and_units() -> None:
-    from formation.experiments.sweep import axis_label, metric_label
+    from formation.experiments.plots import axis_label, metric_label
 
     assert axis_label("network.delay") == "delay (ticks)"
     assert axis_label("controller.beta") == "controller.beta"  # (unknown keys as written)

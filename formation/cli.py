@@ -13,11 +13,10 @@ Exit status: 0 on success, 1 when a run fails, 2 on bad input (scenario, flags, 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
 import signal
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,13 +26,14 @@ from formation.observe import commands as observe_commands
 from formation.parser import build_parser
 from formation.run import commands as run_commands
 from formation.run.progress import say
+from formation.run.signals import signals_interrupt
 from primitives.errors import CosimError, OutputError, ScenarioError, TraceError
 
 log = logging.getLogger("formation")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from formation.run.inprocess import claim_run_dir, default_run_dir, new_run_id
+    from formation.run.manifest import claim_run_dir, default_run_dir, new_run_id
     from formation.run.progress import Progress
     from scenarios import load_scenario
 
@@ -109,10 +109,10 @@ def _run_and_report(
 
     if args.layout == "inprocess":
         try:
-            with _signals_interrupt():
+            with signals_interrupt():
                 result = run_inprocess(scenario, run_dir, progress=progress, run_id=run_id)
         except KeyboardInterrupt as exc:
-            from formation.run.inprocess import RunResult, read_manifest
+            from formation.run.manifest import RunResult, read_manifest
 
             manifest = read_manifest(run_dir)
             result = RunResult(run_dir, "interrupted", manifest.get("error"), manifest)
@@ -133,27 +133,6 @@ def _run_and_report(
             tls_dir=args.tls,
         )
     return _after_run(result, args)
-
-
-@contextlib.contextmanager
-def _signals_interrupt() -> Iterator[None]:
-    """SIGTERM and SIGHUP raise ``Interrupted`` in this process (as Ctrl-C raises
-    KeyboardInterrupt), so that a run in this process ends its trace and writes its manifest
-    however it is stopped (a closed terminal, a dropped SSH session: SIGHUP)."""
-    from formation.run.inprocess import Interrupted
-    from formation.run.process import terminal_gone
-
-    def handler(signum: int, frame: Any) -> None:
-        if signum == signal.SIGHUP:
-            terminal_gone()
-        raise Interrupted(signal.Signals(signum).name)
-
-    before = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
-    try:
-        yield
-    finally:
-        for sig, handler_before in before.items():
-            signal.signal(sig, handler_before)
 
 
 def _after_run(result: Any, args: argparse.Namespace) -> int:
@@ -191,7 +170,7 @@ def _signal_of(error: str) -> signal.Signals:
 def cmd_realnet(args: argparse.Namespace) -> int:
     from formation.deploy.netemu import link_problems
     from formation.deploy.realnet import realnet_problems, run_realnet
-    from formation.run.inprocess import claim_run_dir, default_run_dir, new_run_id
+    from formation.run.manifest import claim_run_dir, default_run_dir, new_run_id
     from scenarios import load_scenario
 
     if problems := link_problems(args.delay_ms, args.loss) + realnet_problems():
@@ -241,7 +220,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
 def run(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` and run the command; its exit status. (``formation.__main__`` calls it once
     the message path is chosen.)"""
-    from formation.run.process import die_with_launcher
+    from formation.run.signals import die_with_launcher
 
     die_with_launcher()  # (a process a launcher started ends with it)
     parser = build_parser()

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Self
 
 from formation.deploy.netemu import hub_address, ip
-from formation.run.inprocess import RunResult, new_run_id, write_manifest
+from formation.run.manifest import RunResult, new_run_id, write_manifest
 from formation.run.process import PYTHON
 from formation.run.processes import process_specs, supervise, write_scenario_files
 from formation.run.wiring import router_plan

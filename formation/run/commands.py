@@ -131,9 +131,10 @@ def _role_setup(args: argparse.Namespace) -> tuple[Scenario, str, BusConfig]:
 
 def cmd_plant(args: argparse.Namespace, after: Callable[[Path], None] | None = None) -> int:
     """The plant process; ``after(run_dir)`` (its report) once the run is written."""
-    from formation.run.inprocess import claim_run_dir, default_run_dir
-    from formation.run.process import echo_to, plant_main
+    from formation.run.manifest import claim_run_dir, default_run_dir
+    from formation.run.process import plant_main
     from formation.run.progress import Progress
+    from formation.run.signals import echo_to
 
     echo_to(args.echo_fd)
     scenario, run_id, bus = _role_setup(args)

@@ -24,14 +24,10 @@ from typing import Any
 
 from bus.config import BusConfig
 from formation.files import write_atomic
-from formation.run.inprocess import (
-    RunResult,
-    check_fmus,
-    new_run_id,
-    read_manifest,
-    try_write_manifest,
-)
-from formation.run.process import EXIT_OUTPUT, LAUNCHER_ENV, PYTHON, StopFlag
+from formation.run.inprocess import check_fmus
+from formation.run.manifest import RunResult, new_run_id, read_manifest, try_write_manifest
+from formation.run.process import EXIT_OUTPUT, PYTHON
+from formation.run.signals import LAUNCHER_ENV, StopFlag
 from formation.run.wiring import bus_plan, router_plan
 from scenarios.controllers import law_directory
 from scenarios.schema import Scenario

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from harness import Layout
 
-from formation.run.inprocess import new_run_id
+from formation.run.manifest import new_run_id
 from formation.run.processes import launch, process_specs, write_scenario_files
 from formation.run.wiring import bus_plan, router_plan
 from scenarios import Scenario

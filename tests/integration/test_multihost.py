@@ -15,9 +15,10 @@ from pathlib import Path
 import pytest
 from harness import network_hosts
 
-from formation.run.inprocess import new_run_id, run_inprocess
-from formation.run.process import StopFlag
+from formation.run.inprocess import run_inprocess
+from formation.run.manifest import new_run_id
 from formation.run.processes import launch, process_specs, wait_all, write_scenario_files
+from formation.run.signals import StopFlag
 from formation.run.wiring import router_plan
 from scenarios import load_scenario
 

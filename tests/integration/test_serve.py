@@ -20,7 +20,8 @@ import pytest
 
 from bus import BusConfig, NodeBase, ZenohTransport
 from formation.run import process as roles
-from formation.run.process import StopFlag, serve
+from formation.run.process import serve
+from formation.run.signals import StopFlag
 
 PROMPT_S = 0.5  # "at once": well under the 30 s sleep
 RUNTIME_BEFORE = os.environ.get("ZENOH_RUNTIME")  # read at collection, before any session opens

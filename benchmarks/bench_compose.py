@@ -36,6 +36,7 @@ MESSAGE_PATH = choose()  # an entry point: before the packages are imported
 
 from formation import run_processes
 from formation.deploy.compose import compose_files
+from formation.run.processes import Wiring
 from scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +56,9 @@ def _rate(manifest: dict) -> float:
 
 def launched(name: str, sets: list[str], router: bool) -> float:
     with tempfile.TemporaryDirectory() as tmp:
-        r = run_processes(load_scenario(name, sets), Path(tmp) / "run", quiet=True, router=router)
+        r = run_processes(
+            load_scenario(name, sets), Path(tmp) / "run", quiet=True, wiring=Wiring(router=router)
+        )
         return _rate(r.manifest)
 
 

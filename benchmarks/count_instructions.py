@@ -28,6 +28,7 @@ from pathlib import Path
 from bench_processes import MESSAGE_PATH, floor  # (first: it chooses the message path)
 
 from formation import ring_scenario, run_processes
+from formation.run.processes import Instrument
 from scenarios import Scenario, build_scenario
 
 VICTIM = {"agent": "agent-r5", "plant": "plant"}
@@ -64,7 +65,7 @@ def count(kind: str, role: str, n: int, ticks: int, out: Path) -> int:
     sc = scenario(n, ticks)
     if kind == "ours":
         with tempfile.TemporaryDirectory() as tmp:
-            r = run_processes(sc, Path(tmp) / "run", quiet=True, wrap=wrap)
+            r = run_processes(sc, Path(tmp) / "run", quiet=True, instrument=Instrument(wrap=wrap))
         if not r.ok:
             raise RuntimeError(r.error)
     else:

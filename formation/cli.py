@@ -120,7 +120,7 @@ def _run_and_report(
                 print(f"formation run: interrupted ({getattr(exc, 'signal', 'SIGINT')})")
                 return 130
     else:
-        from formation.run.processes import run_processes
+        from formation.run.processes import Wiring, run_processes
 
         result = run_processes(
             scenario,
@@ -128,9 +128,7 @@ def _run_and_report(
             progress=progress,
             run_id=run_id,
             quiet=args.quiet,
-            router=args.router,
-            auth=args.auth,
-            tls_dir=args.tls,
+            wiring=Wiring(router=args.router, auth=args.auth, tls_dir=args.tls),
         )
     return _after_run(result, args)
 

@@ -116,34 +116,8 @@ def run_inprocess(
     try:
         for node in list(nodes):
             start(node)
-        with watchdog:
-            while not plant.finished:
-                try:
-                    if bus.pump() == 0:
-                        break
-                except Stalled:  # a controller held the run up: the tick's deadline, as elsewhere
-                    name = watchdog.stalled or ""
-                    for node, ep in zip(list(nodes), list(endpoints)):
-                        if node.name == name:
-                            ep.close()  # (it gets nothing more: its law is not run again)
-                    plant.stalled(name)
-        if not plant.finished:
-            failed = [f"{n.name}: {n.error}" for n in nodes if n.error]
-            where = f"tick {plant.k}" if plant.phase == "running" else plant.phase
-            waiting = (
-                f": no usable command from {plant.waiting_for()}"
-                if plant.phase == "running"
-                else ""
-            )
-            plant.abort(
-                f"the run stalled at {where}{waiting}"
-                + (" (" + "; ".join(failed) + ")" if failed else "")
-            )
-        elif plant.status == "ok":
-            failed = [f"{n.name}: {n.error}" for n in nodes if n.error]
-            if failed:
-                plant.status = "aborted"
-                plant.error = "; ".join(failed)
+        _drive(bus, plant, nodes, endpoints, watchdog)
+        _judge(plant, nodes)
     except (
         KeyboardInterrupt
     ) as exc:  # Ctrl-C (or Interrupted): the trace ends, the manifest says so
@@ -166,6 +140,42 @@ def run_inprocess(
     if unwritten := try_write_manifest(run_dir, manifest):
         status, error = "aborted", f"{error}; {unwritten}" if error else unwritten
     return RunResult(run_dir, status, error, manifest)
+
+
+def _drive(
+    bus: InMemoryBus, plant: PlantNode, nodes: list[Any], endpoints: list[Any], watchdog: Watchdog
+) -> None:
+    """Deliver messages until the plant is done or nothing moves; a controller that holds the
+    run up past the tick's deadline is cut off and named, as in any layout."""
+    with watchdog:
+        while not plant.finished:
+            try:
+                if bus.pump() == 0:
+                    break
+            except Stalled:
+                name = watchdog.stalled or ""
+                for node, ep in zip(list(nodes), list(endpoints)):
+                    if node.name == name:
+                        ep.close()  # (it gets nothing more: its law is not run again)
+                plant.stalled(name)
+
+
+def _judge(plant: PlantNode, nodes: list[Any]) -> None:
+    """A run that stopped moving is aborted, naming what it waited for; a finished one whose
+    nodes failed is aborted with their errors."""
+    failed = [f"{n.name}: {n.error}" for n in nodes if n.error]
+    if not plant.finished:
+        where = f"tick {plant.k}" if plant.phase == "running" else plant.phase
+        waiting = (
+            f": no usable command from {plant.waiting_for()}" if plant.phase == "running" else ""
+        )
+        plant.abort(
+            f"the run stalled at {where}{waiting}"
+            + (" (" + "; ".join(failed) + ")" if failed else "")
+        )
+    elif plant.status == "ok" and failed:
+        plant.status = "aborted"
+        plant.error = "; ".join(failed)
 
 
 class Stalled(BaseException):
@@ -221,5 +231,3 @@ class Watchdog:
             )
             if self._main:
                 signal.pthread_kill(self._target, signal.SIGUSR1)
-
-

@@ -238,47 +238,65 @@ def wait_all(
     return codes
 
 
+@dataclass(frozen=True)
+class Wiring:
+    """How the processes of a run reach each other: peers along the graph (the default), or
+    clients of a router this run starts (``router``; ``auth``: per-process credentials and the
+    graph's access rules; ``tls_dir``: mutual TLS with the certificates there)."""
+
+    router: bool = False
+    auth: bool = False
+    tls_dir: Path | None = None
+    router_port: int | None = None  # (default: a free one)
+    lease_ms: int | None = None  # zenoh's lease: how soon a hung process is declared gone
+
+    @property
+    def via_router(self) -> bool:
+        return self.router or self.auth or self.tls_dir is not None
+
+
+@dataclass(frozen=True)
+class Instrument:
+    """For tests and profiles: start named processes (``plant``, ``agent-r1``, ...) that many
+    seconds late (``delays``), or under a command (``wrap``:
+    ``{"agent-r5": ["valgrind", "--tool=callgrind"]}``)."""
+
+    delays: dict[str, float] = field(default_factory=dict)
+    wrap: dict[str, list[str]] = field(default_factory=dict)
+
+
 def run_processes(
     scenario: Scenario,
     run_dir: Path,
     progress: Any = None,
     run_id: str | None = None,
     quiet: bool = False,
-    lease_ms: int | None = None,
-    delays: dict[str, float] | None = None,
-    wrap: dict[str, list[str]] | None = None,
-    router: bool = False,
-    auth: bool = False,
-    router_port: int | None = None,
-    tls_dir: Path | None = None,
+    wiring: Wiring = Wiring(),
+    instrument: Instrument | None = None,
 ) -> RunResult:
-    """One OS process per role on this machine, over zenoh; the same run directory.
-
-    With ``router``, a zenoh router process starts first and every other process is its client
-    (the topology of containers or several hosts); else peers wired along the graph. ``delays``
-    starts named processes (``plant``, ``agent-r1``, ...) that many seconds late; ``wrap`` runs
-    them under a command (a profiler: ``{"agent-r5": ["valgrind", "--tool=callgrind"]}``).
-    """
+    """One OS process per role on this machine, over zenoh; the same run directory (``wiring``:
+    peers, or clients of a router as across containers or hosts)."""
     run_id = run_id or new_run_id()
     check_fmus(scenario)  # (no run directory for a run that cannot start)
     run_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = write_scenario_files(scenario, run_dir)
-    if router or auth or tls_dir is not None:
+    if wiring.via_router:
         plan = router_plan(
             scenario,
-            lease_ms=lease_ms,
-            auth_dir=run_dir if auth else None,
+            lease_ms=wiring.lease_ms,
+            auth_dir=run_dir if wiring.auth else None,
             run_id=run_id,
-            port=router_port,
-            tls_dir=tls_dir,
+            port=wiring.router_port,
+            tls_dir=wiring.tls_dir,
         )
     else:
-        plan = bus_plan(scenario, lease_ms=lease_ms)
+        plan = bus_plan(scenario, lease_ms=wiring.lease_ms)
     specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
     laws = law_path(scenario)
+    hooks = instrument or Instrument()
     for sp in specs:
-        sp.delay_s = (delays or {}).get(sp.name, 0.0)
-        sp.prefix = [*(wrap or {}).get(sp.name, []), *sp.prefix]
+        sp.delay_s = hooks.delays.get(sp.name, 0.0)
+        sp.prefix = [*hooks.wrap.get(sp.name, []), *sp.prefix]
         sp.extra_env = {**laws, **sp.extra_env}
     return supervise(scenario, specs, run_dir, quiet)
 

@@ -147,6 +147,7 @@ def signals_interrupt() -> Iterator[None]:
     """SIGTERM and SIGHUP raise ``Interrupted`` in this process (as Ctrl-C raises
     KeyboardInterrupt), so that a run in this process ends its trace and writes its manifest
     however it is stopped (a closed terminal, a dropped SSH session: SIGHUP)."""
+
     def handler(signum: int, frame: Any) -> None:
         if signum == signal.SIGHUP:
             terminal_gone()

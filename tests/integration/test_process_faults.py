@@ -18,6 +18,7 @@ from harness import same_trace, wait_until
 
 from bus import BusConfig, Command, Keys, ZenohTransport, encode, run_prefix
 from formation import run_inprocess, run_processes
+from formation.run.processes import Instrument
 from plant import Trace
 from scenarios import load_scenario
 
@@ -57,7 +58,9 @@ def test_a_late_agent_is_waited_for(tmp_path: Path) -> None:
     wrap = {
         "agent-r2": ["sh", "-c", f'echo $$ > {marker}; exec "$@"', "sh"]
     }  # its pid, then the agent in its place
-    r = run_processes(s, tmp_path / "late", quiet=True, delays={"agent-r5": 3.0}, wrap=wrap)
+    r = run_processes(
+        s, tmp_path / "late", quiet=True, instrument=Instrument({"agent-r5": 3.0}, wrap)
+    )
     assert r.ok, r.error
     assert (
         r.manifest["timings"]["start_wait_s"] >= 2.0

@@ -18,6 +18,7 @@ from harness import free_port, same_trace
 
 from bus import Keys
 from formation import run_inprocess, run_processes
+from formation.run.processes import Wiring
 from plant import Trace
 from scenarios import load_scenario
 
@@ -175,7 +176,7 @@ def test_torque_control_is_the_same_in_both_layouts(tmp_path: Path) -> None:
 def test_through_a_router_every_process_a_client(tmp_path: Path) -> None:
     """The compose topology (one router, every process its client), as processes."""
     s = load_scenario("ch3_consensus", ["time.duration_s=2"])
-    r = run_processes(s, tmp_path / "r", quiet=True, router=True)
+    r = run_processes(s, tmp_path / "r", quiet=True, wiring=Wiring(router=True))
     assert r.ok, r.error
     assert r.manifest["launcher"]["processes"][0]["name"] == "router"
     assert all(p["exit_code"] == 0 for p in r.manifest["launcher"]["processes"])

@@ -17,6 +17,7 @@ from harness import free_port, make_certs, same_trace, wait_until
 from bus import BusConfig, Command, Keys, Measurement, Shared, encode, run_prefix
 from bus.zenoh_transport import ZenohTransport, zenoh_config
 from formation import run_inprocess, run_processes
+from formation.run.processes import Wiring
 from plant import Trace
 from scenarios import load_scenario
 
@@ -25,7 +26,7 @@ pytestmark = pytest.mark.integration
 
 def test_an_authenticated_run_is_unaffected(tmp_path: Path) -> None:
     s = load_scenario("ch3_consensus", ["time.duration_s=1"])
-    r = run_processes(s, tmp_path / "a", quiet=True, router=True, auth=True)
+    r = run_processes(s, tmp_path / "a", quiet=True, wiring=Wiring(router=True, auth=True))
     assert r.ok, r.error
     assert (
         tmp_path / "a" / "credentials"
@@ -156,7 +157,7 @@ def test_the_generated_rules_cover_exactly_what_each_process_declares(tmp_path: 
     from bus.acl import permissions
 
     s = load_scenario("ch3_consensus", ["time.duration_s=0.5"])
-    r = run_processes(s, tmp_path / "a", quiet=True, router=True, auth=True)
+    r = run_processes(s, tmp_path / "a", quiet=True, wiring=Wiring(router=True, auth=True))
     assert r.ok, r.error
     keys = Keys(run_prefix(r.manifest["run_id"]))
     perms = permissions(s, keys)
@@ -190,7 +191,9 @@ def test_a_mutual_tls_run_is_unaffected_and_shuts_out_foreign_certificates(tmp_p
     certs = make_certs(tmp_path / "certs", ["router", *process_names(s)])
     foreign = make_certs(tmp_path / "foreign", ["agent-r1"], ca_name="someone-else")
     port = free_port()
-    r = run_processes(s, tmp_path / "a", quiet=True, auth=True, tls_dir=certs, router_port=port)
+    r = run_processes(
+        s, tmp_path / "a", quiet=True, wiring=Wiring(auth=True, tls_dir=certs, router_port=port)
+    )
     assert r.ok, r.error
     assert same_trace(
         Trace.load(tmp_path / "a"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir)
@@ -248,7 +251,7 @@ def test_a_restarted_pinned_controller_rejoins_through_the_router_rules(tmp_path
     reference (their `sees` tokens are theirs to declare) and the run goes on, bit for bit."""
     ev = "events=[{kind='kill_agent', at_s=1.0, until_s=1.5, robot='r1'}]"
     s = load_scenario("ch3_consensus", [ev, "time.duration_s=2"])
-    r = run_processes(s, tmp_path / "a", quiet=True, auth=True)
+    r = run_processes(s, tmp_path / "a", quiet=True, wiring=Wiring(auth=True))
     assert r.ok, r.error
     assert [(x["robot"], x["tick"]) for x in r.manifest["rejoins"]] == [("r1", 150)]
     assert (tmp_path / "a" / "trace.msgpack").read_bytes() == (

@@ -71,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_roles(sub)
     _add_tools(sub)
     _add_analysis(sub)
+    _add_sweep_and_export(sub)
     return parser
 
 
@@ -301,6 +302,9 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "--out", type=Path, default=None, help="write here instead of into each run directory"
     )
 
+
+def _add_sweep_and_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``formation sweep`` and ``export``."""
     p = sub.add_parser(
         "sweep", help="run a scenario over a grid of overrides and seeds; tables and plots"
     )

@@ -1,0 +1,191 @@
+"""A trace loaded as arrays: states, commands, telemetry and the reference by tick and robot."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from primitives.errors import MissingExtra, TraceError
+
+if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processes that write one
+    import numpy as np
+    from numpy.typing import NDArray
+
+    FloatArray = NDArray[np.float64]
+
+from plant.trace.format import TRACE_FILE
+from plant.trace.reader import read_records, sound_tick
+
+
+@dataclass
+class Trace:
+    """A run's trace as arrays. Index order: [tick, robot, field].
+
+    Attributes:
+        header: the header record (``scenario`` is the resolved scenario as data).
+        robots: robot ids, in column order.
+        tick: int array (K+1,); t: times in s.
+        state: (K+1, N, 5): x_m, y_m, theta_rad (continuous, not wrapped), v_mps, w_radps.
+        command: (K+1, N, 2): the command held from each tick.
+        reference: (K+1, 7) or None: x0, y0, theta0, v0, w0, dv0, dw0.
+        telemetry: name -> (K+1, N), NaN where a robot did not report it.
+        events, links: event records; link rows (receiver, stream, sent tick, arrival tick or -1).
+        end: the end record, or None when the run did not finish (crash, kill).
+        note: a message when the file was truncated or corrupt (every complete tick is kept).
+    """
+
+    header: dict[str, Any]
+    robots: list[str]
+    tick: NDArray[np.int64]
+    t: FloatArray
+    state: FloatArray
+    command: FloatArray
+    reference: FloatArray | None
+    telemetry: dict[str, FloatArray]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    links: list[list[Any]] = field(default_factory=list)
+    end: dict[str, Any] | None = None
+    note: str | None = None
+
+    @property
+    def scenario(self) -> dict[str, Any]:
+        return dict(self.header.get("scenario", {}))
+
+    @property
+    def complete(self) -> bool:
+        return self.end is not None and self.end.get("status") == "ok"
+
+    def column(self, robot: str) -> int:
+        return self.robots.index(robot)
+
+    @classmethod
+    def load(cls, run_dir_or_file: str | Path) -> Trace:
+        """Read a trace from a run directory (or the trace file itself).
+
+        Raises:
+            TraceError: no readable header; a truncated or corrupt tail is reported in
+                ``note`` and every complete tick before it is returned.
+        """
+        p = Path(run_dir_or_file)
+        path = p / TRACE_FILE if p.is_dir() else p
+        if not path.exists():
+            raise TraceError(f"{path}: no trace here (is {p} a run directory?)")
+        import numpy as np
+
+        records, note = read_records(path)
+        header = records[0]
+        robots = list(header.get("robots", []))
+        n = len(robots)
+        ticks: list[dict[str, Any]] = []
+        damaged: list[int] = []  # their positions among the records
+        for i, r in enumerate(records):
+            if r.get("type") != "tick":
+                continue
+            if sound_tick(r, n):
+                ticks.append(r)
+            else:
+                damaged.append(i)
+        if damaged:
+            shown = ", ".join(map(str, damaged[:10])) + (" ..." if len(damaged) > 10 else "")
+            what = f"{len(damaged)} damaged tick record(s) left out (record {shown})"
+            note = f"{note}; {what}" if note else what
+        try:
+            k = np.array([r["k"] for r in ticks], dtype=np.int64)
+            t = np.array([r["t"] for r in ticks], dtype=np.float64)
+            state = np.array([r["x"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 5)
+            command = np.array([r["u"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 2)
+            has_ref = any(
+                r.get("ref") is not None for r in ticks
+            )  # (free-running: maybe not at tick 0)
+            reference = (
+                np.array(
+                    [r["ref"] if r.get("ref") is not None else [math.nan] * 7 for r in ticks],
+                    dtype=np.float64,
+                ).reshape(len(ticks), 7)
+                if has_ref
+                else None
+            )
+            names: list[str] = []
+            for r in ticks[:1]:
+                for m in r["tel"]:
+                    for key in m:
+                        if key not in names:
+                            names.append(key)
+            telemetry = {name: np.full((len(ticks), n), math.nan) for name in names}
+            for i, r in enumerate(ticks):
+                for j, m in enumerate(r["tel"]):
+                    for key, val in m.items():
+                        arr = telemetry.get(key)
+                        if arr is None:
+                            arr = telemetry[key] = np.full((len(ticks), n), math.nan)
+                        arr[i, j] = val
+        except (KeyError, TypeError, ValueError) as exc:
+            raise TraceError(f"{path}: malformed tick record: {exc}") from None
+        if not ticks:
+            state = np.zeros((0, n, 5))
+            command = np.zeros((0, n, 2))
+        events = [r for r in records if r.get("type") == "event"]
+        links = [row for r in records if r.get("type") == "link" for row in r.get("rows", [])]
+        end = next((r for r in records if r.get("type") == "end"), None)
+        return cls(
+            header, robots, k, t, state, command, reference, telemetry, events, links, end, note
+        )
+
+    def rows(self) -> Iterator[dict[str, Any]]:
+        """One dict per tick and robot (then the reference), for tables."""
+        for i in range(len(self.tick)):
+            for j, rid in enumerate(self.robots):
+                x = self.state[i, j]
+                u = self.command[i, j]
+                row: dict[str, Any] = {
+                    "tick": int(self.tick[i]),
+                    "t": float(self.t[i]),
+                    "robot": rid,
+                    "x": x[0],
+                    "y": x[1],
+                    "theta": x[2],
+                    "v": x[3],
+                    "w": x[4],
+                    "u1": u[0],
+                    "u2": u[1],
+                }
+                for name, arr in self.telemetry.items():
+                    row[name] = arr[i, j]
+                yield row
+            if self.reference is not None:
+                r = self.reference[i]
+                yield {
+                    "tick": int(self.tick[i]),
+                    "t": float(self.t[i]),
+                    "robot": "reference",
+                    "x": r[0],
+                    "y": r[1],
+                    "theta": r[2],
+                    "v": r[3],
+                    "w": r[4],
+                    "u1": math.nan,
+                    "u2": math.nan,
+                    **{name: math.nan for name in self.telemetry},
+                }
+
+    def to_columns(self) -> dict[str, list[Any]]:
+        cols: dict[str, list[Any]] = {}
+        for row in self.rows():
+            for key, val in row.items():
+                cols.setdefault(key, []).append(val)
+        return cols
+
+    def to_pandas(self) -> Any:
+        """The long table (one row per tick and robot) as a pandas DataFrame (pandas is the
+        ``pandas`` extra: ``pip install 'formation-cosim[pandas]'``)."""
+        try:
+            import pandas as pd  # optional; imported only when asked
+        except ImportError:
+            raise MissingExtra(
+                "Trace.to_pandas", "pandas", "pandas", "or to_columns(), a dict of numpy arrays"
+            ) from None
+
+        return pd.DataFrame(self.to_columns())

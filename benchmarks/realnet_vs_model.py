@@ -1,4 +1,4 @@
-"""The real network against the simulated model of the same delay and loss (issue 7, item 6).
+"""The real network against the simulated model of the same delay and loss.
 
 Real: ``formation realnet`` (free-running; every robot in its own network namespace behind an
 emulated link of one-way delay D and packet loss p, each direction; zenoh over the kernel's TCP).

@@ -1,4 +1,4 @@
-"""Access-control rules for a run, generated from its scenario (issue 8, item 5).
+"""Access-control rules for a run, generated from its scenario.
 
 Every process of a run is a zenoh user (``plant``, ``reference``, ``agent-<id>``; see
 ``formation.run.security.process_names``). ``permissions`` says, from the graph, which keys each may

@@ -248,7 +248,7 @@ class ZenohTransport(TransportBase):
         )
         self._entities.append(pub)
         self._publications.append(key)
-        return pub  # type: ignore[no-any-return]
+        return pub
 
     @contextmanager
     def locked(self) -> Iterator[None]:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping
-from typing import Any, Final
+from typing import Any, Final, Literal
 
 from bus.codec import decode
 from bus.inbox import Inbox
@@ -35,6 +35,11 @@ ProgressFn = Callable[[int, int, float], None]
 
 BYE_TIMEOUT_S: Final = 3.0
 PROGRESS_EVERY_S: Final = 0.5
+
+
+# where the plant is in a run, and how the run stands (the manifest's and the end record's status)
+Phase = Literal["waiting", "running", "rejoining", "ending", "done"]
+RunStatus = Literal["running", "ok", "aborted", "interrupted"]
 
 
 class PlantNode(NodeBase):
@@ -66,8 +71,8 @@ class PlantNode(NodeBase):
         if self.has_reference:
             self.expected.add(("reference", "reference"))
         self.k = -1
-        self.phase = "waiting"
-        self.status = "running"
+        self.phase: Phase = "waiting"
+        self.status: RunStatus = "running"
         self.free = scenario.run.free_running
         self.commands: Inbox[Command] = Inbox(self.ids)
         self._awaited = len(

@@ -11,12 +11,19 @@ import math
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from scenarios.checker import Checker, join
 from scenarios.controllers import read_controller
 from scenarios.fmu_map import WHEELS, read_fmu_map
-from scenarios.schema import BACKENDS, FRICTION_AND_DISTURBANCE, MODEL_PARAMS, RobotSpec
+from scenarios.schema import (
+    BACKENDS,
+    FRICTION_AND_DISTURBANCE,
+    MODEL_PARAMS,
+    Backend,
+    Model,
+    RobotSpec,
+)
 
 ROBOT_KEYS = {
     "id",
@@ -92,10 +99,16 @@ def _robot(
                 "0-9, '_' and '-'",
             )
     merged = {**defaults, **r}
-    model = c.string(
-        merged.get("model"), f"{path}.model", default="kinematic", choices=tuple(MODEL_PARAMS)
+    model = cast(  # (one of them: checked)
+        Model,
+        c.string(
+            merged.get("model"), f"{path}.model", default="kinematic", choices=tuple(MODEL_PARAMS)
+        ),
     )
-    backend = c.string(merged.get("backend"), f"{path}.backend", default="native", choices=BACKENDS)
+    backend = cast(
+        Backend,
+        c.string(merged.get("backend"), f"{path}.backend", default="native", choices=BACKENDS),
+    )
     spec = dict(MODEL_PARAMS.get(model, {}))
     if backend == "fmu" and model == "kinematic":  # (an FMU's wheel speeds are converted)
         spec |= {k: None for k in WHEELS if k in merged}

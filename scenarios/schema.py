@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Literal, get_args
 
 from bus.links import NetworkSpec
 from primitives.profiles import Profile
@@ -56,7 +56,11 @@ FRICTION_AND_DISTURBANCE = frozenset(
 )
 # What only the plant knows (never given to a controller): the true dynamics.
 PLANT_ONLY_PARAMS = frozenset({"mass_kg", "inertia_kgm2"}) | FRICTION_AND_DISTURBANCE
-BACKENDS = ("native", "fmu")
+Model = Literal[
+    "kinematic", "dynamic", "single_integrator"
+]  # a robot's model (the keys of MODEL_PARAMS)
+Backend = Literal["native", "fmu"]  # what steps a robot: the plant's own numerics, or an FMU
+BACKENDS: tuple[Backend, ...] = get_args(Backend)
 
 RUN_DEFAULTS: Mapping[str, Any] = {
     "start_timeout_s": 30.0,
@@ -104,8 +108,8 @@ class RobotSpec:
 
     id: str
     initial: tuple[float, float, float]
-    model: str
-    backend: str
+    model: Model
+    backend: Backend
     params: Mapping[str, float]
     controller: ControllerSpec
     offset: tuple[float, float] | None = None

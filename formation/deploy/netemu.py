@@ -1,4 +1,4 @@
-"""A real network with real delay and loss, on one machine (issue 7: the real-network check).
+"""A real network with real delay and loss, on one machine.
 
 Hosts are network namespaces. Each robot's namespace is joined to the hub's (router, plant,
 reference) by a point-to-point IP link made of two TUN devices, one in each namespace, whose
@@ -7,7 +7,7 @@ the link's loss probability (Bernoulli per packet, seeded), in both directions. 
 (zenoh's transport) sees a real lossy, slow link: it retransmits, backs off and stalls the stream
 behind a lost segment (head-of-line blocking), which the simulated network model never does.
 
-This kernel has no netem and this machine no iptables, so the emulator is a user-space process
+Many kernels (containers, CI) have no netem and no iptables, so the emulator is a user-space process
 (root and iproute2 only: ``ip netns``, ``ip link``; TUN file descriptors stay valid when their
 interface moves to another namespace). Packets keep their order in each direction (no reordering).
 

@@ -48,4 +48,4 @@ def export_parquet(trace: Trace, path: Path) -> int:
     cols = trace.to_columns()
     table = pa.table({k: pa.array(v) for k, v in cols.items()})
     pq.write_table(table, path)
-    return table.num_rows
+    return int(table.num_rows)

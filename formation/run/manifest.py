@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from formation.files import write_atomic
-from plant.node import PlantNode
+from plant.node import PlantNode, RunStatus
 from plant.trace import STATE_FIELDS, TRACE_FILE
 from primitives.errors import OutputError, ScenarioError
 from scenarios.schema import Scenario
@@ -26,7 +26,7 @@ MANIFEST_FILE = "manifest.json"
 @dataclass
 class RunResult:
     run_dir: Path
-    status: str
+    status: RunStatus
     error: str | None
     manifest: dict[str, Any] = field(default_factory=dict)
 

@@ -123,7 +123,7 @@ class Echo:
 def echo_to(fd: int | None) -> None:
     """What this process writes to stderr goes to its terminal (``fd``) too (``--echo-fd``)."""
     if fd is not None:
-        sys.stderr = Echo(sys.stderr, fd)  # type: ignore[assignment]
+        sys.stderr = Echo(sys.stderr, fd)
 
 
 def terminal_gone() -> None:

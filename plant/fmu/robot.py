@@ -11,7 +11,7 @@ mapped stops the run at once, naming the robot, the tick and both figures.
 from __future__ import annotations
 
 import math
-from typing import Any, Final, cast
+from typing import Any, Final
 
 from plant.fmu.host import Host, make_host
 from plant.fmu.mapping import ResolvedMap, describe_velocity, resolve
@@ -148,7 +148,7 @@ class FmuRobot:
         self.tick += 1
         after: State
         if self._plain_out:
-            after = cast(State, out)
+            after = out
         elif self.map.velocity is not None:
             after = self._convert(out)
         elif self.velocity_source == "commanded":

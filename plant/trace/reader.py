@@ -82,7 +82,7 @@ class _Frames:
 
     @property
     def pos(self) -> int:
-        return self._base + self._u.tell()
+        return int(self._base + self._u.tell())
 
     def seek(self, pos: int) -> None:
         self._u = self._at(pos)

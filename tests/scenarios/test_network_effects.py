@@ -83,6 +83,10 @@ def test_chapter_3_formation_error_grows_with_the_delay(tmp_path: Path) -> None:
     errors = [float(r["pattern_m_max_last_quarter_mean"]) for r in res["summary"]]
     assert all(b > a for a, b in itertools.pairwise(errors)), errors
     assert errors[0] < 0.01 and errors[-1] > 1.0
+    # (the README: one tick of delay leaves about 13 cm, growing linearly with the delay)
+    assert 0.12 < errors[1] < 0.14, errors
+    per_tick = [e / d for e, d in zip(errors[1:], (1, 2, 5, 10))]
+    assert max(per_tick) / min(per_tick) < 1.05, per_tick
     for f in ("results.csv", "summary.csv", "summary.md"):
         assert (tmp_path / "sweep" / f).stat().st_size > 100
     assert (tmp_path / "sweep" / "figures" / "curve_pattern_m_max_last_quarter.png").exists()

@@ -75,7 +75,12 @@ def compiled_extensions() -> list:
 
         with contextlib.redirect_stdout(said):
             exts = mypycify(
-                ["--explicit-package-bases", "--ignore-missing-imports", *COMPILED],
+                [
+                    "--explicit-package-bases",
+                    "--ignore-missing-imports",
+                    "--no-warn-unused-ignores",
+                    *COMPILED,
+                ],
                 opt_level="3",
                 group_name=GROUP,
             )

@@ -87,7 +87,7 @@ def on_a_pool(
     """The runs on a pool of worker processes; on Ctrl-C, each worker's run is stopped (a stop
     signal: a run in processes stops them in order), and what does not end is killed."""
     ctx = mp.get_context("spawn")
-    pool = ctx.Pool(workers, initializer=_leave_ctrl_c_to_the_sweep)
+    pool = ctx.Pool(workers, initializer=_start_worker)
     try:
         for i, res in pool.imap_unordered(_indexed, items):
             finished(i, res)
@@ -108,8 +108,13 @@ def on_a_pool(
     pool.join()
 
 
-def _leave_ctrl_c_to_the_sweep() -> None:
-    """A pool worker does not take a terminal's Ctrl-C: the sweep stops its workers itself."""
+def _start_worker() -> None:
+    """A pool worker chooses its message path as every entry point does (before the packages:
+    compiled modules whose sources changed are not used), and leaves a terminal's Ctrl-C to
+    the sweep, which stops its workers itself."""
+    from formation.message_path import choose
+
+    choose()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 

@@ -34,8 +34,8 @@ def sweep_rate(runs: int, duration: float, workers: int, cluster: str | None) ->
             None,
             Path(tmp) / "sweep",
             [f"time.duration_s={duration}"],
-            workers=workers,
-            cluster=cluster,
+            where=cluster if cluster is not None else workers,
+            progress=False,
         )
         return runs / (time.perf_counter() - t0)
 

@@ -37,8 +37,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             out,
             args.overrides,
             args.layout,
-            args.workers,
-            cluster=args.cluster,
+            args.cluster if args.cluster is not None else args.workers,
         )
     except SweepInterrupted as exc:
         say(

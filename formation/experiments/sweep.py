@@ -120,12 +120,13 @@ def run_sweep(
     out: Path,
     base_overrides: Sequence[str] = (),
     layout: str = "inprocess",
-    workers: int | None = None,
-    cluster: str | None = None,
+    where: int | str | None = None,
+    progress: bool = True,
 ) -> dict[str, Any]:
-    """Run the sweep (on this machine's cores, or on the dask cluster at ``cluster``, which may
-    be ``local:N``); returns {"rows": per-run rows, "summary": per-point rows}. Its progress
-    line shows where stderr is a terminal."""
+    """Run the sweep where ``where`` says: on this machine's cores (None: all of them, one for
+    the processes layout), on that many workers here (a number), or on the dask cluster at that
+    address (``tcp://...``, or ``local:N`` to start one); returns {"rows": per-run rows,
+    "summary": per-point rows}."""
     grid = parse_grid(grid_items)
     pts = points(grid, seeds)
     _check_points(scenario_arg, pts, seeds, base_overrides)
@@ -133,7 +134,6 @@ def run_sweep(
     jobs, results, todo = _jobs(scenario_arg, pts, out, base_overrides, layout)
     t0 = time.monotonic()
     done = len(jobs) - len(todo)
-    progress = sys.stderr.isatty()
 
     def finished(i: int, res: dict[str, Any]) -> None:
         nonlocal done
@@ -149,7 +149,7 @@ def run_sweep(
             progress_line(done, len(jobs), t0)
 
     try:
-        _execute(jobs, todo, out, finished, workers, cluster)
+        _execute(jobs, todo, out, finished, where)
     except KeyboardInterrupt:
         raise SweepInterrupted(done, len(jobs), out) from None
     if progress:
@@ -216,27 +216,26 @@ def _execute(
     todo: Sequence[int],
     out: Path,
     finished: Callable[[int, dict[str, Any]], None],
-    workers: int | None,
-    cluster: str | None,
+    where: int | str | None,
 ) -> None:
     """Run the jobs ``todo`` on the cluster, on a pool of ``workers``, or here one by one."""
     from scenarios import load_scenario
 
-    if cluster is not None:
+    if isinstance(where, str):
         resolved = [  # (for workers that cannot see the scenario's file)
             json.dumps(load_scenario(jobs[i].scenario, jobs[i].overrides).to_dict()) for i in todo
         ]
         run_on_cluster(
             [absolute(jobs[i]) for i in todo],
             resolved,
-            cluster,
+            where,
             out,
             run_one_safely,
             lambda j, res: finished(todo[j], res),
         )
         return
     processes = bool(jobs) and jobs[0].layout == "processes"
-    workers = workers or (1 if processes else max(1, os.cpu_count() or 1))
+    workers = where or (1 if processes else max(1, os.cpu_count() or 1))
     if workers == 1:  # (here: a Ctrl-C stops the run in progress as it stops any run)
         for i in todo:
             finished(i, run_one_safely(jobs[i]))

@@ -83,7 +83,7 @@ def test_a_failing_run_is_one_failed_row_and_the_others_go_on(
         None,
         tmp_path / "sweep",
         ["time.duration_s=1", "run.tick_timeout_s=1"],
-        cluster="local:2",
+        where="local:2",
     )
     status = {r["controller.alpha"]: r["status"] for r in res["rows"]}
     assert status == {"1": "ok", "1e308": "aborted"}, status
@@ -116,7 +116,7 @@ def test_a_worker_killed_mid_sweep_is_replaced_and_the_sweep_completes(
             2,
             out,
             ["time.duration_s=4"],
-            cluster=cluster.scheduler_address,
+            where=cluster.scheduler_address,
         )
         killer.join()
         assert pids[0] not in client.run(os.getpid).values()  # (the nanny started another)

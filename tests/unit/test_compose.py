@@ -3,13 +3,14 @@ test_compose_up.py runs it)."""
 
 from __future__ import annotations
 
-import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
+import yaml
 
 from formation.deploy.compose import compose_files
 from scenarios import load_scenario
@@ -53,28 +54,19 @@ def test_compose_file_passes_the_compose_spec_schema(tmp_path: Path) -> None:
         assert out.returncode == 0, out.stdout + out.stderr
 
 
+def _services(text: str) -> dict[str, dict[str, Any]]:
+    """A generated compose file's services, as compose reads them."""
+    return dict(yaml.safe_load(text)["services"])
+
+
 def test_one_service_per_role_differing_only_in_command() -> None:
     s = load_scenario("ch2_five")
     text = compose_files(s, "ch2_five")[0]
-    body = text.split("\nservices:\n", 1)[1]
-    services = [
-        ln.strip()[:-1]
-        for ln in body.splitlines()
-        if ln.startswith("  ") and not ln.startswith("   ") and ln.strip().endswith(":")
-    ]
-    assert services == [
-        "router",
-        "plant",
-        *[f"agent-{r.lower()}" for r in s.ids],
-    ]  # ch2 has no reference
-    assert text.count("<<: *formation") == len(s.ids) + 1
+    services = _services(text)
+    assert list(services) == ["router", "plant", *[f"agent-{r.lower()}" for r in s.ids]]
+    others = [{k: v for k, v in b.items() if k != "command"} for n, b in services.items()]
+    assert all(o == others[1] for o in others[1:])  # (ch2 has no reference)
     assert "mass_kg" not in text and "L_d_m" not in text  # the scenario file stays the one source
-
-
-def _services(text: str) -> dict[str, str]:
-    """Each service's block of a generated compose file, by name."""
-    body = text.split("\nservices:\n", 1)[1]
-    return {b.split(":", 1)[0].strip(): b for b in re.split(r"\n  (?=\S)", "\n" + body) if b}
 
 
 def test_a_planned_kill_is_survived_inside_the_container() -> None:
@@ -85,17 +77,20 @@ def test_a_planned_kill_is_survived_inside_the_container() -> None:
     text = compose_files(load_scenario("ch3_consensus", [kill]), "ch3_consensus", [kill])[0]
     services = _services(text)
     # restarted or held for good, the agent's supervisor does it: the container outlives the kill
-    assert [n for n, b in services.items() if "--restart-planned" in b] == ["agent-r3", "agent-r5"]
-    assert "restart:" not in text
+    planned = [n for n, b in services.items() if "--restart-planned" in b["command"]]
+    assert planned == ["agent-r3", "agent-r5"]
+    assert not any("restart" in b for b in services.values())
 
 
 def test_the_image_is_built_once_and_the_router_is_awaited() -> None:
-    text = compose_files(load_scenario("ch3_consensus"), "ch3_consensus")[0]
-    services = _services(text)
-    assert [n for n, b in services.items() if "build:" in b] == ["router"]
-    assert "healthcheck:" in services["router"]
-    assert text.count("condition: service_healthy") == 1  # in the anchor every other service uses
-    assert all("<<: *formation" in b for n, b in services.items() if n != "router")
+    services = _services(compose_files(load_scenario("ch3_consensus"), "ch3_consensus")[0])
+    assert [n for n, b in services.items() if "build" in b] == ["router"]
+    assert "healthcheck" in services["router"]
+    assert all(
+        b["depends_on"] == {"router": {"condition": "service_healthy"}}
+        for n, b in services.items()
+        if n != "router"
+    )
 
 
 def test_remote_robots_get_a_file_of_their_own() -> None:
@@ -113,13 +108,27 @@ def test_remote_robots_get_a_file_of_their_own() -> None:
         "agent-r5",
     }
     assert set(there) == {"agent-r4", "agent-r6"}
-    assert "${FORMATION_ROUTER_PORT:-7447}:7447" in here["router"]  # published for the other host
+    assert here["router"]["ports"] == ["${FORMATION_ROUTER_PORT:-7447}:7447"]  # for the other host
     assert all(
-        "tcp/${FORMATION_ROUTER:?" in b and "restart: on-failure" in b for b in there.values()
+        any(a.startswith("tcp/${FORMATION_ROUTER:?") for a in b["command"])
+        and b["restart"] == "on-failure"
+        for b in there.values()
     )
-    assert [n for n, b in there.items() if "build:" in b] == ["agent-r4"]
-    assert all("time.duration_s=5" in b for b in there.values())
+    assert [n for n, b in there.items() if "build" in b] == ["agent-r4"]
+    assert all("time.duration_s=5" in b["command"] for b in there.values())
     assert compose_files(s, "ch3_consensus")[1] is None
+
+
+def test_host_paths_that_yaml_would_misread_stay_one_string(tmp_path: Path) -> None:
+    """A scenario's folder whose name holds ": " and " #" (a comment and a mapping to a YAML
+    written as text) is mounted as it is: the file reads back with that path."""
+    folder = tmp_path / "my: runs #2"
+    folder.mkdir()
+    scenario = folder / "mine.toml"
+    scenario.write_text((ROOT / "scenarios" / "ch3_consensus.toml").read_text())
+    text = compose_files(load_scenario(scenario), str(scenario))[0]
+    volumes = _services(text)["plant"]["volumes"]
+    assert f"{folder}:/scenario:ro" in volumes
 
 
 def test_an_unknown_remote_robot_is_refused(

@@ -60,6 +60,11 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_false",
         help="only the links given by --connect/--listen",
     )
+    _add_security_arguments(g)
+
+
+def _add_security_arguments(g: argparse._ArgumentGroup) -> None:
+    """Credentials, access rules and TLS."""
     g.add_argument(
         "--user", default=os.environ.get("FORMATION_ZENOH_USER"), help="zenoh user (usrpwd auth)"
     )

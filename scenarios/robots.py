@@ -69,6 +69,56 @@ def read_robots(c: Checker, top: Mapping[str, Any], base: Path | None = None) ->
     return robots
 
 
+def _robot_id(c: Checker, r: Mapping[str, Any], listed: str) -> str:
+    """A robot's id, checked: not empty, not another role's name, a key segment and file name
+    (named at ``listed``, robots[i], where it cannot be a key)."""
+    rid = c.string(r.get("id"), f"{listed}.id")
+    if r.get("id") == "":
+        c.add(
+            f"{listed}.id",
+            "is empty: ids are zenoh key segments and file names: use 1 to 32 of A-Z, a-z, 0-9, "
+            "'_' and '-'",
+        )
+    if rid in RESERVED_IDS:
+        c.add(f"robots.{rid}.id", "must not be 'reference' or 'plant' (the other roles' names)")
+    elif rid and not SAFE_ID.fullmatch(rid):
+        shown = rid.encode("unicode_escape").decode("ascii")  # (what cannot be seen, shown)
+        c.add(
+            f"{listed}.id",
+            f"'{shown}': ids are zenoh key segments and file names: use 1 to 32 of A-Z, a-z, "
+            "0-9, '_' and '-'",
+        )
+    return rid
+
+
+def _fmu(
+    c: Checker,
+    r: Mapping[str, Any],
+    merged: Mapping[str, Any],
+    path: str,
+    model: Model,
+    backend: Backend,
+    params: Mapping[str, float],
+    base: Path | None,
+) -> tuple[str, Any]:
+    """A robot's FMU (a path relative to the scenario's file made absolute) and its mapping,
+    checked as far as it can be without the FMU (None where it has problems)."""
+    fmu = c.string(merged.get("fmu"), f"{path}.fmu", default=f"builtin:{model}")
+    if fmu and not fmu.startswith("builtin:") and base is not None:
+        fmu = str(base / Path(fmu).expanduser())  # (an absolute path stays as it is)
+    fmu_map = merged.get("fmu_map")
+    if backend == "fmu" and fmu_map is not None:
+        _, problems = read_fmu_map(fmu_map, f"{path}.fmu_map", model, params)
+        for problem in problems:
+            key, _, message = problem.partition(": ")
+            c.add(key, message)
+        if problems:
+            fmu_map = None
+    if backend != "fmu" and "fmu" in r:
+        c.add(f"{path}.fmu", "is given but the backend is not 'fmu'")
+    return fmu, fmu_map
+
+
 def _robot(
     c: Checker,
     raw: Any,
@@ -79,25 +129,9 @@ def _robot(
     top_keys: frozenset[str] = frozenset(),
 ) -> RobotSpec:
     r = c.table(raw, path, ROBOT_KEYS | ALL_MODEL_PARAMS)
-    rid = c.string(r.get("id"), f"{path}.id")
-    listed = path  # robots[i]: where an id that cannot be a key is named
-    if r.get("id") == "":
-        c.add(
-            f"{listed}.id",
-            "is empty: ids are zenoh key segments and file names: use 1 to 32 of A-Z, a-z, 0-9, "
-            "'_' and '-'",
-        )
+    rid = _robot_id(c, r, path)
     if rid:
         path = f"robots.{rid}"
-        if rid in RESERVED_IDS:
-            c.add(f"{path}.id", "must not be 'reference' or 'plant' (the other roles' names)")
-        elif not SAFE_ID.fullmatch(rid):
-            shown = rid.encode("unicode_escape").decode("ascii")  # (what cannot be seen, shown)
-            c.add(
-                f"{listed}.id",
-                f"'{shown}': ids are zenoh key segments and file names: use 1 to 32 of A-Z, a-z, "
-                "0-9, '_' and '-'",
-            )
     merged = {**defaults, **r}
     model = cast(  # (one of them: checked)
         Model,
@@ -139,19 +173,7 @@ def _robot(
         base,
         inherited=frozenset(controller) - frozenset(own_controller),
     )
-    fmu = c.string(merged.get("fmu"), f"{path}.fmu", default=f"builtin:{model}")
-    if fmu and not fmu.startswith("builtin:") and base is not None:
-        fmu = str(base / Path(fmu).expanduser())  # (an absolute path stays as it is)
-    fmu_map = merged.get("fmu_map")
-    if backend == "fmu" and fmu_map is not None:
-        _, problems = read_fmu_map(fmu_map, f"{path}.fmu_map", model, params)
-        for problem in problems:
-            key, _, message = problem.partition(": ")
-            c.add(key, message)
-        if problems:
-            fmu_map = None
-    if backend != "fmu" and "fmu" in r:
-        c.add(f"{path}.fmu", "is given but the backend is not 'fmu'")
+    fmu, fmu_map = _fmu(c, r, merged, path, model, backend, params, base)
     return RobotSpec(
         rid,
         (initial[0], initial[1], initial[2]),

@@ -87,24 +87,37 @@ class Echo:
 
     def __init__(self, log: Any, echo_fd: int) -> None:
         self.log = log
+        self._line = ""  # the echo's text not yet written: a line is written whole, at once
         try:
             self.echo: Any = os.fdopen(echo_fd, "w", buffering=1, closefd=True)
         except OSError:
             self.echo = None
 
     def write(self, text: str) -> int:
-        if self.echo is not None:  # first: a log on a full disk must not silence the terminal
-            try:
-                self.echo.write(text)
-                self.echo.flush()
-            except (OSError, ValueError):
-                self.echo = None
+        # first: a log on a full disk must not silence the terminal; a line (or a progress
+        # line's redraw) goes out in one write, so that the other processes writing to the same
+        # terminal do not cut into it
+        self._line += text
+        end = max(self._line.rfind("\n"), self._line.rfind("\r"))
+        if end >= 0:
+            self._echo(self._line[: end + 1])
+            self._line = self._line[end + 1 :]
         try:
             return int(self.log.write(text))
         except (OSError, ValueError):
             return len(text)
 
+    def _echo(self, text: str) -> None:
+        if self.echo is not None and text:
+            try:
+                self.echo.write(text)
+                self.echo.flush()
+            except (OSError, ValueError):
+                self.echo = None
+
     def flush(self) -> None:
+        self._echo(self._line)
+        self._line = ""
         try:
             self.log.flush()
         except (OSError, ValueError):

@@ -52,8 +52,18 @@ class RunLayout:
 
 
 def layout_of(trace: Any) -> RunLayout:
-    """The layout of a loaded trace (``plant.trace.Trace``: its header's scenario and robots)."""
-    return RunLayout.of({"scenario": trace.scenario, "robots": list(trace.robots)})
+    """The layout of a loaded trace (``plant.trace.Trace``: its header's scenario and robots),
+    read once for the trace last asked about (a summary and its figures ask many times)."""
+    header = trace.header
+    last = _LAST.get("layout")
+    if last is not None and last[0] is header:
+        return last[1]
+    layout = RunLayout.of({"scenario": trace.scenario, "robots": list(trace.robots)})
+    _LAST["layout"] = (header, layout)
+    return layout
+
+
+_LAST: dict[str, tuple[Any, RunLayout]] = {}
 
 
 def pattern_offsets(scenario: Scenario, robots: Sequence[str]) -> list[list[float]] | None:

@@ -14,8 +14,9 @@ from agents.contract import (
     RobotState,
     Stateless,
 )
-from agents.node import AgentNode, build_law
+from agents.node import AgentNode
 from agents.reference import ReferenceGenerator, ReferenceNode
+from agents.running_law import build_law
 
 __all__ = [
     "AgentNode",

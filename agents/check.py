@@ -208,7 +208,7 @@ def start_observation(scenario: Scenario, robot_id: str) -> Observation:
 def check_scenario_laws(scenario: Scenario) -> list[str]:
     """Every robot's law, built as the scenario asks, checked on its start observation
     (``check_controller``): the problems, each naming the robot and the law."""
-    from agents.node import build_law
+    from agents.running_law import build_law
 
     problems = []
     for r in scenario.robots:

@@ -18,56 +18,24 @@ import logging
 import os
 import signal
 import time
-import traceback
 from collections.abc import Callable
-from pathlib import Path
-from typing import Any, Final
 
 from agents.contract import NeighbourState, Observation, ReferenceMotion, ReferenceState, RobotState
+from agents.inputs import Inputs
 from agents.reference import ReferenceGenerator
-from bus.inbox import Inbox, newest_usable
-from bus.links import PERFECT, Link, in_range, input_streams, links_for
+from agents.running_law import LawFailed, RunningLaw, robot_state
+from bus.links import Link, input_streams, links_for
 from bus.messages import Command, Control, Measurement, Reference, Shared
 from bus.node import NodeBase
 from bus.transport import Transport
-from scenarios.controllers import law_directory, resolve_entry_point
-from scenarios.schema import Scenario, is_down
+from scenarios.schema import Scenario
 
-OWN_HISTORY_TICKS: Final = (
-    10_000  # own measurements kept (own-via-network, range): beyond any delay
-)
 log = logging.getLogger("formation.agent")
-
-
-def where_it_raised(exc: BaseException) -> str:
-    """The last frame of an exception's traceback, as ``(file.py, line 12, in update)``."""
-    frames = traceback.extract_tb(exc.__traceback__)
-    if not frames:
-        return ""
-    f = frames[-1]
-    return f" ({Path(f.filename).name}, line {f.lineno}, in {f.name})"
 
 
 def _kill_this_process() -> None:
     """The fault plan's kill of a controller process: SIGKILL, no clean-up, as a crash."""
     os.kill(os.getpid(), signal.SIGKILL)
-
-
-def _state(s: tuple[Any, ...]) -> RobotState:
-    """A message's five numbers (the codec checked them) as the law reads them."""
-    return RobotState(s[0], s[1], s[2], s[3], s[4])
-
-
-def _reference(msg: Reference, sent: int) -> ReferenceState:
-    """A reference message (seven numbers), sent at tick ``sent``, as the law reads it."""
-    s = msg.state
-    return ReferenceState(s[0], s[1], s[2], s[3], s[4], s[5], s[6], sent)
-
-
-def build_law(scenario: Scenario, robot_id: str) -> Any:
-    """The controller of one robot, as the scenario names it."""
-    cls = resolve_entry_point(scenario.robot(robot_id).controller.law, law_directory(scenario))
-    return cls.build(scenario, robot_id)
 
 
 class AgentNode(NodeBase):
@@ -86,7 +54,7 @@ class AgentNode(NodeBase):
         scenario = scenario.agent_view()  # no true mass, inertia, friction or disturbance
         self.scenario = scenario
         self.robot_id = robot_id
-        self.law = build_law(scenario, robot_id)
+        self.law = RunningLaw(scenario, robot_id)
         self.neighbours = scenario.neighbours[robot_id]
         self.pinned = scenario.is_pinned(robot_id)
         self.plan: ReferenceGenerator | None = None
@@ -94,30 +62,19 @@ class AgentNode(NodeBase):
             self.plan = ReferenceGenerator(
                 scenario.reference, scenario.time.dt_s, scenario.time.substeps
             )
-        net = scenario.network
         if links is None:
+            net = scenario.network
             streams = input_streams(self.neighbours, self.pinned, net)
             links = links_for(robot_id, streams, scenario.seed, net, scenario.link_cuts())
-        self.shared_in: Inbox[NeighbourState] = Inbox(self.neighbours, links)
-        self.reference_in: Inbox[Reference] = Inbox(["reference"] if self.pinned else [], links)
-        self._own_link = links.get("measurement", PERFECT)
-        self._exact = net.missing == "drop"
-        self._range = net.range_m
-        self._own_via_network = net.own_via_network
-        self._own: dict[int, Measurement] = {}  # own measurements, for own-via-network and range
+        self.inputs = Inputs(scenario, robot_id, links)
+        self.shared_in = self.inputs.shared_in
+        self.reference_in = self.inputs.reference_in
         self.k = 0
         self.dt = scenario.time.dt_s
         self._meas: Measurement | None = None
         self._have = 0  # inputs of tick k in so far (the measurement, neighbours, the reference)
-        self._state = RobotState(
-            0.0, 0.0, 0.0, 0.0, 0.0
-        )  # the last measurement, as the law reads it
-        self._law_state: Any = None
         self._ready_sent = False
-        # planned controller outages: a neighbour that is down is not waited for (its last
-        # shared state is held, or its term dropped, as for a lost message); this process may
-        # itself be a restarted one, whose first tick is one of its robot's restart ticks
-        self._outages = [o for o in scenario.outages() if o.robot in self.neighbours]
+        # this process may be a restarted one, whose first tick is one of its robot's restart ticks
         self._start_ticks = frozenset(scenario.start_ticks(robot_id))
         if scenario.outages():
             self.targets = frozenset(self.neighbours)
@@ -184,7 +141,7 @@ class AgentNode(NodeBase):
             since = self._waiting_since
             if since is not None and now_s >= since + self._report_after_s:
                 self._waiting_since = None  # (once a tick)
-                self.send_report({"waiting": {"tick": self.k, "for": self._missing(self.k)}})
+                self.send_report({"waiting": {"tick": self.k, "for": self.inputs.missing(self.k)}})
             return
         if now_s < self._start_deadline:
             return
@@ -227,31 +184,25 @@ class AgentNode(NodeBase):
                 return
             self._unexpected(key, f"measurement for {robot} tick {tick}")
             return
-        own = _state(msg.state)
+        own = robot_state(msg.state)
         try:
-            if not self._started:  # the law starts from the robot's state now (fresh state)
-                self._law_state = self.law.init_state(own)
-            extra = self.law.shared(self._law_state, own)
-        except Exception as exc:  # noqa: BLE001 - a user's law: whatever it raises ends the run
-            self._law_failed(tick, "init_state" if not self._started else "shared", exc)
+            extra = self.law.shared(own, tick)  # (the first: the law starts from this state)
+        except LawFailed as exc:
+            self._law_failed(exc)
             return
         self._started = True
         self._meas = msg
         self._measured = own
         self._waiting_since = self._clock()
-        if self._own_via_network or self._range is not None:
-            self._own[tick] = msg
-            for s in [s for s in self._own if s < tick - OWN_HISTORY_TICKS]:
-                del self._own[s]
+        self.inputs.measured(msg)
         self._pub_shared.put(self.send(Shared(self.robot_id, tick, msg.state, extra)))
         self._arrived(tick)
 
     def _join_at(self, k: int) -> None:
         """Start at tick ``k`` (a restart): what came earlier is not this process's business."""
         self.k = k
-        self.shared_in.forget_before(k)
-        self.reference_in.forget_before(k)
-        self._count_early(k)
+        self.inputs.forget_before(k)
+        self._have = self.inputs.early(k)
 
     def _last_allowed(self, tick: int) -> int | None:
         """The newest sending tick an input may have now (a neighbour may be a tick ahead);
@@ -262,7 +213,7 @@ class AgentNode(NodeBase):
 
     def _on_shared(self, msg: Shared) -> None:
         j, tick = msg.robot, msg.tick
-        nb = NeighbourState(_state(msg.state), tick, msg.extra)
+        nb = NeighbourState(robot_state(msg.state), tick, msg.extra)
         if self.free:
             self.shared_in.keep_newest(j, tick, nb)
             return
@@ -317,88 +268,35 @@ class AgentNode(NodeBase):
         self.reject(key, "forged", what, warn=False)
         self.send_report({"alarm": {"kind": "forged", "key": key, "text": what}})
 
-    def _law_failed(self, k: int, call: str, exc: Exception) -> None:
+    def _law_failed(self, failed: LawFailed) -> None:
         """The law raised: its traceback to this process's log, one line to the plant (which
         ends the run with it); this controller acts no more."""
-        law = self.scenario.robot(self.robot_id).controller.law
-        what = (
-            f"robot {self.robot_id}: its law {law} raised {type(exc).__name__} at tick {k} in "
-            f"{call}: {exc}{where_it_raised(exc)}"
-        )
-        log.error("%s", what, exc_info=exc)
+        what = failed.text
+        log.error("%s", what, exc_info=failed.cause)
         self.error = what
         self._broken = True
         self._waiting_since = None
-        self.send_report({"alarm": {"kind": "law", "tick": k, "text": what}})
+        self.send_report({"alarm": {"kind": "law", "tick": failed.tick, "text": what}})
 
-    def _missing(self, k: int) -> list[str]:
-        """The inputs tick k still waits for: neighbours (their shared state), the reference."""
-        out = [
-            j
-            for j in self.neighbours
-            if not self.shared_in.holds(j, k)
-            and not (self._outages and is_down(self._outages, j, k))
-        ]
-        if self.pinned and not self.reference_in.holds("reference", k):
-            out.append("reference")
-        return out
-
-    # --- the tick --------------------------------------------------------------------
     def _arrived(self, tick: int) -> None:
         """One input of ``tick`` is in (those of the next tick are counted when it starts)."""
         if tick == self.k:
             self._have += 1
-            if self._have >= self._inputs(tick):
+            if self._have >= self.inputs.expected(tick):
                 self._advance()
-
-    def _inputs(self, k: int) -> int:
-        """How many inputs tick k waits for: the measurement, the reference if pinned, and the
-        neighbours whose controller is up."""
-        n = 1 + int(self.pinned) + len(self.neighbours)
-        if self._outages:
-            n -= sum(1 for j in self.neighbours if is_down(self._outages, j, k))
-        return n
-
-    def _count_early(self, k: int) -> None:
-        """Count the inputs of tick ``k`` that came before it began (a neighbour a tick ahead)."""
-        self._have = sum(1 for j in self.neighbours if self.shared_in.holds(j, k))
-        if self.pinned and self.reference_in.holds("reference", k):
-            self._have += 1
 
     def _advance(self) -> None:
         """Act on tick k: every input it waits for is in."""
         k = self.k
         if self._meas is None:
             return
-        neighbours: dict[str, NeighbourState] = {}
-        for j in self.neighbours:
-            if self._range is not None:  # out of range at the sending tick: never delivered
-                self.shared_in.discard(j, self._out_of_range)
-            got = self.shared_in.newest(j, k, self._exact)
-            if got is not None:
-                neighbours[j] = got[1]
-        reference = None
-        if self.pinned:
-            got_r = self.reference_in.newest("reference", k, self._exact)
-            if got_r is not None:
-                reference = _reference(got_r[1], got_r[0])
-        own = self._measured
-        if self._own_via_network:
-            got_o = newest_usable(self._own, self._own_link, k, self._exact)
-            # before the first one arrives, the robot knows where it started (constant history)
-            own = _state(got_o[1].state if got_o is not None else min(self._own.items())[1].state)
+        own, neighbours, reference = self.inputs.of_tick(k, self._measured)
         self._waiting_since = None
         if not self._act(k, own, neighbours, reference):
             return
         self._meas = None
         self.k = k + 1
-        self._count_early(k + 1)
-
-    def _out_of_range(self, s: int, nb: NeighbourState) -> bool:
-        own = self._own.get(s)
-        return own is not None and not in_range(
-            self._range, own.state, (nb.state.x_m, nb.state.y_m)
-        )
+        self._have = self.inputs.early(k + 1)
 
     def _act(
         self,
@@ -415,14 +313,11 @@ class AgentNode(NodeBase):
             motion = ReferenceMotion(p[2], p[3], p[4], p[5], p[6], k)
         obs = Observation(k, k * self.dt, own, neighbours, reference, motion)
         try:
-            self._law_state, out = self.law.update(self._law_state, obs)
-            telemetry = (
-                out.telemetry if extra_telemetry is None else {**out.telemetry, **extra_telemetry}
-            )
-            command = Command(self.robot_id, k, out.command, telemetry)
-        except Exception as exc:  # noqa: BLE001 - a user's law: whatever it raises ends the run
-            self._law_failed(k, "update", exc)
+            u, telemetry = self.law.update(obs, extra_telemetry)
+        except LawFailed as exc:
+            self._law_failed(exc)
             return False
+        command = Command(self.robot_id, k, u, telemetry)
         self._pub_command.put(self.send(command))
         return True
 
@@ -437,26 +332,14 @@ class AgentNode(NodeBase):
             return
         if self._broken:
             return
-        own = _state(msg.state)
+        own = robot_state(msg.state)
         try:
-            if not self._started:
-                self._law_state = self.law.init_state(own)
-            extra = self.law.shared(self._law_state, own)
-        except Exception as exc:  # noqa: BLE001 - a user's law: whatever it raises ends the run
-            self._law_failed(k, "init_state" if not self._started else "shared", exc)
+            extra = self.law.shared(own, k)
+        except LawFailed as exc:
+            self._law_failed(exc)
             return
         self._started = True
         self.k = k
         self._pub_shared.put(self.send(Shared(self.robot_id, k, msg.state, extra)))
-        neighbours = {}
-        for j in self.neighbours:
-            got = self.shared_in.kept(j)
-            if got is not None:
-                neighbours[j] = got[1]
-        ages = {f"age_{j}": float(k - nb.stamp_tick) for j, nb in neighbours.items()}
-        reference = None
-        got_r = self.reference_in.kept("reference") if self.pinned else None
-        if got_r is not None:
-            reference = _reference(got_r[1], got_r[0])
-            ages["age_reference"] = float(k - got_r[0])
+        neighbours, reference, ages = self.inputs.newest(k)
         self._act(k, own, neighbours, reference, ages)

@@ -30,7 +30,8 @@ class ReferenceGenerator:
         self.dt_s = dt_s
         self.substeps = substeps
         self._k = 0  # the tick of _pose
-        self._pose: tuple[float, ...] = tuple(float(x) for x in spec.initial)
+        x0, y0, th0 = (float(x) for x in spec.initial)
+        self._pose: tuple[float, float, float] = (x0, y0, th0)
         self._base = 0  # the tick of _ahead[0]
         self._ahead: list[tuple[float, float, float, float, float, float, float]] = []
 
@@ -55,7 +56,7 @@ class ReferenceGenerator:
             if self._k >= k:
                 t = self._k * dt
                 ahead.append((x, y, th, v.value(t), w.value(t), v.derivative(t), w.derivative(t)))
-            self._pose = rk4_unicycle(x, y, th, d, self._k * dt, dt, self.substeps, v, w)
+            self._pose = rk4_unicycle(self._pose, d, self._k * dt, dt, self.substeps, v, w)
             self._k += 1
         self._base = k
         self._ahead = ahead

@@ -129,7 +129,7 @@ def choose(env: Mapping[str, str] | None = None) -> str:
     env = os.environ if env is None else env
     if _chosen is not None:
         return _chosen
-    # the FMU host a plant starts is an entry point too (plant/fmu/host.py runs this module)
+    # the FMU host a plant starts is an entry point too (plant/fmu/host.py starts this module)
     os.environ.setdefault(FMU_HOST_ENV, "formation.run.fmu_host")
     # numpy's OpenBLAS starts a pool of threads that spin for a while on the run's cores; no
     # process of a run does linear algebra that a pool would speed up

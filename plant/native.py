@@ -30,7 +30,7 @@ class KinematicRobot:
         v, w = u
         self._v.level, self._w.level = v, w
         self.x, self.y, self.theta = rk4_unicycle(
-            self.x, self.y, self.theta, self.d_m, t0, h, self.substeps, self._v, self._w
+            (self.x, self.y, self.theta), self.d_m, t0, h, self.substeps, self._v, self._w
         )
         self.v, self.w = v, w
 

@@ -43,9 +43,7 @@ def integrate(f: Derivative, t0: float, x: State, h: float, substeps: int) -> St
 
 
 def rk4_unicycle(
-    x: float,
-    y: float,
-    th: float,
+    pose: tuple[float, float, float],
     d: float,
     t0: float,
     h: float,
@@ -53,11 +51,13 @@ def rk4_unicycle(
     v_of_t: Profile,
     w_of_t: Profile,
 ) -> tuple[float, float, float]:
-    """RK4 of the front-point unicycle (2.2) over [t0, t0 + h], inputs as functions of time.
+    """RK4 of the front-point unicycle (2.2) from ``pose`` (x, y, theta) over [t0, t0 + h],
+    inputs as functions of time.
 
     The same arithmetic as ``integrate`` on ``(x, y, theta)``, on plain floats: the plant (its
     commands held: ``Held``) and the reference (its velocity profiles) both step with it.
     """
+    x, y, th = pose
     step = h / substeps
     half = 0.5 * step
     sixth = step / 6.0

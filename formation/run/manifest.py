@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from formation.files import write_atomic
-from plant.node import PlantNode, RunStatus
+from plant.node import PlantNode
+from plant.session import RunStatus
 from plant.trace import STATE_FIELDS, TRACE_FILE
 from primitives.errors import OutputError, ScenarioError
 from scenarios.schema import Scenario

@@ -4,7 +4,8 @@ process that hosts FMUs apart from the plant (``host``), the check of a mapping 
 moves (``motion``), the project's own FMUs (``builtin``) and ``formation fmu inspect``
 (``inspect``). docs/fmus.md tells how to map an FMU."""
 
-from plant.fmu.host import ISOLATION_ENV, FmuHost, LocalHost, make_host
+from plant.fmu.host import ISOLATION_ENV, LocalHost
+from plant.fmu.isolated import FmuHost, make_host
 from plant.fmu.mapping import ResolvedMap, describe_velocity, fmu_path, resolve
 from plant.fmu.robot import FmuRobot, MotionGuard
 

@@ -324,7 +324,7 @@ class _Hosts:
         self.host: Any = None
 
     def __call__(self) -> Host:
-        from plant.fmu.host import make_host
+        from plant.fmu.isolated import make_host
 
         if self.host is not None and getattr(self.host, "failed", None) is not None:
             self.close()

@@ -13,7 +13,8 @@ from __future__ import annotations
 import math
 from typing import Any, Final
 
-from plant.fmu.host import Host, make_host
+from plant.fmu.host import Host
+from plant.fmu.isolated import make_host
 from plant.fmu.mapping import ResolvedMap, describe_velocity, resolve
 from primitives.errors import PlantError, ScenarioError
 from primitives.geometry import wrap_angle

@@ -23,7 +23,7 @@ D = 0.2
 
 
 def moved(s: RobotState, v: float, w: float, h: float) -> RobotState:
-    x, y, th = rk4_unicycle(s.x_m, s.y_m, s.theta_rad, D, 0.0, h, 20, Held(v), Held(w))
+    x, y, th = rk4_unicycle((s.x_m, s.y_m, s.theta_rad), D, 0.0, h, 20, Held(v), Held(w))
     return RobotState(x, y, th, v, w)
 
 

@@ -78,7 +78,7 @@ def test_the_plan_is_the_one_step_at_a_time_integration_bit_for_bit() -> None:
     for k in range(3 * gen.CHUNK + 5):  # (CHUNK read on the instance)
         t = k * dt
         assert gen.state(k) == (x, y, th, v.value(t), w.value(t), v.derivative(t), w.derivative(t))
-        x, y, th = rk4_unicycle(x, y, th, 0.2, t, dt, substeps, v, w)
+        x, y, th = rk4_unicycle((x, y, th), 0.2, t, dt, substeps, v, w)
     with pytest.raises(ValueError, match="after tick"):
         gen.state(0)
 
@@ -90,6 +90,6 @@ def test_a_held_input_is_its_level_at_every_time() -> None:
     assert h.value(0.0) == -1.25
     # a held command integrates as the constant profile of the same value does, bit for bit
     c = Profile("constant", {"value": -1.25})
-    assert rk4_unicycle(0.1, 0.2, 0.3, 0.2, 0.0, 0.01, 3, h, h) == rk4_unicycle(
-        0.1, 0.2, 0.3, 0.2, 0.0, 0.01, 3, c, c
+    assert rk4_unicycle((0.1, 0.2, 0.3), 0.2, 0.0, 0.01, 3, h, h) == rk4_unicycle(
+        (0.1, 0.2, 0.3), 0.2, 0.0, 0.01, 3, c, c
     )

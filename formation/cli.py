@@ -37,7 +37,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from formation.run.progress import Progress
     from scenarios import load_scenario
 
-    scenario = load_scenario(args.scenario, args.overrides)
+    paced = (
+        []
+        if args.realtime is None
+        else ["run.clock=paced", f"run.realtime_factor={args.realtime!r}"]
+    )
+    scenario = load_scenario(args.scenario, [*args.overrides, *paced])
     for n in scenario.notes:
         print(f"note: {n}", file=sys.stderr)
     if args.tls is not None:
@@ -112,7 +117,8 @@ def _run_and_report(
             with signals_interrupt():
                 result = run_inprocess(scenario, run_dir, progress=progress, run_id=run_id)
         except KeyboardInterrupt as exc:
-            from formation.run.manifest import RunResult, read_manifest
+            from formation.files import read_manifest
+            from formation.run.manifest import RunResult
 
             manifest = read_manifest(run_dir)
             result = RunResult(run_dir, "interrupted", manifest.get("error"), manifest)

@@ -1,12 +1,26 @@
-"""Writing a run's small files so that a full disk leaves no half-written one behind."""
+"""A run directory's small files: written so that a full disk leaves no half-written one behind,
+and the manifest read back (by the run's commands and by its report)."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 from pathlib import Path
+from typing import Any
 
 from primitives.errors import OutputError
+
+MANIFEST_FILE = "manifest.json"
+
+
+def read_manifest(run_dir: Path) -> dict[str, Any]:
+    """A run directory's manifest (empty if it has none)."""
+    path = run_dir / MANIFEST_FILE
+    if not path.exists():
+        return {}
+    data: dict[str, Any] = json.loads(path.read_text())
+    return data
 
 
 def write_atomic(path: Path, text: str, what: str) -> Path:

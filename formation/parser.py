@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from bus.cli import add_bus_arguments
@@ -110,6 +111,16 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "certificate's common name)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument(
+        "--realtime",
+        nargs="?",
+        const=1.0,
+        default=None,
+        type=_positive_float,
+        metavar="FACTOR",
+        help="pace the run to the wall clock, FACTOR simulated seconds per second (default 1): "
+        "run.clock = 'paced' and run.realtime_factor = FACTOR; the trace is unchanged",
+    )
     p.add_argument(
         "--view",
         action="store_true",
@@ -235,6 +246,16 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="robots whose agents run on another host: written to OUT's .remote.yml sibling, "
         "clients of this host's router at $FORMATION_ROUTER",
     )
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number")
+    return value
 
 
 def _port(text: str) -> int:

@@ -58,6 +58,8 @@ class PlantNode(PlantSession):
         self.rejoin: Rejoin | None = None  # restarted controllers the current tick waits for
         self.rejoins: list[dict[str, Any]] = []  # (manifest) who rejoined when, after what wait
         self.network = None if scenario.network_is_perfect else NetworkRecord(scenario)
+        self.pace = scenario.run.pace  # (paced runs) simulated seconds per wall second
+        self.paced_until: float | None = None  # the time the next tick of a paced run starts at
 
     # --- lifecycle -----------------------------------------------------------------
     def start(self, transport: Transport) -> None:
@@ -151,6 +153,8 @@ class PlantNode(PlantSession):
     def _publish_tick(self) -> None:
         k = self.k
         now = self._clock()
+        if self.pace is not None and not self._on_pace(k, now, self.pace):
+            return
         self.times.tick_started_s = now
         if self.free:  # the tick ends at (k + 1) dt of real time, whatever has arrived by then
             start = self.times.start_s or now
@@ -167,6 +171,18 @@ class PlantNode(PlantSession):
         for r, x in zip(self.ids, self._truth):
             if not faults.down(r, k):
                 self._pub_meas[r].put(self.send(Measurement(r, k, faults.sensed(r, k, x))))
+
+    def _on_pace(self, k: int, now: float, pace: float) -> bool:
+        """A paced run: may tick k start now (else the deadline wakes it at its time)? Ticks
+        that start late are counted, with how late."""
+        due = (self.times.start_s or now) + k * self.dt / pace
+        if now < due:
+            self.paced_until = due
+            self._set_deadline(due)
+            return False
+        self.paced_until = None
+        self.times.paced(now - due)
+        return True
 
     def _on_command(self, msg: Command) -> None:
         r, tick = msg.robot, msg.tick
@@ -273,6 +289,8 @@ class PlantNode(PlantSession):
                 f"tick {self.k}: restart timeout after {self.scenario.run.start_timeout_s:g} s: "
                 f"{missing}"
             )
+        elif self.phase == "running" and self.paced_until is not None:
+            self._publish_tick()
         elif self.phase == "running" and self.free:
             self._close_tick(*self.barrier.take_newest(self.k))
         elif self.phase == "running":

@@ -56,7 +56,7 @@ class PlantSession(NodeBase):
         self.barrier = Barrier(self.ids, self.has_reference)
         self.infos: dict[str, dict[str, Any]] = {}
         self._deadline: float | None = clock() + scenario.run.start_timeout_s
-        self.times = RunTimes(clock())
+        self.times = RunTimes(clock(), scenario.run.pace)
         self.faults = FaultPlan(scenario)
         self._pub_control: Publisher | None = None
         self._sent_controls: set[tuple[int, str, str]] = set()  # to tell them from forged ones

@@ -252,6 +252,15 @@ def _reference(c: Checker, raw: Any, robots: Sequence[RobotSpec]) -> ReferenceSp
 
 def _run(c: Checker, raw: Any) -> RunSpec:
     t = c.table(raw, "run", set(RUN_DEFAULTS))
+    clock = c.string(t.get("clock"), "run.clock", default=RUN_DEFAULTS["clock"], choices=CLOCKS)
+    factor = c.number(
+        t.get("realtime_factor"),
+        "run.realtime_factor",
+        positive=True,
+        default=RUN_DEFAULTS["realtime_factor"],
+    )
+    if "realtime_factor" in t and clock != "paced":
+        c.add("run.realtime_factor", "needs run.clock = 'paced' (it paces a lockstep run)")
     return RunSpec(
         start_timeout_s=c.number(
             t.get("start_timeout_s"),
@@ -271,7 +280,8 @@ def _run(c: Checker, raw: Any) -> RunSpec:
             default=RUN_DEFAULTS["on_missed_tick"],
             choices=ON_MISSED_TICK,
         ),
-        clock=c.string(t.get("clock"), "run.clock", default=RUN_DEFAULTS["clock"], choices=CLOCKS),
+        clock=clock,
+        realtime_factor=factor,
     )
 
 

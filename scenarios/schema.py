@@ -67,9 +67,10 @@ RUN_DEFAULTS: Mapping[str, Any] = {
     "tick_timeout_s": 5.0,
     "on_missed_tick": "stop",
     "clock": "lockstep",
+    "realtime_factor": 1.0,
 }
 ON_MISSED_TICK = ("stop",)
-CLOCKS = ("lockstep", "wall")
+CLOCKS = ("lockstep", "paced", "wall")
 
 
 def _plain(value: Any) -> Any:
@@ -183,19 +184,27 @@ class RunSpec:
     """Wall-clock policies of a distributed run. They never change the trace, except ``clock``:
 
     ``lockstep`` (default): the plant waits for every command of a tick (deterministic; network
-    effects are simulated). ``wall``: free-running: tick k starts at k*dt of real time, every
-    controller computes at once from the newest messages it has, and the plant applies the newest
-    command it has at the end of the tick: real network timing changes the result (not
-    deterministic; the processes layout only)."""
+    effects are simulated). ``paced``: lockstep, and tick k starts no earlier than
+    k*dt/realtime_factor after tick 0 (1.0: wall time), for nodes and devices that expect real
+    time; the trace is the lockstep run's, byte for byte. ``wall``: free-running: tick k starts
+    at k*dt of real time, every controller computes at once from the newest messages it has,
+    and the plant applies the newest command it has at the end of the tick: real network timing
+    changes the result (not deterministic; the processes layout only)."""
 
     start_timeout_s: float = RUN_DEFAULTS["start_timeout_s"]
     tick_timeout_s: float = RUN_DEFAULTS["tick_timeout_s"]
     on_missed_tick: str = RUN_DEFAULTS["on_missed_tick"]
     clock: str = RUN_DEFAULTS["clock"]
+    realtime_factor: float = RUN_DEFAULTS["realtime_factor"]  # (paced runs)
 
     @property
     def free_running(self) -> bool:
         return self.clock == "wall"
+
+    @property
+    def pace(self) -> float | None:
+        """Simulated seconds per wall second of a paced run; None if the run is not paced."""
+        return self.realtime_factor if self.clock == "paced" else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -302,6 +311,7 @@ class Scenario:
                 "tick_timeout_s": self.run.tick_timeout_s,
                 "on_missed_tick": self.run.on_missed_tick,
                 "clock": self.run.clock,
+                **({"realtime_factor": self.run.realtime_factor} if self.run.pace else {}),
             },
             "output": {"dir": self.output.dir},
             "robots": [],

@@ -4,13 +4,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from formation.files import write_atomic
+from formation.files import read_manifest, write_atomic
 from formation.observe.figures import (
     compare_figures,
     figure_velocities,
@@ -53,6 +54,13 @@ def summary_table(summary: Summary) -> str:
         lines.append(
             f"  free-running: age of {name} when used: p50 {a['p50']:g}, p99 {a['p99']:g}, max "
             f"{a['max']:g} ticks"
+        )
+    if summary.pacing:
+        p, lag = summary.pacing, summary.pacing.get("start_lag_ms", {})
+        lines.append(
+            f"  paced at {p.get('realtime_factor', 0):g}x: {p.get('late_ticks', 0)} ticks started "
+            f"more than {p.get('late_after_ms', 0):g} ms late; start lag p50 "
+            f"{lag.get('p50', 0):.3g}, p99 {lag.get('p99', 0):.3g}, max {lag.get('max', 0):.3g} ms"
         )
     if summary.trace_note:
         lines.append(f"  note: {summary.trace_note}")
@@ -111,6 +119,9 @@ def report(run_dirs: Sequence[Path], out: Path | None = None) -> tuple[list[Summ
         for run_dir in run_dirs:
             trace = Trace.load(run_dir)
             summary = summarize(trace)
+            pacing = read_manifest(run_dir).get("timings", {}).get("pacing")
+            if pacing is not None:
+                summary = dataclasses.replace(summary, pacing=pacing)
             target = out / run_dir.name if (out and len(run_dirs) > 1) else (out or run_dir)
             where = target
             target.mkdir(parents=True, exist_ok=True)

@@ -92,6 +92,7 @@ _OPTIONAL: Final = (
     "followers",
     "velocity_error",
     "disagreement",
+    "pacing",
 )
 
 
@@ -113,6 +114,7 @@ class Summary:
     velocity_error: dict[str, float] | None = None  # torque laws
     disagreement: dict[str, float] | None = None  # consensus without a reference
     errors: ErrorSummary | None = None  # a reference and a pattern
+    pacing: dict[str, Any] | None = None  # paced runs: the manifest's account of late ticks
 
     def to_dict(self) -> dict[str, Any]:
         """summary.json's content."""

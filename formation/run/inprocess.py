@@ -151,7 +151,10 @@ def _drive(
         while not plant.finished:
             try:
                 if bus.pump() == 0:
-                    break
+                    if plant.paced_until is None:
+                        break
+                    time.sleep(max(plant.paced_until - time.monotonic(), 0.0))  # (a paced run)
+                    plant.on_deadline(time.monotonic())
             except Stalled:
                 name = watchdog.stalled or ""
                 for node, ep in zip(list(nodes), list(endpoints)):

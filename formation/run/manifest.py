@@ -14,14 +14,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from formation.files import write_atomic
+from formation.files import MANIFEST_FILE, write_atomic
 from plant.node import PlantNode
 from plant.session import RunStatus
 from plant.trace import STATE_FIELDS, TRACE_FILE
 from primitives.errors import OutputError, ScenarioError
 from scenarios.schema import Scenario
-
-MANIFEST_FILE = "manifest.json"
 
 
 @dataclass
@@ -85,9 +83,14 @@ def default_run_dir(scenario: Scenario, run_id: str) -> Path:
 
 
 def trace_header(scenario: Scenario) -> dict[str, Any]:
-    """The header of a trace: what the run is, never how or where it ran."""
+    """The header of a trace: what the run is, never how or where it ran (a paced run is a
+    lockstep one: its pacing is in the manifest, and its trace is the unpaced run's)."""
+    described = scenario.to_dict()
+    if scenario.run.pace is not None:
+        described["run"] = {**described["run"], "clock": "lockstep"}
+        del described["run"]["realtime_factor"]
     return {
-        "scenario": scenario.to_dict(),
+        "scenario": described,
         "seed": scenario.seed,
         "robots": list(scenario.ids),
         "ticks": scenario.time.ticks,
@@ -152,14 +155,6 @@ def write_manifest(run_dir: Path, data: dict[str, Any]) -> Path:
     """
     text = json.dumps(data, indent=2, sort_keys=False, default=str) + "\n"
     return write_atomic(run_dir / MANIFEST_FILE, text, "the manifest")
-
-
-def read_manifest(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / MANIFEST_FILE
-    if not path.exists():
-        return {}
-    data: dict[str, Any] = json.loads(path.read_text())
-    return data
 
 
 def _fmu_records(plant: PlantNode) -> dict[str, dict[str, str]]:

@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import Any
 
 from bus.config import BusConfig
-from formation.files import write_atomic
+from formation.files import read_manifest, write_atomic
 from formation.run.inprocess import check_fmus
-from formation.run.manifest import RunResult, new_run_id, read_manifest, try_write_manifest
+from formation.run.manifest import RunResult, new_run_id, try_write_manifest
 from formation.run.process import EXIT_OUTPUT, PYTHON
 from formation.run.signals import LAUNCHER_ENV, StopFlag
 from formation.run.wiring import bus_plan, router_plan

@@ -332,7 +332,7 @@ def test_free_running_rejects_what_needs_lockstep() -> None:
     assert "network: simulated network effects need run.clock = 'lockstep'" in joined
     assert "events[0].kind: kill_agent needs run.clock = 'lockstep'" in joined
     assert any(
-        "run.clock: must be one of lockstep, wall" in p
+        "run.clock: must be one of lockstep, paced, wall" in p
         for p in problems_of("ch3_consensus", ("run.clock=fast",))
     )
 

@@ -13,6 +13,7 @@ Exit status: 0 on success, 1 when a run fails, 2 on bad input (scenario, flags, 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import signal
 import sys
@@ -59,15 +60,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"layout {args.layout}, into {run_dir}",
         file=sys.stderr,
     )
+    ros2 = _start_ros2(run_dir, run_id, args)
     viewer = _start_viewer(run_dir, args)
     try:
         code = _run_and_report(scenario, run_dir, run_id, progress, args)
+        if ros2 is not None:
+            _let_finish(ros2, ROS2_LAST_TICKS_S)
         if viewer is not None and args.view and code not in (130, 143):  # (not after Ctrl-C)
             _until_stopped(viewer, "the view stays open until Ctrl-C")
     finally:
-        if viewer is not None:
-            viewer.terminate()
-            viewer.wait(timeout=10)
+        for helper in (viewer, ros2):
+            if helper is not None:
+                helper.terminate()
+                helper.wait(timeout=10)
     return code
 
 
@@ -85,6 +90,41 @@ def _until_stopped(viewer: Any, say: str) -> None:
     finally:
         for sig, handler in before.items():
             signal.signal(sig, handler)
+
+
+ROS2_LAST_TICKS_S = 10.0  # how long the ROS 2 publisher has, after the run, for its last ticks
+
+
+def _let_finish(helper: Any, timeout_s: float) -> None:
+    import subprocess
+
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        helper.wait(timeout=timeout_s)
+
+
+def _start_ros2(run_dir: Path, run_id: str, args: argparse.Namespace) -> Any:
+    """``formation ros2 RUN_DIR --live`` in a process of its own (--ros2), in the run's ROS
+    environment (``formation.ros2.env``)."""
+    if not args.ros2:
+        return None
+    import importlib.util
+    import subprocess
+
+    from formation.ros2.env import need_rclpy, ros_environment
+    from formation.run.process import PYTHON
+
+    if importlib.util.find_spec("rclpy") is None:
+        need_rclpy()  # (raises, saying how to install it)
+    env = ros_environment(run_id, run_dir)
+    cmd = [*PYTHON, "-m", "formation", "ros2", str(run_dir), "--live", "--until-stdin-closes"]
+    if args.ros2_namespace:
+        cmd += ["--namespace", args.ros2_namespace]
+    print(
+        f"ROS 2: publishing on domain {env['ROS_DOMAIN_ID']} "
+        f"(ROS_AUTOMATIC_DISCOVERY_RANGE={env['ROS_AUTOMATIC_DISCOVERY_RANGE']})",
+        file=sys.stderr,
+    )
+    return subprocess.Popen(cmd, start_new_session=True, stdin=subprocess.PIPE, env=env)
 
 
 def _start_viewer(run_dir: Path, args: argparse.Namespace) -> Any:
@@ -218,7 +258,14 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "report": observe_commands.cmd_report,
     "export": observe_commands.cmd_export,
     "view": observe_commands.cmd_view,
+    "ros2": lambda args: _ros2(args),
 }
+
+
+def _ros2(args: argparse.Namespace) -> int:
+    from formation.ros2.publisher import main
+
+    return main(args)
 
 
 def run(argv: Sequence[str] | None = None) -> int:

@@ -73,6 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_tools(sub)
     _add_analysis(sub)
     _add_sweep_and_export(sub)
+    _add_ros2(sub)
     return parser
 
 
@@ -132,6 +133,15 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         action="store_true",
         help="serve the run to Foxglove as it happens (Foxglove WebSocket protocol, "
         "ws://127.0.0.1:8765 by default)",
+    )
+    p.add_argument(
+        "--ros2",
+        action="store_true",
+        help="publish the run as ROS 2 topics as it happens (/clock, /<robot>/odom, "
+        "/formation/markers; a process of its own: docs/ros2.md)",
+    )
+    p.add_argument(
+        "--ros2-namespace", default="", metavar="NS", help="put the ROS 2 topics under /NS"
     )
     _add_view_ports(p)
 
@@ -246,6 +256,30 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="robots whose agents run on another host: written to OUT's .remote.yml sibling, "
         "clients of this host's router at $FORMATION_ROUTER",
     )
+
+
+def _add_ros2(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``formation ros2 RUN_DIR``: a run's ticks as ROS 2 topics."""
+    p = sub.add_parser(
+        "ros2",
+        help="publish a run as ROS 2 topics: a finished one replayed at its own pace "
+        "(docs/ros2.md)",
+    )
+    p.add_argument("run_dir", type=Path, help="the run directory (it holds trace.msgpack)")
+    p.add_argument(
+        "--realtime",
+        type=_positive_float,
+        default=1.0,
+        metavar="FACTOR",
+        help="replay FACTOR simulated seconds per second (default 1)",
+    )
+    p.add_argument("--namespace", default="", metavar="NS", help="put the topics under /NS")
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="follow a run being written, publishing each tick as it comes",
+    )
+    p.add_argument("--until-stdin-closes", action="store_true", help=argparse.SUPPRESS)
 
 
 def _positive_float(text: str) -> float:

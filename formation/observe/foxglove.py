@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from formation.observe.layout import LINK_CUT, LINK_DELAYED, LINK_LOSING, RunLayout, formation_error
+from formation.observe.layout import LINK_COLOURS, RunLayout, formation_error
 from plant.trace import TRACE_FILE, TraceTail, read_records
 from primitives.errors import MissingExtra
 
@@ -42,12 +42,6 @@ TELEMETRY_SCHEMA = {
             "additionalProperties": {"type": "object", "additionalProperties": {"type": "number"}},
         },
     },
-}
-LINK_COLOURS = {  # r, g, b, a
-    0: (0.6, 0.6, 0.6, 1.0),
-    LINK_DELAYED: (0.9, 0.58, 0.0, 1.0),
-    LINK_LOSING: (0.84, 0.15, 0.16, 1.0),
-    LINK_CUT: (0.45, 0.0, 0.0, 1.0),
 }
 Message = tuple[str, Any, int]  # topic, message (foxglove.messages or a dict for JSON), ns
 

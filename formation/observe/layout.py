@@ -17,6 +17,13 @@ LINK_OK: Final = 0  # what a link's line shows
 LINK_DELAYED: Final = 1
 LINK_LOSING: Final = 2
 LINK_CUT: Final = 3
+# how the viewers colour a link of each status (r, g, b, a): grey, orange, red, dark red
+LINK_COLOURS: Final = {
+    LINK_OK: (0.6, 0.6, 0.6, 1.0),
+    LINK_DELAYED: (0.9, 0.58, 0.0, 1.0),
+    LINK_LOSING: (0.84, 0.15, 0.16, 1.0),
+    LINK_CUT: (0.45, 0.0, 0.0, 1.0),
+}
 DEFAULT_COMMAND_FIELDS: Final = ("u1", "u2")
 
 

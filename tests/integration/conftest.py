@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 from harness import Layout
+from ros2_harness import ros_env  # noqa: F401 - (the fixture of the ROS 2 tests)
 
 from formation.run.manifest import new_run_id
 from formation.run.processes import launch, process_specs, write_scenario_files

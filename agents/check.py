@@ -209,10 +209,14 @@ def check_scenario_laws(scenario: Scenario) -> list[str]:
     """Every robot's law, built as the scenario asks, checked on its start observation
     (``check_controller``): the problems, each naming the robot and the law."""
     from agents.running_law import build_law
+    from scenarios.controllers import law_directory, resolve_entry_point
 
     problems = []
     for r in scenario.robots:
         where = f"robots.{r.id}.controller ({r.controller.law})"
+        cls = resolve_entry_point(r.controller.law, law_directory(scenario))
+        if getattr(cls, "runs_outside", False):
+            continue  # (a ROS 2 node's, say: it is checked as it runs, tick by tick)
         try:
             check_controller(build_law(scenario, r.id), start_observation(scenario, r.id))
         except ControllerCheckError as exc:

@@ -25,6 +25,7 @@ from formation.deploy import commands as deploy_commands
 from formation.experiments import commands as experiments_commands
 from formation.observe import commands as observe_commands
 from formation.parser import build_parser
+from formation.ros2 import commands as ros2_commands
 from formation.run import commands as run_commands
 from formation.run.progress import say
 from formation.run.signals import signals_interrupt
@@ -104,13 +105,13 @@ def _let_finish(helper: Any, timeout_s: float) -> None:
 
 def _start_ros2(run_dir: Path, run_id: str, args: argparse.Namespace) -> Any:
     """``formation ros2 RUN_DIR --live`` in a process of its own (--ros2), in the run's ROS
-    environment (``formation.ros2.env``)."""
+    environment (``agents.ros2_env``)."""
     if not args.ros2:
         return None
     import importlib.util
     import subprocess
 
-    from formation.ros2.env import need_rclpy, ros_environment
+    from agents.ros2_env import need_rclpy, ros_environment
     from formation.run.process import PYTHON
 
     if importlib.util.find_spec("rclpy") is None:
@@ -258,14 +259,8 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "report": observe_commands.cmd_report,
     "export": observe_commands.cmd_export,
     "view": observe_commands.cmd_view,
-    "ros2": lambda args: _ros2(args),
+    "ros2": ros2_commands.cmd_ros2,
 }
-
-
-def _ros2(args: argparse.Namespace) -> int:
-    from formation.ros2.publisher import main
-
-    return main(args)
 
 
 def run(argv: Sequence[str] | None = None) -> int:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 from bus.cli import add_bus_arguments
+from formation.arguments import port, positive_float
+from formation.ros2.commands import add_ros2_parser
 
 
 def _add_scenario(p: argparse.ArgumentParser, optional: bool = False) -> None:
@@ -73,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_tools(sub)
     _add_analysis(sub)
     _add_sweep_and_export(sub)
-    _add_ros2(sub)
+    add_ros2_parser(sub)
     return parser
 
 
@@ -117,7 +118,7 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         nargs="?",
         const=1.0,
         default=None,
-        type=_positive_float,
+        type=positive_float,
         metavar="FACTOR",
         help="pace the run to the wall clock, FACTOR simulated seconds per second (default 1): "
         "run.clock = 'paced' and run.realtime_factor = FACTOR; the trace is unchanged",
@@ -258,61 +259,17 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
 
 
-def _add_ros2(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """``formation ros2 RUN_DIR``: a run's ticks as ROS 2 topics."""
-    p = sub.add_parser(
-        "ros2",
-        help="publish a run as ROS 2 topics: a finished one replayed at its own pace "
-        "(docs/ros2.md)",
-    )
-    p.add_argument("run_dir", type=Path, help="the run directory (it holds trace.msgpack)")
-    p.add_argument(
-        "--realtime",
-        type=_positive_float,
-        default=1.0,
-        metavar="FACTOR",
-        help="replay FACTOR simulated seconds per second (default 1)",
-    )
-    p.add_argument("--namespace", default="", metavar="NS", help="put the topics under /NS")
-    p.add_argument(
-        "--live",
-        action="store_true",
-        help="follow a run being written, publishing each tick as it comes",
-    )
-    p.add_argument("--until-stdin-closes", action="store_true", help=argparse.SUPPRESS)
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number")
-    return value
-
-
-def _port(text: str) -> int:
-    try:
-        port = int(text)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a port (0 to 65535; 0: any free one)")
-    return port
-
-
 def _add_view_ports(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--view-port",
-        type=_port,
+        type=port,
         default=8642,
         metavar="PORT",
         help="the page's port on 127.0.0.1 (default 8642; 0: any free one)",
     )
     p.add_argument(
         "--foxglove-port",
-        type=_port,
+        type=port,
         default=8765,
         metavar="PORT",
         help="the Foxglove WebSocket server's port (default 8765, Foxglove's; 0: any free one)",

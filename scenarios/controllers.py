@@ -23,6 +23,10 @@ ENTRY_POINT = re.compile(
 )
 
 
+# laws named by a word: a robot driven by a ROS 2 node (agents/ros2_bridge.py)
+SHORTHANDS = {"ros2": "agents.ros2_bridge:Ros2Bridge"}
+
+
 def resolve_entry_point(entry: str, beside: Path | None = None) -> Any:
     """Import ``"module:attr"`` and return the attribute. A module that is not importable but
     stands as ``module.py`` in ``beside`` (the scenario file's directory) is loaded from there:
@@ -116,6 +120,7 @@ def read_controller(
         return join("controller", key) if key in inherited else join(path, key)
 
     law = c.string(raw.get("law"), at("law"))
+    law = SHORTHANDS.get(law, law)
     params = {k: v for k, v in raw.items() if k != "law"}
     if raw.get("law") == "":
         c.add(at("law"), "is empty: name a law ('package.module:Name')")
@@ -144,12 +149,17 @@ def read_controller(
         _check_without_the_law(c, params, at)
         return ControllerSpec(law, params)
     resolved: dict[str, Any] = {}
+    others_kept = bool(getattr(cls, "KEEPS_OTHER_PARAMS", False))  # (a ROS 2 node's gains, say)
     for k, v in params.items():
-        if k not in declared:
-            c.add(
-                at(k),
-                f"unknown parameter of {law} (allowed: {', '.join(sorted(declared))})",
-            )
+        if k in declared:
+            continue
+        if others_kept:
+            resolved[k] = c.number(v, at(k)) if isinstance(v, (int, float)) else v
+            continue
+        c.add(
+            at(k),
+            f"unknown parameter of {law} (allowed: {', '.join(sorted(declared))})",
+        )
     for k, default in declared.items():
         v = params.get(k)
         if default is PROFILE:

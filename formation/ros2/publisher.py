@@ -6,7 +6,7 @@ without it.
 - replay (``formation ros2 RUN_DIR``): a finished run's ticks at its own pace, tick k at
   k*dt/FACTOR after the first (``--realtime FACTOR``, default 1).
 
-Topics, frames and stamps: ``formation.ros2.topics``; the environment: ``formation.ros2.env``.
+Topics, frames and stamps: ``formation.ros2.topics``; the environment: ``agents.ros2_env``.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from agents.ros2_env import apply_ros_environment, need_rclpy
 from formation.files import read_manifest
 from formation.observe.layout import RunLayout
-from formation.ros2.env import apply_ros_environment, need_rclpy
 from formation.ros2.topics import Topics
 from plant.trace import TRACE_FILE, TraceTail
 from primitives.errors import TraceError

@@ -12,6 +12,7 @@ Every layout writes the same run directory::
 from __future__ import annotations
 
 import ctypes
+import os
 import signal
 import sys
 import threading
@@ -21,6 +22,7 @@ from typing import Any, Self
 
 from agents.node import AgentNode
 from agents.reference import ReferenceNode
+from agents.ros2_env import ros_defaults, uses_ros2
 from bus.keys import run_prefix
 from bus.memory import InMemoryBus
 from formation.run.manifest import (
@@ -85,6 +87,8 @@ def run_inprocess(
     run_dir.mkdir(parents=True, exist_ok=True)
     bus = InMemoryBus()
     plant = make_plant(scenario, run_id, prefix, run_dir, progress, resolved)
+    if uses_ros2(scenario):  # (its bridges' ROS environment: loopback, the run's domain)
+        os.environ.update(ros_defaults(run_id, run_dir))
     nodes: list[Any] = [AgentNode(scenario, r, run_id, prefix) for r in scenario.ids]
     if scenario.reference is not None:
         nodes.append(ReferenceNode(scenario, run_id, prefix))

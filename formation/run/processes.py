@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents.ros2_env import ros_defaults, uses_ros2
 from bus.config import BusConfig
 from formation.files import read_manifest, write_atomic
 from formation.run.inprocess import check_fmus
@@ -293,6 +294,8 @@ def run_processes(
         plan = bus_plan(scenario, lease_ms=wiring.lease_ms)
     specs = process_specs(scenario_file, scenario, run_dir, run_id, plan, quiet or progress is None)
     laws = law_path(scenario)
+    if uses_ros2(scenario):  # (its bridges' ROS environment: loopback, the run's domain)
+        laws = {**ros_defaults(run_id, run_dir), **laws}
     hooks = instrument or Instrument()
     for sp in specs:
         sp.delay_s = hooks.delays.get(sp.name, 0.0)

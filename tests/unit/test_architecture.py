@@ -43,6 +43,7 @@ ROOMS = {  # a room of the application -> the modules of formation it may import
         "formation.message_path",
     },
     "formation.deploy": {"formation.run"},
+    "formation.ros2": {"formation.observe", "formation.files", "formation.arguments"},
 }
 NUMERIC_CORES = (
     "agents/laws.py",

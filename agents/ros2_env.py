@@ -40,6 +40,18 @@ def ros_environment(
     return env
 
 
+def ros_defaults(run_id: str, run_dir: Path | None) -> dict[str, str]:
+    """The project's ROS settings this process's environment does not have yet."""
+    env = dict(os.environ)
+    apply_ros_environment(env, run_id, run_dir)
+    return {k: v for k, v in env.items() if k not in os.environ}
+
+
+def uses_ros2(scenario: Any) -> bool:
+    """Is any robot of the scenario driven by a ROS 2 node (``law = "ros2"``)?"""
+    return any(r.controller.law.startswith("agents.ros2_bridge:") for r in scenario.robots)
+
+
 def apply_ros_environment(env: MutableMapping[str, str], run_id: str, run_dir: Path | None) -> None:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("ROS_DOMAIN_ID", str(run_domain(run_id)))

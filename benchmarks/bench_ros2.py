@@ -2,7 +2,7 @@
 ``--ros2`` (its ticks/s and barrier), and with robot r3 driven by examples/ros2_consensus.py
 (``law = "ros2"``: the tick's round trip through ROS).
 
-    python benchmarks/bench_ros2.py [--rounds 5] [--duration 5]
+    python benchmarks/bench_ros2.py [--rounds 5] [--duration 60] [--no-bridge]
 
 Each run sets its own ROS_DOMAIN_ID and keeps discovery on loopback.
 """
@@ -39,12 +39,15 @@ def run(out: Path, duration: float, extra: list[str], env: dict[str, str]) -> di
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--no-bridge", action="store_true", help="only plain and --ros2")
     args = ap.parse_args()
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": "97"}
     py = platform.python_version()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {py}")
-    got: dict[str, list[dict[str, float]]] = {"plain": [], "--ros2": [], "r3 by a ROS node": []}
+    got: dict[str, list[dict[str, float]]] = {"plain": [], "--ros2": []}
+    if not args.no_bridge:
+        got["r3 by a ROS node"] = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.rounds):
             order = list(got) if i % 2 == 0 else list(reversed(got))

@@ -2,7 +2,10 @@
 writes, so that the run never waits for ROS subscribers and its trace is the same with and
 without it.
 
-- live (``formation run --ros2`` starts it): each tick is published as the trace receives it;
+- live (``formation run --ros2`` starts it): each tick as the trace receives it, at most
+  ``MAX_RATE_HZ`` ticks a second (every tick of a run paced at real time; of a faster run,
+  ticks evenly spread, the newest always among them), so that it takes little of the
+  machine the run runs on;
 - replay (``formation ros2 RUN_DIR``): a finished run's ticks at its own pace, tick k at
   k*dt/FACTOR after the first (``--realtime FACTOR``, default 1).
 
@@ -30,6 +33,9 @@ from primitives.errors import TraceError
 QOS_DEPTH = 100
 IDLE_S = 0.02  # how often a live publisher looks at the trace
 LINGER_S = 1.0  # a live publisher stays this long after the run's end (for late subscribers)
+MAX_RATE_HZ = (
+    100.0  # ticks a live publisher publishes a second at most (every tick at dt 10 ms, 1x)
+)
 
 
 def _stop_when_stdin_closes(stop: threading.Event) -> None:
@@ -43,6 +49,70 @@ def _stop_when_stdin_closes(stop: threading.Event) -> None:
     threading.Thread(target=wait, daemon=True).start()
 
 
+class Budget:
+    """How many of the ticks at hand a live publisher may publish: ``rate`` a second, saved up
+    to a second's worth (the trace grows ten ticks at a time), the newest always among them."""
+
+    def __init__(self, rate: float) -> None:
+        self.rate, self.tokens, self.at = rate, rate, time.monotonic()
+
+    def pick(self, ticks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        now = time.monotonic()
+        self.tokens = min(self.rate, self.tokens + (now - self.at) * self.rate)
+        self.at = now
+        n, allowed = len(ticks), int(self.tokens)
+        if n <= allowed:
+            self.tokens -= n
+            return ticks
+        if allowed < 1:
+            return []
+        self.tokens -= allowed
+        stride = n / allowed  # (evenly over the batch, ending with its newest)
+        return [ticks[n - 1 - int(i * stride)] for i in reversed(range(allowed))]
+
+
+class RunPublisher:
+    """The topics of one run directory on one rclpy node."""
+
+    def __init__(self, run_dir: Path, namespace: str, say: Any = None) -> None:
+        self.run_dir, self.namespace, self.say = run_dir, namespace, say
+        run_id = str(read_manifest(run_dir).get("run_id", run_dir.name))
+        apply_ros_environment(os.environ, run_id, run_dir)
+        self.rclpy = need_rclpy()
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        self.context = self.rclpy.context.Context()
+        self.rclpy.init(context=self.context)
+        self.node = self.rclpy.create_node("formation_publisher", context=self.context)
+        self.qos = QoSProfile(
+            depth=QOS_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.topics: Topics | None = None
+        self.pubs: dict[str, Any] = {}
+        self.count = 0
+
+    def header(self, rec: dict[str, Any]) -> None:
+        self.topics = Topics(RunLayout.of(rec), self.namespace)
+        self.pubs = {
+            t: self.node.create_publisher(m, t, self.qos) for t, m in self.topics.all_topics()
+        }
+        if self.say is not None:
+            domain = os.environ.get("ROS_DOMAIN_ID", "0")
+            self.say(f"ROS 2 (domain {domain}): {', '.join(self.pubs)}")
+
+    def tick(self, rec: dict[str, Any]) -> None:
+        assert self.topics is not None
+        for topic, msg in self.topics.tick(rec):
+            self.pubs[topic].publish(msg)
+        self.count += 1
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
 def publish_run(
     run_dir: Path,
     namespace: str = "",
@@ -50,62 +120,42 @@ def publish_run(
     factor: float = 1.0,
     stop: threading.Event | None = None,
     say: Any = None,
+    max_rate: float = MAX_RATE_HZ,
 ) -> int:
-    """Publish a run's ticks; the number published. ``stop`` ends it early."""
+    """Publish a run's ticks (live: at most ``max_rate`` a second; a replay: every tick, at
+    the run's pace times ``factor``); the number published. ``stop`` ends it early."""
     stop = stop or threading.Event()
-    run_id = str(read_manifest(run_dir).get("run_id", run_dir.name))
-    apply_ros_environment(os.environ, run_id, run_dir)
-    rclpy = need_rclpy()
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("formation_publisher", context=context)
-    qos = QoSProfile(
-        depth=QOS_DEPTH,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    )
+    pub = RunPublisher(run_dir, namespace, say)
     tail = TraceTail(run_dir / TRACE_FILE)
-    topics: Topics | None = None
-    pubs: dict[str, Any] = {}
-    count, first = 0, None
+    budget, first = Budget(max_rate), None
     try:
         while not stop.is_set():
             records = tail.poll()
+            if not records and not live:
+                break  # (a replayed run without its end record: all there is)
             if not records:
-                if not live:
-                    break  # (a replayed run without its end record: all there is)
                 stop.wait(IDLE_S)
                 continue
+            ticks = [r for r in records if r.get("type") == "tick"]
             for rec in records:
-                kind = rec.get("type")
-                if kind == "header":
-                    topics = Topics(RunLayout.of(rec), namespace)
-                    pubs = {t: node.create_publisher(m, t, qos) for t, m in topics.all_topics()}
-                    if say is not None:
-                        domain = os.environ.get("ROS_DOMAIN_ID", "0")
-                        say(f"ROS 2 (domain {domain}): {', '.join(pubs)}")
-                elif kind == "tick" and topics is not None:
-                    if not live:  # at the run's own pace
-                        k = int(rec["k"])
-                        first = time.monotonic() if first is None else first
-                        wait = first + k * topics.layout.dt / factor - time.monotonic()
-                        if wait > 0 and stop.wait(wait):
-                            break
-                    for topic, msg in topics.tick(rec):
-                        pubs[topic].publish(msg)
-                    count += 1
-                elif kind == "end":
-                    if live:
-                        stop.wait(LINGER_S)
-                    stop.set()
-            if topics is None and not live:
+                if rec.get("type") == "header":
+                    pub.header(rec)
+            if pub.topics is None:
                 raise TraceError(f"{run_dir / TRACE_FILE}: no header: not a run's trace")
+            for rec in budget.pick(ticks) if live else ticks:
+                if not live:  # at the run's own pace
+                    first = time.monotonic() if first is None else first
+                    due = first + int(rec["k"]) * pub.topics.layout.dt / factor
+                    if stop.wait(max(due - time.monotonic(), 0.0)):
+                        break
+                pub.tick(rec)
+            if any(r.get("type") == "end" for r in records):
+                if live:
+                    stop.wait(LINGER_S)
+                break
     finally:
-        node.destroy_node()
-        rclpy.shutdown(context=context)
-    return count
+        pub.close()
+    return pub.count
 
 
 def main(args: Any) -> int:

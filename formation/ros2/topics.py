@@ -47,6 +47,7 @@ class Topics:
         scenario = layout.scenario
         self.d = [float(scenario.robot(r).params.get("d_m", 0.0)) for r in layout.robots]
         self.reference_d = scenario.reference.d_m if scenario.reference is not None else 0.0
+        self._messages: dict[str, Any] = {}  # each topic's message, made once
 
     # --- names ---------------------------------------------------------------------------
     def odom_topic(self, robot: str) -> str:
@@ -66,44 +67,54 @@ class Topics:
         return out
 
     # --- messages --------------------------------------------------------------------------
+    # (made once and changed in place at each tick: a message's making costs more than its
+    # sending, and publishing serialises it at once)
     def tick(self, rec: dict[str, Any]) -> list[tuple[str, Any]]:
         """The messages of a trace's tick record, by topic."""
         k = int(rec["k"])
         sec, nsec = stamp_of(k, self.layout.dt)
-        clock = self.Clock()
+        clock = self._made("/clock", self.Clock)
         clock.clock.sec, clock.clock.nanosec = sec, nsec
         out: list[tuple[str, Any]] = [("/clock", clock)]
         states = rec.get("x") or []
         for rid, d, s in zip(self.layout.robots, self.d, states):
-            out.append((self.odom_topic(rid), self.odometry(f"{rid}/base_link", s, d, sec, nsec)))
+            out.append((self.odom_topic(rid), self.odometry(rid, s, d, sec, nsec)))
         ref = rec.get("ref")
         if ref is not None:
-            odom = self.odometry("reference/base_link", ref, self.reference_d, sec, nsec)
+            odom = self.odometry("reference", ref, self.reference_d, sec, nsec)
             out.append((self.odom_topic("reference"), odom))
         out.append((self.markers_topic, self.markers(k, float(rec["t"]), states, ref, sec, nsec)))
         return out
 
-    def odometry(self, child: str, s: Sequence[float], d: float, sec: int, nsec: int) -> Any:
+    def _made(self, name: str, kind: Any) -> Any:
+        m = self._messages.get(name)
+        if m is None:
+            m = self._messages[name] = kind()
+        return m
+
+    def odometry(self, robot: str, s: Sequence[float], d: float, sec: int, nsec: int) -> Any:
         """A robot's state (its front point x, y, heading, v, w) as the odometry of its axle
         midpoint."""
-        m = self.Odometry()
+        m = self._messages.get(robot)
+        if m is None:
+            m = self._messages[robot] = self.Odometry()
+            m.header.frame_id = ODOM_FRAME
+            m.child_frame_id = f"{robot}/base_link"
         m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
-        m.header.frame_id = ODOM_FRAME
-        m.child_frame_id = child
         x, y, th = float(s[0]), float(s[1]), float(s[2])
-        m.pose.pose.position.x = x - d * math.cos(th)
-        m.pose.pose.position.y = y - d * math.sin(th)
-        m.pose.pose.orientation.z = math.sin(th / 2)
-        m.pose.pose.orientation.w = math.cos(th / 2)
+        pose = m.pose.pose
+        pose.position.x = x - d * math.cos(th)
+        pose.position.y = y - d * math.sin(th)
+        pose.orientation.z = math.sin(th / 2)
+        pose.orientation.w = math.cos(th / 2)
         if len(s) > 4:
             m.twist.twist.linear.x = float(s[3])
             m.twist.twist.angular.z = float(s[4])
         return m
 
-    def _marker(self, ns: str, ident: int, kind: int, sec: int, nsec: int) -> Any:
+    def _marker(self, ns: str, ident: int, kind: int) -> Any:
         m = self.Marker()
         m.header.frame_id = ODOM_FRAME
-        m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
         m.ns, m.id, m.type, m.action = ns, ident, kind, self.Marker.ADD
         m.pose.orientation.w = 1.0
         return m
@@ -118,6 +129,35 @@ class Topics:
         p.x, p.y, p.z = float(x), float(y), z
         return p
 
+    def _marker_array(self) -> Any:
+        """The markers, made once: the links, the reference, the slots, the names."""
+        M, lay = self.Marker, self.layout
+        links = self._marker("links", 0, M.LINE_LIST)
+        links.scale.x = 0.04
+        links.points = [self._point(0.0, 0.0) for _ in range(2 * len(lay.edges))]
+        links.colors = [self._colour(*LINK_COLOURS[0]) for _ in range(2 * len(lay.edges))]
+        markers = [links]
+        if lay.scenario.reference is not None:
+            arrow = self._marker("reference", 0, M.ARROW)
+            arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.4, 0.08, 0.08
+            arrow.color = self._colour(0.1, 0.1, 0.1, 1.0)
+            markers.append(arrow)
+            if lay.offsets is not None:
+                slots = self._marker("slots", 0, M.SPHERE_LIST)
+                slots.scale.x = slots.scale.y = slots.scale.z = 0.15
+                slots.color = self._colour(0.2, 0.4, 0.8, 0.5)
+                slots.points = [self._point(0.0, 0.0) for _ in lay.offsets]
+                markers.append(slots)
+        for i, rid in enumerate(lay.robots):
+            text = self._marker("names", i, M.TEXT_VIEW_FACING)
+            text.scale.z = 0.25
+            text.color = self._colour(0.1, 0.1, 0.1, 1.0)
+            text.text = rid
+            markers.append(text)
+        array = self.MarkerArray()
+        array.markers = markers
+        return array
+
     def markers(
         self,
         k: int,
@@ -129,37 +169,34 @@ class Topics:
     ) -> Any:
         """The links (coloured as the network treated them at tick k, as the viewer does), the
         pattern's slots about the reference, the reference, and each robot's name."""
-        M, lay = self.Marker, self.layout
+        array = self._messages.get("markers")
+        if array is None:
+            array = self._messages["markers"] = self._marker_array()
+        lay = self.layout
         where = {rid: (s[0], s[1]) for rid, s in zip(lay.robots, states)}
-        links = self._marker("links", 0, M.LINE_LIST, sec, nsec)
-        links.scale.x = 0.04
-        for a, b in lay.edges:
-            colour = self._colour(*LINK_COLOURS[lay.links.status(a, b, k, t)])
-            for rid in (a, b):
-                links.points.append(self._point(*where[rid]))
-                links.colors.append(colour)
-        out = [links]
-        if ref is not None:
-            arrow = self._marker("reference", 0, M.ARROW, sec, nsec)
-            arrow.pose.position = self._point(ref[0], ref[1])
-            arrow.pose.orientation.z = math.sin(ref[2] / 2)
-            arrow.pose.orientation.w = math.cos(ref[2] / 2)
-            arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.4, 0.08, 0.08
-            arrow.color = self._colour(0.1, 0.1, 0.1, 1.0)
-            out.append(arrow)
+        for m in array.markers:
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
+        links = array.markers[0]
+        for e, (a, b) in enumerate(lay.edges):
+            rgba = LINK_COLOURS[lay.links.status(a, b, k, t)]
+            for end, rid in ((2 * e, a), (2 * e + 1, b)):
+                p, c = links.points[end], links.colors[end]
+                p.x, p.y = float(where[rid][0]), float(where[rid][1])
+                c.r, c.g, c.b, c.a = rgba
+        rest = array.markers[1:]
+        if lay.scenario.reference is not None:
+            arrow, rest = rest[0], rest[1:]
+            if ref is not None:
+                arrow.pose.position.x, arrow.pose.position.y = float(ref[0]), float(ref[1])
+                arrow.pose.orientation.z = math.sin(ref[2] / 2)
+                arrow.pose.orientation.w = math.cos(ref[2] / 2)
             if lay.offsets is not None:
-                slots = self._marker("slots", 0, M.SPHERE_LIST, sec, nsec)
-                slots.scale.x = slots.scale.y = slots.scale.z = 0.15
-                slots.color = self._colour(0.2, 0.4, 0.8, 0.5)
-                slots.points = [self._point(ref[0] + o[0], ref[1] + o[1]) for o in lay.offsets]
-                out.append(slots)
-        for i, (rid, (x, y)) in enumerate(where.items()):
-            text = self._marker("names", i, M.TEXT_VIEW_FACING, sec, nsec)
-            text.pose.position = self._point(x, y + 0.3, 0.1)
-            text.scale.z = 0.25
-            text.color = self._colour(0.1, 0.1, 0.1, 1.0)
-            text.text = rid
-            out.append(text)
-        array = self.MarkerArray()
-        array.markers = out
+                slots, rest = rest[0], rest[1:]
+                if ref is not None:
+                    for p, o in zip(slots.points, lay.offsets):
+                        p.x, p.y = float(ref[0] + o[0]), float(ref[1] + o[1])
+        for text, rid in zip(rest, lay.robots):
+            x, y = where[rid]
+            text.pose.position.x, text.pose.position.y = float(x), float(y + 0.3)
+            text.pose.position.z = 0.1
         return array

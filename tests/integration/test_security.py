@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -367,7 +368,8 @@ def test_no_password_is_on_a_command_line_or_in_the_manifest(tmp_path: Path) -> 
             assert f.stat().st_mode & 0o077 == 0 and f.read_text().strip() in passwords
         endpoint = next(w for line in lines for w in line.split() if w.startswith("tcp/127.0.0.1:"))
         words = {w for line in lines for w in line.split()}
-        assert not any(try_open(endpoint, "plant", w) for w in words)
+        with ThreadPoolExecutor(16) as pool:  # (each refused attempt waits its 2 s timeout)
+            assert not any(pool.map(lambda w: try_open(endpoint, "plant", w), words))
     finally:
         done = launcher.communicate(timeout=120)
     assert launcher.returncode == 0, done[1]

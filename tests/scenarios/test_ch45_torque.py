@@ -94,7 +94,8 @@ def test_no_true_parameter_reaches_an_agent() -> None:
     s = load_scenario("ch5_robust", ["time.duration_s=0.01"])
     agent = AgentNode(s, "r1", "run", "p")
     assert not any(k in PLANT_ONLY_PARAMS for r in agent.scenario.robots for k in r.params)
-    assert "mass_kg" not in repr(agent.law) and "10.0" not in repr(agent.law.theta0)
+    law = agent.law.law  # (the law itself, inside what calls it)
+    assert "mass_kg" not in repr(law) and "10.0" not in repr(law.theta0)
     # and nothing on the wire: every payload the agent receives, decoded, is state only
     import tempfile
     from pathlib import Path

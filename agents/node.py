@@ -108,6 +108,11 @@ class AgentNode(NodeBase):
         self.declare_alive()
         self.watch_tokens()
 
+    def watched_tokens(self) -> list[str]:
+        """The plant's and its neighbours' presence (what its start and its diagnoses need)."""
+        keys = self.keys
+        return [keys.alive("plant", "plant"), *(keys.alive("agent", j) for j in self.neighbours)]
+
     def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
         if kind != "alive":
             return

@@ -97,6 +97,11 @@ class ReferenceNode(NodeBase):
         self.declare_alive()
         self.watch_tokens()
 
+    def watched_tokens(self) -> list[str]:
+        """The plant's and the pinned robots' presence."""
+        keys = self.keys
+        return [keys.alive("plant", "plant"), *(keys.alive("agent", r) for r in self.pinned)]
+
     def on_token(self, kind: str, role: str, ident: str, present: bool) -> None:
         if not present and kind == "alive" and role == "plant":
             self.lose_plant()

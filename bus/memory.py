@@ -42,7 +42,9 @@ class InMemoryBus:
         self._pattern_subs: list[_Sub] = []
         self._pattern_cache: dict[str, list[_Sub]] = {}
         self._tokens: dict[str, InMemoryTransport] = {}
-        self._watchers: list[tuple[str, TokenHandler, InMemoryTransport]] = []
+        # who follows which tokens: by exact key, and the few that follow a pattern (the plant)
+        self._watchers: dict[str, list[tuple[TokenHandler, InMemoryTransport]]] = {}
+        self._pattern_watchers: list[tuple[str, TokenHandler, InMemoryTransport]] = []
         self.delivered = 0
         self.current: Callable[[], None] | None = None  # the event being delivered (a watchdog's)
 
@@ -68,12 +70,20 @@ class InMemoryBus:
             self._tokens[key] = owner
         else:
             self._tokens.pop(key, None)
-        for pattern, handler, watcher in self._watchers:
+        for handler, watcher in self._watchers.get(key, ()):
+            if not watcher.closed:
+                self._queue.append(partial(_notify, handler, watcher, key, alive))
+        for pattern, handler, watcher in self._pattern_watchers:
             if key_matches(pattern, key) and not watcher.closed:
                 self._queue.append(partial(_notify, handler, watcher, key, alive))
 
     def _watch(self, pattern: str, handler: TokenHandler, owner: InMemoryTransport) -> None:
-        self._watchers.append((pattern, handler, owner))
+        if "*" not in pattern:
+            self._watchers.setdefault(pattern, []).append((handler, owner))
+            if pattern in self._tokens:
+                self._queue.append(partial(_notify, handler, owner, pattern, True))
+            return
+        self._pattern_watchers.append((pattern, handler, owner))
         for key in list(self._tokens):
             if key_matches(pattern, key):
                 self._queue.append(partial(_notify, handler, owner, key, True))

@@ -165,7 +165,14 @@ class NodeBase:
     # --- tokens --------------------------------------------------------------------
     def watch_tokens(self) -> None:
         assert self.transport is not None
-        self.transport.watch_tokens(self.keys.tokens_all, self._on_token)
+        for key_expr in self.watched_tokens():
+            self.transport.watch_tokens(key_expr, self._on_token)
+
+    def watched_tokens(self) -> list[str]:
+        """The tokens this node follows: every one of the run (the plant); a node that needs
+        only some names them, so that a run's start costs each node its neighbours' tokens, not
+        everyone's (linear in the number of robots, not quadratic)."""
+        return [self.keys.tokens_all]
 
     def _on_token(self, key: str, present: bool) -> None:
         parsed = self.keys.parse_token(key)

@@ -41,7 +41,9 @@ def _add_run_dir(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--force",
         action="store_true",
-        help="--out may hold a run: its files are removed first (never two runs' files mixed)",
+        help="do it anyway: --out may hold a run (its files are removed first: never two runs' "
+        "files mixed); and formation run starts a processes layout larger than this machine "
+        "holds, which it refuses otherwise",
     )
 
 

@@ -105,7 +105,9 @@ class PlantNode(PlantSession):
             self._cannot_write(exc)
 
     def _token_changed(self, kind: str, role: str, ident: str, present: bool) -> None:
-        if self.phase == "waiting" and present and self.expected <= self.ready:
+        if kind == "ready":  # (counted here: comparing the sets at every token is quadratic)
+            (self._unready.discard if present else self._unready.add)((role, ident))
+        if self.phase == "waiting" and present and not self._unready:
             self.phase = "running"
             self.times.start_s = self._clock()
             self._begin_tick(0)

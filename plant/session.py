@@ -49,6 +49,7 @@ class PlantSession(NodeBase):
         self.expected: set[tuple[str, str]] = {("agent", r) for r in self.ids}
         if self.has_reference:
             self.expected.add(("reference", "reference"))
+        self._unready = set(self.expected)  # who the start barrier still waits for
         self.k = -1
         self.phase: Phase = "waiting"
         self.status: RunStatus = "running"

@@ -284,12 +284,19 @@ class Scenario:
         return self.network.perfect and not self.link_cuts()
 
     def agent_view(self) -> Scenario:
-        """The scenario as controllers may see it: every plant-only parameter removed."""
+        """The scenario as controllers may see it: every plant-only parameter removed (made
+        once: every agent of a run in one process asks for it)."""
+        return self._agent_view
+
+    @functools.cached_property
+    def _agent_view(self) -> Scenario:
         robots = tuple(
             replace(r, params={k: v for k, v in r.params.items() if k not in PLANT_ONLY_PARAMS})
             for r in self.robots
         )
-        return replace(self, robots=robots, raw={})
+        view = replace(self, robots=robots, raw={})
+        view.__dict__["_agent_view"] = view  # (the view's own view is itself)
+        return view
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved scenario as plain data (TOML/JSON/msgpack friendly)."""

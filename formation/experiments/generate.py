@@ -1,8 +1,12 @@
-"""Generated scenarios for scaling studies: N robots on a circle, a ring with chords.
+"""Generated scenarios for scaling studies, as raw scenario data (as if read from TOML), law
+3.A and the chapter-3 reference:
 
-``ring_scenario(n)`` returns raw scenario data (as if read from TOML): robots at their pattern
-slot plus a small deterministic offset, a graph where robot i links to i+1 and i+2 (mod n),
-every third robot pinned, law 3.A, the chapter-3 reference.
+- ``ring_scenario(n)``: robots on a circle at their pattern slot plus a small deterministic
+  offset; robot i linked to i+1 and i+2 (mod n) (``chords=False``: to i+1 only); every third
+  robot pinned (or the ``pinned`` ones);
+- ``geometric_scenario(n)``: a random geometric graph of mean degree about 6: robots drawn in a
+  square (from the seed), linked when closer than the radius that gives that degree, one robot
+  of each connected part pinned; each robot's slot is where it was drawn.
 """
 
 from __future__ import annotations
@@ -12,7 +16,12 @@ from typing import Any
 
 
 def ring_scenario(
-    n: int, duration_s: float = 5.0, dt_s: float = 0.01, radius_m: float | None = None
+    n: int,
+    duration_s: float = 5.0,
+    dt_s: float = 0.01,
+    radius_m: float | None = None,
+    chords: bool = True,
+    pinned: list[int] | None = None,
 ) -> dict[str, Any]:
     if n < 3:
         raise ValueError("a ring needs at least 3 robots")
@@ -32,12 +41,13 @@ def ring_scenario(
                 "offset": [ox, oy],
             }
         )
-    edges = []
+    edges, seen = [], set()
     for i in range(n):
-        for step in (1, 2):
+        for step in (1, 2) if chords else (1,):
             j = (i + step) % n
             e = sorted((i, j))
-            if e not in edges and i != j:
+            if (e[0], e[1]) not in seen and i != j:
+                seen.add((e[0], e[1]))
                 edges.append(e)
     return {
         "name": f"ring_{n}",
@@ -53,8 +63,56 @@ def ring_scenario(
         },
         "graph": {
             "edges": [[f"r{a + 1}", f"r{b + 1}"] for a, b in edges],
-            "pinned": [f"r{i + 1}" for i in range(0, n, 3)],
+            "pinned": [f"r{i + 1}" for i in (range(0, n, 3) if pinned is None else pinned)],
         },
         "robots": robots,
         "run": {"start_timeout_s": 60.0, "tick_timeout_s": 10.0},
     }
+
+
+def geometric_scenario(
+    n: int, mean_degree: float = 6.0, seed: int = 0, duration_s: float = 5.0, dt_s: float = 0.01
+) -> dict[str, Any]:
+    """A random geometric graph of ``n`` robots (see the module's docstring), built in time
+    linear in n (a grid of cells one radius wide)."""
+    import random
+
+    rng = random.Random(seed)
+    side = math.sqrt(n) * 1.5  # metres: robots about 1.5 m apart
+    radius = math.sqrt(mean_degree * side * side / (math.pi * n))
+    points = [(rng.uniform(0, side), rng.uniform(0, side)) for _ in range(n)]
+    cells: dict[tuple[int, int], list[int]] = {}
+    for i, (x, y) in enumerate(points):
+        cells.setdefault((int(x // radius), int(y // radius)), []).append(i)
+    edges = []
+    for i, (x, y) in enumerate(points):
+        cx, cy = int(x // radius), int(y // radius)
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for j in cells.get((cx + dx, cy + dy), ()):
+                    if j > i and math.hypot(points[j][0] - x, points[j][1] - y) < radius:
+                        edges.append((i, j))
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, j in edges:
+        parent[root(i)] = root(j)
+    pinned = sorted({root(i) for i in range(n)})
+    data = ring_scenario(n, duration_s, dt_s)
+    data["name"] = f"geometric_{n}"
+    data["description"] = f"{n} robots, a random geometric graph of mean degree {mean_degree:g}"
+    data["seed"] = seed
+    for i, r in enumerate(data["robots"]):
+        x, y = points[i]
+        r["offset"] = [x - side / 2, y - side / 2]
+        r["initial"] = [x - side / 2 - 0.5, y - side / 2, 0.0]
+    data["graph"] = {
+        "edges": [[f"r{a + 1}", f"r{b + 1}"] for a, b in edges],
+        "pinned": [f"r{i + 1}" for i in pinned],
+    }
+    return data

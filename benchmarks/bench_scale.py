@@ -1,0 +1,158 @@
+"""How a run's cost grows with its number of robots: law 3.A on rings (robots 1 and n/2+1
+pinned) and on random geometric graphs of mean degree 6, in the in-process layout at
+N = 10 ... 10,000 and as processes at N = 12 ... 100.
+
+    python benchmarks/bench_scale.py [--inprocess 10 100 1000 10000] [--processes 12 48 100]
+                                     [--ticks 500] [--graphs ring geometric]
+
+Each run is ``formation run`` in a process of its own. Per run: ticks/s and the cost per robot
+and tick (the ticks' wall time from the manifest), start-up (the command's wall time less the
+ticks'), peak memory (the in-process run's peak RSS; for processes, the largest sum of every
+process's RSS seen during the run), and, in-process, the vectorised numpy floor of the same law
+on the same graph (no messages, codec or trace) and the ratio to it. 10,000 robots run 50 ticks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import sparse
+
+from formation.experiments.generate import geometric_scenario, ring_scenario
+from scenarios import load_scenario
+
+
+def scenario_data(graph: str, n: int, ticks: int) -> dict[str, Any]:
+    duration = ticks * 0.01
+    if graph == "ring":
+        return ring_scenario(n, duration_s=duration, chords=False, pinned=[0, n // 2])
+    return geometric_scenario(n, duration_s=duration)
+
+
+def floor(path: Path, ticks: int) -> float:
+    """Ticks/s of law 3.A on the scenario's graph as one sparse numpy program (Euler steps of
+    the front-point unicycle: a floor, not the same numbers)."""
+    s = load_scenario(path)
+    ids = list(s.ids)
+    index = {r: i for i, r in enumerate(ids)}
+    n = len(ids)
+    rows = [index[a] for a, b in s.graph.edges] + [index[b] for a, b in s.graph.edges]
+    cols = [index[b] for a, b in s.graph.edges] + [index[a] for a, b in s.graph.edges]
+    adj = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    pinned = np.array([1.0 if s.is_pinned(i) else 0.0 for i in ids])
+    lb = sparse.diags(np.asarray(adj.sum(axis=1)).ravel() + pinned) - adj
+    p = np.array([r.offset for r in s.robots])
+    x = np.array([r.initial for r in s.robots], dtype=float)
+    d, alpha, dt = 0.2, 1.0, s.time.dt_s
+    r0 = np.zeros(2)
+    t0 = time.perf_counter()
+    for k in range(ticks):
+        e = x[:, :2] - p
+        sx = lb @ e - pinned[:, None] * r0
+        c, sn = np.cos(x[:, 2]), np.sin(x[:, 2])
+        u = np.array([1.0, 0.0]) - alpha * sx
+        v = c * u[:, 0] + sn * u[:, 1]
+        w = (-sn * u[:, 0] + c * u[:, 1]) / d
+        x = x + dt * np.stack([v * c - d * w * sn, v * sn + d * w * c, w], axis=1)
+        r0 = r0 + dt * np.array([1.0, 0.0])
+    return ticks / (time.perf_counter() - t0)
+
+
+class RssWatch:
+    """The largest sum of the RSS of the processes whose command line names ``tag``."""
+
+    def __init__(self, tag: str) -> None:
+        self.tag, self.peak_mb = tag, 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, daemon=True)
+        self._thread.start()
+
+    def _watch(self) -> None:
+        while not self._stop.wait(0.2):
+            total = 0
+            for p in Path("/proc").iterdir():
+                if not p.name.isdigit():
+                    continue
+                try:
+                    if self.tag.encode() not in (p / "cmdline").read_bytes():
+                        continue
+                    for line in (p / "status").read_text().splitlines():
+                        if line.startswith("VmRSS:"):
+                            total += int(line.split()[1])
+                except OSError:
+                    continue
+            self.peak_mb = max(self.peak_mb, total / 1024)
+
+    def stop(self) -> float:
+        self._stop.set()
+        self._thread.join()
+        return self.peak_mb
+
+
+def run(path: Path, out: Path, layout: str) -> dict[str, float]:
+    cmd = [sys.executable, "-m", "formation", "run", str(path), "--layout", layout]
+    cmd += ["--out", str(out), "--quiet", "--no-report", "--force"]
+    watch = RssWatch(str(out)) if layout == "processes" else None
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    total = time.perf_counter() - t0
+    peak = watch.stop() if watch else resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    if r.returncode != 0:
+        raise SystemExit(f"{path.name} ({layout}) failed:\n{r.stderr[-2000:]}")
+    t = json.loads((out / "manifest.json").read_text())["timings"]
+    return {
+        "ticks_per_s": t["ticks_per_s"],
+        "wall_s": t["wall_s"],
+        "start_s": total - t["wall_s"],
+        "start_barrier_s": t["start_wait_s"],
+        "peak_mb": peak if watch or peak * 1024 > before else float("nan"),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--inprocess", type=int, nargs="*", default=[10, 100, 1000, 10000])
+    ap.add_argument("--processes", type=int, nargs="*", default=[12, 48, 100])
+    ap.add_argument("--ticks", type=int, default=500)
+    ap.add_argument("--graphs", nargs="+", default=["ring", "geometric"])
+    args = ap.parse_args()
+    py = platform.python_version()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {py}")
+    head = (
+        f"{'layout':<10} {'graph':<10} {'N':>6} {'ticks':>5} {'ticks/s':>9} {'us/robot-tick':>13}"
+    )
+    print(f"{head} {'start s':>8} {'barrier s':>9} {'peak MB':>8} {'floor t/s':>10} {'ratio':>6}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for layout, sizes in (("inprocess", args.inprocess), ("processes", args.processes)):
+            for graph in args.graphs:
+                for n in sizes:
+                    ticks = 50 if n >= 10000 else args.ticks
+                    path = Path(tmp) / f"{graph}_{n}.json"
+                    path.write_text(json.dumps(scenario_data(graph, n, ticks)))
+                    r = run(path, Path(tmp) / f"run-{layout}-{graph}-{n}", layout)
+                    per = 1e6 / (r["ticks_per_s"] * n)
+                    fl = floor(path, min(ticks, 200)) if layout == "inprocess" else float("nan")
+                    ratio = fl / r["ticks_per_s"] if layout == "inprocess" else float("nan")
+                    print(
+                        f"{layout:<10} {graph:<10} {n:>6} {ticks:>5} {r['ticks_per_s']:>9.1f} "
+                        f"{per:>13.1f} {r['start_s']:>8.2f} {r['start_barrier_s']:>9.2f} "
+                        f"{r['peak_mb']:>8.0f} {fl:>10.0f} {ratio:>6.1f}",
+                        flush=True,
+                    )
+
+
+if __name__ == "__main__":
+    main()

@@ -7,8 +7,8 @@ N = 10 ... 10,000 and as processes at N = 12 ... 100.
 
 Each run is ``formation run`` in a process of its own. Per run: ticks/s and the cost per robot
 and tick (the ticks' wall time from the manifest), start-up (the command's wall time less the
-ticks'), peak memory (the in-process run's peak RSS; for processes, the largest sum of every
-process's RSS seen during the run), and, in-process, the vectorised numpy floor of the same law
+ticks'), peak memory (the largest sum of the RSS of the run's processes seen during the run,
+sampled every 0.2 s), and, in-process, the vectorised numpy floor of the same law
 on the same graph (no messages, codec or trace) and the ratio to it. 10,000 robots run 50 ticks.
 """
 
@@ -18,7 +18,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
@@ -104,12 +103,11 @@ class RssWatch:
 def run(path: Path, out: Path, layout: str) -> dict[str, float]:
     cmd = [sys.executable, "-m", "formation", "run", str(path), "--layout", layout]
     cmd += ["--out", str(out), "--quiet", "--no-report", "--force"]
-    watch = RssWatch(str(out)) if layout == "processes" else None
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    watch = RssWatch(str(out))
     t0 = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True)
     total = time.perf_counter() - t0
-    peak = watch.stop() if watch else resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    peak = watch.stop()
     if r.returncode != 0:
         raise SystemExit(f"{path.name} ({layout}) failed:\n{r.stderr[-2000:]}")
     t = json.loads((out / "manifest.json").read_text())["timings"]
@@ -118,7 +116,7 @@ def run(path: Path, out: Path, layout: str) -> dict[str, float]:
         "wall_s": t["wall_s"],
         "start_s": total - t["wall_s"],
         "start_barrier_s": t["start_wait_s"],
-        "peak_mb": peak if watch or peak * 1024 > before else float("nan"),
+        "peak_mb": peak,
     }
 
 

@@ -32,7 +32,7 @@ from primitives.errors import TraceError
 # late (transient local: a subscriber that asks for it gets them on joining)
 QOS_DEPTH = 100
 IDLE_S = 0.02  # how often a live publisher looks at the trace
-LINGER_S = 1.0  # a live publisher stays this long after the run's end (for late subscribers)
+LINGER_S = 2.0  # a live publisher stays this long after the run's end (for late subscribers)
 MAX_RATE_HZ = (
     100.0  # ticks a live publisher publishes a second at most (every tick at dt 10 ms, 1x)
 )

@@ -70,7 +70,7 @@ def test_a_live_run_is_on_ros2_with_the_traces_poses_and_times(
         run_dir = tmp_path / "run"
         r = formation(
             "run", "ch3_consensus", "--layout", layout, "--set", "time.duration_s=3",
-            "--realtime", "1.5", "--ros2", "--out", str(run_dir), "--quiet", "--no-report",
+            "--realtime", "1", "--ros2", "--out", str(run_dir), "--quiet", "--no-report",
         )  # fmt: skip
         assert r.returncode == 0, r.stderr
         assert f"ROS 2: publishing on domain {ros_env['ROS_DOMAIN_ID']}" in r.stderr

@@ -286,28 +286,11 @@ def serve(
 ) -> int:
     """``formation view``: serve the page (and/or Foxglove) for ``run_dir`` until Ctrl-C or
     SIGTERM. A busy port is replaced by a free one, and the address printed says which."""
-    import os
-    import signal
     import sys
 
-    if hasattr(os, "nice"):
-        os.nice(10)  # a run's processes come first
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    if until_stdin_closes:  # (started by `formation run --view`: it ends with that process)
+    from formation.lifetime import helper_stop
 
-        def watch() -> None:
-            # (the descriptor, not sys.stdin: a daemon thread blocked in a buffered read holds
-            # its lock, and the interpreter's end cannot take it: "Fatal Python error")
-            try:
-                while os.read(0, 4096):
-                    pass
-            except OSError:
-                pass
-            stop.set()
-
-        threading.Thread(target=watch, daemon=True).start()
+    stop = helper_stop(until_stdin_closes)  # (started by `formation run --view`: ends with it)
     servers: list[Any] = []
     if page_port is not None:
         try:

@@ -23,6 +23,7 @@ from typing import Any
 
 from agents.ros2_env import apply_ros_environment, need_rclpy
 from formation.files import read_manifest
+from formation.lifetime import helper_stop
 from formation.observe.layout import RunLayout
 from formation.ros2.topics import Topics
 from plant.trace import TRACE_FILE, TraceTail
@@ -36,17 +37,6 @@ LINGER_S = 2.0  # a live publisher stays this long after the run's end (for late
 MAX_RATE_HZ = (
     100.0  # ticks a live publisher publishes a second at most (every tick at dt 10 ms, 1x)
 )
-
-
-def _stop_when_stdin_closes(stop: threading.Event) -> None:
-    def wait() -> None:
-        try:
-            while sys.stdin.read(1 << 16):
-                pass
-        finally:
-            stop.set()
-
-    threading.Thread(target=wait, daemon=True).start()
 
 
 class Budget:
@@ -80,9 +70,11 @@ class RunPublisher:
         apply_ros_environment(os.environ, run_id, run_dir)
         self.rclpy = need_rclpy()
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
 
         self.context = self.rclpy.context.Context()
-        self.rclpy.init(context=self.context)
+        # (its own signal handlers: a stop ends the loop, and the node closes in order)
+        self.rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = self.rclpy.create_node("formation_publisher", context=self.context)
         self.qos = QoSProfile(
             depth=QOS_DEPTH,
@@ -164,9 +156,7 @@ def main(args: Any) -> int:
     def say(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
-    stop = threading.Event()
-    if args.until_stdin_closes:
-        _stop_when_stdin_closes(stop)
+    stop = helper_stop(args.until_stdin_closes)
     n = publish_run(args.run_dir, args.namespace, args.live, args.realtime or 1.0, stop, say)
     say(f"ROS 2: published {n} ticks of {args.run_dir}")
     return 0

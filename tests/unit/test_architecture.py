@@ -35,7 +35,7 @@ ALLOWED = {  # package -> the packages of the project it may import (itself incl
 }
 ROOMS = {  # a room of the application -> the modules of formation it may import beyond itself
     "formation.run": {"formation.files", "formation.message_path"},
-    "formation.observe": {"formation.files"},
+    "formation.observe": {"formation.files", "formation.lifetime"},
     "formation.experiments": {
         "formation.run",
         "formation.observe",
@@ -43,7 +43,12 @@ ROOMS = {  # a room of the application -> the modules of formation it may import
         "formation.message_path",
     },
     "formation.deploy": {"formation.run"},
-    "formation.ros2": {"formation.observe", "formation.files", "formation.arguments"},
+    "formation.ros2": {
+        "formation.observe",
+        "formation.files",
+        "formation.arguments",
+        "formation.lifetime",
+    },
 }
 NUMERIC_CORES = (
     "agents/laws.py",

@@ -11,8 +11,8 @@ every entry) and takes the robot's command from ``/<robot>/cmd_vel``:
   ``telemetry = "s_x,s_y"`` the bridge also waits for a ``sensor_msgs/JointState`` on
   ``/<robot>/telemetry`` with the same stamp, whose names and positions go into the trace as
   the law's telemetry. The run is then as deterministic as the node is.
-- free-running: the newest command at once, ``TwistStamped`` or a plain ``geometry_msgs/Twist``
-  (zero before the first).
+- free-running: the newest command at once, a ``TwistStamped`` on ``/<robot>/cmd_vel`` or a
+  plain ``geometry_msgs/Twist`` on ``/<robot>/cmd_vel_unstamped`` (zero before the first).
 
 A node that never answers, answers with another stamp or sends numbers that are not finite
 stops the run, named: ``robot r3: its law agents.ros2_bridge:Ros2Bridge raised ...``. Only
@@ -32,6 +32,7 @@ from agents.ros2_env import need_rclpy
 from scenarios.schema import Scenario
 
 NODE_SHARE = 0.8  # of run.tick_timeout_s, what the bridge waits for its node's answer
+FREE_TAKES = 8  # free-running: messages a tick takes at most from the node's topics
 SHORTHAND = "ros2"  # law = "ros2" in a scenario names this law (scenarios.controllers)
 
 
@@ -104,13 +105,15 @@ class Ros2Bridge(Stateless):
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
         self.pub = self.node.create_publisher(JointState, f"/{robot_id}/observation", qos)
+        # (what the node sends: volatile, which every publisher's durability matches)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.commands: dict[int, tuple[float, float]] = {}  # stamp (ns) -> (v, w)
         self.telemetry: dict[int, dict[str, float]] = {}
         self.newest: tuple[float, float] = (0.0, 0.0)  # (free-running)
         topic = f"/{robot_id}/cmd_vel"
         self.node.create_subscription(TwistStamped, topic, self._on_stamped, qos)
-        if self.free:
-            self.node.create_subscription(Twist, topic, self._on_twist, qos)
+        if self.free:  # (DDS takes one type a topic: the plain one has a name of its own)
+            self.node.create_subscription(Twist, f"{topic}_unstamped", self._on_twist, qos)
         if self.telemetry_names:
             self.node.create_subscription(
                 JointState, f"/{robot_id}/telemetry", self._on_telemetry, qos
@@ -153,7 +156,8 @@ class Ros2Bridge(Stateless):
         out.name, out.position = observation_entries(obs)
         self.pub.publish(out)
         if self.free:
-            self.executor.spin_once(timeout_sec=0.0)
+            for _ in range(FREE_TAKES):  # (what came since the last tick; the newest wins)
+                self.executor.spin_once(timeout_sec=0.0)
             return None, Output(self._finite(self.newest, obs.tick))
         u, telemetry = self._wait_for(ns, obs.tick)
         return None, Output(u, telemetry)

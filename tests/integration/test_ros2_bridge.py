@@ -155,3 +155,38 @@ def test_a_dynamic_robot_cannot_be_bridged() -> None:
     )
     assert r.returncode == 2
     assert "law 'ros2' drives kinematic robots" in r.stderr and "robot r3 is dynamic" in r.stderr
+
+
+TWIST_NODE = """
+import time, rclpy
+from geometry_msgs.msg import Twist
+rclpy.init()
+n = rclpy.create_node("plain")
+pub = n.create_publisher(Twist, "/r3/cmd_vel_unstamped", 10)  # (volatile, as most nodes are)
+print("ready", flush=True)
+while True:
+    m = Twist()
+    m.linear.x, m.angular.z = 0.25, -0.125
+    pub.publish(m)
+    time.sleep(0.02)
+"""
+
+
+def test_free_running_a_plain_twist_drives_the_robot(
+    tmp_path: Path, ros_env: dict[str, str]
+) -> None:
+    script = tmp_path / "twist_node.py"
+    script.write_text(TWIST_NODE)
+    n = node(script)
+    assert n.stdout is not None and n.stdout.readline().strip() == "ready"
+    try:
+        args = ["--set", "time.duration_s=3", "--set", "run.clock=wall"]
+        r = run(tmp_path / "run", *args, *bridged("r3", telemetry=False))
+    finally:
+        stop(n)
+    assert r.returncode == 0, r.stderr
+    t = Trace.load(tmp_path / "run")
+    u = t.command[:, list(t.robots).index("r3"), :]
+    taken = (u[:, 0] == 0.25) & (u[:, 1] == -0.125)
+    assert taken[-100:].all()  # (the newest command, once the node is matched)
+    assert ((u == 0.0).all(axis=1) | taken).all()  # (zero before its first)

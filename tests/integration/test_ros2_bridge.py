@@ -180,7 +180,7 @@ def test_free_running_a_plain_twist_drives_the_robot(
     n = node(script)
     assert n.stdout is not None and n.stdout.readline().strip() == "ready"
     try:
-        args = ["--set", "time.duration_s=3", "--set", "run.clock=wall"]
+        args = ["--set", "time.duration_s=6", "--set", "run.clock=wall"]  # (discovery: seconds)
         r = run(tmp_path / "run", *args, *bridged("r3", telemetry=False))
     finally:
         stop(n)
@@ -188,5 +188,5 @@ def test_free_running_a_plain_twist_drives_the_robot(
     t = Trace.load(tmp_path / "run")
     u = t.command[:, list(t.robots).index("r3"), :]
     taken = (u[:, 0] == 0.25) & (u[:, 1] == -0.125)
-    assert taken[-100:].all()  # (the newest command, once the node is matched)
+    assert taken[-100:].all()  # (the newest command, once the node is matched: 5 s in at most)
     assert ((u == 0.0).all(axis=1) | taken).all()  # (zero before its first)

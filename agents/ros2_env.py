@@ -49,7 +49,10 @@ def ros_defaults(run_id: str, run_dir: Path | None) -> dict[str, str]:
 
 def uses_ros2(scenario: Any) -> bool:
     """Is any robot of the scenario driven by a ROS 2 node (``law = "ros2"``)?"""
-    return any(r.controller.law.startswith("agents.ros2_bridge:") for r in scenario.robots)
+    from scenarios.controllers import SHORTHANDS
+
+    bridge = SHORTHANDS["ros2"]  # (the one place that names the bridge)
+    return any(r.controller.law == bridge for r in scenario.robots)
 
 
 def apply_ros_environment(env: MutableMapping[str, str], run_id: str, run_dir: Path | None) -> None:

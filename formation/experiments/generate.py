@@ -4,9 +4,10 @@
 - ``ring_scenario(n)``: robots on a circle at their pattern slot plus a small deterministic
   offset; robot i linked to i+1 and i+2 (mod n) (``chords=False``: to i+1 only); every third
   robot pinned (or the ``pinned`` ones);
-- ``geometric_scenario(n)``: a random geometric graph of mean degree about 6: robots drawn in a
-  square (from the seed), linked when closer than the radius that gives that degree, one robot
-  of each connected part pinned; each robot's slot is where it was drawn.
+- ``geometric_scenario(n)``: a random geometric graph of mean degree 6 at every n: robots drawn
+  in a square (from the seed), linked when closer than the radius whose expected degree, the
+  square's edges counted, is 6; one robot of each connected part pinned; each robot's slot is
+  where it was drawn.
 """
 
 from __future__ import annotations
@@ -70,6 +71,23 @@ def ring_scenario(
     }
 
 
+def _unit_square_radius(n: int, mean_degree: float) -> float:
+    """The radius r in a unit square whose expected degree (n - 1) * P(two uniform points are
+    closer than r) is ``mean_degree``, where P = pi r^2 - 8/3 r^3 + r^4 / 2 (r <= 1): the edges
+    counted, so that small formations get the degree large ones do. Bisection; sqrt(2) (every
+    pair linked) where n is too small for that degree."""
+    if n < 2 or mean_degree >= (n - 1) * (math.pi - 8 / 3 + 0.5):
+        return math.sqrt(2.0)
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        r = (lo + hi) / 2
+        if (n - 1) * (math.pi * r * r - 8 / 3 * r**3 + r**4 / 2) < mean_degree:
+            lo = r
+        else:
+            hi = r
+    return (lo + hi) / 2
+
+
 def geometric_scenario(
     n: int, mean_degree: float = 6.0, seed: int = 0, duration_s: float = 5.0, dt_s: float = 0.01
 ) -> dict[str, Any]:
@@ -79,7 +97,7 @@ def geometric_scenario(
 
     rng = random.Random(seed)
     side = math.sqrt(n) * 1.5  # metres: robots about 1.5 m apart
-    radius = math.sqrt(mean_degree * side * side / (math.pi * n))
+    radius = side * _unit_square_radius(n, mean_degree)
     points = [(rng.uniform(0, side), rng.uniform(0, side)) for _ in range(n)]
     cells: dict[tuple[int, int], list[int]] = {}
     for i, (x, y) in enumerate(points):

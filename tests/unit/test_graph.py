@@ -80,3 +80,21 @@ def test_large_graphs_are_computed_sparse_and_agree_with_dense(monkeypatch) -> N
     for got, want in zip(sparse.h, (dense.h[0], dense.h[1], dense.h[-1])):
         assert abs(got - want) < 1e-6 * max(1.0, want)
     assert abs(sparse.laplacian[1] - dense.laplacian[1]) < 1e-9
+
+
+def test_generated_geometric_graphs_have_mean_degree_six_at_every_size(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The radius counts the square's edges: small and large formations get the same degree,
+    and each connected part has a pinned robot, so that every one loads and can converge."""
+    import json
+
+    from formation.experiments.generate import geometric_scenario
+    from scenarios import load_scenario
+
+    for n in (30, 100, 1000, 3000):
+        data = geometric_scenario(n)
+        degree = 2 * len(data["graph"]["edges"]) / n
+        assert 5.4 < degree < 6.6, (n, degree)
+        path = tmp_path / f"g{n}.json"
+        path.write_text(json.dumps(data))
+        s = load_scenario(path)  # (it refuses a graph with an unpinned part)
+        assert len(s.ids) == n

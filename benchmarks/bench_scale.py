@@ -3,13 +3,18 @@ pinned) and on random geometric graphs of mean degree 6, in the in-process layou
 N = 10 ... 10,000 and as processes at N = 12 ... 100.
 
     python benchmarks/bench_scale.py [--inprocess 10 100 1000 10000] [--processes 12 48 100]
-                                     [--ticks 500] [--graphs ring geometric]
+                                     [--ticks 500] [--graphs ring geometric] [--flat ROUNDS]
 
 Each run is ``formation run`` in a process of its own. Per run: ticks/s and the cost per robot
 and tick (the ticks' wall time from the manifest), start-up (the command's wall time less the
 ticks'), peak memory (the largest sum of the RSS of the run's processes seen during the run,
 sampled every 0.2 s), and, in-process, the vectorised numpy floor of the same law
 on the same graph (no messages, codec or trace) and the ratio to it. 10,000 robots run 50 ticks.
+
+``--flat ROUNDS``: only the in-process ring of 100 and of 1,000 robots, one after the other,
+ROUNDS times (a shared machine's speed drifts within minutes, so sizes are compared round by
+round): the cost per robot and tick of each, its median and best, and the ratio of 1,000's to
+100's (the issue's bound: 1.2).
 """
 
 from __future__ import annotations
@@ -120,15 +125,46 @@ def run(path: Path, out: Path, layout: str) -> dict[str, float]:
     }
 
 
+def flatness(rounds: int, ticks: int) -> None:
+    """Alternating rings of 100 and 1,000 robots: per robot and tick, round by round."""
+    import statistics
+
+    sizes = {100: ticks, 1000: max(ticks // 5, 50)}  # (500 ticks of 100 robots, 100 of 1,000)
+    per: dict[int, list[float]] = {n: [] for n in sizes}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(rounds):
+            for n, t in sizes.items():
+                path = Path(tmp) / f"ring_{n}.json"
+                path.write_text(json.dumps(scenario_data("ring", n, t)))
+                got = run(path, Path(tmp) / f"run-{n}-{r}", "inprocess")
+                per[n].append(1e6 / (got["ticks_per_s"] * n))
+            print(f"round {r + 1}: " + "  ".join(f"N={n} {per[n][-1]:.1f} us" for n in sizes))
+    med = {n: statistics.median(v) for n, v in per.items()}
+    best = {n: min(v) for n, v in per.items()}
+    ratios = [b / a for a, b in zip(per[100], per[1000])]
+    for label, v in (("median", med), ("best", best)):
+        print(
+            f"{label}: N=100 {v[100]:.1f} us, N=1000 {v[1000]:.1f} us, ratio {v[1000] / v[100]:.2f}"
+        )
+    print(
+        f"ratio round by round: median {statistics.median(ratios):.2f}, "
+        f"range {min(ratios):.2f} .. {max(ratios):.2f}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--inprocess", type=int, nargs="*", default=[10, 100, 1000, 10000])
     ap.add_argument("--processes", type=int, nargs="*", default=[12, 48, 100])
     ap.add_argument("--ticks", type=int, default=500)
     ap.add_argument("--graphs", nargs="+", default=["ring", "geometric"])
+    ap.add_argument("--flat", type=int, metavar="ROUNDS", help="alternate rings of 100 and 1,000")
     args = ap.parse_args()
     py = platform.python_version()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {py}")
+    if args.flat:
+        flatness(args.flat, args.ticks)
+        return
     head = (
         f"{'layout':<10} {'graph':<10} {'N':>6} {'ticks':>5} {'ticks/s':>9} {'us/robot-tick':>13}"
     )

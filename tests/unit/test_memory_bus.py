@@ -1,0 +1,52 @@
+"""The in-memory bus's delivery order: depth first, and a sender's messages in the order sent."""
+
+from __future__ import annotations
+
+from bus.memory import InMemoryBus
+
+
+def test_what_a_delivery_causes_comes_before_what_was_queued_already() -> None:
+    bus = InMemoryBus()
+    plant, a, b = bus.endpoint("plant"), bus.endpoint("a"), bus.endpoint("b")
+    got: list[str] = []
+    to_b = a.publisher("b/in")
+    a.subscribe("a/in", lambda k, p: (got.append(f"a<{p.decode()}"), to_b.put(b"from a")))
+    b.subscribe("b/in", lambda k, p: got.append(f"b<{p.decode()}"))
+    pa, pb = plant.publisher("a/in"), plant.publisher("b/in")
+    pa.put(b"m1")
+    pb.put(b"m2")
+    assert bus.pump() == 3
+    assert got == ["a<m1", "b<from a", "b<m2"]  # (FIFO would give a<m1, b<m2, b<from a)
+
+
+def test_a_senders_messages_never_overtake_its_earlier_ones() -> None:
+    """a's first message to c is still queued when a sends its second: the second waits
+    behind the first rather than going first."""
+    bus = InMemoryBus()
+    x, a, b, c = (bus.endpoint(n) for n in ("x", "a", "b", "c"))
+    got: list[str] = []
+    a_to_c, b_to_c = a.publisher("c/in"), b.publisher("c/in")
+    c.subscribe("c/in", lambda k, p: got.append(p.decode()))
+    a.subscribe("a/go", lambda k, p: a_to_c.put(b"a" + p))
+    b.subscribe("b/go", lambda k, p: (b_to_c.put(b"b1"), b_to_c.put(b"b2")))
+    go_a, go_b = x.publisher("a/go"), x.publisher("b/go")
+    go_b.put(b"")
+    go_a.put(b"1")
+    a_to_c.put(b"a0")  # sent before a1, queued behind the event that makes a send a1
+    bus.pump()
+    assert got.index("a0") < got.index("a1")
+    assert got.index("b1") < got.index("b2")
+    assert sorted(got) == ["a0", "a1", "b1", "b2"]
+
+
+def test_a_closed_endpoint_gets_nothing_more() -> None:
+    bus = InMemoryBus()
+    a, b = bus.endpoint("a"), bus.endpoint("b")
+    got: list[bytes] = []
+    b.subscribe("k", lambda k, p: got.append(p))
+    pub = a.publisher("k")
+    pub.put(b"1")
+    b.close()
+    pub.put(b"2")
+    bus.pump()
+    assert got == []

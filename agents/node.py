@@ -49,7 +49,10 @@ class AgentNode(NodeBase):
         prefix: str,
         links: dict[str, Link] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        plan: ReferenceGenerator | None = None,
     ) -> None:
+        """``plan``: the reference's motion, where nodes in one process share one (every
+        robot's law takes the same numbers; without it the node integrates its own)."""
         super().__init__(run_id, prefix, "agent", robot_id)
         scenario = scenario.agent_view()  # no true mass, inertia, friction or disturbance
         self.scenario = scenario
@@ -59,7 +62,7 @@ class AgentNode(NodeBase):
         self.pinned = scenario.is_pinned(robot_id)
         self.plan: ReferenceGenerator | None = None
         if scenario.reference is not None and self.law.uses_reference_motion:
-            self.plan = ReferenceGenerator(
+            self.plan = plan or ReferenceGenerator(
                 scenario.reference, scenario.time.dt_s, scenario.time.substeps
             )
         if links is None:

@@ -62,6 +62,13 @@ class ReferenceGenerator:
         self._ahead = ahead
 
 
+def reference_plan(scenario: Scenario) -> ReferenceGenerator | None:
+    """The reference's motion for the agents of one process to share (None: no reference)."""
+    if scenario.reference is None:
+        return None
+    return ReferenceGenerator(scenario.reference, scenario.time.dt_s, scenario.time.substeps)
+
+
 class ReferenceNode(NodeBase):
     """Publishes the reference at every tick the plant starts (on ``clock``)."""
 

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, Self
 
 from agents.node import AgentNode
-from agents.reference import ReferenceNode
+from agents.reference import ReferenceNode, reference_plan
 from agents.ros2_env import ros_defaults, uses_ros2
 from bus.keys import run_prefix
 from bus.memory import InMemoryBus
@@ -89,7 +89,8 @@ def run_inprocess(
     plant = make_plant(scenario, run_id, prefix, run_dir, progress, resolved)
     if uses_ros2(scenario):  # (its bridges' ROS environment: loopback, the run's domain)
         os.environ.update(ros_defaults(run_id, run_dir))
-    nodes: list[Any] = [AgentNode(scenario, r, run_id, prefix) for r in scenario.ids]
+    plan = reference_plan(scenario)  # (one for every agent here: the same numbers)
+    nodes: list[Any] = [AgentNode(scenario, r, run_id, prefix, plan=plan) for r in scenario.ids]
     if scenario.reference is not None:
         nodes.append(ReferenceNode(scenario, run_id, prefix))
     nodes.append(plant)
@@ -110,7 +111,7 @@ def run_inprocess(
         kills[node.robot_id] = kills.get(node.robot_id, 0) + 1
         outages = [o for o in scenario.outages() if o.robot == node.robot_id]
         if outages[kills[node.robot_id] - 1].until is not None:
-            fresh = AgentNode(scenario, node.robot_id, run_id, prefix)
+            fresh = AgentNode(scenario, node.robot_id, run_id, prefix, plan=plan)
             nodes.insert(0, fresh)
             start(fresh)
 

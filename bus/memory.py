@@ -1,11 +1,7 @@
 """In-memory transport: every node of a run in one process, the real message path.
 
-Payloads are the same bytes the zenoh transport carries; they queue and are delivered by
-``InMemoryBus.pump``, what a delivery causes before what was queued already (depth first; a
-sender's messages never overtake its earlier ones): a robot's measurement, the states it
-shares and its neighbours' commands follow each other while their objects are still in the
-cache, rather than in N-long sweeps that a large formation's objects do not survive. This is
-the in-process layout and the fast test path.
+Payloads are the same bytes the zenoh transport carries; they queue in FIFO order and are
+delivered by ``InMemoryBus.pump``. This is the in-process layout and the fast test path.
 """
 
 from __future__ import annotations
@@ -41,9 +37,7 @@ class InMemoryBus:
     """The shared medium of a set of ``InMemoryTransport`` endpoints."""
 
     def __init__(self) -> None:
-        # (sender, event); ``_pending`` counts each sender's queued events
-        self._queue: deque[tuple[InMemoryTransport, Callable[[], None]]] = deque()
-        self._pending: dict[InMemoryTransport, int] = {}
+        self._queue: deque[Callable[[], None]] = deque()
         self._subs: dict[str, list[_Sub]] = {}
         self._pattern_subs: list[_Sub] = []
         self._pattern_cache: dict[str, list[_Sub]] = {}
@@ -58,14 +52,10 @@ class InMemoryBus:
         return InMemoryTransport(self, name)
 
     # called by endpoints
-    def _queue_event(self, sender: InMemoryTransport, event: Callable[[], None]) -> None:
-        self._queue.append((sender, event))
-        self._pending[sender] = self._pending.get(sender, 0) + 1
-
-    def _put(self, key: str, payload: bytes, sender: InMemoryTransport) -> None:
+    def _put(self, key: str, payload: bytes) -> None:
         for sub in self._subs.get(key, ()):
             if not sub.owner.closed:
-                self._queue_event(sender, partial(_deliver, sub, key, payload))
+                self._queue.append(partial(_deliver, sub, key, payload))
         matching = self._pattern_cache.get(key)
         if matching is None:
             matching = self._pattern_cache[key] = [
@@ -73,7 +63,7 @@ class InMemoryBus:
             ]
         for sub in matching:
             if not sub.owner.closed:
-                self._queue_event(sender, partial(_deliver, sub, key, payload))
+                self._queue.append(partial(_deliver, sub, key, payload))
 
     def _token(self, key: str, alive: bool, owner: InMemoryTransport) -> None:
         if alive:
@@ -82,51 +72,33 @@ class InMemoryBus:
             self._tokens.pop(key, None)
         for handler, watcher in self._watchers.get(key, ()):
             if not watcher.closed:
-                self._queue_event(owner, partial(_notify, handler, watcher, key, alive))
+                self._queue.append(partial(_notify, handler, watcher, key, alive))
         for pattern, handler, watcher in self._pattern_watchers:
             if key_matches(pattern, key) and not watcher.closed:
-                self._queue_event(owner, partial(_notify, handler, watcher, key, alive))
+                self._queue.append(partial(_notify, handler, watcher, key, alive))
 
     def _watch(self, pattern: str, handler: TokenHandler, owner: InMemoryTransport) -> None:
         if "*" not in pattern:
             self._watchers.setdefault(pattern, []).append((handler, owner))
-            if (holder := self._tokens.get(pattern)) is not None:
-                self._queue_event(holder, partial(_notify, handler, owner, pattern, True))
+            if pattern in self._tokens:
+                self._queue.append(partial(_notify, handler, owner, pattern, True))
             return
         self._pattern_watchers.append((pattern, handler, owner))
-        for key, holder in list(self._tokens.items()):
+        for key in list(self._tokens):
             if key_matches(pattern, key):
-                self._queue_event(holder, partial(_notify, handler, owner, key, True))
+                self._queue.append(partial(_notify, handler, owner, key, True))
 
     def pump(self, max_events: int | None = None) -> int:
-        """Deliver queued events, each one's consequences before the events queued earlier
-        (each sender's messages stay in the order it sent them); return how many."""
+        """Deliver queued events (and those they cause) in FIFO order; return how many."""
         n = 0
-        q, pending = self._queue, self._pending
+        q = self._queue
         while q and (max_events is None or n < max_events):
-            sender, event = q.popleft()
-            pending[sender] -= 1
-            before = len(q)
-            self.current = event
+            event = self.current = q.popleft()
             event()
-            if (caused := len(q) - before) and before and self._none_older(caused):
-                q.rotate(caused)  # what it caused goes first
             n += 1
         self.current = None
         self.delivered += n
         return n
-
-    def _none_older(self, caused: int) -> bool:
-        """Whether the last ``caused`` events' senders have no events queued before them:
-        only then may they go first without overtaking their senders' earlier messages."""
-        q, pending = self._queue, self._pending
-        sender = q[-1][0]
-        if caused <= pending[sender] and all(q[-i][0] is sender for i in range(2, caused + 1)):
-            return pending[sender] == caused  # (the common case: one sender)
-        counts: dict[InMemoryTransport, int] = {}
-        for i in range(1, caused + 1):
-            counts[q[-i][0]] = counts.get(q[-i][0], 0) + 1
-        return all(pending[s] == c for s, c in counts.items())
 
     @staticmethod
     def receiver(event: Callable[[], None] | None) -> str | None:
@@ -147,10 +119,10 @@ class _MemPublisher:
 
     def put(self, payload: bytes) -> None:
         if not self.owner.closed:
-            self.bus._put(self.key, payload, self.owner)
+            self.bus._put(self.key, payload)
 
 
-@dataclass(eq=False)  # (an endpoint is itself: hashed and compared by identity)
+@dataclass
 class InMemoryTransport(TransportBase):
     """One node's endpoint on an ``InMemoryBus``."""
 

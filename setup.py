@@ -28,15 +28,17 @@ from setuptools.command.build_ext import build_ext
 HERE = Path(__file__).resolve().parent
 GROUP = "formation_message_path"  # the name of the shared library of the compiled modules
 
-# the message path: the transport's callbacks, the codec, the nodes and their inbox, the link
-# model, the plant's dynamics and faults, its FMU robots' side of each tick, the reference plan
-# and the base's numerics (the control laws stay Python: users write their own)
+# the message path: the transports' callbacks (zenoh's, and the bus of a run in one process),
+# the codec, the nodes and their inbox, the link model, the plant's dynamics and faults, its FMU
+# robots' side of each tick, the reference plan and the base's numerics (the control laws stay
+# Python: users write their own)
 COMPILED = [
     "bus/codec.py",
     "bus/node.py",
     "bus/links.py",
     "bus/inbox.py",
     "bus/zenoh_transport.py",
+    "bus/memory.py",
     "agents/node.py",
     "agents/inputs.py",
     "agents/running_law.py",

@@ -1,7 +1,11 @@
 """In-memory transport: every node of a run in one process, the real message path.
 
-Payloads are the same bytes the zenoh transport carries; they queue in FIFO order and are
-delivered by ``InMemoryBus.pump``. This is the in-process layout and the fast test path.
+Payloads are the same bytes the zenoh transport carries; they queue and are delivered by
+``InMemoryBus.pump``, what a delivery causes before what was queued already (depth first; a
+sender's messages never overtake its earlier ones): a robot's measurement, the states it
+shares and its neighbours' commands follow each other while their objects are still in the
+cache, rather than in N-long sweeps that a large formation's objects do not survive. This is
+the in-process layout and the fast test path.
 """
 
 from __future__ import annotations
@@ -9,7 +13,7 @@ from __future__ import annotations
 import contextlib
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
@@ -23,12 +27,18 @@ class _Sub:
     owner: InMemoryTransport
 
 
-def _deliver(sub: _Sub, key: str, payload: bytes) -> None:
+def _deliver(sender: InMemoryTransport, sub: _Sub, key: str, payload: bytes) -> None:
     if not sub.owner.closed:  # (it may have closed since the message was queued)
         sub.handler(key, payload)
 
 
-def _notify(handler: TokenHandler, watcher: InMemoryTransport, key: str, alive: bool) -> None:
+def _notify(
+    sender: InMemoryTransport,
+    handler: TokenHandler,
+    watcher: InMemoryTransport,
+    key: str,
+    alive: bool,
+) -> None:
     if not watcher.closed:
         handler(key, alive)
 
@@ -37,7 +47,11 @@ class InMemoryBus:
     """The shared medium of a set of ``InMemoryTransport`` endpoints."""
 
     def __init__(self) -> None:
-        self._queue: deque[Callable[[], None]] = deque()
+        self._queue: deque[partial[None]] = deque()  # each event's first argument: its sender
+        # the delivery being handled (a number), and whether what it causes may go first: none
+        # of its senders has an older event queued
+        self._delivery = 0
+        self._may_go_first = True
         self._subs: dict[str, list[_Sub]] = {}
         self._pattern_subs: list[_Sub] = []
         self._pattern_cache: dict[str, list[_Sub]] = {}
@@ -52,10 +66,23 @@ class InMemoryBus:
         return InMemoryTransport(self, name)
 
     # called by endpoints
-    def _put(self, key: str, payload: bytes) -> None:
-        for sub in self._subs.get(key, ()):
+    def _queue_event(self, event: partial[None]) -> None:
+        sender: InMemoryTransport = event.args[0]
+        if sender.queued and sender.queued_in != self._delivery:
+            self._may_go_first = False  # (it has events queued from before this delivery)
+        sender.queued += 1
+        sender.queued_in = self._delivery
+        self._queue.append(event)
+
+    def _put(self, key: str, payload: bytes, sender: InMemoryTransport) -> None:
+        subs = self._subs.get(key, ())
+        if sender.queued and sender.queued_in != self._delivery:
+            self._may_go_first = False  # (as _queue_event, inline: every message comes here)
+        sender.queued_in = self._delivery
+        for sub in subs:
             if not sub.owner.closed:
-                self._queue.append(partial(_deliver, sub, key, payload))
+                sender.queued += 1
+                self._queue.append(partial(_deliver, sender, sub, key, payload))
         matching = self._pattern_cache.get(key)
         if matching is None:
             matching = self._pattern_cache[key] = [
@@ -63,7 +90,7 @@ class InMemoryBus:
             ]
         for sub in matching:
             if not sub.owner.closed:
-                self._queue.append(partial(_deliver, sub, key, payload))
+                self._queue_event(partial(_deliver, sender, sub, key, payload))
 
     def _token(self, key: str, alive: bool, owner: InMemoryTransport) -> None:
         if alive:
@@ -72,29 +99,38 @@ class InMemoryBus:
             self._tokens.pop(key, None)
         for handler, watcher in self._watchers.get(key, ()):
             if not watcher.closed:
-                self._queue.append(partial(_notify, handler, watcher, key, alive))
+                self._queue_event(partial(_notify, owner, handler, watcher, key, alive))
         for pattern, handler, watcher in self._pattern_watchers:
             if key_matches(pattern, key) and not watcher.closed:
-                self._queue.append(partial(_notify, handler, watcher, key, alive))
+                self._queue_event(partial(_notify, owner, handler, watcher, key, alive))
 
     def _watch(self, pattern: str, handler: TokenHandler, owner: InMemoryTransport) -> None:
         if "*" not in pattern:
             self._watchers.setdefault(pattern, []).append((handler, owner))
-            if pattern in self._tokens:
-                self._queue.append(partial(_notify, handler, owner, pattern, True))
+            if (holder := self._tokens.get(pattern)) is not None:
+                self._queue_event(partial(_notify, holder, handler, owner, pattern, True))
             return
         self._pattern_watchers.append((pattern, handler, owner))
-        for key in list(self._tokens):
+        for key, holder in list(self._tokens.items()):
             if key_matches(pattern, key):
-                self._queue.append(partial(_notify, handler, owner, key, True))
+                self._queue_event(partial(_notify, holder, handler, owner, key, True))
 
     def pump(self, max_events: int | None = None) -> int:
-        """Deliver queued events (and those they cause) in FIFO order; return how many."""
+        """Deliver queued events, each one's consequences before the events queued earlier
+        (each sender's messages stay in the order it sent them); return how many."""
         n = 0
         q = self._queue
         while q and (max_events is None or n < max_events):
-            event = self.current = q.popleft()
+            event = q.popleft()
+            sender: InMemoryTransport = event.args[0]
+            sender.queued -= 1
+            before = len(q)
+            self._delivery += 1
+            self._may_go_first = True
+            self.current = event
             event()
+            if len(q) > before and before and self._may_go_first:
+                q.rotate(len(q) - before)  # what it caused goes first
             n += 1
         self.current = None
         self.delivered += n
@@ -104,10 +140,10 @@ class InMemoryBus:
     def receiver(event: Callable[[], None] | None) -> str | None:
         """The name of the endpoint an event is delivered to (None if it is no delivery)."""
         args: tuple[Any, ...] = getattr(event, "args", ())
-        if len(args) >= 1 and isinstance(args[0], _Sub):
-            return args[0].owner.name
-        if len(args) >= 2 and isinstance(args[1], InMemoryTransport):
-            return args[1].name
+        if len(args) >= 2 and isinstance(args[1], _Sub):
+            return args[1].owner.name
+        if len(args) >= 3 and isinstance(args[2], InMemoryTransport):
+            return args[2].name
         return None
 
 
@@ -119,19 +155,24 @@ class _MemPublisher:
 
     def put(self, payload: bytes) -> None:
         if not self.owner.closed:
-            self.bus._put(self.key, payload)
+            self.bus._put(self.key, payload, self.owner)
 
 
-@dataclass
 class InMemoryTransport(TransportBase):
-    """One node's endpoint on an ``InMemoryBus``."""
+    """One node's endpoint on an ``InMemoryBus`` (compared by identity)."""
 
-    bus: InMemoryBus
-    name: str
-    closed: bool = False
-    _subscriptions: list[str] = field(default_factory=list)
-    _publications: list[str] = field(default_factory=list)
-    _tokens: list[str] = field(default_factory=list)
+    def __init__(self, bus: InMemoryBus, name: str) -> None:
+        self.bus = bus
+        self.name = name
+        self.closed = False
+        self.queued = 0  # its events on the bus's queue
+        self.queued_in = -1  # the delivery that queued its last one
+        self._subscriptions: list[str] = []
+        self._publications: list[str] = []
+        self._tokens: list[str] = []
+
+    def __repr__(self) -> str:
+        return f"InMemoryTransport({self.name!r}, closed={self.closed})"
 
     def publisher(self, key: str) -> _MemPublisher:
         self._publications.append(key)

@@ -1,8 +1,22 @@
-"""The in-memory bus's delivery order: a sender's messages in the order sent."""
+"""The in-memory bus's delivery order: depth first, and a sender's messages in the order sent."""
 
 from __future__ import annotations
 
 from bus.memory import InMemoryBus
+
+
+def test_what_a_delivery_causes_comes_before_what_was_queued_already() -> None:
+    bus = InMemoryBus()
+    plant, a, b = bus.endpoint("plant"), bus.endpoint("a"), bus.endpoint("b")
+    got: list[str] = []
+    to_b = a.publisher("b/in")
+    a.subscribe("a/in", lambda k, p: (got.append(f"a<{p.decode()}"), to_b.put(b"from a")))
+    b.subscribe("b/in", lambda k, p: got.append(f"b<{p.decode()}"))
+    pa, pb = plant.publisher("a/in"), plant.publisher("b/in")
+    pa.put(b"m1")
+    pb.put(b"m2")
+    assert bus.pump() == 3
+    assert got == ["a<m1", "b<from a", "b<m2"]  # (first in, first out: a<m1, b<m2, b<from a)
 
 
 def test_a_senders_messages_never_overtake_its_earlier_ones() -> None:

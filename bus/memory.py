@@ -75,14 +75,9 @@ class InMemoryBus:
         self._queue.append(event)
 
     def _put(self, key: str, payload: bytes, sender: InMemoryTransport) -> None:
-        subs = self._subs.get(key, ())
-        if sender.queued and sender.queued_in != self._delivery:
-            self._may_go_first = False  # (as _queue_event, inline: every message comes here)
-        sender.queued_in = self._delivery
-        for sub in subs:
+        for sub in self._subs.get(key, ()):
             if not sub.owner.closed:
-                sender.queued += 1
-                self._queue.append(partial(_deliver, sender, sub, key, payload))
+                self._queue_event(partial(_deliver, sender, sub, key, payload))
         matching = self._pattern_cache.get(key)
         if matching is None:
             matching = self._pattern_cache[key] = [

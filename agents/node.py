@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 from agents.contract import NeighbourState, Observation, ReferenceMotion, ReferenceState, RobotState
 from agents.inputs import Inputs
-from agents.reference import ReferenceGenerator
+from agents.reference import ReferenceGenerator, reference_plan
 from agents.running_law import LawFailed, RunningLaw, robot_state
 from bus.links import Link, input_streams, links_for
 from bus.messages import Command, Control, Measurement, Reference, Shared
@@ -62,9 +62,7 @@ class AgentNode(NodeBase):
         self.pinned = scenario.is_pinned(robot_id)
         self.plan: ReferenceGenerator | None = None
         if scenario.reference is not None and self.law.uses_reference_motion:
-            self.plan = plan or ReferenceGenerator(
-                scenario.reference, scenario.time.dt_s, scenario.time.substeps
-            )
+            self.plan = plan or reference_plan(scenario)
         if links is None:
             net = scenario.network
             streams = input_streams(self.neighbours, self.pinned, net)

@@ -13,102 +13,89 @@ from __future__ import annotations
 import contextlib
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
-from functools import partial
 from typing import Any
 
 from bus.transport import PayloadHandler, TokenHandler, TransportBase, key_matches
 
 
-@dataclass
 class _Sub:
-    key: str
-    handler: PayloadHandler
-    owner: InMemoryTransport
+    """Who gets what comes on ``key`` (a key expression): a subscription, or a watch of
+    tokens (``handler(key, alive)``)."""
+
+    def __init__(self, key: str, handler: Callable[[str, Any], None], owner: InMemoryTransport):
+        self.key = key
+        self.handler = handler
+        self.owner = owner
 
 
-def _deliver(sender: InMemoryTransport, sub: _Sub, key: str, payload: bytes) -> None:
-    if not sub.owner.closed:  # (it may have closed since the message was queued)
-        sub.handler(key, payload)
-
-
-def _notify(
-    sender: InMemoryTransport,
-    handler: TokenHandler,
-    watcher: InMemoryTransport,
-    key: str,
-    alive: bool,
-) -> None:
-    if not watcher.closed:
-        handler(key, alive)
+# an event on the queue: (sender, to whom, key, payload or a token's being alive)
+_Event = tuple["InMemoryTransport", _Sub, str, Any]
 
 
 class InMemoryBus:
     """The shared medium of a set of ``InMemoryTransport`` endpoints."""
 
     def __init__(self) -> None:
-        self._queue: deque[partial[None]] = deque()  # each event's first argument: its sender
+        self._queue: deque[_Event] = deque()
         # the delivery being handled (a number), and whether what it causes may go first: none
         # of its senders has an older event queued
         self._delivery = 0
         self._may_go_first = True
         self._subs: dict[str, list[_Sub]] = {}
         self._pattern_subs: list[_Sub] = []
-        self._pattern_cache: dict[str, list[_Sub]] = {}
+        self.version = 0  # changes with every subscription (publishers' routes are kept till then)
         self._tokens: dict[str, InMemoryTransport] = {}
         # who follows which tokens: by exact key, and the few that follow a pattern (the plant)
-        self._watchers: dict[str, list[tuple[TokenHandler, InMemoryTransport]]] = {}
-        self._pattern_watchers: list[tuple[str, TokenHandler, InMemoryTransport]] = []
+        self._watchers: dict[str, list[_Sub]] = {}
+        self._pattern_watchers: list[_Sub] = []
         self.delivered = 0
-        self.current: Callable[[], None] | None = None  # the event being delivered (a watchdog's)
+        self.current: _Event | None = None  # the event being delivered (a watchdog's)
 
     def endpoint(self, name: str) -> InMemoryTransport:
         return InMemoryTransport(self, name)
 
     # called by endpoints
-    def _queue_event(self, event: partial[None]) -> None:
-        sender: InMemoryTransport = event.args[0]
+    def _queue_event(self, sender: InMemoryTransport, to: _Sub, key: str, data: Any) -> None:
         if sender.queued and sender.queued_in != self._delivery:
             self._may_go_first = False  # (it has events queued from before this delivery)
         sender.queued += 1
         sender.queued_in = self._delivery
-        self._queue.append(event)
+        self._queue.append((sender, to, key, data))
 
-    def _put(self, key: str, payload: bytes, sender: InMemoryTransport) -> None:
-        for sub in self._subs.get(key, ()):
-            if not sub.owner.closed:
-                self._queue_event(partial(_deliver, sender, sub, key, payload))
-        matching = self._pattern_cache.get(key)
-        if matching is None:
-            matching = self._pattern_cache[key] = [
-                s for s in self._pattern_subs if key_matches(s.key, key)
-            ]
-        for sub in matching:
-            if not sub.owner.closed:
-                self._queue_event(partial(_deliver, sender, sub, key, payload))
+    def _subscribe(self, sub: _Sub) -> None:
+        if "*" in sub.key:
+            self._pattern_subs.append(sub)
+        else:
+            self._subs.setdefault(sub.key, []).append(sub)
+        self.version += 1
+
+    def route(self, key: str) -> list[_Sub]:
+        """The subscriptions that get what is put on ``key``: exact ones, then patterns."""
+        return self._subs.get(key, []) + [s for s in self._pattern_subs if key_matches(s.key, key)]
 
     def _token(self, key: str, alive: bool, owner: InMemoryTransport) -> None:
         if alive:
             self._tokens[key] = owner
         else:
             self._tokens.pop(key, None)
-        for handler, watcher in self._watchers.get(key, ()):
-            if not watcher.closed:
-                self._queue_event(partial(_notify, owner, handler, watcher, key, alive))
-        for pattern, handler, watcher in self._pattern_watchers:
-            if key_matches(pattern, key) and not watcher.closed:
-                self._queue_event(partial(_notify, owner, handler, watcher, key, alive))
+        for watch in self._watchers.get(key, ()):
+            if not watch.owner.closed:
+                self._queue_event(owner, watch, key, alive)
+        for watch in self._pattern_watchers:
+            if key_matches(watch.key, key) and not watch.owner.closed:
+                self._queue_event(owner, watch, key, alive)
 
-    def _watch(self, pattern: str, handler: TokenHandler, owner: InMemoryTransport) -> None:
+    def _watch(self, watch: _Sub) -> None:
+        pattern = watch.key
         if "*" not in pattern:
-            self._watchers.setdefault(pattern, []).append((handler, owner))
+            self._watchers.setdefault(pattern, []).append(watch)
             if (holder := self._tokens.get(pattern)) is not None:
-                self._queue_event(partial(_notify, holder, handler, owner, pattern, True))
+                self._queue_event(holder, watch, pattern, True)
             return
-        self._pattern_watchers.append((pattern, handler, owner))
+        self._pattern_watchers.append(watch)
         for key, holder in list(self._tokens.items()):
             if key_matches(pattern, key):
-                self._queue_event(partial(_notify, holder, handler, owner, key, True))
+                self._queue_event(holder, watch, key, True)
 
     def pump(self, max_events: int | None = None) -> int:
         """Deliver queued events, each one's consequences before the events queued earlier
@@ -117,13 +104,14 @@ class InMemoryBus:
         q = self._queue
         while q and (max_events is None or n < max_events):
             event = q.popleft()
-            sender: InMemoryTransport = event.args[0]
+            sender, to, key, data = event
             sender.queued -= 1
             before = len(q)
             self._delivery += 1
             self._may_go_first = True
             self.current = event
-            event()
+            if not to.owner.closed:  # (it may have closed since the event was queued)
+                to.handler(key, data)
             if len(q) > before and before and self._may_go_first:
                 q.rotate(len(q) - before)  # what it caused goes first
             n += 1
@@ -132,25 +120,28 @@ class InMemoryBus:
         return n
 
     @staticmethod
-    def receiver(event: Callable[[], None] | None) -> str | None:
-        """The name of the endpoint an event is delivered to (None if it is no delivery)."""
-        args: tuple[Any, ...] = getattr(event, "args", ())
-        if len(args) >= 2 and isinstance(args[1], _Sub):
-            return args[1].owner.name
-        if len(args) >= 3 and isinstance(args[2], InMemoryTransport):
-            return args[2].name
-        return None
+    def receiver(event: _Event | None) -> str | None:
+        """The name of the endpoint an event is delivered to (None if there is none)."""
+        return None if event is None else event[1].owner.name
 
 
-@dataclass
 class _MemPublisher:
-    bus: InMemoryBus
-    key: str
-    owner: InMemoryTransport
+    def __init__(self, bus: InMemoryBus, key: str, owner: InMemoryTransport) -> None:
+        self.bus = bus
+        self.key = key
+        self.owner = owner
+        self._route: list[_Sub] = []
+        self._version = -1  # the bus's version its route was found at
 
     def put(self, payload: bytes) -> None:
-        if not self.owner.closed:
-            self.bus._put(self.key, payload, self.owner)
+        owner, bus = self.owner, self.bus
+        if owner.closed:
+            return
+        if self._version != bus.version:
+            self._route, self._version = bus.route(self.key), bus.version
+        for sub in self._route:
+            if not sub.owner.closed:
+                bus._queue_event(owner, sub, self.key, payload)
 
 
 class InMemoryTransport(TransportBase):
@@ -175,12 +166,7 @@ class InMemoryTransport(TransportBase):
 
     def subscribe(self, key: str, handler: PayloadHandler) -> None:
         self._subscriptions.append(key)
-        sub = _Sub(key, handler, self)
-        if "*" in key:
-            self.bus._pattern_subs.append(sub)
-            self.bus._pattern_cache.clear()
-        else:
-            self.bus._subs.setdefault(key, []).append(sub)
+        self.bus._subscribe(_Sub(key, handler, self))
 
     def declare_token(self, key: str) -> None:
         self._tokens.append(key)
@@ -193,7 +179,7 @@ class InMemoryTransport(TransportBase):
 
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
         self._subscriptions.append(key_expr)
-        self.bus._watch(key_expr, handler, self)
+        self.bus._watch(_Sub(key_expr, handler, self))
 
     def poll(self, timeout_s: float) -> bool:
         return self.bus.pump() > 0

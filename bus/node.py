@@ -74,10 +74,41 @@ def thread_names() -> list[str]:
 
 
 class _Tally:
-    """How many messages came on one key (a subscription's handler counts into its own)."""
+    """How many messages came on one key by another way than a subscription."""
 
     def __init__(self) -> None:
         self.n = 0
+
+
+class _Subscription:
+    """What a node does with each payload on one of its keys: count it, decode it (what cannot
+    be used is counted and logged, and goes no further), time it, hand the message on (one
+    object a subscription: it is called for each payload, and counts its own)."""
+
+    def __init__(
+        self,
+        node: NodeBase,
+        decoder: Decoder,
+        latency: Histogram,
+        handler: Callable[[Any], None],
+    ) -> None:
+        self.n = 0
+        self.node = node
+        self.decoder = decoder
+        self.latency = latency
+        self.handler = handler
+
+    def __call__(self, key: str, payload: bytes) -> None:
+        now = monotonic_ns()
+        self.n += 1
+        try:
+            msg, sent_ns = self.decoder.decode(payload)
+        except DecodeError as exc:
+            self.node.reject(key, exc.category, str(exc))
+            self.node.refused(key, exc.category, str(exc))
+            return
+        self.latency.add(now - sent_ns)
+        self.handler(msg)
 
 
 @mypyc_attr(allow_interpreted_subclasses=True)  # (compiled: nodes of users' own may subclass it)
@@ -93,7 +124,9 @@ class NodeBase:
         self.transport: Transport | None = None
         self.rejected: Counter[str] = Counter()
         self.last_rejected: dict[str, str] = {}  # key -> why its last rejected message was
-        self._tallies: dict[str, _Tally] = {}  # messages received per key
+        # messages received per key: by each subscription, and by other ways (count_received)
+        self._subscribed: list[tuple[str, _Subscription]] = []
+        self._tallies: dict[str, _Tally] = {}
         # one-way, per message kind: a histogram, whose memory does not grow with the run
         self.latency_ns: dict[str, Histogram] = {}
         self.reject_examples: list[str] = []
@@ -116,39 +149,28 @@ class NodeBase:
     ) -> None:
         assert self.transport is not None
 
-        tally = self._tally(key)
         lat = self.latency_ns.get(kind)
         if lat is None:
             lat = self.latency_ns[kind] = Histogram()
-        decoder = Decoder(kind, self.run_id, sender)
-
-        def on_payload(k: str, payload: bytes) -> None:
-            now = monotonic_ns()
-            tally.n += 1
-            try:
-                msg, sent_ns = decoder.decode(payload)
-            except DecodeError as exc:
-                self.reject(k, exc.category, str(exc))
-                self.refused(k, exc.category, str(exc))
-                return
-            lat.add(now - sent_ns)
-            handler(msg)
-
-        self.transport.subscribe(key, on_payload)
-
-    def _tally(self, key: str) -> _Tally:
-        tally = self._tallies.get(key)
-        if tally is None:
-            tally = self._tallies[key] = _Tally()
-        return tally
+        sub = _Subscription(self, Decoder(kind, self.run_id, sender), lat, handler)
+        self._subscribed.append((key, sub))
+        self.transport.subscribe(key, sub)
 
     def count_received(self, key: str) -> None:
         """Count a message on ``key`` that came by another way than ``subscribe``."""
-        self._tally(key).n += 1
+        tally = self._tallies.get(key)
+        if tally is None:
+            tally = self._tallies[key] = _Tally()
+        tally.n += 1
 
     def received_counts(self) -> dict[str, int]:
         """Messages received per key (a key that had none is not listed)."""
-        return {key: tally.n for key, tally in self._tallies.items() if tally.n}
+        counts: dict[str, int] = {}
+        for key, sub in self._subscribed:
+            counts[key] = counts.get(key, 0) + sub.n
+        for key, tally in self._tallies.items():
+            counts[key] = counts.get(key, 0) + tally.n
+        return {key: n for key, n in counts.items() if n}
 
     def reject(self, key: str, category: str, why: str, warn: bool = True) -> None:
         """Count and log a message that is not used (``warn``: as a warning)."""

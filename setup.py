@@ -30,8 +30,8 @@ GROUP = "formation_message_path"  # the name of the shared library of the compil
 
 # the message path: the transports' callbacks (zenoh's, and the bus of a run in one process),
 # the codec, the nodes and their inbox, the link model, the plant's dynamics and faults, its FMU
-# robots' side of each tick, the reference plan and the base's numerics (the control laws stay
-# Python: users write their own)
+# robots' side of each tick, the reference plan, the base's numerics and latency histograms (the
+# control laws stay Python: users write their own)
 COMPILED = [
     "bus/codec.py",
     "bus/node.py",
@@ -58,6 +58,7 @@ COMPILED = [
     "primitives/integrate.py",
     "primitives/geometry.py",
     "primitives/profiles.py",
+    "primitives/stats.py",
 ]
 
 

@@ -11,12 +11,15 @@ Every layout writes the same run directory::
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import gc
 import os
 import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Self
 
@@ -121,7 +124,8 @@ def run_inprocess(
     try:
         for node in list(nodes):
             start(node)
-        _drive(bus, plant, nodes, endpoints, watchdog)
+        with _collector_for_ticks(len(scenario.ids)):
+            _drive(bus, plant, nodes, endpoints, watchdog)
         _judge(plant, nodes)
     except (
         KeyboardInterrupt
@@ -166,6 +170,26 @@ def _drive(
                     if node.name == name:
                         ep.close()  # (it gets nothing more: its law is not run again)
                 plant.stalled(name)
+
+
+@contextlib.contextmanager
+def _collector_for_ticks(robots: int) -> Iterator[None]:
+    """Python's cycle collector while the ticks run: what start-up made (nodes, laws, the bus)
+    lives as long as the run and is frozen, so collections stop going through all of it, and
+    the youngest generation holds a tick's worth of objects (the plant's measurements are
+    queued all at once: with the default 700, a formation of 1,000 set off collections every
+    tick). Left as it was where this process had frozen objects of its own."""
+    if gc.get_freeze_count():
+        yield
+        return
+    threshold = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(max(threshold[0], 8 * robots), *threshold[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        gc.unfreeze()
 
 
 def _judge(plant: PlantNode, nodes: list[Any]) -> None:

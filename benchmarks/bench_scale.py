@@ -14,7 +14,9 @@ on the same graph (no messages, codec or trace) and the ratio to it. 10,000 robo
 ``--flat ROUNDS``: only the in-process ring of 100 and of 1,000 robots, one after the other,
 ROUNDS times (a shared machine's speed drifts within minutes, so sizes are compared round by
 round): the cost per robot and tick of each, its median and best, and the ratio of 1,000's to
-100's (the issue's bound: 1.2).
+100's (the issue's bound: 1.2); then what this machine charges for memory (the time to visit
+an object among others filling 1 ... 16 MB): the instructions a robot-tick are the same at
+both sizes, and the rest of the difference is there.
 """
 
 from __future__ import annotations
@@ -150,6 +152,34 @@ def flatness(rounds: int, ticks: int) -> None:
         f"ratio round by round: median {statistics.median(ratios):.2f}, "
         f"range {min(ratios):.2f} .. {max(ratios):.2f}"
     )
+    memory_curve()
+
+
+class _Probe:
+    __slots__ = ("a", "b", "c")
+
+    def __init__(self, i: int) -> None:
+        self.a, self.b, self.c = i, [float(i)], 0.0
+
+
+def memory_curve(sizes_mb: tuple[float, ...] = (1, 2, 4, 8, 16)) -> None:
+    """What this machine charges for memory, the reason a large formation costs more a robot
+    than a small one for the same instructions: the time to visit one object (and the two it
+    holds) in random order among objects filling ``sizes_mb`` MB, best of three passes."""
+    import random
+
+    costs = []
+    for mb in sizes_mb:
+        probes = [_Probe(i) for i in range(int(mb * 1e6 / 200))]  # (about 200 bytes each)
+        random.Random(1).shuffle(probes)
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for p in probes:
+                p.c = p.a + p.b[0]
+            best = min(best, (time.perf_counter() - t0) / len(probes))
+        costs.append(f"{mb:g} MB {best * 1e9:.0f} ns")
+    print("this machine, visiting an object among others filling: " + ", ".join(costs))
 
 
 def main() -> None:

@@ -50,3 +50,18 @@ def test_a_closed_endpoint_gets_nothing_more() -> None:
     pub.put(b"2")
     bus.pump()
     assert got == []
+
+
+def test_a_subscription_made_after_a_publisher_has_sent_gets_what_it_sends_next() -> None:
+    """Publishers keep their routes: a new subscription (a restarted robot's) renews them."""
+    bus = InMemoryBus()
+    a, b, c = bus.endpoint("a"), bus.endpoint("b"), bus.endpoint("c")
+    got: list[str] = []
+    pub = a.publisher("k/1")
+    b.subscribe("k/1", lambda k, p: got.append(f"b<{p.decode()}"))
+    pub.put(b"1")
+    bus.pump()
+    c.subscribe("k/*", lambda k, p: got.append(f"c<{p.decode()}"))
+    pub.put(b"2")
+    bus.pump()
+    assert got == ["b<1", "b<2", "c<2"]

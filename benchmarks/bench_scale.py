@@ -14,9 +14,9 @@ on the same graph (no messages, codec or trace) and the ratio to it. 10,000 robo
 ``--flat ROUNDS``: only the in-process ring of 100 and of 1,000 robots, one after the other,
 ROUNDS times (a shared machine's speed drifts within minutes, so sizes are compared round by
 round): the cost per robot and tick of each, its median and best, and the ratio of 1,000's to
-100's (the issue's bound: 1.2); then what this machine charges for memory (the time to visit
-an object among others filling 1 ... 16 MB): the instructions a robot-tick are the same at
-both sizes, and the rest of the difference is there.
+100's (the issue's bound: 1.2); beside each round and at the end, what this machine charges for
+memory then (the time to visit an object among others filling 8 MB, and 1 ... 16 MB): the
+instructions a robot-tick are the same at both sizes, and the rest of the difference is there.
 """
 
 from __future__ import annotations
@@ -140,7 +140,8 @@ def flatness(rounds: int, ticks: int) -> None:
                 path.write_text(json.dumps(scenario_data("ring", n, t)))
                 got = run(path, Path(tmp) / f"run-{n}-{r}", "inprocess")
                 per[n].append(1e6 / (got["ticks_per_s"] * n))
-            print(f"round {r + 1}: " + "  ".join(f"N={n} {per[n][-1]:.1f} us" for n in sizes))
+            sizes_us = "  ".join(f"N={n} {per[n][-1]:.1f} us" for n in sizes)
+            print(f"round {r + 1}: {sizes_us}  (an object among 8 MB: {visit_ns(8):.0f} ns)")
     med = {n: statistics.median(v) for n, v in per.items()}
     best = {n: min(v) for n, v in per.items()}
     ratios = [b / a for a, b in zip(per[100], per[1000])]
@@ -162,24 +163,26 @@ class _Probe:
         self.a, self.b, self.c = i, [float(i)], 0.0
 
 
-def memory_curve(sizes_mb: tuple[float, ...] = (1, 2, 4, 8, 16)) -> None:
+def visit_ns(mb: float) -> float:
     """What this machine charges for memory, the reason a large formation costs more a robot
     than a small one for the same instructions: the time to visit one object (and the two it
-    holds) in random order among objects filling ``sizes_mb`` MB, best of three passes."""
+    holds) in random order among objects filling ``mb`` MB, best of three passes."""
     import random
 
-    costs = []
-    for mb in sizes_mb:
-        probes = [_Probe(i) for i in range(int(mb * 1e6 / 200))]  # (about 200 bytes each)
-        random.Random(1).shuffle(probes)
-        best = float("inf")
-        for _ in range(3):
-            t0 = time.perf_counter()
-            for p in probes:
-                p.c = p.a + p.b[0]
-            best = min(best, (time.perf_counter() - t0) / len(probes))
-        costs.append(f"{mb:g} MB {best * 1e9:.0f} ns")
-    print("this machine, visiting an object among others filling: " + ", ".join(costs))
+    probes = [_Probe(i) for i in range(int(mb * 1e6 / 200))]  # (about 200 bytes each)
+    random.Random(1).shuffle(probes)
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for p in probes:
+            p.c = p.a + p.b[0]
+        best = min(best, (time.perf_counter() - t0) / len(probes))
+    return best * 1e9
+
+
+def memory_curve(sizes_mb: tuple[float, ...] = (1, 2, 4, 8, 16)) -> None:
+    costs = ", ".join(f"{mb:g} MB {visit_ns(mb):.0f} ns" for mb in sizes_mb)
+    print(f"this machine, visiting an object among others filling: {costs}")
 
 
 def main() -> None:

@@ -73,13 +73,6 @@ def thread_names() -> list[str]:
     return sorted(names)
 
 
-class _Tally:
-    """How many messages came on one key by another way than a subscription."""
-
-    def __init__(self) -> None:
-        self.n = 0
-
-
 class _Subscription:
     """What a node does with each payload on one of its keys: count it, decode it (what cannot
     be used is counted and logged, and goes no further), time it, hand the message on (one
@@ -126,7 +119,7 @@ class NodeBase:
         self.last_rejected: dict[str, str] = {}  # key -> why its last rejected message was
         # messages received per key: by each subscription, and by other ways (count_received)
         self._subscribed: list[tuple[str, _Subscription]] = []
-        self._tallies: dict[str, _Tally] = {}
+        self._received_otherwise: Counter[str] = Counter()
         # one-way, per message kind: a histogram, whose memory does not grow with the run
         self.latency_ns: dict[str, Histogram] = {}
         self.reject_examples: list[str] = []
@@ -158,18 +151,15 @@ class NodeBase:
 
     def count_received(self, key: str) -> None:
         """Count a message on ``key`` that came by another way than ``subscribe``."""
-        tally = self._tallies.get(key)
-        if tally is None:
-            tally = self._tallies[key] = _Tally()
-        tally.n += 1
+        self._received_otherwise[key] += 1
 
     def received_counts(self) -> dict[str, int]:
         """Messages received per key (a key that had none is not listed)."""
         counts: dict[str, int] = {}
         for key, sub in self._subscribed:
             counts[key] = counts.get(key, 0) + sub.n
-        for key, tally in self._tallies.items():
-            counts[key] = counts.get(key, 0) + tally.n
+        for key, n in self._received_otherwise.items():
+            counts[key] = counts.get(key, 0) + n
         return {key: n for key, n in counts.items() if n}
 
     def reject(self, key: str, category: str, why: str, warn: bool = True) -> None:

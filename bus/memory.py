@@ -22,7 +22,9 @@ class _Sub:
     """Who gets what comes on ``key`` (a key expression): a subscription, or a watch of
     tokens (``handler(key, alive)``)."""
 
-    def __init__(self, key: str, handler: Callable[[str, Any], None], owner: InMemoryTransport):
+    def __init__(
+        self, key: str, handler: Callable[[str, Any], None], owner: InMemoryTransport
+    ) -> None:
         self.key = key
         self.handler = handler
         self.owner = owner

@@ -155,11 +155,10 @@ class NodeBase:
 
     def received_counts(self) -> dict[str, int]:
         """Messages received per key (a key that had none is not listed)."""
-        counts: dict[str, int] = {}
+        counts: Counter[str] = Counter()
         for key, sub in self._subscribed:
-            counts[key] = counts.get(key, 0) + sub.n
-        for key, n in self._received_otherwise.items():
-            counts[key] = counts.get(key, 0) + n
+            counts[key] += sub.n
+        counts.update(self._received_otherwise)
         return {key: n for key, n in counts.items() if n}
 
     def reject(self, key: str, category: str, why: str, warn: bool = True) -> None:

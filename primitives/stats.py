@@ -13,9 +13,14 @@ class Histogram:
     values, however long a run is."""
 
     def __init__(self) -> None:
-        self.bins: dict[int, int] = {}
         self.n = 0
         self.max = 0
+        # the counts of bins ``first`` ... ``first + len(low) - 1``, each as ``low + 256 * high``:
+        # ``low`` stays below 256, numbers Python keeps one object of each, so that counting
+        # makes and frees no object (a freed count is read again, out of the cache at scale)
+        self._first = 0
+        self._low: list[int] = []
+        self._high: list[int] = []
 
     def add(self, x: int) -> None:
         x = max(x, 0)
@@ -23,7 +28,38 @@ class Histogram:
         self.max = max(self.max, x)
         e = x.bit_length()
         b = x if e <= 5 else (e << 4) | ((x >> (e - 5)) & 15)
-        self.bins[b] = self.bins.get(b, 0) + 1
+        i = b - self._first
+        if i < 0 or i >= len(self._low):
+            i = self._widen(b)
+        low = self._low
+        c = low[i] + 1
+        if c == 256:
+            self._high[i] += 1
+            c = 0
+        low[i] = c
+
+    def _widen(self, b: int) -> int:
+        """Make room for bin ``b``; its index."""
+        if not self._low:
+            self._first, self._low, self._high = b, [0], [0]
+        elif b < self._first:
+            more = [0] * (self._first - b)
+            self._low, self._high = more + self._low, more + self._high
+            self._first = b
+        else:
+            more = [0] * (b - self._first - len(self._low) + 1)
+            self._low.extend(more)
+            self._high.extend(more)
+        return b - self._first
+
+    @property
+    def bins(self) -> dict[int, int]:
+        """The count of each bin that has values."""
+        return {
+            self._first + i: low + 256 * high
+            for i, (low, high) in enumerate(zip(self._low, self._high))
+            if low or high
+        }
 
     @staticmethod
     def _middle(b: int) -> float:
@@ -41,8 +77,8 @@ class Histogram:
             return 0.0
         rank = p / 100.0 * (self.n - 1)
         seen = 0
-        for b in sorted(self.bins):
-            seen += self.bins[b]
+        for b, count in sorted(self.bins.items()):
+            seen += count
             if seen > rank:
                 return min(self._middle(b), float(self.max))
         return float(self.max)

@@ -150,6 +150,29 @@ def test_the_latency_histogram_is_close_and_constant_in_size() -> None:
     assert len(h.bins) == bins and h.n == 1_020_000
 
 
+def test_the_histogram_counts_each_bin_exactly_whatever_the_order() -> None:
+    """Its compact counts (a list from the lowest bin seen, carried past 255) are those of the
+    plain rule, for values that come falling, rising and mixed, some bins past 256 times."""
+    import random
+
+    from primitives import Histogram
+
+    def bin_of(x: int) -> int:
+        e = x.bit_length()
+        return x if e <= 5 else (e << 4) | ((x >> (e - 5)) & 15)
+
+    rng = random.Random(11)
+    mixed = [rng.choice((0, 3, 31, 32, 700, 10**6, 10**9)) for _ in range(5_000)]
+    for values in (list(range(5_000, 0, -7)) * 3, list(range(0, 90_000, 13)), mixed, [-5, 2]):
+        h = Histogram()
+        for v in values:
+            h.add(v)
+        want: dict[int, int] = {}
+        for v in values:
+            want[bin_of(max(v, 0))] = want.get(bin_of(max(v, 0)), 0) + 1
+        assert h.bins == want and h.n == len(values) and h.max == max(max(values), 0)
+
+
 def test_flipped_bits_never_raise_anything_but_a_trace_error(tmp_path: Path) -> None:
     """Three bits flipped anywhere past the header, 300 times: the reader returns the good
     records (with a note) or says the file is not a trace, never a traceback."""

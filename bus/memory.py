@@ -20,7 +20,8 @@ from bus.transport import PayloadHandler, TokenHandler, TransportBase, key_match
 
 class _Sub:
     """Who gets what comes on ``key`` (a key expression): a subscription, or a watch of
-    tokens (``handler(key, alive)``)."""
+    tokens (``handler(key, alive)``); ``closed`` once its endpoint is (it is then in no
+    route, and what was queued for it before is not delivered)."""
 
     def __init__(
         self, key: str, handler: Callable[[str, Any], None], owner: InMemoryTransport
@@ -28,6 +29,7 @@ class _Sub:
         self.key = key
         self.handler = handler
         self.owner = owner
+        self.closed = False
 
 
 # an event on the queue: (sender, to whom, key, payload or a token's being alive)
@@ -71,9 +73,19 @@ class InMemoryBus:
             self._subs.setdefault(sub.key, []).append(sub)
         self.version += 1
 
-    def route(self, key: str) -> list[_Sub]:
-        """The subscriptions that get what is put on ``key``: exact ones, then patterns."""
-        return self._subs.get(key, []) + [s for s in self._pattern_subs if key_matches(s.key, key)]
+    def _unsubscribe(self, sub: _Sub) -> None:
+        """``sub``'s endpoint closed: it leaves the routes (publishers find theirs anew)."""
+        sub.closed = True
+        for subs in (self._subs.get(sub.key, []), self._pattern_subs):
+            if sub in subs:
+                subs.remove(sub)
+        self.version += 1
+
+    def route(self, key: str) -> tuple[_Sub, ...]:
+        """The subscriptions that get what is put on ``key``: exact ones, then patterns (a
+        tuple: its items are in the object, one cache line fewer a message than a list's)."""
+        exact = self._subs.get(key, [])
+        return (*exact, *(s for s in self._pattern_subs if key_matches(s.key, key)))
 
     def _token(self, key: str, alive: bool, owner: InMemoryTransport) -> None:
         if alive:
@@ -81,10 +93,10 @@ class InMemoryBus:
         else:
             self._tokens.pop(key, None)
         for watch in self._watchers.get(key, ()):
-            if not watch.owner.closed:
+            if not watch.closed:
                 self._queue_event(owner, watch, key, alive)
         for watch in self._pattern_watchers:
-            if key_matches(watch.key, key) and not watch.owner.closed:
+            if key_matches(watch.key, key) and not watch.closed:
                 self._queue_event(owner, watch, key, alive)
 
     def _watch(self, watch: _Sub) -> None:
@@ -112,7 +124,7 @@ class InMemoryBus:
             self._delivery += 1
             self._may_go_first = True
             self.current = event
-            if not to.owner.closed:  # (it may have closed since the event was queued)
+            if not to.closed:  # (it may have closed since the event was queued)
                 to.handler(key, data)
             if len(q) > before and before and self._may_go_first:
                 q.rotate(len(q) - before)  # what it caused goes first
@@ -132,7 +144,7 @@ class _MemPublisher:
         self.bus = bus
         self.key = key
         self.owner = owner
-        self._route: list[_Sub] = []
+        self._route: tuple[_Sub, ...] = ()
         self._version = -1  # the bus's version its route was found at
 
     def put(self, payload: bytes) -> None:
@@ -141,9 +153,8 @@ class _MemPublisher:
             return
         if self._version != bus.version:
             self._route, self._version = bus.route(self.key), bus.version
-        for sub in self._route:
-            if not sub.owner.closed:
-                bus._queue_event(owner, sub, self.key, payload)
+        for sub in self._route:  # (open subscriptions only)
+            bus._queue_event(owner, sub, self.key, payload)
 
 
 class InMemoryTransport(TransportBase):
@@ -158,6 +169,7 @@ class InMemoryTransport(TransportBase):
         self._subscriptions: list[str] = []
         self._publications: list[str] = []
         self._tokens: list[str] = []
+        self._subs: list[_Sub] = []  # its subscriptions and watches
 
     def __repr__(self) -> str:
         return f"InMemoryTransport({self.name!r}, closed={self.closed})"
@@ -168,7 +180,9 @@ class InMemoryTransport(TransportBase):
 
     def subscribe(self, key: str, handler: PayloadHandler) -> None:
         self._subscriptions.append(key)
-        self.bus._subscribe(_Sub(key, handler, self))
+        sub = _Sub(key, handler, self)
+        self._subs.append(sub)
+        self.bus._subscribe(sub)
 
     def declare_token(self, key: str) -> None:
         self._tokens.append(key)
@@ -181,7 +195,9 @@ class InMemoryTransport(TransportBase):
 
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
         self._subscriptions.append(key_expr)
-        self.bus._watch(_Sub(key_expr, handler, self))
+        watch = _Sub(key_expr, handler, self)
+        self._subs.append(watch)
+        self.bus._watch(watch)
 
     def poll(self, timeout_s: float) -> bool:
         return self.bus.pump() > 0
@@ -198,3 +214,5 @@ class InMemoryTransport(TransportBase):
         for key in self._tokens:
             self.bus._token(key, False, self)
         self.closed = True
+        for sub in self._subs:
+            self.bus._unsubscribe(sub)

@@ -193,7 +193,13 @@ class Decoder:
         self._layout: int = 0 if spec is None else spec[0]
         self._n: int = 0 if spec is None else spec[1]
         self._cls: Any = None if spec is None else spec[2]
-        self._prefix = _leading((SCHEMA_VERSION, kind, run))
+        self._prefix = _prefix(kind, run)
+
+    def fast(self) -> tuple[Any, int, int, bytes, str | None, Any]:
+        """What ``bus._wire`` decodes this decoder's canonical payloads with: ``(decode,
+        layout, n, prefix, sender, cls)`` (decode None for a kind it does not take); when that
+        decode returns None, ``decode`` decides."""
+        return self._wire, self._layout, self._n, self._prefix, self.sender, self._cls
 
     def decode(self, payload: bytes) -> tuple[Message, int]:
         """The message and its sender's send time (``time.monotonic_ns()``).
@@ -208,6 +214,13 @@ class Decoder:
             if got is not None:
                 return got  # type: ignore[no-any-return]
         return decode_checked(payload, self.kind, self.run, self.sender)
+
+
+@functools.lru_cache(maxsize=64)
+def _prefix(kind: str, run: str) -> bytes:
+    """The start of every payload of ``kind`` in ``run``: one object that the decoders of a
+    process share (each delivery reads it; thousands of copies would each be read cold)."""
+    return _leading((SCHEMA_VERSION, kind, run))
 
 
 def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:

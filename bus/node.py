@@ -76,7 +76,8 @@ def thread_names() -> list[str]:
 class _Subscription:
     """What a node does with each payload on one of its keys: count it, decode it (what cannot
     be used is counted and logged, and goes no further), time it, hand the message on (one
-    object a subscription: it is called for each payload, and counts its own)."""
+    object a subscription: it is called for each payload, counts its own, and holds what its
+    decoder's fast path needs, so that a delivery reads no decoder object)."""
 
     def __init__(
         self,
@@ -90,16 +91,25 @@ class _Subscription:
         self.decoder = decoder
         self.latency = latency
         self.handler = handler
+        self._wire, self._layout, self._fields, self._prefix, self._sender, self._cls = (
+            decoder.fast()
+        )
 
     def __call__(self, key: str, payload: bytes) -> None:
         now = monotonic_ns()
         self.n += 1
-        try:
-            msg, sent_ns = self.decoder.decode(payload)
-        except DecodeError as exc:
-            self.node.reject(key, exc.category, str(exc))
-            self.node.refused(key, exc.category, str(exc))
-            return
+        w = self._wire
+        got: tuple[Message, int] | None = None
+        if w is not None:
+            got = w(payload, self._layout, self._fields, self._prefix, self._sender, self._cls)
+        if got is None:  # (not the canonical form, or not a message: the decoder says which)
+            try:
+                got = self.decoder.decode(payload)
+            except DecodeError as exc:
+                self.node.reject(key, exc.category, str(exc))
+                self.node.refused(key, exc.category, str(exc))
+                return
+        msg, sent_ns = got
         self.latency.add(now - sent_ns)
         self.handler(msg)
 

@@ -38,6 +38,18 @@ class Inputs:
         # planned controller outages: a neighbour that is down is not waited for (its last
         # shared state is held, or its term dropped, as for a lost message)
         self._outages = [o for o in scenario.outages() if o.robot in self.neighbours]
+        self._all = 1 + int(self.pinned) + len(self.neighbours)  # inputs of a tick, none down
+        # neighbours whose state of tick k is never needed after tick k: every one arrives (a
+        # perfect link, no outage, no range) and is taken out at once, so a tick's states go
+        # while they are still in the cache rather than a tick later, when a large formation's
+        # have left it
+        self._taken = frozenset(
+            j
+            for j in self.neighbours
+            if links.get(j, PERFECT) is PERFECT
+            and self._range is None
+            and not any(o.robot == j for o in self._outages)
+        )
 
     def measured(self, msg: Measurement) -> None:
         """The robot's own measurement of its tick, kept where the law may see it late or the
@@ -51,7 +63,7 @@ class Inputs:
     def expected(self, k: int) -> int:
         """How many inputs tick k waits for: the measurement, the reference if pinned, and the
         neighbours whose controller is up."""
-        n = 1 + int(self.pinned) + len(self.neighbours)
+        n = self._all
         if self._outages:
             n -= sum(1 for j in self.neighbours if is_down(self._outages, j, k))
         return n
@@ -85,6 +97,11 @@ class Inputs:
         """Lockstep: what the law observes at tick k (own state, neighbours, reference)."""
         neighbours: dict[str, NeighbourState] = {}
         for j in self.neighbours:
+            if j in self._taken:
+                nb = self.shared_in.take(j, k)
+                if nb is not None:
+                    neighbours[j] = nb
+                continue
             if self._range is not None:  # out of range at the sending tick: never delivered
                 self.shared_in.discard(j, self._out_of_range)
             got = self.shared_in.newest(j, k, self._exact)

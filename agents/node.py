@@ -175,8 +175,8 @@ class AgentNode(NodeBase):
             and tick != self.k
         ):
             self._join_at(tick)  # a restarted controller: its first tick
-        key = self.keys.measurement(self.robot_id)
         if robot != self.robot_id or tick != self.k or self._meas is not None:
+            key = self.keys.measurement(self.robot_id)
             if (
                 self._started
                 and robot == self.robot_id

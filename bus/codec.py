@@ -197,8 +197,8 @@ class Decoder:
 
     def fast(self) -> tuple[Any, int, int, bytes, str | None, Any]:
         """What ``bus._wire`` decodes this decoder's canonical payloads with: ``(decode,
-        layout, n, prefix, sender, cls)`` (decode None for a kind it does not take); when that
-        decode returns None, ``decode`` decides."""
+        layout, n, prefix, sender, cls)`` (decode None for a kind it does not take); what that
+        decode returns None for goes to ``checked``."""
         return self._wire, self._layout, self._n, self._prefix, self.sender, self._cls
 
     def decode(self, payload: bytes) -> tuple[Message, int]:
@@ -213,6 +213,10 @@ class Decoder:
             got: Any = w(payload, self._layout, self._n, self._prefix, self.sender, self._cls)
             if got is not None:
                 return got  # type: ignore[no-any-return]
+        return self.checked(payload)
+
+    def checked(self, payload: bytes) -> tuple[Message, int]:
+        """``decode`` for a payload the fast path did not take: checked field by field."""
         return decode_checked(payload, self.kind, self.run, self.sender)
 
 

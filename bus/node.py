@@ -104,7 +104,7 @@ class _Subscription:
             got = w(payload, self._layout, self._fields, self._prefix, self._sender, self._cls)
         if got is None:  # (not the canonical form, or not a message: the decoder says which)
             try:
-                got = self.decoder.decode(payload)
+                got = self.decoder.checked(payload)
             except DecodeError as exc:
                 self.node.reject(key, exc.category, str(exc))
                 self.node.refused(key, exc.category, str(exc))

@@ -77,7 +77,7 @@ class Histogram:
             return 0.0
         rank = p / 100.0 * (self.n - 1)
         seen = 0
-        for b, count in sorted(self.bins.items()):
+        for b, count in self.bins.items():  # (in bin order)
             seen += count
             if seen > rank:
                 return min(self._middle(b), float(self.max))

@@ -48,6 +48,29 @@ def shm() -> set[str]:
     return set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
 
 
+def left_behind(before: set[str]) -> set[str]:
+    """The files in /dev/shm made since ``before`` that no living process holds: those the
+    run's processes, all gone, left (another program's zenoh on this machine holds its own)."""
+    new = shm() - before
+    if not new:
+        return new
+    held: set[str] = set()
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        with contextlib.suppress(OSError):
+            held.update(
+                line.rsplit("/", 1)[-1].strip()
+                for line in Path(f"/proc/{pid}/maps").read_text().splitlines()
+                if "/dev/shm/" in line
+            )
+        with contextlib.suppress(OSError):
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                with contextlib.suppress(OSError):
+                    target = os.readlink(f"/proc/{pid}/fd/{fd}")
+                    if target.startswith("/dev/shm/"):
+                        held.add(target.rsplit("/", 1)[-1])
+    return new - held
+
+
 @pytest.mark.parametrize("layout", ["processes", "inprocess"])
 def test_sighup_is_a_stop_in_every_layout(tmp_path: Path, layout: str) -> None:
     """A closed terminal or a dropped SSH session (SIGHUP) killed everything at once: no
@@ -69,7 +92,7 @@ def test_sighup_is_a_stop_in_every_layout(tmp_path: Path, layout: str) -> None:
     assert trace.end is not None and "SIGHUP" in trace.end["reason"]
     assert (out / "summary.json").exists()
     assert "Traceback" not in err
-    assert shm() <= before, shm() - before
+    assert not (left := left_behind(before)), left
     print(f"{layout}: stopped {took:.2f} s after SIGHUP")
 
 

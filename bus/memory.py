@@ -74,9 +74,15 @@ class InMemoryBus:
         self.version += 1
 
     def _unsubscribe(self, sub: _Sub) -> None:
-        """``sub``'s endpoint closed: it leaves the routes (publishers find theirs anew)."""
+        """``sub``'s endpoint closed: the subscription or watch leaves the routes and the
+        watchers (publishers find their routes anew)."""
         sub.closed = True
-        for subs in (self._subs.get(sub.key, []), self._pattern_subs):
+        for subs in (
+            self._subs.get(sub.key, []),
+            self._pattern_subs,
+            self._watchers.get(sub.key, []),
+            self._pattern_watchers,
+        ):
             if sub in subs:
                 subs.remove(sub)
         self.version += 1

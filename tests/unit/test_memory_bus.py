@@ -65,3 +65,23 @@ def test_a_subscription_made_after_a_publisher_has_sent_gets_what_it_sends_next(
     pub.put(b"2")
     bus.pump()
     assert got == ["b<1", "b<2", "c<2"]
+
+
+def test_restarted_watchers_see_tokens_once_and_the_bus_keeps_none_that_closed() -> None:
+    """A robot killed and restarted a hundred times: each fresh endpoint's watch sees the
+    token once, and the closed ones are gone from the bus (it does not grow with restarts)."""
+    bus = InMemoryBus()
+    holder = bus.endpoint("plant")
+    holder.declare_token("alive/plant")
+    seen: list[tuple[str, str, bool]] = []
+    for i in range(100):
+        ep = bus.endpoint(f"agent/{i}")
+        ep.watch_tokens("alive/plant", lambda k, alive, i=i: seen.append((str(i), k, alive)))
+        ep.watch_tokens("alive/*", lambda k, alive, i=i: seen.append((f"{i}*", k, alive)))
+        bus.pump()
+        ep.close()
+    holder.undeclare_token("alive/plant")
+    bus.pump()
+    want = [(s, "alive/plant", True) for i in range(100) for s in (str(i), f"{i}*")]
+    assert seen == want
+    assert bus._watchers["alive/plant"] == [] and bus._pattern_watchers == []

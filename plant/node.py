@@ -52,6 +52,9 @@ class PlantNode(PlantSession):
         self.backends = backends
         self.fleet = Fleet(backends, self.ids)
         self._truth: list[tuple[float, ...]] = []  # every robot's true state at the current tick
+        # the order its measurements go out in (indices into ids); a run in one process sets one
+        # that keeps graph neighbours close (scenarios.graph.sweep_order): the same results
+        self.sweep: list[int] = list(range(len(self.ids)))
         self.progress = progress
         self.K = scenario.time.ticks
         self.dt = scenario.time.dt_s
@@ -168,11 +171,12 @@ class PlantNode(PlantSession):
         if self._pub_clock is not None:
             self._pub_clock.put(self.send(Clock(k)))
         # the states of tick k: measured once, sent (as sensed) and then recorded with the commands
-        self._truth = self.fleet.measure()
-        faults = self.faults
-        for r, x in zip(self.ids, self._truth):
+        self._truth = truth = self.fleet.measure()
+        faults, ids = self.faults, self.ids
+        for i in self.sweep:
+            r = ids[i]
             if not faults.down(r, k):
-                self._pub_meas[r].put(self.send(Measurement(r, k, faults.sensed(r, k, x))))
+                self._pub_meas[r].put(self.send(Measurement(r, k, faults.sensed(r, k, truth[i]))))
 
     def _on_pace(self, k: int, now: float, pace: float) -> bool:
         """A paced run: may tick k start now (else the deadline wakes it at its time)? Ticks

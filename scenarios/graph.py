@@ -112,18 +112,61 @@ def spectra(
     )
 
 
+def _sparse_adjacency(ids: Sequence[str], edges: Sequence[tuple[str, str]]) -> Any:
+    """The adjacency matrix as a scipy CSR matrix (memory in the number of edges)."""
+    import numpy as np
+    import scipy.sparse as sp  # type: ignore[import-untyped]
+
+    index = {r: i for i, r in enumerate(ids)}
+    rows = [index[u] for u, v in edges] + [index[v] for u, v in edges]
+    cols = [index[v] for u, v in edges] + [index[u] for u, v in edges]
+    n = len(ids)
+    return sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+
+
+SWEEP_MIN = 256  # robots: below this many, a run's objects fit in the cache whatever the order
+
+
+def sweep_order(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[int]:
+    """The order in which a run in one process goes through its robots each tick (indices
+    into ``ids``): one that keeps graph neighbours close together, so that what a robot's
+    messages touch of its neighbours' objects is still in the processor's cache when it is
+    touched again. The order of ``ids`` where it already does that (a ring, a chain, a grid
+    numbered row by row) or where the formation is small; otherwise the reverse Cuthill-McKee
+    order (neighbours a few places apart in a random geometric graph numbered at random,
+    rather than a third of the formation). The order changes nothing a run computes (lockstep
+    takes each message by its tick, whatever the order it arrives in), only its speed."""
+    import numpy as np
+    from scipy.sparse.csgraph import reverse_cuthill_mckee  # type: ignore[import-untyped]
+
+    n = len(ids)
+    edges = [(u, v) for u, v in edges if u != v]
+    if n < SWEEP_MIN or not edges:
+        return list(range(n))
+    index = {r: i for i, r in enumerate(ids)}
+    a = np.array([index[u] for u, _ in edges])
+    b = np.array([index[v] for _, v in edges])
+    order = reverse_cuthill_mckee(_sparse_adjacency(ids, edges), symmetric_mode=True)
+    place = np.empty(n, dtype=np.int64)
+    place[order] = np.arange(n)
+    # the mean distance in the order between a robot and its neighbours, of each order
+    as_numbered = float(np.abs(a - b).mean())
+    reordered = float(np.abs(place[a] - place[b]).mean())
+    if reordered > as_numbered / 2:
+        return list(range(n))
+    return [int(i) for i in order]
+
+
 def _sparse_spectra(
     ids: Sequence[str], edges: Sequence[tuple[str, str]], pinned: Sequence[str]
 ) -> GraphSpectra:
     import numpy as np
-    import scipy.sparse as sp  # type: ignore[import-untyped]
+    import scipy.sparse as sp
     from scipy.sparse.linalg import eigsh  # type: ignore[import-untyped]
 
     index = {r: i for i, r in enumerate(ids)}
     n = len(ids)
-    rows = [index[u] for u, v in edges] + [index[v] for u, v in edges]
-    cols = [index[v] for u, v in edges] + [index[u] for u, v in edges]
-    adj = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    adj = _sparse_adjacency(ids, edges)
     lap = sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj
     b = np.zeros(n)
     b[[index[r] for r in pinned]] = 1.0

@@ -40,6 +40,7 @@ from plant.backend import make_backends
 from plant.node import PlantNode, ProgressFn
 from plant.trace import TRACE_FILE, TraceWriter
 from primitives.errors import ScenarioError
+from scenarios.graph import sweep_order
 from scenarios.schema import Scenario
 
 
@@ -76,8 +77,13 @@ def run_inprocess(
     run_dir: Path | None = None,
     progress: ProgressFn | None = None,
     run_id: str | None = None,
+    sweep: list[int] | None = None,
 ) -> RunResult:
-    """Run every node in this process through the in-memory transport (same messages)."""
+    """Run every node in this process through the in-memory transport (same messages).
+
+    ``sweep``: the order the plant sends each tick's measurements in, and the agents are made
+    and started in (indices into ``scenario.ids``; by default ``sweep_order``'s, which keeps
+    graph neighbours close for the cache). It changes how fast the run goes, never its trace."""
     if scenario.run.free_running:
         raise ScenarioError(
             ["run.clock = 'wall' (free-running) needs real processes: use the processes layout"],
@@ -93,15 +99,26 @@ def run_inprocess(
     if uses_ros2(scenario):  # (its bridges' ROS environment: loopback, the run's domain)
         os.environ.update(ros_defaults(run_id, run_dir))
     plan = reference_plan(scenario)  # (one for every agent here: the same numbers)
-    nodes: list[Any] = [AgentNode(scenario, r, run_id, prefix, plan=plan) for r in scenario.ids]
+    ids = scenario.ids
+    plant.sweep = sweep = sweep_order(ids, scenario.graph.edges) if sweep is None else sweep
+    if sorted(sweep) != list(range(len(ids))):
+        raise ValueError(f"sweep: not an order of the {len(ids)} robots: {sweep}")
+    # each agent's objects are made (start makes most of them) beside those of the robots the
+    # plant's sweep goes through before and after it
+    agents = {ids[i]: AgentNode(scenario, ids[i], run_id, prefix, plan=plan) for i in sweep}
+    nodes: list[Any] = [agents[r] for r in ids]
+    others: list[Any] = []
     if scenario.reference is not None:
-        nodes.append(ReferenceNode(scenario, run_id, prefix))
-    nodes.append(plant)
+        others.append(ReferenceNode(scenario, run_id, prefix))
+    others.append(plant)
+    nodes += others
     endpoints = []
+    endpoint_of: dict[str, Any] = {}  # a node's name -> its endpoint (a restarted one's: its own)
 
     def start(node: Any) -> None:
         ep = bus.endpoint(node.name)
         endpoints.append(ep)
+        endpoint_of[node.name] = ep
         node.start(ep)
         if isinstance(node, AgentNode):
             node.on_killed = lambda: kill(node, ep)
@@ -122,10 +139,10 @@ def run_inprocess(
     interrupted: str | None = None
     watchdog = Watchdog(bus, scenario.run.tick_timeout_s)
     try:
-        for node in list(nodes):
+        for node in [agents[ids[i]] for i in sweep] + others:
             start(node)
-        with _collector_for_ticks(len(scenario.ids)):
-            _drive(bus, plant, nodes, endpoints, watchdog)
+        with _collector_for_ticks(len(ids)):
+            _drive(bus, plant, endpoint_of, watchdog)
         _judge(plant, nodes)
     except (
         KeyboardInterrupt
@@ -152,7 +169,7 @@ def run_inprocess(
 
 
 def _drive(
-    bus: InMemoryBus, plant: PlantNode, nodes: list[Any], endpoints: list[Any], watchdog: Watchdog
+    bus: InMemoryBus, plant: PlantNode, endpoint_of: dict[str, Any], watchdog: Watchdog
 ) -> None:
     """Deliver messages until the plant is done or nothing moves; a controller that holds the
     run up past the tick's deadline is cut off and named, as in any layout."""
@@ -166,9 +183,8 @@ def _drive(
                     plant.on_deadline(time.monotonic())
             except Stalled:
                 name = watchdog.stalled or ""
-                for node, ep in zip(list(nodes), list(endpoints)):
-                    if node.name == name:
-                        ep.close()  # (it gets nothing more: its law is not run again)
+                if name in endpoint_of:
+                    endpoint_of[name].close()  # (it gets nothing more: its law is not run again)
                 plant.stalled(name)
 
 

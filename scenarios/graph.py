@@ -125,6 +125,7 @@ def _sparse_adjacency(ids: Sequence[str], edges: Sequence[tuple[str, str]]) -> A
 
 
 SWEEP_MIN = 256  # robots: below this many, a run's objects fit in the cache whatever the order
+LOCAL_SPAN = 16  # places: neighbours this close together in the order share the cache already
 
 
 def sweep_order(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[int]:
@@ -136,24 +137,26 @@ def sweep_order(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[in
     order (neighbours a few places apart in a random geometric graph numbered at random,
     rather than a third of the formation). The order changes nothing a run computes (lockstep
     takes each message by its tick, whatever the order it arrives in), only its speed."""
+    n = len(ids)
+    numbered = list(range(n))
+    index = {r: i for i, r in enumerate(ids)}
+    edges = [(u, v) for u, v in edges if u != v]
+    pairs = [(index[u], index[v]) for u, v in edges]
+    if n < SWEEP_MIN or not pairs:
+        return numbered
+    # the mean distance in the order between a robot and its neighbours
+    as_numbered = sum(abs(a - b) for a, b in pairs) / len(pairs)
+    if as_numbered <= LOCAL_SPAN:
+        return numbered
     import numpy as np
     from scipy.sparse.csgraph import reverse_cuthill_mckee  # type: ignore[import-untyped]
 
-    n = len(ids)
-    edges = [(u, v) for u, v in edges if u != v]
-    if n < SWEEP_MIN or not edges:
-        return list(range(n))
-    index = {r: i for i, r in enumerate(ids)}
-    a = np.array([index[u] for u, _ in edges])
-    b = np.array([index[v] for _, v in edges])
     order = reverse_cuthill_mckee(_sparse_adjacency(ids, edges), symmetric_mode=True)
     place = np.empty(n, dtype=np.int64)
     place[order] = np.arange(n)
-    # the mean distance in the order between a robot and its neighbours, of each order
-    as_numbered = float(np.abs(a - b).mean())
-    reordered = float(np.abs(place[a] - place[b]).mean())
-    if reordered > as_numbered / 2:
-        return list(range(n))
+    a, b = np.array(pairs).T
+    if float(np.abs(place[a] - place[b]).mean()) > as_numbered / 2:
+        return numbered
     return [int(i) for i in order]
 
 

@@ -93,16 +93,17 @@ def run_inprocess(
     prefix = run_prefix(run_id)
     run_dir = run_dir or default_run_dir(scenario, run_id)
     resolved = check_fmus(scenario)  # (no run directory for a run that cannot start)
+    ids = scenario.ids
+    sweep = sweep_order(ids, scenario.graph.edges) if sweep is None else sweep
+    if sorted(sweep) != list(range(len(ids))):
+        raise ValueError(f"sweep: not an order of the {len(ids)} robots: {sweep}")
     run_dir.mkdir(parents=True, exist_ok=True)
     bus = InMemoryBus()
     plant = make_plant(scenario, run_id, prefix, run_dir, progress, resolved)
     if uses_ros2(scenario):  # (its bridges' ROS environment: loopback, the run's domain)
         os.environ.update(ros_defaults(run_id, run_dir))
     plan = reference_plan(scenario)  # (one for every agent here: the same numbers)
-    ids = scenario.ids
-    plant.sweep = sweep = sweep_order(ids, scenario.graph.edges) if sweep is None else sweep
-    if sorted(sweep) != list(range(len(ids))):
-        raise ValueError(f"sweep: not an order of the {len(ids)} robots: {sweep}")
+    plant.sweep = sweep
     # each agent's objects are made (start makes most of them) beside those of the robots the
     # plant's sweep goes through before and after it
     agents = {ids[i]: AgentNode(scenario, ids[i], run_id, prefix, plan=plan) for i in sweep}

@@ -139,10 +139,12 @@ def sweep_order(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[in
     takes each message by its tick, whatever the order it arrives in), only its speed."""
     n = len(ids)
     numbered = list(range(n))
+    if n < SWEEP_MIN:
+        return numbered
     index = {r: i for i, r in enumerate(ids)}
     edges = [(u, v) for u, v in edges if u != v]
     pairs = [(index[u], index[v]) for u, v in edges]
-    if n < SWEEP_MIN or not pairs:
+    if not pairs:
         return numbered
     # the mean distance in the order between a robot and its neighbours
     as_numbered = sum(abs(a - b) for a, b in pairs) / len(pairs)

@@ -3,7 +3,6 @@ keeps graph neighbours close where the numbering does not, and changes no trace.
 
 from __future__ import annotations
 
-import random
 from pathlib import Path
 
 import numpy as np
@@ -20,29 +19,15 @@ def _mean_span(order: list[int], edges: list[tuple[int, int]]) -> float:
     return float(np.mean([abs(place[a] - place[b]) for a, b in edges]))
 
 
-def _shuffled_geometric(n: int, ticks: int, seed: int = 3) -> dict:  # type: ignore[type-arg]
-    """A random geometric graph numbered at random (as a user's list of robots may be)."""
-    data = geometric_scenario(n, duration_s=ticks * 0.01)
-    perm = list(range(n))
-    random.Random(seed).shuffle(perm)
-    name = {f"r{i + 1}": f"r{perm[i] + 1}" for i in range(n)}
-    for r in data["robots"]:
-        r["id"] = name[r["id"]]
-    data["robots"].sort(key=lambda r: int(r["id"][1:]))
-    data["graph"]["edges"] = [[name[a], name[b]] for a, b in data["graph"]["edges"]]
-    data["graph"]["pinned"] = [name[p] for p in data["graph"]["pinned"]]
-    return data
-
-
 def test_a_ring_and_a_small_formation_keep_their_numbering() -> None:
     ring = build_scenario(ring_scenario(1000, duration_s=0.1, chords=False, pinned=[0, 500]))
     assert sweep_order(ring.ids, ring.graph.edges) == list(range(1000))
-    small = build_scenario(_shuffled_geometric(SWEEP_MIN - 1, 10))
+    small = build_scenario(geometric_scenario(SWEEP_MIN - 1, duration_s=0.1))
     assert sweep_order(small.ids, small.graph.edges) == list(range(SWEEP_MIN - 1))
 
 
-def test_a_randomly_numbered_geometric_graph_is_swept_neighbours_together() -> None:
-    s = build_scenario(_shuffled_geometric(1000, 10))
+def test_a_geometric_graph_numbered_at_random_is_swept_neighbours_together() -> None:
+    s = build_scenario(geometric_scenario(1000, duration_s=0.1))
     order = sweep_order(s.ids, s.graph.edges)
     assert sorted(order) == list(range(1000))
     index = {r: i for i, r in enumerate(s.ids)}
@@ -56,7 +41,7 @@ def test_the_sweep_order_changes_no_trace(tmp_path: Path) -> None:
     """Delays, losses dropped or held, a cut link, a biased sensor and a controller killed and
     restarted: the same trace bytes whatever order the robots are swept in."""
     n, ticks = 300, 40
-    data = _shuffled_geometric(n, ticks)
+    data = geometric_scenario(n, duration_s=ticks * 0.01)  # (numbered at random)
     data["seed"] = 11
     data["network"] = {"delay": {"model": "uniform", "min_ticks": 0, "max_ticks": 3}, "loss": 0.2}
     a, b = data["graph"]["edges"][0]

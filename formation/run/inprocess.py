@@ -113,12 +113,11 @@ def run_inprocess(
         others.append(ReferenceNode(scenario, run_id, prefix))
     others.append(plant)
     nodes += others
-    endpoints = []
-    endpoint_of: dict[str, Any] = {}  # a node's name -> its endpoint (a restarted one's: its own)
+    # a node's name -> its endpoint (a restarted controller's own; a killed one's was closed)
+    endpoint_of: dict[str, Any] = {}
 
     def start(node: Any) -> None:
         ep = bus.endpoint(node.name)
-        endpoints.append(ep)
         endpoint_of[node.name] = ep
         node.start(ep)
         if isinstance(node, AgentNode):
@@ -154,7 +153,7 @@ def run_inprocess(
         plant.abort(interrupted)
         raise
     finally:
-        for ep in endpoints:
+        for ep in endpoint_of.values():
             ep.close()
         plant.close()
         if interrupted is not None:

@@ -18,22 +18,54 @@ from typing import Any
 from bus.transport import PayloadHandler, TokenHandler, TransportBase, key_matches
 
 
-class _Sub:
-    """Who gets what comes on ``key`` (a key expression): a subscription, or a watch of
-    tokens (``handler(key, alive)``); ``closed`` once its endpoint is (it is then in no
-    route, and what was queued for it before is not delivered)."""
+class Receiver:
+    """What the bus delivers to: a subscription or a watch of tokens, called with (key, payload
+    or a token's being alive); the bus keeps its key, its endpoint and whether that is closed
+    in it (once closed it is in no route, and what was queued for it before is not delivered).
+    A node's own subscription object is one (``bus.node``), so that a delivery reads one
+    object, not a record of the bus's and then the node's; any other handler is wrapped."""
 
-    def __init__(
-        self, key: str, handler: Callable[[str, Any], None], owner: InMemoryTransport
-    ) -> None:
-        self.key = key
-        self.handler = handler
-        self.owner = owner
+    def __init__(self) -> None:
+        self.key = ""
+        self.owner: InMemoryTransport | None = None
         self.closed = False
 
+    def __call__(self, key: str, data: Any) -> None:
+        raise NotImplementedError
 
-# an event on the queue: (sender, to whom, key, payload or a token's being alive)
-_Event = tuple["InMemoryTransport", _Sub, str, Any]
+    def deliver(self, data: Any) -> None:
+        """What the bus calls: ``data`` came on this receiver's own key (a queued event holds
+        no key: a message reads no key string)."""
+        self(self.key, data)
+
+
+class _Keyed(Receiver):
+    """A receiver of a pattern, for what comes on one key that matches it."""
+
+    def __init__(self, target: Receiver, key: str) -> None:
+        super().__init__()
+        self.target = target
+        self.key = key
+        self.owner = target.owner
+
+    def deliver(self, data: Any) -> None:
+        if not self.target.closed:
+            self.target(self.key, data)
+
+
+class _Sub(Receiver):
+    """A plain handler (a function, a watch of tokens) as a receiver."""
+
+    def __init__(self, handler: Callable[[str, Any], None]) -> None:
+        super().__init__()
+        self.handler = handler
+
+    def __call__(self, key: str, data: Any) -> None:
+        self.handler(key, data)
+
+
+# an event on the queue: (sender, to whom, payload or a token's being alive)
+_Event = tuple["InMemoryTransport", Receiver, Any]
 
 
 class InMemoryBus:
@@ -45,13 +77,13 @@ class InMemoryBus:
         # of its senders has an older event queued
         self._delivery = 0
         self._may_go_first = True
-        self._subs: dict[str, list[_Sub]] = {}
-        self._pattern_subs: list[_Sub] = []
+        self._subs: dict[str, list[Receiver]] = {}
+        self._pattern_subs: list[Receiver] = []
         self.version = 0  # changes with every subscription (publishers' routes are kept till then)
         self._tokens: dict[str, InMemoryTransport] = {}
         # who follows which tokens: by exact key, and the few that follow a pattern (the plant)
-        self._watchers: dict[str, list[_Sub]] = {}
-        self._pattern_watchers: list[_Sub] = []
+        self._watchers: dict[str, list[Receiver]] = {}
+        self._pattern_watchers: list[Receiver] = []
         self.delivered = 0
         self.current: _Event | None = None  # the event being delivered (a watchdog's)
 
@@ -59,21 +91,21 @@ class InMemoryBus:
         return InMemoryTransport(self, name)
 
     # called by endpoints
-    def _queue_event(self, sender: InMemoryTransport, to: _Sub, key: str, data: Any) -> None:
+    def _queue_event(self, sender: InMemoryTransport, to: Receiver, data: Any) -> None:
         if sender.queued and sender.queued_in != self._delivery:
             self._may_go_first = False  # (it has events queued from before this delivery)
         sender.queued += 1
         sender.queued_in = self._delivery
-        self._queue.append((sender, to, key, data))
+        self._queue.append((sender, to, data))
 
-    def _subscribe(self, sub: _Sub) -> None:
+    def _subscribe(self, sub: Receiver) -> None:
         if "*" in sub.key:
             self._pattern_subs.append(sub)
         else:
             self._subs.setdefault(sub.key, []).append(sub)
         self.version += 1
 
-    def _unsubscribe(self, sub: _Sub) -> None:
+    def _unsubscribe(self, sub: Receiver) -> None:
         """``sub``'s endpoint closed: the subscription or watch leaves the routes and the
         watchers (publishers find their routes anew)."""
         sub.closed = True
@@ -87,11 +119,11 @@ class InMemoryBus:
                 subs.remove(sub)
         self.version += 1
 
-    def route(self, key: str) -> tuple[_Sub, ...]:
+    def route(self, key: str) -> tuple[Receiver, ...]:
         """The subscriptions that get what is put on ``key``: exact ones, then patterns (a
         tuple: its items are in the object, one cache line fewer a message than a list's)."""
         exact = self._subs.get(key, [])
-        return (*exact, *(s for s in self._pattern_subs if key_matches(s.key, key)))
+        return (*exact, *(_Keyed(s, key) for s in self._pattern_subs if key_matches(s.key, key)))
 
     def _token(self, key: str, alive: bool, owner: InMemoryTransport) -> None:
         if alive:
@@ -100,22 +132,22 @@ class InMemoryBus:
             self._tokens.pop(key, None)
         for watch in self._watchers.get(key, ()):
             if not watch.closed:
-                self._queue_event(owner, watch, key, alive)
+                self._queue_event(owner, watch, alive)
         for watch in self._pattern_watchers:
             if key_matches(watch.key, key) and not watch.closed:
-                self._queue_event(owner, watch, key, alive)
+                self._queue_event(owner, _Keyed(watch, key), alive)
 
-    def _watch(self, watch: _Sub) -> None:
+    def _watch(self, watch: Receiver) -> None:
         pattern = watch.key
         if "*" not in pattern:
             self._watchers.setdefault(pattern, []).append(watch)
             if (holder := self._tokens.get(pattern)) is not None:
-                self._queue_event(holder, watch, pattern, True)
+                self._queue_event(holder, watch, True)
             return
         self._pattern_watchers.append(watch)
         for key, holder in list(self._tokens.items()):
             if key_matches(pattern, key):
-                self._queue_event(holder, watch, key, True)
+                self._queue_event(holder, _Keyed(watch, key), True)
 
     def pump(self, max_events: int | None = None) -> int:
         """Deliver queued events, each one's consequences before the events queued earlier
@@ -124,14 +156,14 @@ class InMemoryBus:
         q = self._queue
         while q and (max_events is None or n < max_events):
             event = q.popleft()
-            sender, to, key, data = event
+            sender, to, data = event
             sender.queued -= 1
             before = len(q)
             self._delivery += 1
             self._may_go_first = True
             self.current = event
             if not to.closed:  # (it may have closed since the event was queued)
-                to.handler(key, data)
+                to.deliver(data)
             if len(q) > before and before and self._may_go_first:
                 q.rotate(len(q) - before)  # what it caused goes first
             n += 1
@@ -142,7 +174,8 @@ class InMemoryBus:
     @staticmethod
     def receiver(event: _Event | None) -> str | None:
         """The name of the endpoint an event is delivered to (None if there is none)."""
-        return None if event is None else event[1].owner.name
+        owner = None if event is None else event[1].owner
+        return None if owner is None else owner.name
 
 
 class _MemPublisher:
@@ -150,7 +183,7 @@ class _MemPublisher:
         self.bus = bus
         self.key = key
         self.owner = owner
-        self._route: tuple[_Sub, ...] = ()
+        self._route: tuple[Receiver, ...] = ()
         self._version = -1  # the bus's version its route was found at
 
     def put(self, payload: bytes) -> None:
@@ -160,7 +193,7 @@ class _MemPublisher:
         if self._version != bus.version:
             self._route, self._version = bus.route(self.key), bus.version
         for sub in self._route:  # (open subscriptions only)
-            bus._queue_event(owner, sub, self.key, payload)
+            bus._queue_event(owner, sub, payload)
 
 
 class InMemoryTransport(TransportBase):
@@ -175,7 +208,7 @@ class InMemoryTransport(TransportBase):
         self._subscriptions: list[str] = []
         self._publications: list[str] = []
         self._tokens: list[str] = []
-        self._subs: list[_Sub] = []  # its subscriptions and watches
+        self._subs: list[Receiver] = []  # its subscriptions and watches
 
     def __repr__(self) -> str:
         return f"InMemoryTransport({self.name!r}, closed={self.closed})"
@@ -186,9 +219,16 @@ class InMemoryTransport(TransportBase):
 
     def subscribe(self, key: str, handler: PayloadHandler) -> None:
         self._subscriptions.append(key)
-        sub = _Sub(key, handler, self)
+        sub = self._receiver(key, handler)
         self._subs.append(sub)
         self.bus._subscribe(sub)
+
+    def _receiver(self, key: str, handler: Callable[[str, Any], None]) -> Receiver:
+        """``handler`` as what the bus delivers to: itself if it is a receiver not yet in use."""
+        sub = handler if isinstance(handler, Receiver) and handler.owner is None else _Sub(handler)
+        sub.key = key
+        sub.owner = self
+        return sub
 
     def declare_token(self, key: str) -> None:
         self._tokens.append(key)
@@ -201,7 +241,7 @@ class InMemoryTransport(TransportBase):
 
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
         self._subscriptions.append(key_expr)
-        watch = _Sub(key_expr, handler, self)
+        watch = self._receiver(key_expr, handler)
         self._subs.append(watch)
         self.bus._watch(watch)
 

@@ -20,6 +20,7 @@ from mypy_extensions import mypyc_attr
 
 from bus.codec import Decoder, Encoder, latency_summary
 from bus.keys import Keys
+from bus.memory import Receiver
 from bus.messages import Info, Message
 from bus.transport import Publisher, Transport
 from primitives.errors import DecodeError
@@ -73,7 +74,23 @@ def thread_names() -> list[str]:
     return sorted(names)
 
 
-class _Subscription:
+def _apply(handler: Callable[[Any], None], msg: Any) -> None:
+    handler(msg)
+
+
+def _unbound(node: object, handler: Callable[[Any], None]) -> tuple[Callable[..., None], Any]:
+    """``handler`` as (function, object) called as ``function(object, msg)``: a method of
+    ``node`` as its class's function and ``node``, anything else as itself."""
+    name = getattr(handler, "__name__", None)
+    if getattr(handler, "__self__", None) is node and isinstance(name, str):
+        fn: Callable[..., None] | None = getattr(type(node), name, None)
+        bind = getattr(fn, "__get__", None)
+        if fn is not None and bind is not None and bind(node) == handler:  # (that very method)
+            return fn, node
+    return _apply, handler
+
+
+class _Subscription(Receiver):
     """What a node does with each payload on one of its keys: count it, decode it (what cannot
     be used is counted and logged, and goes no further), time it, hand the message on (one
     object a subscription: it is called for each payload, counts its own, and holds what its
@@ -86,16 +103,27 @@ class _Subscription:
         latency: Histogram,
         handler: Callable[[Any], None],
     ) -> None:
+        super().__init__()
+        # (what each delivery reads first, in this order: compiled, the fields lie in it)
         self.n = 0
-        self.node = node
-        self.decoder = decoder
         self.latency = latency
-        self.handler = handler
+        # the handler as its class's function and the object it is bound to, where it is a
+        # method of the node: one function of the class for all the nodes, where a bound method
+        # is an object of each subscription's (read at each delivery, out of the cache at scale)
+        self._call, self._target = _unbound(node, handler)
         self._wire, self._layout, self._fields, self._prefix, self._sender, self._cls = (
             decoder.fast()
         )
+        self.node = node
+        self.decoder = decoder
 
     def __call__(self, key: str, payload: bytes) -> None:
+        self._take(payload, key)
+
+    def deliver(self, data: Any) -> None:
+        self._take(data, None)  # (on its own key: read only if the payload is refused)
+
+    def _take(self, payload: bytes, on: str | None) -> None:
         now = monotonic_ns()
         self.n += 1
         w = self._wire
@@ -106,12 +134,13 @@ class _Subscription:
             try:
                 got = self.decoder.checked(payload)
             except DecodeError as exc:
+                key = self.key if on is None else on
                 self.node.reject(key, exc.category, str(exc))
                 self.node.refused(key, exc.category, str(exc))
                 return
         msg, sent_ns = got
         self.latency.add(now - sent_ns)
-        self.handler(msg)
+        self._call(self._target, msg)
 
 
 @mypyc_attr(allow_interpreted_subclasses=True)  # (compiled: nodes of users' own may subclass it)

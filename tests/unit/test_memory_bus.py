@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from bus.memory import InMemoryBus
+from bus.memory import InMemoryBus, Receiver
+from bus.messages import Shared
+from bus.node import NodeBase
 
 
 def test_what_a_delivery_causes_comes_before_what_was_queued_already() -> None:
@@ -85,3 +87,50 @@ def test_restarted_watchers_see_tokens_once_and_the_bus_keeps_none_that_closed()
     want = [(s, "alive/plant", True) for i in range(100) for s in (str(i), f"{i}*")]
     assert seen == want
     assert bus._watchers["alive/plant"] == [] and bus._pattern_watchers == []
+
+
+def test_a_pattern_gets_the_key_each_message_and_token_came_on() -> None:
+    """What comes to a pattern names its own key; once the pattern's endpoint has closed,
+    nothing queued for it before is delivered."""
+    bus = InMemoryBus()
+    a, b = bus.endpoint("a"), bus.endpoint("b")
+    got: list[tuple[str, object]] = []
+    b.subscribe("info/*", lambda k, p: got.append((k, p)))
+    b.watch_tokens("alive/*", lambda k, alive: got.append((k, alive)))
+    a.publisher("info/r1").put(b"1")
+    a.publisher("info/r2").put(b"2")
+    a.declare_token("alive/r1")
+    bus.pump()
+    assert got == [("info/r1", b"1"), ("info/r2", b"2"), ("alive/r1", True)]
+    a.publisher("info/r3").put(b"3")
+    b.close()
+    bus.pump()
+    assert len(got) == 3
+
+
+class _Listener(NodeBase):
+    def __init__(self) -> None:
+        super().__init__("run", "p", "agent", "r1")
+        self.got: list[Shared] = []
+
+    def on_shared(self, msg: Shared) -> None:
+        self.got.append(msg)
+
+
+def test_a_node_subscription_is_what_the_bus_delivers_to_and_names_its_key() -> None:
+    """The node's own subscription object is the bus's receiver (no second record a
+    delivery reads), calls the node's method through its class, and names the key of what
+    it refuses."""
+    bus = InMemoryBus()
+    node, other = _Listener(), NodeBase("run", "p", "agent", "r2")
+    node.transport = ep = bus.endpoint("agent/r1")
+    node.subscribe("p/shared/r2", Shared.KIND, "r2", node.on_shared)
+    (sub,) = ep._subs
+    assert isinstance(sub, Receiver) and sub.owner is ep and sub.key == "p/shared/r2"
+    pub = bus.endpoint("agent/r2").publisher("p/shared/r2")
+    pub.put(other.send(Shared("r2", 3, (0.0, 1.0, 2.0, 0.5, 0.0))))
+    pub.put(b"not a message")
+    bus.pump()
+    assert [(m.robot, m.tick) for m in node.got] == [("r2", 3)]
+    assert list(node.last_rejected) == ["p/shared/r2"]
+    assert node.received_counts() == {"p/shared/r2": 2}

@@ -13,7 +13,7 @@ from typing import Final
 
 from agents.contract import NeighbourState, ReferenceState, RobotState
 from agents.running_law import reference_state, robot_state
-from bus.inbox import Inbox, newest_usable
+from bus.inbox import Inbox, Source, newest_usable
 from bus.links import PERFECT, Link, in_range
 from bus.messages import Measurement, Reference
 from scenarios.schema import Scenario, is_down
@@ -42,13 +42,18 @@ class Inputs:
         # neighbours whose state of tick k is never needed after tick k: every one arrives (a
         # perfect link, no outage, no range) and is taken out at once, so a tick's states go
         # while they are still in the cache rather than a tick later, when a large formation's
-        # have left it
-        self._taken = frozenset(
-            j
+        # have left it. Each neighbour with its source if it is one (held: none is looked up
+        # by name at each tick)
+        self._sources: tuple[tuple[str, Source[NeighbourState] | None], ...] = tuple(
+            (
+                j,
+                self.shared_in.source(j)
+                if links.get(j, PERFECT) is PERFECT
+                and self._range is None
+                and not any(o.robot == j for o in self._outages)
+                else None,
+            )
             for j in self.neighbours
-            if links.get(j, PERFECT) is PERFECT
-            and self._range is None
-            and not any(o.robot == j for o in self._outages)
         )
 
     def measured(self, msg: Measurement) -> None:
@@ -96,9 +101,9 @@ class Inputs:
     ) -> tuple[RobotState, dict[str, NeighbourState], ReferenceState | None]:
         """Lockstep: what the law observes at tick k (own state, neighbours, reference)."""
         neighbours: dict[str, NeighbourState] = {}
-        for j in self.neighbours:
-            if j in self._taken:
-                nb = self.shared_in.take(j, k)
+        for j, taken in self._sources:
+            if taken is not None:
+                nb = taken.take(k)
                 if nb is not None:
                     neighbours[j] = nb
                 continue

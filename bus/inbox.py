@@ -64,13 +64,28 @@ def _drop_before(buffer: dict[int, T], tick: int) -> None:
         del buffer[s]
 
 
-class _Source(Generic[T]):
-    """One source's link, its messages by sending tick, and the newest sending tick kept."""
+def _take(buffer: dict[int, T], tick: int) -> T | None:
+    """The message sent at ``tick``, taken out of ``buffer`` with any older one."""
+    msg = buffer.get(tick)
+    if msg is not None:
+        del buffer[tick]
+    if buffer:
+        _drop_before(buffer, tick)
+    return msg
+
+
+class Source(Generic[T]):
+    """One source's link, its messages by sending tick, and the newest sending tick kept (a
+    caller that takes from a source every tick holds it: ``Inbox.source``)."""
 
     def __init__(self, link: Link) -> None:
         self.link = link
         self.buffer: dict[int, T] = {}
         self.latest = -1
+
+    def take(self, tick: int) -> T | None:
+        """``Inbox.take`` of this source."""
+        return _take(self.buffer, tick)
 
 
 class Inbox(Generic[T]):
@@ -78,9 +93,13 @@ class Inbox(Generic[T]):
 
     def __init__(self, sources: Iterable[str], links: Mapping[str, Link] | None = None) -> None:
         self.sources = tuple(sources)
-        self._sources: dict[str, _Source[T]] = {
-            s: _Source((links or {}).get(s, PERFECT)) for s in self.sources
+        self._sources: dict[str, Source[T]] = {
+            s: Source((links or {}).get(s, PERFECT)) for s in self.sources
         }
+
+    def source(self, name: str) -> Source[T]:
+        """The source ``name`` itself (found once by its name)."""
+        return self._sources[name]
 
     def latest(self, source: str) -> int:
         """The sending tick of the newest message kept from ``source`` (-1 before the first)."""
@@ -108,13 +127,11 @@ class Inbox(Generic[T]):
     def take(self, source: str, tick: int) -> T | None:
         """The message of ``source`` sent at ``tick`` (no network effects on this source), taken
         out of the inbox with any older one; None if there is none."""
-        buffer = self._sources[source].buffer
-        msg = buffer.get(tick)
-        if msg is not None:
-            del buffer[tick]
-        if buffer:
-            _drop_before(buffer, tick)
-        return msg
+        return _take(self._sources[source].buffer, tick)
+
+    def take_each(self, tick: int) -> list[T | None]:
+        """``take`` of every source, in the order of ``sources`` (none looked up by name)."""
+        return [_take(src.buffer, tick) for src in self._sources.values()]
 
     def discard(self, source: str, unusable: Callable[[int, T], bool]) -> None:
         """Drop the messages of ``source`` for which ``unusable(sent tick, message)``."""

@@ -60,10 +60,8 @@ class Barrier:
     def take(self, k: int, faults: FaultPlan) -> tuple[list[Command], Any]:
         """Tick k's commands (a stand-in for each robot whose controller is down) and the
         reference's state."""
-        cmds = []
-        for r in self.ids:
-            c = self.commands.take(r, k)
-            cmds.append(c if c is not None else faults.stand_in(r, k))
+        got = self.commands.take_each(k)  # (in the order of ids)
+        cmds = [c if c is not None else faults.stand_in(r, k) for r, c in zip(self.ids, got)]
         ref = self.reference_in.take("reference", k) if self.has_reference else None
         return cmds, None if ref is None else ref.state
 

@@ -75,9 +75,10 @@ class PlantNode(PlantSession):
             self.subscribe(keys.reference_state, Reference.KIND, "reference", self._on_reference)
         self.subscribe(keys.control, Control.KIND, "plant", self._on_control)
         transport.subscribe(keys.info_all, self._on_info_payload)
-        self._pub_meas: dict[str, Publisher] = {
-            r: transport.publisher(keys.measurement(r)) for r in self.ids
-        }
+        # each robot's measurement publisher, in the order of ids (found by index, not by name)
+        self._pub_meas: list[Publisher] = [
+            transport.publisher(keys.measurement(r)) for r in self.ids
+        ]
         self._pub_clock = transport.publisher(keys.clock) if self.has_reference else None
         self._pub_control = transport.publisher(keys.control)
         self.declare_alive()
@@ -176,7 +177,7 @@ class PlantNode(PlantSession):
         for i in self.sweep:
             r = ids[i]
             if not faults.down(r, k):
-                self._pub_meas[r].put(self.send(Measurement(r, k, faults.sensed(r, k, truth[i]))))
+                self._pub_meas[i].put(self.send(Measurement(r, k, faults.sensed(r, k, truth[i]))))
 
     def _on_pace(self, k: int, now: float, pace: float) -> bool:
         """A paced run: may tick k start now (else the deadline wakes it at its time)? Ticks

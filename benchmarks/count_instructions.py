@@ -13,17 +13,22 @@ measurement, its neighbours' shared states, two puts per tick).
 
 Needs valgrind (Debian's package). Open an output with ``callgrind_annotate`` (``--keep DIR``
 keeps them) to see where the instructions go, function by function. About a minute per run of
-a controller, two for the plant at 24 robots.
+a controller, two for the plant at 24 robots. numpy's BLAS runs one thread here (in every
+process of the run): a pool's threads spin under valgrind, which slows time fifty-fold, and
+would add to a count instructions that are not the run's.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import sys
 import tempfile
 from pathlib import Path
+
+os.environ["OPENBLAS_NUM_THREADS"] = "1"  # (before numpy: this process's and its children's)
 
 from bench_processes import MESSAGE_PATH, floor  # (first: it chooses the message path)
 

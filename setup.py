@@ -39,6 +39,7 @@ COMPILED = [
     "bus/inbox.py",
     "bus/zenoh_transport.py",
     "bus/memory.py",
+    "bus/receiver.py",
     "agents/node.py",
     "agents/inputs.py",
     "agents/running_law.py",

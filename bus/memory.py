@@ -15,28 +15,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from bus.receiver import Receiver
 from bus.transport import PayloadHandler, TokenHandler, TransportBase, key_matches
-
-
-class Receiver:
-    """What the bus delivers to: a subscription or a watch of tokens, called with (key, payload
-    or a token's being alive); the bus keeps its key, its endpoint and whether that is closed
-    in it (once closed it is in no route, and what was queued for it before is not delivered).
-    A node's own subscription object is one (``bus.node``), so that a delivery reads one
-    object, not a record of the bus's and then the node's; any other handler is wrapped."""
-
-    def __init__(self) -> None:
-        self.key = ""
-        self.owner: InMemoryTransport | None = None
-        self.closed = False
-
-    def __call__(self, key: str, data: Any) -> None:
-        raise NotImplementedError
-
-    def deliver(self, data: Any) -> None:
-        """What the bus calls: ``data`` came on this receiver's own key (a queued event holds
-        no key: a message reads no key string)."""
-        self(self.key, data)
 
 
 class _Keyed(Receiver):
@@ -46,7 +26,7 @@ class _Keyed(Receiver):
         super().__init__()
         self.target = target
         self.key = key
-        self.owner = target.owner
+        self.endpoint = target.endpoint
 
     def deliver(self, data: Any) -> None:
         if not self.target.closed:
@@ -174,8 +154,7 @@ class InMemoryBus:
     @staticmethod
     def receiver(event: _Event | None) -> str | None:
         """The name of the endpoint an event is delivered to (None if there is none)."""
-        owner = None if event is None else event[1].owner
-        return None if owner is None else owner.name
+        return None if event is None else event[1].endpoint
 
 
 class _MemPublisher:
@@ -225,9 +204,12 @@ class InMemoryTransport(TransportBase):
 
     def _receiver(self, key: str, handler: Callable[[str, Any], None]) -> Receiver:
         """``handler`` as what the bus delivers to: itself if it is a receiver not yet in use."""
-        sub = handler if isinstance(handler, Receiver) and handler.owner is None else _Sub(handler)
+        if isinstance(handler, Receiver) and handler.endpoint is None:
+            sub: Receiver = handler
+        else:
+            sub = _Sub(handler)
         sub.key = key
-        sub.owner = self
+        sub.endpoint = self.name
         return sub
 
     def declare_token(self, key: str) -> None:

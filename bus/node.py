@@ -20,8 +20,8 @@ from mypy_extensions import mypyc_attr
 
 from bus.codec import Decoder, Encoder, latency_summary
 from bus.keys import Keys
-from bus.memory import Receiver
 from bus.messages import Info, Message
+from bus.receiver import Receiver
 from bus.transport import Publisher, Transport
 from primitives.errors import DecodeError
 from primitives.stats import Histogram

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from bus.memory import InMemoryBus, Receiver
+from bus.memory import InMemoryBus
 from bus.messages import Shared
 from bus.node import NodeBase
+from bus.receiver import Receiver
 
 
 def test_what_a_delivery_causes_comes_before_what_was_queued_already() -> None:
@@ -126,7 +127,7 @@ def test_a_node_subscription_is_what_the_bus_delivers_to_and_names_its_key() -> 
     node.transport = ep = bus.endpoint("agent/r1")
     node.subscribe("p/shared/r2", Shared.KIND, "r2", node.on_shared)
     (sub,) = ep._subs
-    assert isinstance(sub, Receiver) and sub.owner is ep and sub.key == "p/shared/r2"
+    assert isinstance(sub, Receiver) and sub.endpoint == "agent/r1" and sub.key == "p/shared/r2"
     pub = bus.endpoint("agent/r2").publisher("p/shared/r2")
     pub.put(other.send(Shared("r2", 3, (0.0, 1.0, 2.0, 0.5, 0.0))))
     pub.put(b"not a message")

@@ -64,16 +64,6 @@ def _drop_before(buffer: dict[int, T], tick: int) -> None:
         del buffer[s]
 
 
-def _take(buffer: dict[int, T], tick: int) -> T | None:
-    """The message sent at ``tick``, taken out of ``buffer`` with any older one."""
-    msg = buffer.get(tick)
-    if msg is not None:
-        del buffer[tick]
-    if buffer:
-        _drop_before(buffer, tick)
-    return msg
-
-
 class Source(Generic[T]):
     """One source's link, its messages by sending tick, and the newest sending tick kept (a
     caller that takes from a source every tick holds it: ``Inbox.source``)."""
@@ -84,8 +74,14 @@ class Source(Generic[T]):
         self.latest = -1
 
     def take(self, tick: int) -> T | None:
-        """``Inbox.take`` of this source."""
-        return _take(self.buffer, tick)
+        """The message sent at ``tick``, taken out with any older one (``Inbox.take``)."""
+        buffer = self.buffer
+        msg = buffer.get(tick)
+        if msg is not None:
+            del buffer[tick]
+        if buffer:
+            _drop_before(buffer, tick)
+        return msg
 
 
 class Inbox(Generic[T]):
@@ -127,11 +123,11 @@ class Inbox(Generic[T]):
     def take(self, source: str, tick: int) -> T | None:
         """The message of ``source`` sent at ``tick`` (no network effects on this source), taken
         out of the inbox with any older one; None if there is none."""
-        return _take(self._sources[source].buffer, tick)
+        return self._sources[source].take(tick)
 
     def take_each(self, tick: int) -> list[T | None]:
         """``take`` of every source, in the order of ``sources`` (none looked up by name)."""
-        return [_take(src.buffer, tick) for src in self._sources.values()]
+        return [src.take(tick) for src in self._sources.values()]
 
     def discard(self, source: str, unusable: Callable[[int, T], bool]) -> None:
         """Drop the messages of ``source`` for which ``unusable(sent tick, message)``."""

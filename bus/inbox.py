@@ -65,22 +65,49 @@ def _drop_before(buffer: dict[int, T], tick: int) -> None:
 
 
 class Source(Generic[T]):
-    """One source's link, its messages by sending tick, and the newest sending tick kept (a
-    caller that takes from a source every tick holds it: ``Inbox.source``)."""
+    """One source's link and its messages by sending tick: the newest one (sent at ``latest``)
+    in the source itself, older ones in a dictionary. In lockstep over a perfect link a source
+    holds one message at a time, taken in the tick it was sent, so that keeping and taking it
+    reads no dictionary (a caller that takes from a source every tick holds it:
+    ``Inbox.source``)."""
 
     def __init__(self, link: Link) -> None:
         self.link = link
-        self.buffer: dict[int, T] = {}
-        self.latest = -1
+        self.latest = -1  # the sending tick of the newest message kept (-1 before the first)
+        self.newest: T | None = None  # that message, while it is in the source itself
+        self.older: dict[int, T] = {}
+
+    def keep(self, tick: int, msg: T) -> None:
+        """Keep ``msg``, sent at ``tick`` (newer than ``latest``)."""
+        if self.newest is not None:
+            self.older[self.latest] = self.newest
+        self.newest = msg
+        self.latest = tick
+
+    def holds(self, tick: int) -> bool:
+        return (self.newest is not None and tick == self.latest) or tick in self.older
+
+    def buffer(self) -> dict[int, T]:
+        """Every message kept, by sending tick, as one dictionary (which the source then holds
+        them all in, until the next is kept)."""
+        if self.newest is not None:
+            self.older[self.latest] = self.newest
+            self.newest = None
+        return self.older
 
     def take(self, tick: int) -> T | None:
         """The message sent at ``tick``, taken out with any older one (``Inbox.take``)."""
-        buffer = self.buffer
-        msg = buffer.get(tick)
-        if msg is not None:
-            del buffer[tick]
-        if buffer:
-            _drop_before(buffer, tick)
+        msg = self.newest
+        if msg is not None and self.latest <= tick:
+            self.newest = None
+            if self.older:
+                self.older.clear()  # (all older than the newest)
+            return msg if self.latest == tick else None
+        older = self.older
+        if not older:
+            return None
+        msg = older.pop(tick, None)
+        _drop_before(older, tick)
         return msg
 
 
@@ -103,7 +130,7 @@ class Inbox(Generic[T]):
 
     def holds(self, source: str, tick: int) -> bool:
         """Is a message of ``source`` sent at ``tick`` kept?"""
-        return tick in self._sources[source].buffer
+        return self._sources[source].holds(tick)
 
     def add(self, source: str, tick: int, msg: T, first: int, last: int) -> bool:
         """Keep ``msg``, sent at ``tick``, if it is newer than the source's latest and within
@@ -111,14 +138,13 @@ class Inbox(Generic[T]):
         src = self._sources[source]
         if tick <= src.latest or tick < first or tick > last:
             return False
-        src.buffer[tick] = msg
-        src.latest = tick
+        src.keep(tick, msg)
         return True
 
     def newest(self, source: str, tick: int, exact: bool = False) -> tuple[int, T] | None:
         """The newest message of ``source`` usable at ``tick`` (``newest_usable``)."""
         src = self._sources[source]
-        return newest_usable(src.buffer, src.link, tick, exact)
+        return newest_usable(src.buffer(), src.link, tick, exact)
 
     def take(self, source: str, tick: int) -> T | None:
         """The message of ``source`` sent at ``tick`` (no network effects on this source), taken
@@ -131,26 +157,27 @@ class Inbox(Generic[T]):
 
     def discard(self, source: str, unusable: Callable[[int, T], bool]) -> None:
         """Drop the messages of ``source`` for which ``unusable(sent tick, message)``."""
-        buffer = self._sources[source].buffer
+        buffer = self._sources[source].buffer()
         for s in [s for s, m in buffer.items() if unusable(s, m)]:
             del buffer[s]
 
     def forget_before(self, tick: int) -> None:
         """Drop every message sent before ``tick`` (a restarted node starts there)."""
         for src in self._sources.values():
-            src.buffer = {s: m for s, m in src.buffer.items() if s >= tick}
+            src.older = {s: m for s, m in src.buffer().items() if s >= tick}
 
     def keep_newest(self, source: str, tick: int, msg: T) -> bool:
         """Free-running: keep ``msg`` as the source's only message if it is newer; False if not."""
         src = self._sources[source]
         if tick <= src.latest:
             return False
-        src.buffer = {tick: msg}
-        src.latest = tick
+        src.older.clear()
+        src.newest = None
+        src.keep(tick, msg)
         return True
 
     def kept(self, source: str) -> tuple[int, T] | None:
         """Free-running: the message kept of ``source``, with its sending tick, if any."""
-        for s, m in self._sources[source].buffer.items():
+        for s, m in self._sources[source].buffer().items():
             return s, m
         return None

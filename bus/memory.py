@@ -163,6 +163,9 @@ class _MemPublisher:
         self.key = key
         self.owner = owner
         self._route: tuple[Receiver, ...] = ()
+        # the route's one subscription, where it has one (most have: a robot's commands, its
+        # measurements), held in the publisher: a put then reads no tuple
+        self._only: Receiver | None = None
         self._version = -1  # the bus's version its route was found at
 
     def put(self, payload: bytes) -> None:
@@ -171,6 +174,11 @@ class _MemPublisher:
             return
         if self._version != bus.version:
             self._route, self._version = bus.route(self.key), bus.version
+            self._only = self._route[0] if len(self._route) == 1 else None
+        only = self._only
+        if only is not None:
+            bus._queue_event(owner, only, payload)
+            return
         for sub in self._route:  # (open subscriptions only)
             bus._queue_event(owner, sub, payload)
 

@@ -132,6 +132,23 @@ def test_the_inbox_keeps_each_source_in_order_and_within_its_window() -> None:
     assert box.add("a", 5, "a5", 5, 5) and box.take("a", 5) == "a5" and box.take("a", 5) is None
 
 
+def test_a_source_takes_each_tick_s_message_whether_it_holds_one_or_several() -> None:
+    box: Inbox[str] = Inbox(["a"])
+    src = box.source("a")
+    assert box.add("a", 0, "a0", -1, 1) and src.take(0) == "a0" and src.take(0) is None
+    # a neighbour a tick ahead: tick 1's and tick 2's are both kept until each one's tick
+    assert box.add("a", 1, "a1", -1, 2) and box.add("a", 2, "a2", -1, 2)
+    assert box.holds("a", 1) and box.holds("a", 2) and not box.holds("a", 0)
+    assert src.take(1) == "a1" and not box.holds("a", 1) and src.take(2) == "a2"
+    # one never taken goes with the next tick's take, as any older one
+    assert box.add("a", 3, "a3", -1, 3) and src.take(4) is None and not box.holds("a", 3)
+    assert box.add("a", 5, "a5", -1, 6) and box.add("a", 6, "a6", -1, 6) and src.take(6) == "a6"
+    assert not box.holds("a", 5) and box.newest("a", 6) is None
+    # the link model's view of the same messages is unchanged by where they are kept
+    assert box.add("a", 7, "a7", -1, 8) and box.add("a", 8, "a8", -1, 8)
+    assert box.newest("a", 7) == (7, "a7") and box.take("a", 8) == "a8"
+
+
 def test_the_inbox_applies_each_source_s_link() -> None:
     lossy = link(loss=LossModel("bernoulli", p=0.5))
     lost = next(

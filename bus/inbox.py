@@ -85,6 +85,7 @@ class Source(Generic[T]):
         self.latest = tick
 
     def holds(self, tick: int) -> bool:
+        """Is a message sent at ``tick`` kept?"""
         return (self.newest is not None and tick == self.latest) or tick in self.older
 
     def buffer(self) -> dict[int, T]:
@@ -178,6 +179,9 @@ class Inbox(Generic[T]):
 
     def kept(self, source: str) -> tuple[int, T] | None:
         """Free-running: the message kept of ``source``, with its sending tick, if any."""
-        for s, m in self._sources[source].buffer().items():
+        src = self._sources[source]
+        if src.newest is not None:
+            return src.latest, src.newest
+        for s, m in src.older.items():
             return s, m
         return None

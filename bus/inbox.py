@@ -96,6 +96,24 @@ class Source(Generic[T]):
             self.newest = None
         return self.older
 
+    def keep_only(self, tick: int, msg: T) -> None:
+        """Keep ``msg``, sent at ``tick``, as the only message (free-running)."""
+        self.older.clear()
+        self.newest = msg
+        self.latest = tick
+
+    def kept(self) -> tuple[int, T] | None:
+        """The newest message kept, with its sending tick, if any (free-running: the only one)."""
+        if self.newest is not None:
+            return self.latest, self.newest
+        for s, m in self.older.items():
+            return s, m
+        return None
+
+    def forget_before(self, tick: int) -> None:
+        """Drop the messages sent before ``tick``."""
+        self.older = {s: m for s, m in self.buffer().items() if s >= tick}
+
     def take(self, tick: int) -> T | None:
         """The message sent at ``tick``, taken out with any older one (``Inbox.take``)."""
         msg = self.newest
@@ -165,23 +183,16 @@ class Inbox(Generic[T]):
     def forget_before(self, tick: int) -> None:
         """Drop every message sent before ``tick`` (a restarted node starts there)."""
         for src in self._sources.values():
-            src.older = {s: m for s, m in src.buffer().items() if s >= tick}
+            src.forget_before(tick)
 
     def keep_newest(self, source: str, tick: int, msg: T) -> bool:
         """Free-running: keep ``msg`` as the source's only message if it is newer; False if not."""
         src = self._sources[source]
         if tick <= src.latest:
             return False
-        src.older.clear()
-        src.newest = None
-        src.keep(tick, msg)
+        src.keep_only(tick, msg)
         return True
 
     def kept(self, source: str) -> tuple[int, T] | None:
         """Free-running: the message kept of ``source``, with its sending tick, if any."""
-        src = self._sources[source]
-        if src.newest is not None:
-            return src.latest, src.newest
-        for s, m in src.older.items():
-            return s, m
-        return None
+        return self._sources[source].kept()

@@ -100,44 +100,47 @@ def _named(d: Any) -> Any:
     return {k: float(v) for k, v in d.items()}
 
 
+# the lockstep kinds' message types, each with its index (the order of an encoder's headers)
+_LOCKSTEP: Final[dict[type, int]] = {
+    Measurement: 0,
+    Shared: 1,
+    Command: 2,
+    Reference: 3,
+    Clock: 4,
+}
+
+
 class Encoder:
     """Encodes the messages of one sender in one run (a node's), each lockstep kind's envelope
-    header made once."""
+    header made once and held in the encoder itself (which kind a message is, the process's
+    one table says: a node's encode reads nothing of its own but its header)."""
 
     def __init__(self, run: str, sender: str) -> None:
         self.run = run
         self.sender = sender
         self._wire: Any = None if _WIRE is None else _WIRE.encode
-        # message type -> (its envelope up to the sender, which lockstep kind it is)
-        self._kinds: dict[type, tuple[bytes, int]] = {
-            cls: (_leading((SCHEMA_VERSION, kind, run, sender)), i)
-            for i, (cls, kind) in enumerate(
-                [
-                    (Measurement, Measurement.KIND),
-                    (Shared, Shared.KIND),
-                    (Command, Command.KIND),
-                    (Reference, Reference.KIND),
-                    (Clock, Clock.KIND),
-                ]
-            )
-        }
+        # each lockstep kind's envelope up to the sender
+        self._measurement = _leading((SCHEMA_VERSION, Measurement.KIND, run, sender))
+        self._shared = _leading((SCHEMA_VERSION, Shared.KIND, run, sender))
+        self._command = _leading((SCHEMA_VERSION, Command.KIND, run, sender))
+        self._reference = _leading((SCHEMA_VERSION, Reference.KIND, run, sender))
+        self._clock = _leading((SCHEMA_VERSION, Clock.KIND, run, sender))
 
     def encode(self, msg: Message) -> bytes:
         w = self._wire
-        kind = self._kinds.get(type(msg)) if w is not None else None
-        if kind is not None:  # the canonical payload in C (None: not canonical, done below)
-            header, i = kind
+        i = _LOCKSTEP.get(type(msg), -1) if w is not None else -1
+        if i >= 0:  # the canonical payload in C (None: not canonical, done below)
             m: Any = msg  # (fields as they are: a law may give a list, which the C refuses)
             if i == 0:
-                b: Any = w(header, m.tick, _MEAS, m.robot, m.state)
+                b: Any = w(self._measurement, m.tick, _MEAS, m.robot, m.state)
             elif i == 1:
-                b = w(header, m.tick, _PAIR, m.state, m.extra)
+                b = w(self._shared, m.tick, _PAIR, m.state, m.extra)
             elif i == 2:
-                b = w(header, m.tick, _PAIR, m.u, m.telemetry)
+                b = w(self._command, m.tick, _PAIR, m.u, m.telemetry)
             elif i == 3:
-                b = w(header, m.tick, _VEC, m.state, None)
+                b = w(self._reference, m.tick, _VEC, m.state, None)
             else:
-                b = w(header, m.tick, _CLOCK, None, None)
+                b = w(self._clock, m.tick, _CLOCK, None, None)
             if b is not None:
                 return b  # type: ignore[no-any-return]
         envelope = (

@@ -187,11 +187,13 @@ def _sparse_spectra(
 
 
 def neighbours(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> dict[str, tuple[str, ...]]:
-    """Each robot's neighbours, in the order of ``ids``."""
-    nb: dict[str, set[str]] = {rid: set() for rid in ids}
+    """Each robot's neighbours, in the order of ``ids``, as the strings of ``ids`` themselves
+    (one object a robot, not one an edge: a run reads a robot's id where its neighbours name
+    it, from one place)."""
+    nb: dict[str, set[int]] = {rid: set() for rid in ids}
+    order = {rid: i for i, rid in enumerate(ids)}
     for u, v in edges:
         if u != v:
-            nb[u].add(v)
-            nb[v].add(u)
-    order = {rid: i for i, rid in enumerate(ids)}
-    return {rid: tuple(sorted(s, key=order.__getitem__)) for rid, s in nb.items()}
+            nb[u].add(order[v])
+            nb[v].add(order[u])
+    return {rid: tuple(ids[i] for i in sorted(s)) for rid, s in nb.items()}

@@ -184,6 +184,28 @@ def encode(msg: Message, run: str, sender: str) -> bytes:
     return Encoder(run, sender).encode(msg)
 
 
+class Canonical:
+    """How ``bus._wire`` decodes the canonical payloads of one kind in one run: ``wire`` (None
+    for a kind it does not take), the body's ``layout`` and float count ``n``, the payloads'
+    common start ``prefix`` and the message type ``cls``. One object for all of a process's
+    decoders of that kind and run (``canonical``): every delivery reads it, and shared it stays
+    in the cache where thousands of copies would each be read cold."""
+
+    def __init__(self, kind: str, run: str) -> None:
+        spec = _WIRE_KINDS.get(kind)
+        self.wire: Any = None if spec is None else _WIRE.decode
+        self.layout: int = 0 if spec is None else spec[0]
+        self.n: int = 0 if spec is None else spec[1]
+        self.prefix = _leading((SCHEMA_VERSION, kind, run))
+        self.cls: Any = None if spec is None else spec[2]
+
+
+@functools.lru_cache(maxsize=64)
+def canonical(kind: str, run: str) -> Canonical:
+    """The process's one ``Canonical`` of ``kind`` in ``run``."""
+    return Canonical(kind, run)
+
+
 class Decoder:
     """Decodes the payloads of one kind, run and sender (a subscription's)."""
 
@@ -191,18 +213,7 @@ class Decoder:
         self.kind = kind
         self.run = run
         self.sender = sender
-        spec = _WIRE_KINDS.get(kind)
-        self._wire: Any = None if spec is None else _WIRE.decode
-        self._layout: int = 0 if spec is None else spec[0]
-        self._n: int = 0 if spec is None else spec[1]
-        self._cls: Any = None if spec is None else spec[2]
-        self._prefix = _prefix(kind, run)
-
-    def fast(self) -> tuple[Any, int, int, bytes, str | None, Any]:
-        """What ``bus._wire`` decodes this decoder's canonical payloads with: ``(decode,
-        layout, n, prefix, sender, cls)`` (decode None for a kind it does not take); what that
-        decode returns None for goes to ``checked``."""
-        return self._wire, self._layout, self._n, self._prefix, self.sender, self._cls
+        self.canonical = canonical(kind, run)
 
     def decode(self, payload: bytes) -> tuple[Message, int]:
         """The message and its sender's send time (``time.monotonic_ns()``).
@@ -211,9 +222,10 @@ class Decoder:
             DecodeError: malformed, another schema, kind or run, the wrong sender, a bad tick,
                 or non-finite numbers.
         """
-        w = self._wire
-        if w is not None:
-            got: Any = w(payload, self._layout, self._n, self._prefix, self.sender, self._cls)
+        c = self.canonical
+        w = c.wire
+        if w is not None:  # (what it returns None for goes to ``checked``)
+            got: Any = w(payload, c.layout, c.n, c.prefix, self.sender, c.cls)
             if got is not None:
                 return got  # type: ignore[no-any-return]
         return self.checked(payload)
@@ -221,13 +233,6 @@ class Decoder:
     def checked(self, payload: bytes) -> tuple[Message, int]:
         """``decode`` for a payload the fast path did not take: checked field by field."""
         return decode_checked(payload, self.kind, self.run, self.sender)
-
-
-@functools.lru_cache(maxsize=64)
-def _prefix(kind: str, run: str) -> bytes:
-    """The start of every payload of ``kind`` in ``run``: one object that the decoders of a
-    process share (each delivery reads it; thousands of copies would each be read cold)."""
-    return _leading((SCHEMA_VERSION, kind, run))
 
 
 def decode(payload: bytes, kind: str, run: str, sender: str | None) -> Message:

@@ -93,8 +93,9 @@ def _unbound(node: object, handler: Callable[[Any], None]) -> tuple[Callable[...
 class _Subscription(Receiver):
     """What a node does with each payload on one of its keys: count it, decode it (what cannot
     be used is counted and logged, and goes no further), time it, hand the message on (one
-    object a subscription: it is called for each payload, counts its own, and holds what its
-    decoder's fast path needs, so that a delivery reads no decoder object)."""
+    object a subscription: it is called for each payload, counts its own, and holds its
+    sender and the process's one ``Canonical`` of its kind, so that a delivery reads no
+    decoder object)."""
 
     def __init__(
         self,
@@ -111,9 +112,8 @@ class _Subscription(Receiver):
         # method of the node: one function of the class for all the nodes, where a bound method
         # is an object of each subscription's (read at each delivery, out of the cache at scale)
         self._call, self._target = _unbound(node, handler)
-        self._wire, self._layout, self._fields, self._prefix, self._sender, self._cls = (
-            decoder.fast()
-        )
+        self._canonical = decoder.canonical  # (the process's one of the kind: in the cache)
+        self._sender = decoder.sender
         self.node = node
         self.decoder = decoder
 
@@ -126,10 +126,11 @@ class _Subscription(Receiver):
     def _take(self, payload: bytes, on: str | None) -> None:
         now = monotonic_ns()
         self.n += 1
-        w = self._wire
+        c = self._canonical
+        w = c.wire
         got: tuple[Message, int] | None = None
         if w is not None:
-            got = w(payload, self._layout, self._fields, self._prefix, self._sender, self._cls)
+            got = w(payload, c.layout, c.n, c.prefix, self._sender, c.cls)
         if got is None:  # (not the canonical form, or not a message: the decoder says which)
             try:
                 got = self.decoder.checked(payload)

@@ -161,7 +161,7 @@ def test_the_nodes_payloads_take_the_c_path() -> None:
         layout, n, cls = codec._WIRE_KINDS[msg.KIND]
         payload = codec.encode(msg, "ch3-x", "r1")
         got = WIRE.decode(
-            payload, layout, n, codec.Decoder(msg.KIND, "ch3-x", "r1")._prefix, "r1", cls
+            payload, layout, n, codec.canonical(msg.KIND, "ch3-x").prefix, "r1", cls
         )
         assert got is not None and got[0] == msg
         assert payload == _python_payload(
@@ -200,9 +200,9 @@ def test_strings_kept_between_messages_are_always_the_ones_sent(names: list[str]
     """The C keeps short ASCII strings between messages (robot ids, telemetry names): whatever
     the order, collisions and lengths, every message still carries exactly its own."""
     layout, n, cls = codec._WIRE_KINDS["meas"]
-    prefix = codec.Decoder("meas", "run", "plant")._prefix
+    prefix = codec.canonical("meas", "run").prefix
     cmd_layout, cmd_n, cmd_cls = codec._WIRE_KINDS["cmd"]
-    cmd_prefix = codec.Decoder("cmd", "run", "r1")._prefix
+    cmd_prefix = codec.canonical("cmd", "run").prefix
     for i, name in enumerate(names):
         payload = _python_payload("meas", "run", "plant", i, [name, [0.5] * 5], 7)
         got = WIRE.decode(payload, layout, n, prefix, "plant", cls)

@@ -9,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,17 +19,18 @@ from ros2_harness import needs_rclpy
 pytestmark = [pytest.mark.integration, needs_rclpy]
 
 SUBSCRIBE = """
-import sys, time, rclpy
+import os, sys, time, rclpy
 from nav_msgs.msg import Odometry
 rclpy.init()
 n = rclpy.create_node("watcher")
 got = []
 n.create_subscription(Odometry, "/r1/odom", got.append, 10)
-end = time.time() + float(sys.argv[1])
-while time.time() < end:
+end = time.time() + 120
+while time.time() < end and not os.path.exists(sys.argv[1]):
     rclpy.spin_once(n, timeout_sec=0.05)
 print(len(got))
-"""
+"""  # (it watches until the run has ended and the test says stop: a loaded machine may take
+# seconds to start the run, which a fixed watch would miss)
 
 
 def ip(*args: str) -> None:
@@ -79,18 +81,23 @@ def ros_run(ns: str, tmp: Path, run_env: dict[str, str], name: str) -> int:
     script.write_text(SUBSCRIBE)
     inside = ["ip", "netns", "exec", ns]
     watcher_env = {**run_env, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    stop = tmp / f"{name}.stop"
     watcher = subprocess.Popen(
-        [*inside, sys.executable, str(script), "6"],
+        [*inside, sys.executable, str(script), str(stop)],
         env=watcher_env,
         stdout=subprocess.PIPE,
         text=True,
     )
-    run = subprocess.run(
-        [*inside, sys.executable, "-m", "formation", "run", "ch3_consensus", "--layout",
-         "inprocess", "--set", "time.duration_s=2", "--realtime", "1", "--ros2", "--out",
-         str(tmp / name), "--quiet", "--no-report"],
-        env=run_env, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    try:
+        run = subprocess.run(
+            [*inside, sys.executable, "-m", "formation", "run", "ch3_consensus", "--layout",
+             "inprocess", "--set", "time.duration_s=2", "--realtime", "1", "--ros2", "--out",
+             str(tmp / name), "--quiet", "--no-report"],
+            env=run_env, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        time.sleep(0.5)  # (the last ticks' messages reach the watcher)
+    finally:
+        stop.touch()
     out, _ = watcher.communicate(timeout=60)
     assert run.returncode == 0, run.stderr
     return int(out.strip() or 0)

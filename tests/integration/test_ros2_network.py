@@ -18,6 +18,8 @@ from ros2_harness import needs_rclpy
 
 pytestmark = [pytest.mark.integration, needs_rclpy]
 
+# the watcher watches until the run has ended and the test says stop (a loaded machine may take
+# seconds to start the run, which a watch of fixed length would miss)
 SUBSCRIBE = """
 import os, sys, time, rclpy
 from nav_msgs.msg import Odometry
@@ -29,8 +31,7 @@ end = time.time() + 120
 while time.time() < end and not os.path.exists(sys.argv[1]):
     rclpy.spin_once(n, timeout_sec=0.05)
 print(len(got))
-"""  # (it watches until the run has ended and the test says stop: a loaded machine may take
-# seconds to start the run, which a fixed watch would miss)
+"""
 
 
 def ip(*args: str) -> None:

@@ -158,11 +158,9 @@ def test_the_nodes_payloads_take_the_c_path() -> None:
         Clock(12),
     ]
     for msg in msgs:
-        layout, n, cls = codec._WIRE_KINDS[msg.KIND]
+        c = codec.canonical(msg.KIND, "ch3-x")
         payload = codec.encode(msg, "ch3-x", "r1")
-        got = WIRE.decode(
-            payload, layout, n, codec.canonical(msg.KIND, "ch3-x").prefix, "r1", cls
-        )
+        got = WIRE.decode(payload, c.layout, c.n, c.prefix, "r1", c.cls)
         assert got is not None and got[0] == msg
         assert payload == _python_payload(
             msg.KIND, "ch3-x", "r1", msg.tick, msgspec.msgpack.decode(payload)[5], got[1]
@@ -199,15 +197,12 @@ def test_the_longest_canonical_payload_takes_the_c_path() -> None:
 def test_strings_kept_between_messages_are_always_the_ones_sent(names: list[str]) -> None:
     """The C keeps short ASCII strings between messages (robot ids, telemetry names): whatever
     the order, collisions and lengths, every message still carries exactly its own."""
-    layout, n, cls = codec._WIRE_KINDS["meas"]
-    prefix = codec.canonical("meas", "run").prefix
-    cmd_layout, cmd_n, cmd_cls = codec._WIRE_KINDS["cmd"]
-    cmd_prefix = codec.canonical("cmd", "run").prefix
+    meas, cmd = codec.canonical("meas", "run"), codec.canonical("cmd", "run")
     for i, name in enumerate(names):
         payload = _python_payload("meas", "run", "plant", i, [name, [0.5] * 5], 7)
-        got = WIRE.decode(payload, layout, n, prefix, "plant", cls)
+        got = WIRE.decode(payload, meas.layout, meas.n, meas.prefix, "plant", meas.cls)
         assert got is not None and got[0].robot == name and type(got[0].robot) is str
         telemetry = {name: 1.0, name + "x": 2.0}
         payload = _python_payload("cmd", "run", "r1", i, [[0.1, 0.2], telemetry], 7)
-        got = WIRE.decode(payload, cmd_layout, cmd_n, cmd_prefix, "r1", cmd_cls)
+        got = WIRE.decode(payload, cmd.layout, cmd.n, cmd.prefix, "r1", cmd.cls)
         assert got is not None and dict(got[0].telemetry) == telemetry

@@ -199,6 +199,17 @@ class Canonical:
         self.prefix = _leading((SCHEMA_VERSION, kind, run))
         self.cls: Any = None if spec is None else spec[2]
 
+    def decode(self, payload: bytes, sender: str | None) -> tuple[Message, int] | None:
+        """The message of a canonical payload from ``sender`` and its send time; None for any
+        other (``Decoder.checked`` then says what it is)."""
+        w = self.wire
+        if w is None:
+            return None
+        got: tuple[Message, int] | None = w(
+            payload, self.layout, self.n, self.prefix, sender, self.cls
+        )
+        return got
+
 
 @functools.lru_cache(maxsize=64)
 def canonical(kind: str, run: str) -> Canonical:
@@ -222,13 +233,8 @@ class Decoder:
             DecodeError: malformed, another schema, kind or run, the wrong sender, a bad tick,
                 or non-finite numbers.
         """
-        c = self.canonical
-        w = c.wire
-        if w is not None:  # (what it returns None for goes to ``checked``)
-            got: Any = w(payload, c.layout, c.n, c.prefix, self.sender, c.cls)
-            if got is not None:
-                return got  # type: ignore[no-any-return]
-        return self.checked(payload)
+        got = self.canonical.decode(payload, self.sender)
+        return got if got is not None else self.checked(payload)
 
     def checked(self, payload: bytes) -> tuple[Message, int]:
         """``decode`` for a payload the fast path did not take: checked field by field."""

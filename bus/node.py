@@ -126,11 +126,7 @@ class _Subscription(Receiver):
     def _take(self, payload: bytes, on: str | None) -> None:
         now = monotonic_ns()
         self.n += 1
-        c = self._canonical
-        w = c.wire
-        got: tuple[Message, int] | None = None
-        if w is not None:
-            got = w(payload, c.layout, c.n, c.prefix, self._sender, c.cls)
+        got = self._canonical.decode(payload, self._sender)
         if got is None:  # (not the canonical form, or not a message: the decoder says which)
             try:
                 got = self.decoder.checked(payload)

@@ -160,7 +160,7 @@ def test_the_nodes_payloads_take_the_c_path() -> None:
     for msg in msgs:
         c = codec.canonical(msg.KIND, "ch3-x")
         payload = codec.encode(msg, "ch3-x", "r1")
-        got = WIRE.decode(payload, c.layout, c.n, c.prefix, "r1", c.cls)
+        got = c.decode(payload, "r1")
         assert got is not None and got[0] == msg
         assert payload == _python_payload(
             msg.KIND, "ch3-x", "r1", msg.tick, msgspec.msgpack.decode(payload)[5], got[1]
@@ -200,9 +200,9 @@ def test_strings_kept_between_messages_are_always_the_ones_sent(names: list[str]
     meas, cmd = codec.canonical("meas", "run"), codec.canonical("cmd", "run")
     for i, name in enumerate(names):
         payload = _python_payload("meas", "run", "plant", i, [name, [0.5] * 5], 7)
-        got = WIRE.decode(payload, meas.layout, meas.n, meas.prefix, "plant", meas.cls)
+        got = meas.decode(payload, "plant")
         assert got is not None and got[0].robot == name and type(got[0].robot) is str
         telemetry = {name: 1.0, name + "x": 2.0}
         payload = _python_payload("cmd", "run", "r1", i, [[0.1, 0.2], telemetry], 7)
-        got = WIRE.decode(payload, cmd.layout, cmd.n, cmd.prefix, "r1", cmd.cls)
+        got = cmd.decode(payload, "r1")
         assert got is not None and dict(got[0].telemetry) == telemetry

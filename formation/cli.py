@@ -53,10 +53,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         if problems := tls_problems(scenario, args.tls):
             raise ScenarioError(problems, f"--tls {args.tls}")
     if args.layout == "processes" and not args.force:
-        from formation.run.sizing import refusal
+        from formation.run.sizing import refusal, ways_out
 
         if problems := refusal(scenario):  # (before anything is written or started)
-            raise ScenarioError(problems, f"{scenario.name} as processes on this machine")
+            raise ScenarioError(
+                problems, f"{scenario.name} as processes on this machine", ways_out(scenario)
+            )
     run_id = new_run_id()
     run_dir = args.out or default_run_dir(scenario, run_id)
     claim_run_dir(run_dir, args.force)

@@ -41,17 +41,23 @@ class ScenarioError(CosimError, ValueError):
     Attributes:
         problems: every problem found, one human-readable line each.
         source: the file (or other origin) the problems refer to.
+        hint: what to do about them, said after the list (not one of them), if anything.
     """
 
     SHOWN = 50  # the message lists this many problems, then says how many more there are
 
-    def __init__(self, problems: Iterable[str], source: str = "scenario") -> None:
+    def __init__(
+        self, problems: Iterable[str], source: str = "scenario", hint: str | None = None
+    ) -> None:
         self.problems: tuple[str, ...] = tuple(problems)
         self.source = source
+        self.hint = hint
         lines = "\n".join(f"  - {p}" for p in self.problems[: self.SHOWN])
         n = len(self.problems)
         if n > self.SHOWN:
             lines += f"\n  ... and {n - self.SHOWN} more (the first {self.SHOWN} are shown)"
+        if hint:
+            lines += f"\n{hint}"
         super().__init__(f"{source}: {n} problem{'s' if n != 1 else ''}:\n{lines}")
 
 

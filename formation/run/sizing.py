@@ -61,7 +61,8 @@ def need_of(scenario: Scenario) -> Need:
 
 
 def refusal(scenario: Scenario, machine: Machine | None = None) -> list[str]:
-    """Why this machine cannot hold the scenario's processes (empty: it can)."""
+    """Why this machine cannot hold the scenario's processes, one line a limit (empty: it can);
+    ``ways_out`` says what to do instead."""
     m = machine or Machine.this()
     need = need_of(scenario)
     n = len(scenario.robots)
@@ -82,12 +83,16 @@ def refusal(scenario: Scenario, machine: Machine | None = None) -> list[str]:
             f"file descriptors: the plant keeps a connection to each of the {n} robots "
             f"(about {need.plant_fds} descriptors), over the limit of {m.nofile} (ulimit -Hn)"
         )
-    if problems:
-        problems.append(
-            f"run its {n} robots in one process (--layout inprocess), or across several hosts "
-            "through a router (docs/deployment.md), or start them here anyway with --force"
-        )
     return problems
+
+
+def ways_out(scenario: Scenario) -> str:
+    """What to do with a run this machine cannot hold as processes."""
+    return (
+        f"Run its {len(scenario.robots)} robots in one process (--layout inprocess), or across "
+        "several hosts through a router (docs/deployment.md), or start them here anyway with "
+        "--force."
+    )
 
 
 def _mem_available_mb() -> float:

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from formation.experiments.generate import ring_scenario
-from formation.run.sizing import AGENT_MB, Machine, need_of, refusal
+from formation.run.sizing import AGENT_MB, Machine, need_of, refusal, ways_out
 from scenarios import load_scenario, scenario_from_dict
 
 BIG = Machine(memory_mb=1e9, pid_room=10**9, nofile=10**9)
@@ -31,10 +31,10 @@ def test_each_limit_is_named_with_the_ways_out() -> None:
     assert refusal(s, BIG) == []  # type: ignore[arg-type]
     tight = Machine(memory_mb=4096, pid_room=2000, nofile=1024)
     problems = refusal(s, tight)  # type: ignore[arg-type]
-    assert [p.split(":")[0] for p in problems[:3]] == ["memory", "threads", "file descriptors"]
+    assert [p.split(":")[0] for p in problems] == ["memory", "threads", "file descriptors"]
     assert "1002 processes need about 47.2 GiB" in problems[0]
-    assert "--layout inprocess" in problems[-1] and "--force" in problems[-1]
-    assert "router" in problems[-1]
+    hint = ways_out(s)  # type: ignore[arg-type]
+    assert "--layout inprocess" in hint and "--force" in hint and "router" in hint
 
 
 def test_an_oversized_processes_run_is_refused_at_once(tmp_path: Path) -> None:
@@ -48,7 +48,8 @@ def test_an_oversized_processes_run_is_refused_at_once(tmp_path: Path) -> None:
         timeout=120,
     )
     assert r.returncode == 2, r.stderr
-    assert "ring_5000 as processes on this machine" in r.stderr
+    assert "ring_5000 as processes on this machine: 1 problem:" in r.stderr
     assert "memory: 5002 processes need about" in r.stderr
+    assert r.stderr.rstrip().endswith("or start them here anyway with --force.")
     assert "--layout inprocess" in r.stderr
     assert not out.exists()  # (nothing written, nothing started)

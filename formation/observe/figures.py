@@ -13,19 +13,27 @@ Chapter-2-style runs (leader-follower telemetry) get:
 - fig2_6_9_reference_turn_rate.png: w^d_j against the leader's w, and w^d_j - w_L (Figs. 2.6, 2.9).
 Every run gets velocities.png (v and w of every robot). With several runs, ``compare_*.png``
 put them side by side (one column per run).
+
+Up to ``MANY_ROBOTS`` robots each has a line and a name in the legend; a larger formation's
+robots are drawn as one faint bundle with their median and extremes (a legend of a thousand
+names would cover the plot), their lines at most ``BUNDLE_POINTS`` points each.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
 from formation.observe.layout import layout_of
 from formation.observe.metrics import consensus_errors, offsets
 from plant import Trace
+
+MANY_ROBOTS: Final = 20  # past this many, a figure draws a bundle and the median, not each robot
+BUNDLE_POINTS: Final = 2000  # a bundle's lines, drawn at most this many points each
 
 
 def _plt() -> Any:
@@ -49,6 +57,83 @@ def _plane(ax: Any) -> None:
     ax.set_ylabel("y [m]")
 
 
+def _robots(
+    ax: Any, t: Any, ys: Any, names: Sequence[str], lw: float = 0.8, log_floor: float | None = None
+) -> None:
+    """Each robot's ``ys[:, j]`` against ``t`` (on a log scale above ``log_floor`` if given): a
+    line each, named, for up to ``MANY_ROBOTS``; for more, a faint bundle of them all, their
+    median and, dotted, the lowest and highest at each tick."""
+    ys = np.asarray(ys, dtype=float)
+    if log_floor is not None:
+        ys = np.maximum(ys, log_floor)
+        ax.set_yscale("log")
+    n = ys.shape[1]
+    if n <= MANY_ROBOTS:
+        for j, name in enumerate(names):
+            ax.plot(t, ys[:, j], lw=lw, label=name)
+        return
+    step = max(1, len(t) // BUNDLE_POINTS)
+    tt, yy = np.asarray(t, dtype=float)[::step], ys[::step]
+    lines = np.stack([np.broadcast_to(tt[:, None], yy.shape), yy], axis=-1).transpose(1, 0, 2)
+    _bundle(ax, lines, f"each of {n} robots")
+    with warnings.catch_warnings():  # ("All-NaN slice": a tick where no robot has the value)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median, low, high = (f(ys, axis=1) for f in (np.nanmedian, np.nanmin, np.nanmax))
+    ax.plot(t, median, color="C1", lw=1.4, label="median")
+    ax.plot(t, low, color="C0", lw=0.7, ls=":", label="lowest and highest")
+    ax.plot(t, high, color="C0", lw=0.7, ls=":")
+
+
+def _bundle(ax: Any, lines: Any, label: str) -> None:
+    """Many lines (an array of shape lines x points x 2) as one faint collection."""
+    from matplotlib.collections import LineCollection
+
+    n = len(lines)
+    alpha = min(0.35, max(0.03, 12.0 / n))
+    ax.add_collection(LineCollection(lines, colors="C0", linewidths=0.5, alpha=alpha, label=label))
+    ax.autoscale_view()
+
+
+def _paths(
+    ax: Any, xy: Any, names: Sequence[str], wide: int | None = None, lw: float = 0.8
+) -> None:
+    """Each robot's path (``xy``: ticks x robots x 2), robot ``wide``'s thicker: a line each,
+    named, for up to ``MANY_ROBOTS``; for more, a faint bundle (and ``wide``'s named)."""
+    n = xy.shape[1]
+    if n <= MANY_ROBOTS:
+        for j, name in enumerate(names):
+            ax.plot(xy[:, j, 0], xy[:, j, 1], lw=2.0 if j == wide else lw, label=name)
+        return
+    step = max(1, xy.shape[0] // BUNDLE_POINTS)
+    lines = np.asarray(xy[::step, :, :2], dtype=float).transpose(1, 0, 2)
+    _bundle(ax, lines, f"paths of {n} robots")
+    if wide is not None:
+        ax.plot(xy[:, wide, 0], xy[:, wide, 1], lw=2.0, color="C2", label=names[wide])
+
+
+def _legend(ax: Any, n: int, ncol: int = 3, fontsize: int = 7) -> None:
+    """The legend of a figure of ``n`` robots' lines (one column where they are a bundle, whose
+    entry is drawn opaque: a faint line would not show in it)."""
+    legend = ax.legend(fontsize=fontsize, ncol=ncol if n <= MANY_ROBOTS else 1)
+    if n > MANY_ROBOTS:
+        for handle in legend.legend_handles:
+            if handle is not None:
+                handle.set_alpha(1.0)
+
+
+def _edges(ax: Any, segments: list[Any], color: str = "0.6", lw: float = 0.6) -> None:
+    """A snapshot's edges (pairs of points), as one collection (thousands of them stay quick)."""
+    from matplotlib.collections import LineCollection
+
+    if segments:
+        ax.add_collection(LineCollection(segments, colors=color, linewidths=lw))
+
+
+def _marker(n: int, size: float) -> float:
+    """A snapshot's marker size: ``size`` for a few robots, small dots for many."""
+    return size if n <= MANY_ROBOTS else 1.5
+
+
 def _snapshot_ticks(n: int, count: int = 5) -> list[int]:
     if n <= 1:
         return [0]
@@ -66,22 +151,20 @@ def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
     edges = layout_of(trace).scenario.graph.edges
     idx = {rid: j for j, rid in enumerate(trace.robots)}
 
+    n = len(trace.robots)
     fig, ax = plt.subplots(figsize=(9, 6))
-    for j, rid in enumerate(trace.robots):
-        ax.plot(h[:, j, 0], h[:, j, 1], lw=0.8, label=rid)
+    _paths(ax, h, trace.robots)
     ax.plot(ref[:, 0], ref[:, 1], "k-", lw=1.6, label="reference r0")
     c = h.mean(axis=1)
     ax.plot(c[:, 0], c[:, 1], "b--", lw=1.2, label="centroid")
     for i in _snapshot_ticks(len(t)):
-        for u, v in edges:
-            a, b = h[i, idx[u]], h[i, idx[v]]
-            ax.plot([a[0], b[0]], [a[1], b[1]], color="0.6", lw=0.6)
-        ax.plot(h[i, :, 0], h[i, :, 1], "o", ms=4, color="C3")
+        _edges(ax, [(h[i, idx[u]], h[i, idx[v]]) for u, v in edges])
+        ax.plot(h[i, :, 0], h[i, :, 1], "o", ms=_marker(n, 4), color="C3")
         ax.plot(ref[i, 0], ref[i, 1], "k*", ms=8)
         _mark_time(ax, t[i], (ref[i, 0], ref[i, 1]))
     _plane(ax)
     ax.set_title(f"{label}trajectories, formation snapshots, reference and centroid (Fig. 3.4)")
-    ax.legend(fontsize=7, ncol=2)
+    _legend(ax, n, ncol=2)
     written.append(_save(fig, out / "fig3_4_trajectories.png"))
 
     for axis, name, fig_no in ((0, "x", "3.5"), (1, "y", "3.6")):
@@ -98,15 +181,14 @@ def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
         written.append(_save(fig, out / f"fig{fig_no.replace('.', '_')}_{name}.png"))
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for j, rid in enumerate(trace.robots):
-        a1.plot(t, errs["turn_rate_each_radps"][:, j], lw=0.8, label=rid)
-        a2.plot(t, errs["heading_each_rad"][:, j], lw=0.8, label=rid)
+    _robots(a1, t, errs["turn_rate_each_radps"], trace.robots)
+    _robots(a2, t, errs["heading_each_rad"], trace.robots)
     a1.set_ylabel("w_i - w0 [rad/s]")
     lim = np.nanpercentile(np.abs(errs["turn_rate_each_radps"]), 99) * 1.2 or 1.0
     a1.set_ylim(-lim, lim)
     a2.set_ylabel("theta_i - theta0 [rad]")
     a2.set_xlabel("t [s]")
-    a1.legend(fontsize=7, ncol=3)
+    _legend(a1, n)
     a1.set_title(f"{label}turn-rate and heading errors (Fig. 3.7)")
     written.append(_save(fig, out / "fig3_7_headings.png"))
 
@@ -153,30 +235,28 @@ def _leaders(trace: Trace) -> dict[int, int]:
 
 
 def _draw_tracking_errors(axes: Any, trace: Trace, label: str) -> None:
-    t = trace.t
-    for j in followers(trace):
-        rid = trace.robots[j]
-        axes[0].plot(t, trace.telemetry["e_x"][:, j], lw=0.8, label=rid)
-        axes[1].plot(t, trace.telemetry["e_y"][:, j], lw=0.8, label=rid)
-        axes[2].plot(t, trace.telemetry["e_theta"][:, j], lw=0.8, label=rid)
-        axes[3].semilogy(t, np.maximum(trace.telemetry["e_norm"][:, j], 1e-9), lw=0.8, label=rid)
+    t, tel = trace.t, trace.telemetry
+    fol = followers(trace)
+    names = [trace.robots[j] for j in fol]
+    for ax, name in zip(axes[:3], ("e_x", "e_y", "e_theta")):
+        _robots(ax, t, tel[name][:, fol], names)
+    _robots(axes[3], t, tel["e_norm"][:, fol], names, log_floor=1e-9)
     for ax, name in zip(axes, ("x_je [m]", "y_je [m]", "theta_je [rad]", "||p^d - p|| [m]")):
         ax.set_ylabel(name)
         ax.grid(True, lw=0.3)
     axes[0].set_title(f"{label}tracking errors")
-    axes[0].legend(fontsize=7, ncol=4)
+    _legend(axes[0], len(fol), ncol=4)
     axes[-1].set_xlabel("t [s]")
 
 
 def _draw_velocities(axes: Any, trace: Trace, label: str) -> None:
-    for j, rid in enumerate(trace.robots):
-        axes[0].plot(trace.t, trace.command[:, j, 0], lw=0.8, label=rid)
-        axes[1].plot(trace.t, trace.command[:, j, 1], lw=0.8, label=rid)
+    _robots(axes[0], trace.t, trace.command[:, :, 0], trace.robots)
+    _robots(axes[1], trace.t, trace.command[:, :, 1], trace.robots)
     axes[0].set_ylabel("v [m/s]")
     axes[1].set_ylabel("w [rad/s]")
     axes[1].set_xlabel("t [s]")
     axes[0].set_title(f"{label}commanded velocities")
-    axes[0].legend(fontsize=7, ncol=3)
+    _legend(axes[0], len(trace.robots))
 
 
 def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Path]:
@@ -187,17 +267,16 @@ def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Pa
     fol = followers(trace)
     links = _leaders(trace)
 
+    n = len(trace.robots)
     fig, ax = plt.subplots(figsize=(9, 6))
-    for j, rid in enumerate(trace.robots):
-        ax.plot(trace.state[:, j, 0], trace.state[:, j, 1], lw=2.0 if j == lead else 0.9, label=rid)
+    _paths(ax, trace.state[:, :, :2], trace.robots, wide=lead, lw=0.9)
     for i in _snapshot_ticks(len(t), 6):
-        for j, i_lead in links.items():
-            a, b = trace.state[i, i_lead], trace.state[i, j]
-            ax.plot([a[0], b[0]], [a[1], b[1]], color="0.55", lw=0.7)
-        ax.plot(trace.state[i, :, 0], trace.state[i, :, 1], "o", ms=3.5, color="C3")
+        pairs = [(trace.state[i, i_lead, :2], trace.state[i, j, :2]) for j, i_lead in links.items()]
+        _edges(ax, pairs, color="0.55", lw=0.7)
+        ax.plot(trace.state[i, :, 0], trace.state[i, :, 1], "o", ms=_marker(n, 3.5), color="C3")
         _mark_time(ax, t[i], trace.state[i, lead, :2])
     _plane(ax)
-    ax.legend(fontsize=8)
+    _legend(ax, n, ncol=1, fontsize=8)
     ax.set_title(f"{label}trajectories and formation snapshots (Figs. 2.3, 2.7)")
     written.append(_save(fig, out / "fig2_3_7_trajectories.png"))
 
@@ -213,13 +292,13 @@ def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Pa
         fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         wl = trace.state[:, lead, 4]
         a1.plot(t, wl, "k-", lw=1.6, label=f"w of leader {trace.robots[lead]}")
-        for j in fol:
-            a1.plot(t, trace.telemetry["w_d"][:, j], lw=0.8, label=f"w^d {trace.robots[j]}")
-            a2.plot(t, trace.telemetry["w_d"][:, j] - wl, lw=0.8, label=trace.robots[j])
+        w_d = trace.telemetry["w_d"][:, fol]
+        _robots(a1, t, w_d, [f"w^d {trace.robots[j]}" for j in fol])
+        _robots(a2, t, w_d - wl[:, None], [trace.robots[j] for j in fol])
         a1.set_ylabel("rad/s")
         a2.set_ylabel("w^d_j - w_L [rad/s]")
         a2.set_xlabel("t [s]")
-        a1.legend(fontsize=7, ncol=3)
+        _legend(a1, len(fol))
         a1.set_title(f"{label}reference turn rates of the followers (Figs. 2.6, 2.9)")
         written.append(_save(fig, out / "fig2_6_9_reference_turn_rate.png"))
     return written
@@ -257,24 +336,23 @@ def figures_torque(trace: Trace, out: Path, label: str = "") -> list[Path]:
     t = trace.t
     tel = trace.telemetry
     written = []
+    n = len(trace.robots)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for j, rid in enumerate(trace.robots):
-        a1.plot(t, tel["ut_w"][:, j], lw=0.8, label=rid)
-        a2.plot(t, tel["ut_v"][:, j], lw=0.8, label=rid)
+    _robots(a1, t, tel["ut_w"], trace.robots)
+    _robots(a2, t, tel["ut_v"], trace.robots)
     a1.set_ylabel("u~_w [rad/s]")
     a2.set_ylabel("u~_v [m/s]")
     a2.set_xlabel("t [s]")
-    a1.legend(fontsize=7, ncol=3)
+    _legend(a1, n)
     a1.set_title(f"{label}velocity tracking errors (Figs. 4.4-4.5, 5.5-5.6, 5.11-5.12)")
     written.append(_save(fig, out / "fig4_4_5_velocity_errors.png"))
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for j, rid in enumerate(trace.robots):
-        axes[0].plot(t, trace.command[:, j, 0], lw=0.8, label=rid)
-        axes[1].plot(t, trace.command[:, j, 1], lw=0.8, label=rid)
+    _robots(axes[0], t, trace.command[:, :, 0], trace.robots)
+    _robots(axes[1], t, trace.command[:, :, 1], trace.robots)
     axes[0].set_ylabel("tau_R [N m]")
     axes[1].set_ylabel("tau_L [N m]")
     axes[1].set_xlabel("t [s]")
-    axes[0].legend(fontsize=7, ncol=3)
+    _legend(axes[0], n)
     axes[0].set_title(f"{label}wheel torques")
     written.append(_save(fig, out / "torques.png"))
     names = [
@@ -295,10 +373,9 @@ def figures_torque(trace: Trace, out: Path, label: str = "") -> list[Path]:
         fig, axes = plt.subplots(
             len(names), 1, figsize=(8, 1.8 * len(names) + 1), sharex=True, squeeze=False
         )
-        for ax, n in zip(axes[:, 0], names):
-            for j in range(len(trace.robots)):
-                ax.plot(t, tel[n][:, j], lw=0.8)
-            ax.set_ylabel(n)
+        for ax, name in zip(axes[:, 0], names):
+            _robots(ax, t, tel[name], trace.robots)
+            ax.set_ylabel(name)
         axes[-1, 0].set_xlabel("t [s]")
         axes[0, 0].set_title(f"{label}parameter estimates / NN weight norm")
         written.append(_save(fig, out / "estimates.png"))
@@ -308,13 +385,12 @@ def figures_torque(trace: Trace, out: Path, label: str = "") -> list[Path]:
 def figure_velocities(trace: Trace, out: Path, label: str = "") -> Path:
     plt = _plt()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for j, rid in enumerate(trace.robots):
-        a1.plot(trace.t, trace.state[:, j, 3], lw=0.8, label=rid)
-        a2.plot(trace.t, trace.state[:, j, 4], lw=0.8, label=rid)
+    _robots(a1, trace.t, trace.state[:, :, 3], trace.robots)
+    _robots(a2, trace.t, trace.state[:, :, 4], trace.robots)
     a1.set_ylabel("v [m/s]")
     a2.set_ylabel("w [rad/s]")
     a2.set_xlabel("t [s]")
-    a1.legend(fontsize=7, ncol=3)
+    _legend(a1, len(trace.robots))
     a1.set_title(f"{label}linear and angular velocities")
     return _save(fig, out / "velocities.png")
 

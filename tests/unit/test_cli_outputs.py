@@ -272,3 +272,41 @@ def test_a_missing_extra_is_named_with_its_install_line(tmp_path: Path) -> None:
     assert "Traceback" not in done.stderr and csv_out.stat().st_size > 0
     assert not parquet.exists()
     assert issubclass(MissingExtra, ImportError)
+
+
+def test_a_large_formation_s_figures_draw_a_bundle_not_a_legend_of_each(tmp_path: Path) -> None:
+    """Up to MANY_ROBOTS robots each has a named line; a ring of 300 is drawn as one bundle,
+    its median and its extremes (a legend of 300 names would cover the plot), and its report
+    says nothing of matplotlib's troubles with such a legend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from formation.experiments.generate import ring_scenario
+    from formation.observe.figures import MANY_ROBOTS, _legend, _robots
+
+    t = np.linspace(0.0, 1.0, 11)
+    for n in (5, MANY_ROBOTS + 1):
+        ys = np.outer(t, np.arange(n, dtype=float))
+        fig, ax = plt.subplots()
+        _robots(ax, t, ys, [f"r{j + 1}" for j in range(n)])
+        _legend(ax, n)
+        names = [x.get_text() for x in ax.get_legend().get_texts()]
+        if n == 5:
+            assert names == ["r1", "r2", "r3", "r4", "r5"]
+        else:
+            assert names == [f"each of {n} robots", "median", "lowest and highest"]
+            np.testing.assert_allclose(ax.lines[0].get_ydata(), np.median(ys, axis=1))
+            np.testing.assert_allclose(ax.lines[2].get_ydata(), ys.max(axis=1))
+        plt.close(fig)
+
+    path = tmp_path / "ring_300.json"
+    path.write_text(json.dumps(ring_scenario(300, duration_s=0.5)))
+    out = tmp_path / "r"
+    p = run("run", str(path), "--layout", "inprocess", "--out", str(out), "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert "Warning" not in p.stderr, p.stderr
+    written = sorted(f.name for f in (out / "figures").iterdir())
+    assert "fig3_4_trajectories.png" in written and "velocities.png" in written

@@ -178,6 +178,30 @@ def test_a_finished_run_replays_and_seeks_with_the_slider(browser: Any, tmp_path
         assert viewer.stop() == 0
 
 
+def test_a_large_formation_is_drawn_small_and_names_its_pinned_robots_only(
+    browser: Any, tmp_path: Path
+) -> None:
+    """Past 20 robots the page draws them small and names only the pinned ones (a ring of 60's
+    names would cover it); each is still drawn where the trace says, and a few are all named."""
+    from formation.experiments.generate import ring_scenario
+    from scenarios import scenario_from_dict
+
+    for n, named in ((6, None), (60, ["r1", "r31"])):
+        s = scenario_from_dict(ring_scenario(n, duration_s=0.3, pinned=[0, n // 2]))
+        r = run_inprocess(s, tmp_path / f"ring{n}")
+        trace = Trace.load(r.run_dir)
+        viewer = Started(["view", str(r.run_dir), "--view-port", "0", "--no-browser"])
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            page.goto(viewer.address("view:"))
+            page.wait_for_function("window.formationView.ready && window.formationView.done")
+            view = page.evaluate(DRAWN)
+            check_drawn(view, trace)
+            assert [x["id"] for x in view["robots"] if x["named"]] == (named or trace.robots)
+        finally:
+            assert viewer.stop() == 0
+
+
 def test_a_directory_without_a_trace_is_said_on_the_page(browser: Any, tmp_path: Path) -> None:
     (tmp_path / "trace.msgpack").write_bytes(b"not a trace at all")
     viewer = Started(["view", str(tmp_path), "--view-port", "0", "--no-browser"])

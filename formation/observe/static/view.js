@@ -10,6 +10,7 @@ const LINK_STYLE = [  // ok, delayed, losing messages, cut (formation/view.py's 
   { color: "#d62728", dash: [1, 9], width: 1 },
 ];
 const TRAIL_TICKS = 400;
+const MANY_ROBOTS = 20;  // past this many, robots are drawn small and unnamed (as in the figures)
 
 const $ = (id) => document.getElementById(id);
 const world = $("world"), errorCanvas = $("error");
@@ -86,10 +87,13 @@ function drawWorld(i) {
   ctx.setTransform(1, 0, 0, 1, 0, 0);
   ctx.clearRect(0, 0, world.width, world.height);
   const cam = camera(row, meta), idx = new Map(meta.robots.map((r, j) => [r, j]));
+  // a large formation: small glyphs and points, thin trails, names of the pinned robots only
+  const many = meta.robots.length > MANY_ROBOTS;
   // trails
   const from = Math.max(0, i - TRAIL_TICKS);
   meta.robots.forEach((_, j) => {
-    ctx.beginPath(); ctx.strokeStyle = colorOf(j) + "66"; ctx.lineWidth = 1.5; ctx.setLineDash([]);
+    ctx.beginPath(); ctx.strokeStyle = colorOf(j) + "66"; ctx.lineWidth = many ? 0.7 : 1.5;
+    ctx.setLineDash([]);
     for (let k = from; k <= i; k += 4) {
       const p = state.ticks[k].p[j];
       if (k === from) ctx.moveTo(cam.px(p[0]), cam.py(p[1])); else ctx.lineTo(cam.px(p[0]), cam.py(p[1]));
@@ -105,7 +109,8 @@ function drawWorld(i) {
     ctx.stroke(); ctx.setLineDash([]);
     if (meta.offsets) meta.offsets.forEach((o, j) => {
       ctx.beginPath(); ctx.strokeStyle = colorOf(j); ctx.lineWidth = 1;
-      ctx.arc(cam.px(row.r[0] + o[0]), cam.py(row.r[1] + o[1]), 6, 0, 2 * Math.PI); ctx.stroke();
+      ctx.arc(cam.px(row.r[0] + o[0]), cam.py(row.r[1] + o[1]), many ? 2 : 6, 0, 2 * Math.PI);
+      ctx.stroke();
     });
     star(ctx, cam.px(row.r[0]), cam.py(row.r[1]), 9);
   }
@@ -118,22 +123,31 @@ function drawWorld(i) {
   ctx.setLineDash([]);
   // robots
   const drawn = [];
-  const size = Math.max(9, 0.18 * cam.scale);
+  const size = many ? Math.max(2, Math.min(9, 0.18 * cam.scale)) : Math.max(9, 0.18 * cam.scale);
   meta.robots.forEach((id, j) => {
     const [x, y, th] = row.p[j], X = cam.px(x), Y = cam.py(y);
     ctx.save(); ctx.translate(X, Y); ctx.rotate(-th);
     ctx.beginPath(); ctx.moveTo(size, 0); ctx.lineTo(-0.7 * size, 0.6 * size);
     ctx.lineTo(-0.7 * size, -0.6 * size); ctx.closePath();
     ctx.fillStyle = colorOf(j); ctx.fill(); ctx.restore();
-    ctx.fillStyle = "#222"; ctx.font = "13px system-ui, sans-serif";
-    ctx.fillText(id + (meta.pinned.includes(id) ? " (pinned)" : ""), X + size + 3, Y - size);
-    drawn.push({ id, x, y, theta: th, px: X, py: Y, color: colorOf(j) });
+    const pinned = meta.pinned.includes(id);
+    if (!many || pinned) {
+      ctx.fillStyle = "#222"; ctx.font = "13px system-ui, sans-serif";
+      ctx.fillText(id + (pinned ? " (pinned)" : ""), X + size + 3, Y - size);
+    }
+    drawn.push({ id, x, y, theta: th, px: X, py: Y, color: colorOf(j), named: !many || pinned });
   });
   drawn.forEach((r) => {  // each robot's exact point, on top of every triangle and label
-    ctx.beginPath(); ctx.arc(r.px, r.py, 3, 0, 2 * Math.PI); ctx.fillStyle = r.color; ctx.fill();
+    ctx.beginPath(); ctx.arc(r.px, r.py, many ? 2 : 3, 0, 2 * Math.PI);
+    ctx.fillStyle = r.color; ctx.fill();
   });
-  ctx.fillStyle = "#555"; ctx.fillText("1 m", 14, world.height - 22);
-  ctx.fillRect(14, world.height - 14, cam.scale, 3);
+  // the scale: a bar of a round length (1 m, or the power of ten that draws 40 to 400 pixels)
+  let bar = 1;
+  while (bar * cam.scale < 40) bar *= 10;
+  while (bar * cam.scale > 400) bar /= 10;
+  ctx.fillStyle = "#555"; ctx.font = "13px system-ui, sans-serif";
+  ctx.fillText(bar >= 1 ? `${bar} m` : `${Math.round(bar * 100)} cm`, 14, world.height - 22);
+  ctx.fillRect(14, world.height - 14, bar * cam.scale, 3);
   window.formationView = { ready: true, index: i, tick: row.k, t: row.t, robots: drawn,
                            count: state.ticks.length, done: state.done };
 }

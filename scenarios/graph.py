@@ -91,6 +91,15 @@ class GraphSpectra:
 DENSE_MAX = 2000  # above this many robots the spectra are computed sparse, the extremes only
 
 
+def shown(x: float, scale: float = 1.0) -> str:
+    """An eigenvalue as ``formation check`` and the report print it: four decimals, or three
+    significant digits below 0.001 (a ring of 1,000's lambda_min(L + B) is 3.9e-05, not 0), and 0
+    for what is zero to rounding beside ``scale`` (the largest eigenvalue)."""
+    if abs(x) <= 1e-12 * max(abs(scale), 1.0):
+        return f"{0.0:.4f}"
+    return f"{x:.4f}" if abs(x) >= 1e-3 else f"{x:.3g}"
+
+
 def spectra(
     ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]
 ) -> GraphSpectra:

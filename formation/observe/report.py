@@ -24,6 +24,7 @@ from formation.observe.metrics import offsets, summarize
 from formation.observe.summary import ERRORS, FOLLOWER, RECOVERY, VELOCITY, ErrorSummary, Summary
 from plant import Trace
 from primitives.errors import OutputError
+from scenarios.graph import shown
 
 SUMMARY_FILE = "summary.json"
 
@@ -83,14 +84,17 @@ def _error_lines(errors: ErrorSummary) -> list[str]:
     rate = errors.decay_rate
     t0, t1 = errors.decay_window_s
     lam = errors.alpha_lambda_min_h
-    extra = f" (alpha*lambda_min(L+B) = {lam:.4f})" if lam is not None else ""
+    extra = f" (alpha*lambda_min(L+B) = {shown(lam)})" if lam is not None else ""
     if math.isfinite(rate):
         lines.append(
             f"  decay rate of the pattern error, fitted over {t0:.1f}-{t1:.1f} s (where it "
             f"decays exponentially): {rate:.4f} 1/s{extra}"
         )
     else:
-        lines.append(f"  decay rate of the pattern error: none (it does not decay){extra}")
+        lines.append(
+            "  decay rate of the pattern error: none fitted (the run shows no stretch where it "
+            f"decays exponentially){extra}"
+        )
     return lines
 
 

@@ -46,10 +46,11 @@ def cmd_check(args: argparse.Namespace) -> int:
     sp = graphs.spectra(scenario.ids, scenario.graph.edges, scenario.graph.pinned)
     some = len(scenario.ids) > graphs.DENSE_MAX  # (then the two smallest and the largest)
     label = "extreme eigenvalues" if some else "eigenvalues"
-    print(f"{label} of L:     " + " ".join(f"{x:.4f}" for x in sp.laplacian))
+    top = max((*sp.laplacian, *sp.h), default=1.0)
+    print(f"{label} of L:     " + " ".join(graphs.shown(x, top) for x in sp.laplacian))
     if scenario.graph.pinned:
-        print(f"{label} of L + B: " + " ".join(f"{x:.4f}" for x in sp.h))
-        print(f"lambda_min(L + B) = {sp.lambda_min_h:.4f}")
+        print(f"{label} of L + B: " + " ".join(graphs.shown(x, top) for x in sp.h))
+        print(f"lambda_min(L + B) = {graphs.shown(sp.lambda_min_h, top)}")
     print(
         f"{scenario.source}: OK ({len(scenario.robots)} robots, {scenario.time.ticks} ticks of "
         f"{scenario.time.dt_s:g} s)"

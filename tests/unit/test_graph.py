@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from formation.experiments.generate import ring_scenario
 from scenarios import graph as graphs
+from scenarios import scenario_from_dict
 
 IDS = ["1", "2", "3", "4", "5", "6"]
 EDGES = [
@@ -98,3 +100,17 @@ def test_generated_geometric_graphs_have_mean_degree_six_at_every_size(tmp_path)
         path.write_text(json.dumps(data))
         s = load_scenario(path)  # (it refuses a graph with an unpinned part)
         assert len(s.ids) == n
+
+
+def test_a_large_ring_s_small_eigenvalue_is_printed_not_rounded_to_zero() -> None:
+    """A ring of 1,000 pinned at two robots converges, slowly: lambda_min(L + B) is 3.9e-05,
+    which four decimals would print as 0.0000, the figure of a graph that never converges; the
+    Laplacian's zero (rounding beside the largest eigenvalue) stays 0.0000."""
+    from scenarios.graph import shown
+
+    s = scenario_from_dict(ring_scenario(1000, duration_s=0.1, chords=False, pinned=[0, 500]))
+    sp = graphs.spectra(s.ids, s.graph.edges, s.graph.pinned)
+    top = max(sp.h)
+    assert shown(sp.lambda_min_h, top) == "3.89e-05"
+    assert shown(sp.laplacian[0], top) == "0.0000" and abs(sp.laplacian[0]) < 1e-12
+    assert shown(0.26794919, top) == "0.2679" and shown(4.2360679, top) == "4.2361"

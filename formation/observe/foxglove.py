@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from formation.observe.layout import LINK_COLOURS, RunLayout, formation_error
-from plant.trace import TRACE_FILE, TraceTail, read_records
+from plant.trace import TRACE_FILE, Records, TraceTail
 from primitives.errors import MissingExtra
 
 TELEMETRY_SCHEMA = {
@@ -216,7 +216,7 @@ def export_mcap(run_dir: Path, out: Path) -> int:
     writer = _need("mcap.writer")
     CompressionType, Writer = writer.CompressionType, writer.Writer
     path = run_dir / TRACE_FILE if run_dir.is_dir() else run_dir
-    records, _ = read_records(path)
+    records = Records(path)  # (one at a time: a long run's are not all held)
     tr = Translator()
     channels: dict[str, int] = {}
     count = 0

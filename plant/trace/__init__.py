@@ -27,7 +27,7 @@ from plant.trace.format import (
     TRACE_FILE,
     VERSION,
 )
-from plant.trace.reader import TraceTail, read_records
+from plant.trace.reader import Records, TraceTail, read_records
 from plant.trace.table import Trace
 from plant.trace.writer import TraceWriter
 
@@ -39,6 +39,7 @@ __all__ = [
     "STATE_FIELDS",
     "TRACE_FILE",
     "VERSION",
+    "Records",
     "Trace",
     "TraceTail",
     "TraceWriter",

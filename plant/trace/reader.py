@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import io
 import zlib
+from collections.abc import Iterator
+from itertools import chain
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,30 +22,42 @@ if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processe
     FloatArray = NDArray[np.float64]
 from plant.trace.format import FORMAT, HEADER_COPY, READS
 
+_NUMBER = frozenset((int, float))  # what msgpack reads numbers as (a boolean is not one)
+_LIST, _DICT, _STR = frozenset((list,)), frozenset((dict,)), frozenset((str,))
+
 
 def _numbers(x: Any, shape: tuple[int, ...]) -> bool:
-    """``x`` is nested lists of numbers of exactly ``shape``."""
+    """``x`` is nested lists of numbers of exactly ``shape`` (the types of a row's or a table's
+    items taken at once, so that a long trace's millions of numbers are checked at C speed)."""
     if not shape:
-        return isinstance(x, (int, float)) and not isinstance(x, bool)
-    return isinstance(x, list) and len(x) == shape[0] and all(_numbers(y, shape[1:]) for y in x)
+        return type(x) in _NUMBER
+    if type(x) is not list or len(x) != shape[0]:
+        return False
+    if len(shape) == 1:
+        return set(map(type, x)) <= _NUMBER
+    if len(shape) == 2:
+        return (
+            set(map(type, x)) <= _LIST
+            and set(map(len, x)) <= {shape[1]}
+            and set(map(type, chain.from_iterable(x))) <= _NUMBER
+        )
+    return all(_numbers(y, shape[1:]) for y in x)
 
 
 def sound_tick(r: dict[str, Any], n: int) -> bool:
     """A tick record as the writer makes it (a damaged one fails here, not in numpy)."""
     tel = r.get("tel")
     return (
-        isinstance(r.get("k"), int)
+        type(r.get("k")) is int
         and _numbers(r.get("t"), ())
         and _numbers(r.get("x"), (n, 5))
         and _numbers(r.get("u"), (n, 2))
         and (r.get("ref") is None or _numbers(r.get("ref"), (7,)))
-        and isinstance(tel, list)
+        and type(tel) is list
         and len(tel) == n
-        and all(
-            isinstance(m, dict)
-            and all(isinstance(k, str) and _numbers(v, ()) for k, v in m.items())
-            for m in tel
-        )
+        and set(map(type, tel)) <= _DICT
+        and set(map(type, chain.from_iterable(tel))) <= _STR
+        and set(map(type, chain.from_iterable(map(dict.values, tel)))) <= _NUMBER
     )
 
 
@@ -121,56 +135,76 @@ class _Frames:
         return None
 
 
-def _tick_of(rec: dict[str, Any] | None) -> int | None:
-    return rec.get("k") if rec is not None and rec.get("type") == "tick" else None
+class Records:
+    """The sound records of a trace file, one at a time (a long trace's records are not all
+    held at once), the header first; once they are read, ``note`` says what was lost and where:
+    records that fail their checksum (left out, named by byte offset and the ticks around
+    them), a cut tail (how far into which record), a missing end record (which ticks never
+    came)."""
+
+    def __init__(self, path: Path) -> None:
+        try:
+            self.data = path.read_bytes()
+        except OSError as exc:
+            raise TraceError(f"{path}: cannot read the trace: {exc.strerror or exc}") from None
+        self.path = path
+        self.header, self._recovered = _header(path, self.data)
+        if self.header.get("version") not in READS:
+            raise TraceError(
+                f"{path}: trace version {self.header.get('version')!r}, this reader reads "
+                + " and ".join(map(str, READS))
+            )
+        self.note: str | None = None
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        data, header = self.data, self.header
+        frames = _Frames(data, checked=header["version"] >= 2)
+        damaged: list[tuple[int, int, int | None]] = []  # offset, bytes, the tick before
+        cut: tuple[int, int] | None = None  # offset, bytes present
+        last_tick: int | None = None
+        first, ended = True, False
+        if self._recovered is not None:  # (the header from its copy: the records after it are read)
+            yield header
+            first = False
+            resume = frames.resync(0)
+            damaged.append((0, (resume or len(data)), None))
+            if resume is None:
+                self.note = self._recovered
+                return
+            frames.seek(resume)
+        while frames.pos < len(data):
+            start = frames.pos
+            rec, wrong = frames.next()
+            if rec is not None:
+                if first and rec.get("type") != "header":
+                    break
+                first = False
+                kind = rec.get("type")
+                if kind == "tick" and rec.get("k") is not None:
+                    last_tick = rec.get("k")
+                ended = ended or kind == "end"
+                yield rec
+                continue
+            resume = frames.resync(start) if frames.checked else None
+            if resume is None and wrong == "cut":
+                cut = (start, len(data) - start)
+            else:
+                damaged.append((start, (resume or len(data)) - start, last_tick))
+            if resume is None:
+                break
+        if first:
+            raise TraceError(f"{self.path}: not a formation trace (no sound header record)")
+        note = _loss_note(header.get("ticks"), ended, damaged, cut, last_tick)
+        if self._recovered is not None:
+            note = f"{self._recovered}; {note}" if note else self._recovered
+        self.note = note
 
 
 def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
-    """Every sound record of a trace file, and a note saying what was lost and where: records
-    that fail their checksum (left out, named by byte offset and the ticks around them), a cut
-    tail (how far into which record), a missing end record (which ticks never came)."""
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise TraceError(f"{path}: cannot read the trace: {exc.strerror or exc}") from None
-    header, recovered = _header(path, data)
-    if header.get("version") not in READS:
-        raise TraceError(
-            f"{path}: trace version {header.get('version')!r}, this reader reads "
-            + " and ".join(map(str, READS))
-        )
-    frames = _Frames(data, checked=header["version"] >= 2)
-    records: list[dict[str, Any]] = []
-    damaged: list[tuple[int, int, int | None]] = []  # offset, bytes, the tick before
-    cut: tuple[int, int] | None = None  # offset, bytes present
-    last_tick: int | None = None
-    if recovered is not None:  # (the header read from its copy: the records after it are read)
-        records.append(header)
-        resume = frames.resync(0)
-        damaged.append((0, (resume or len(data)), None))
-        if resume is None:
-            return records, recovered
-        frames.seek(resume)
-    while frames.pos < len(data):
-        start = frames.pos
-        rec, wrong = frames.next()
-        if rec is not None:
-            records.append(rec)
-            last_tick = _tick_of(rec) if _tick_of(rec) is not None else last_tick
-            continue
-        resume = frames.resync(start) if frames.checked else None
-        if resume is None and wrong == "cut":
-            cut = (start, len(data) - start)
-        else:
-            damaged.append((start, (resume or len(data)) - start, last_tick))
-        if resume is None:
-            break
-    if not records or records[0].get("type") != "header":
-        raise TraceError(f"{path}: not a formation trace (no sound header record)")
-    note = _loss_note(records, damaged, cut, last_tick)
-    if recovered is not None:
-        note = f"{recovered}; {note}" if note else recovered
-    return records, note
+    """Every sound record of a trace file, and a note saying what was lost and where
+    (``Records``)."""
+    records = Records(path)
+    return list(records), records.note
 
 
 def _is_header(rec: dict[str, Any] | None) -> bool:
@@ -209,7 +243,8 @@ def _header(path: Path, data: bytes) -> tuple[dict[str, Any], str | None]:
 
 
 def _loss_note(
-    records: list[dict[str, Any]],
+    expected: Any,
+    ended: bool,
     damaged: list[tuple[int, int, int | None]],
     cut: tuple[int, int] | None,
     last_tick: int | None,
@@ -222,8 +257,7 @@ def _loss_note(
         notes.append(f"{len(damaged) - 10} more damaged stretches")
     if cut is not None:
         notes.append(f"the file is cut {cut[1]} bytes into the record at byte {cut[0]}")
-    if not any(r.get("type") == "end" for r in records):
-        expected = records[0].get("ticks")
+    if not ended:
         after = "before its first tick" if last_tick is None else f"after tick {last_tick}"
         if isinstance(expected, int) and (last_tick or 0) < expected:
             first = 0 if last_tick is None else last_tick + 1

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,7 +18,7 @@ if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processe
     FloatArray = NDArray[np.float64]
 
 from plant.trace.format import TRACE_FILE
-from plant.trace.reader import read_records, sound_tick
+from plant.trace.reader import Records, sound_tick
 
 
 @dataclass
@@ -73,63 +74,36 @@ class Trace:
         path = p / TRACE_FILE if p.is_dir() else p
         if not path.exists():
             raise TraceError(f"{path}: no trace here (is {p} a run directory?)")
-        import numpy as np
-
-        records, note = read_records(path)
-        header = records[0]
+        records = Records(path)
+        header = records.header
         robots = list(header.get("robots", []))
-        n = len(robots)
-        ticks: list[dict[str, Any]] = []
+        ticks = _Ticks(len(robots))
         damaged: list[int] = []  # their positions among the records
+        events: list[dict[str, Any]] = []
+        links: list[list[Any]] = []
+        end: dict[str, Any] | None = None
         for i, r in enumerate(records):
-            if r.get("type") != "tick":
-                continue
-            if sound_tick(r, n):
-                ticks.append(r)
-            else:
-                damaged.append(i)
+            kind = r.get("type")
+            if kind == "tick":
+                if not sound_tick(r, ticks.n):
+                    damaged.append(i)
+                    continue
+                try:
+                    ticks.add(r)
+                except (KeyError, TypeError, ValueError, OverflowError) as exc:
+                    raise TraceError(f"{path}: malformed tick record: {exc}") from None
+            elif kind == "event":
+                events.append(r)
+            elif kind == "link":
+                links.extend(r.get("rows", []))
+            elif kind == "end" and end is None:
+                end = r
+        note = records.note
         if damaged:
             shown = ", ".join(map(str, damaged[:10])) + (" ..." if len(damaged) > 10 else "")
             what = f"{len(damaged)} damaged tick record(s) left out (record {shown})"
             note = f"{note}; {what}" if note else what
-        try:
-            k = np.array([r["k"] for r in ticks], dtype=np.int64)
-            t = np.array([r["t"] for r in ticks], dtype=np.float64)
-            state = np.array([r["x"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 5)
-            command = np.array([r["u"] for r in ticks], dtype=np.float64).reshape(len(ticks), n, 2)
-            has_ref = any(
-                r.get("ref") is not None for r in ticks
-            )  # (free-running: maybe not at tick 0)
-            reference = (
-                np.array(
-                    [r["ref"] if r.get("ref") is not None else [math.nan] * 7 for r in ticks],
-                    dtype=np.float64,
-                ).reshape(len(ticks), 7)
-                if has_ref
-                else None
-            )
-            names: list[str] = []
-            for r in ticks[:1]:
-                for m in r["tel"]:
-                    for key in m:
-                        if key not in names:
-                            names.append(key)
-            telemetry = {name: np.full((len(ticks), n), math.nan) for name in names}
-            for i, r in enumerate(ticks):
-                for j, m in enumerate(r["tel"]):
-                    for key, val in m.items():
-                        arr = telemetry.get(key)
-                        if arr is None:
-                            arr = telemetry[key] = np.full((len(ticks), n), math.nan)
-                        arr[i, j] = val
-        except (KeyError, TypeError, ValueError) as exc:
-            raise TraceError(f"{path}: malformed tick record: {exc}") from None
-        if not ticks:
-            state = np.zeros((0, n, 5))
-            command = np.zeros((0, n, 2))
-        events = [r for r in records if r.get("type") == "event"]
-        links = [row for r in records if r.get("type") == "link" for row in r.get("rows", [])]
-        end = next((r for r in records if r.get("type") == "end"), None)
+        k, t, state, command, reference, telemetry = ticks.arrays()
         return cls(
             header, robots, k, t, state, command, reference, telemetry, events, links, end, note
         )
@@ -189,3 +163,57 @@ class Trace:
             ) from None
 
         return pd.DataFrame(self.to_columns())
+
+
+class _Ticks:
+    """A trace's tick records gathered into rows as they are read (the records themselves are
+    not kept: a long run's would take gigabytes as Python objects), then made arrays."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.k: list[int] = []
+        self.t: list[float] = []
+        self.x: list[Any] = []
+        self.u: list[Any] = []
+        self.ref: list[Any] = []  # (None where a tick has none: free-running, maybe tick 0)
+        self.tel: dict[str, list[Any]] = {}  # name -> a row of n values a tick
+
+    def add(self, r: dict[str, Any]) -> None:
+        import numpy as np
+
+        n = self.n
+        self.k.append(r["k"])
+        self.t.append(r["t"])
+        self.x.append(np.array(r["x"], dtype=np.float64).reshape(n, 5))
+        self.u.append(np.array(r["u"], dtype=np.float64).reshape(n, 2))
+        self.ref.append(r.get("ref"))
+        tel: list[dict[str, Any]] = r["tel"]
+        known = self.tel
+        if not set(chain.from_iterable(tel)) <= known.keys():
+            before = [[math.nan] * n] * (len(self.k) - 1)  # (a name first seen now: NaN so far)
+            for m in tel:
+                for key in m:
+                    if key not in known:
+                        known[key] = list(before)
+        nan = math.nan
+        for key, rows in known.items():
+            rows.append([m.get(key, nan) for m in tel])
+
+    def arrays(self) -> tuple[Any, Any, Any, Any, Any, dict[str, Any]]:
+        import numpy as np
+
+        count, n = len(self.k), self.n
+        k = np.array(self.k, dtype=np.int64)
+        t = np.array(self.t, dtype=np.float64)
+        state = np.stack(self.x) if count else np.zeros((0, n, 5))
+        command = np.stack(self.u) if count else np.zeros((0, n, 2))
+        reference = None
+        if any(ref is not None for ref in self.ref):
+            nans = [math.nan] * 7
+            rows = [ref if ref is not None else nans for ref in self.ref]
+            reference = np.array(rows, dtype=np.float64).reshape(count, 7)
+        telemetry = {
+            key: np.array(rows, dtype=np.float64).reshape(count, n)
+            for key, rows in self.tel.items()
+        }
+        return k, t, state, command, reference, telemetry

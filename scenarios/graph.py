@@ -171,6 +171,36 @@ def sweep_order(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[in
     return [int(i) for i in order]
 
 
+def _above_top(m: Any) -> float:
+    """A shift just above every eigenvalue of the symmetric ``m``: Gershgorin's bound (the
+    largest absolute row sum), a hair above it."""
+    import numpy as np
+
+    return float(np.asarray(abs(m).sum(axis=1)).max()) * (1 + 1e-9) + 1e-12
+
+
+def lambda_min_h(
+    ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]
+) -> float:
+    """The smallest eigenvalue of L + B alone (what the consensus law's decay rate follows; the
+    report needs no other), dense up to ``DENSE_MAX`` robots, sparse above."""
+    import numpy as np
+
+    edges, pinned = list(edges), list(pinned)
+    if len(ids) <= DENSE_MAX:
+        h = laplacian(adjacency(ids, edges)) + pinning(ids, pinned)
+        return float(np.linalg.eigvalsh(h)[0])
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import eigsh
+
+    adj = _sparse_adjacency(ids, edges)
+    index = {r: i for i, r in enumerate(ids)}
+    b = np.zeros(len(ids))
+    b[[index[r] for r in pinned]] = 1.0
+    h = (sp.diags(np.asarray(adj.sum(axis=1)).ravel() + b) - adj).tocsc()
+    return float(eigsh(h, k=1, sigma=-1e-6, which="LM", return_eigenvectors=False)[0])
+
+
 def _sparse_spectra(
     ids: Sequence[str], edges: Sequence[tuple[str, str]], pinned: Sequence[str]
 ) -> GraphSpectra:
@@ -187,9 +217,11 @@ def _sparse_spectra(
     h = (lap + sp.diags(b)).tocsc()
 
     def extremes(m: Any) -> tuple[float, ...]:
-        # the smallest by shift-invert just below zero (m + 1e-6 I is positive definite)
+        # the smallest by shift-invert just below zero (m + 1e-6 I is positive definite), the
+        # largest by shift-invert just above Gershgorin's bound on it (a ring's top eigenvalues
+        # crowd together: Lanczos from the top took seconds at 10,000 robots, this milliseconds)
         low = eigsh(m, k=2, sigma=-1e-6, which="LM", return_eigenvectors=False)
-        high = eigsh(m, k=1, which="LA", return_eigenvectors=False, tol=1e-6)
+        high = eigsh(m, k=1, sigma=_above_top(m), which="LM", return_eigenvectors=False)
         return tuple(sorted(float(x) for x in (*low, *high)))
 
     return GraphSpectra(laplacian=extremes(lap.tocsc()), h=extremes(h) if pinned else ())

@@ -109,8 +109,7 @@ def lambda_min_h(scenario: Scenario) -> float:
     """lambda_min(L + B) of the scenario's graph with its pinned robots; NaN with none pinned."""
     if not scenario.graph.pinned:
         return math.nan
-    edges = [(a, b) for a, b in scenario.graph.edges]
-    return graphs.spectra(list(scenario.ids), edges, list(scenario.graph.pinned)).lambda_min_h
+    return graphs.lambda_min_h(list(scenario.ids), scenario.graph.edges, scenario.graph.pinned)
 
 
 def velocity_error(trace: Trace) -> FloatArray:

@@ -16,7 +16,8 @@ put them side by side (one column per run).
 
 Up to ``MANY_ROBOTS`` robots each has a line and a name in the legend; a larger formation's
 robots are drawn as one faint bundle with their median and extremes (a legend of a thousand
-names would cover the plot), their lines at most ``BUNDLE_POINTS`` points each.
+names would cover the plot), their lines at most ``BUNDLE_POINTS`` points each and, past
+``BUNDLE_LINES`` robots, that many of them, evenly chosen (median and extremes are of all).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from plant import Trace
 
 MANY_ROBOTS: Final = 20  # past this many, a figure draws a bundle and the median, not each robot
 BUNDLE_POINTS: Final = 2000  # a bundle's lines, drawn at most this many points each
+BUNDLE_LINES: Final = 1000  # and at most this many of them (evenly chosen: it looks the same)
 
 
 def _plt() -> Any:
@@ -85,9 +87,13 @@ def _robots(
 
 
 def _bundle(ax: Any, lines: Any, label: str) -> None:
-    """Many lines (an array of shape lines x points x 2) as one faint collection."""
+    """Many lines (an array of shape lines x points x 2) as one faint collection, of at most
+    ``BUNDLE_LINES`` of them."""
     from matplotlib.collections import LineCollection
 
+    if len(lines) > BUNDLE_LINES:
+        lines = lines[np.linspace(0, len(lines) - 1, BUNDLE_LINES).round().astype(int)]
+        label = f"{label} ({BUNDLE_LINES} of them drawn)"
     n = len(lines)
     alpha = min(0.35, max(0.03, 12.0 / n))
     ax.add_collection(LineCollection(lines, colors="C0", linewidths=0.5, alpha=alpha, label=label))

@@ -190,31 +190,36 @@ def lambda_min_h(
     if len(ids) <= DENSE_MAX:
         h = laplacian(adjacency(ids, edges)) + pinning(ids, pinned)
         return float(np.linalg.eigvalsh(h)[0])
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import eigsh
+    _, h = _sparse_matrices(ids, edges, pinned)
+    return float(_eigsh()(h, k=1, sigma=-1e-6, which="LM", return_eigenvectors=False)[0])
 
-    adj = _sparse_adjacency(ids, edges)
+
+def _eigsh() -> Any:
+    from scipy.sparse.linalg import eigsh  # type: ignore[import-untyped]
+
+    return eigsh
+
+
+def _sparse_matrices(
+    ids: Sequence[str], edges: Sequence[tuple[str, str]], pinned: Sequence[str]
+) -> tuple[Any, Any]:
+    """L and L + B as sparse (CSC) matrices."""
+    import numpy as np
+    import scipy.sparse as sp
+
     index = {r: i for i, r in enumerate(ids)}
+    adj = _sparse_adjacency(ids, edges)
+    lap = sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj
     b = np.zeros(len(ids))
     b[[index[r] for r in pinned]] = 1.0
-    h = (sp.diags(np.asarray(adj.sum(axis=1)).ravel() + b) - adj).tocsc()
-    return float(eigsh(h, k=1, sigma=-1e-6, which="LM", return_eigenvectors=False)[0])
+    return lap.tocsc(), (lap + sp.diags(b)).tocsc()
 
 
 def _sparse_spectra(
     ids: Sequence[str], edges: Sequence[tuple[str, str]], pinned: Sequence[str]
 ) -> GraphSpectra:
-    import numpy as np
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import eigsh  # type: ignore[import-untyped]
-
-    index = {r: i for i, r in enumerate(ids)}
-    n = len(ids)
-    adj = _sparse_adjacency(ids, edges)
-    lap = sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj
-    b = np.zeros(n)
-    b[[index[r] for r in pinned]] = 1.0
-    h = (lap + sp.diags(b)).tocsc()
+    eigsh = _eigsh()
+    lap, h = _sparse_matrices(ids, edges, pinned)
 
     def extremes(m: Any) -> tuple[float, ...]:
         # the smallest by shift-invert just below zero (m + 1e-6 I is positive definite), the
@@ -224,7 +229,7 @@ def _sparse_spectra(
         high = eigsh(m, k=1, sigma=_above_top(m), which="LM", return_eigenvectors=False)
         return tuple(sorted(float(x) for x in (*low, *high)))
 
-    return GraphSpectra(laplacian=extremes(lap.tocsc()), h=extremes(h) if pinned else ())
+    return GraphSpectra(laplacian=extremes(lap), h=extremes(h) if pinned else ())
 
 
 def neighbours(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> dict[str, tuple[str, ...]]:

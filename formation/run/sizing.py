@@ -50,9 +50,10 @@ class Need:
     plant_fds: int
 
 
-def need_of(scenario: Scenario) -> Need:
-    """What the processes layout of ``scenario`` needs on one machine."""
-    n = len(scenario.robots)
+def need_of(scenario: Scenario, here: int | None = None) -> Need:
+    """What the processes layout of ``scenario`` needs on one machine, with ``here`` of its
+    robots' agents on it (all of them by default; a compose file's other host runs the rest)."""
+    n = len(scenario.robots) if here is None else here
     processes = n + 1 + (scenario.reference is not None)
     memory = n * AGENT_MB + PLANT_MB + n * PLANT_MB_PER_ROBOT
     if scenario.reference is not None:
@@ -60,12 +61,18 @@ def need_of(scenario: Scenario) -> Need:
     return Need(processes, memory, processes * THREADS_PER_PROCESS, FDS_BASE + n * FDS_PER_LINK)
 
 
-def refusal(scenario: Scenario, machine: Machine | None = None) -> list[str]:
-    """Why this machine cannot hold the scenario's processes, one line a limit (empty: it can);
-    ``ways_out`` says what to do instead."""
+def refusal(
+    scenario: Scenario,
+    machine: Machine | None = None,
+    here: int | None = None,
+    peer_links: bool = True,
+) -> list[str]:
+    """Why this machine cannot hold the scenario's processes (with ``here`` of its agents, all
+    by default), one line a limit (empty: it can); ``ways_out`` says what to do instead.
+    ``peer_links``: the plant links to each robot itself (not through a router)."""
     m = machine or Machine.this()
-    need = need_of(scenario)
-    n = len(scenario.robots)
+    need = need_of(scenario, here)
+    n = need.processes - 1 - (scenario.reference is not None)
     problems = []
     if need.memory_mb > MEMORY_SHARE * m.memory_mb:
         problems.append(
@@ -78,7 +85,7 @@ def refusal(scenario: Scenario, machine: Machine | None = None) -> list[str]:
             f"threads: {need.processes} processes start about {need.threads} threads, and only "
             f"{m.pid_room} process ids are free (kernel.pid_max, kernel.threads-max)"
         )
-    if need.plant_fds > m.nofile:
+    if peer_links and need.plant_fds > m.nofile:
         problems.append(
             f"file descriptors: the plant keeps a connection to each of the {n} robots "
             f"(about {need.plant_fds} descriptors), over the limit of {m.nofile} (ulimit -Hn)"

@@ -142,6 +142,28 @@ def test_an_unknown_remote_robot_is_refused(
     assert not (tmp_path / "c.yml").exists()
 
 
+def test_a_file_this_machine_could_not_start_is_written_with_a_note(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A compose file of 5,000 agents is written (it may be meant for a larger host), with a
+    note of what this machine lacks for it and the ways out; the thesis's six get no note."""
+    import json
+
+    from formation.cli import run as main
+    from formation.experiments.generate import ring_scenario
+
+    big = tmp_path / "ring_5000.json"
+    big.write_text(json.dumps(ring_scenario(5000, duration_s=0.1)))
+    assert main(["compose", str(big), "--out", str(tmp_path / "big.yml")]) == 0
+    err = capsys.readouterr().err
+    assert "note: this machine could not start this file's containers (5000 agents here)" in err
+    assert "memory: 5002 processes need about" in err and "--remote" in err
+    assert "file descriptors" not in err  # (the plant reaches them through the router)
+    assert len(_services((tmp_path / "big.yml").read_text())) > 5000
+    assert main(["compose", "ch3_consensus", "--out", str(tmp_path / "six.yml")]) == 0
+    assert "note:" not in capsys.readouterr().err
+
+
 def test_docker_compose_reads_the_repository_file() -> None:
     if (
         shutil.which("docker") is None

@@ -261,6 +261,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "realnet": cmd_realnet,
     "compose": deploy_commands.cmd_compose,
     "sweep": experiments_commands.cmd_sweep,
+    "generate": experiments_commands.cmd_generate,
     "check": run_commands.cmd_check,
     "fmu": run_commands.cmd_fmu,
     "report": observe_commands.cmd_report,

@@ -308,6 +308,36 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--until-stdin-closes", action="store_true", help=argparse.SUPPRESS)
     _add_view_ports(p)
 
+    p = sub.add_parser(
+        "generate",
+        help="write a scenario of many robots (a ring, or a random geometric graph) for scaling "
+        "studies",
+    )
+    p.add_argument("graph", choices=["ring", "geometric"], help="the formation's graph")
+    p.add_argument("robots", type=int, help="how many robots")
+    p.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default: 5)")
+    p.add_argument(
+        "--no-chords",
+        action="store_true",
+        help="ring: link each robot to the next one only (default: to the next two)",
+    )
+    p.add_argument(
+        "--pinned",
+        default=None,
+        metavar="ID,ID,...",
+        help="ring: the robots the reference pins, e.g. r1,r501 (default: every third)",
+    )
+    p.add_argument(
+        "--mean-degree",
+        type=float,
+        default=6.0,
+        help="geometric: the graph's mean degree (default: 6)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="geometric: where the robots are drawn (default: 0)"
+    )
+    p.add_argument("--out", type=Path, default=None, help="a .json file to write (default: print)")
+
     p = sub.add_parser("report", help="write figures and summary of one or more runs")
     p.add_argument(
         "run_dirs", nargs="+", type=Path, help="run directories (several: compared in one figure)"

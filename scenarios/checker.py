@@ -11,6 +11,16 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+NAMED = 8  # robots a message names of a longer list; the rest are counted
+
+
+def robot_names(ids: Sequence[str]) -> str:
+    """Robots as a message names them: all of a few; of many the first ``NAMED``, the last and
+    how many (a formation of a thousand's message stays a line)."""
+    if len(ids) <= NAMED + 1:
+        return ", ".join(ids)
+    return f"{', '.join(ids[:NAMED])}, ..., {ids[-1]} ({len(ids)} robots)"
+
 
 def join(path: str, key: str) -> str:
     """``path.key`` (``key`` alone at the top)."""

@@ -14,7 +14,7 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from scenarios.checker import Checker, join
+from scenarios.checker import Checker, join, robot_names
 from scenarios.schema import EventSpec
 
 # kind -> its parameters (None: required)
@@ -49,7 +49,7 @@ def _event(
     at = c.number(et.get("at_s"), f"{path}.at_s", nonneg=True)
     robot = c.string(et.get("robot"), f"{path}.robot")
     if robot and robot not in ids:
-        c.add(f"{path}.robot", f"unknown robot {robot!r} (robots: {', '.join(ids)})")
+        c.add(f"{path}.robot", f"unknown robot {robot!r} (robots: {robot_names(ids)})")
     if math.isfinite(at) and math.isfinite(duration) and at > duration:
         c.add(f"{path}.at_s", f"is after the end of the run ({at:g} s > {duration:g} s)")
     else:

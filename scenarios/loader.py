@@ -24,7 +24,7 @@ from typing import Any
 
 from primitives.errors import ScenarioError
 from primitives.profiles import Profile
-from scenarios.checker import Checker
+from scenarios.checker import Checker, robot_names
 from scenarios.controllers import check_laws, read_profile
 from scenarios.events import check_lockstep_needs, check_outages, read_events
 from scenarios.graph import components, unpinned_components
@@ -178,7 +178,7 @@ def _graph(c: Checker, raw: Any, ids: Sequence[str], has_reference: bool) -> Gra
         u, v = e
         bad = [x for x in (u, v) if x not in known]
         for x in bad:
-            c.add(f"graph.edges[{i}]", f"unknown robot {x!r} (robots: {', '.join(ids)})")
+            c.add(f"graph.edges[{i}]", f"unknown robot {x!r} (robots: {robot_names(ids)})")
         if u == v:
             c.add(f"graph.edges[{i}]", f"self-loop on {u!r}")
         elif not bad and frozenset((u, v)) in seen:
@@ -220,14 +220,21 @@ def _pinned(c: Checker, raw: Any, ids: Sequence[str]) -> list[str]:
     pinned: list[str] = []
     for x in raw:
         if x not in ids:
-            c.add("graph.pinned", f"unknown robot {x!r} (robots: {', '.join(ids)})")
+            c.add("graph.pinned", f"unknown robot {x!r} (robots: {robot_names(ids)})")
         elif x not in pinned:
             pinned.append(x)
     return pinned
 
 
+SETS_SHOWN = 10  # components a message names; the rest are counted
+
+
 def _sets(groups: Sequence[Sequence[str]]) -> str:
-    return "; ".join("{" + ", ".join(g) + "}" for g in groups)
+    """Components as ``{r1, r2}; {r3}``, a large one's first robots named and the rest counted."""
+    text = "; ".join("{" + robot_names(g) + "}" for g in groups[:SETS_SHOWN])
+    if len(groups) > SETS_SHOWN:
+        text += f"; and {len(groups) - SETS_SHOWN} more components"
+    return text
 
 
 def _reference(c: Checker, raw: Any, robots: Sequence[RobotSpec]) -> ReferenceSpec:

@@ -15,13 +15,17 @@ if TYPE_CHECKING:
 def cmd_compose(args: argparse.Namespace) -> int:
     from formation.deploy.compose import compose_files, remote_path
     from scenarios import load_scenario
+    from scenarios.checker import robot_names
 
     scenario = load_scenario(args.scenario, args.overrides)
     remote = [r.strip() for r in args.remote.split(",") if r.strip()]
     unknown = [r for r in remote if r not in scenario.ids]
     if unknown:
         raise ScenarioError(
-            [f"--remote {r!r}: no such robot (robots: {', '.join(scenario.ids)})" for r in unknown],
+            [
+                f"--remote {r!r}: no such robot (robots: {robot_names(scenario.ids)})"
+                for r in unknown
+            ],
             str(args.scenario),
         )
     if remote and args.out is None:

@@ -1,8 +1,11 @@
-"""``formation sweep``: a grid of runs, here or on a cluster."""
+"""``formation sweep``: a grid of runs, here or on a cluster; ``formation generate``: a scenario
+of many robots."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from pathlib import Path
 
 from formation.run.progress import say
@@ -49,3 +52,59 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     failed = sum(r["status"] != "ok" for r in res["rows"])
     print(f"{len(res['rows'])} runs ({failed} failed); tables and figures in {out}")
     return 1 if failed else 0
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    """Write a generated scenario (``formation.experiments.generate``) as JSON, checked by the
+    loader first: every problem with the flags at once, and no file for a scenario that would
+    not load."""
+    from formation.experiments.generate import geometric_scenario, ring_scenario
+    from scenarios import scenario_from_dict
+
+    n, problems = args.robots, []
+    least = 3 if args.graph == "ring" else 2
+    if n < least:
+        problems.append(f"a {args.graph} needs at least {least} robots (got {n})")
+    if not args.duration > 0:
+        problems.append(f"--duration must be > 0 s (got {args.duration:g})")
+    pinned: list[int] | None = None
+    if args.pinned is not None:
+        if args.graph != "ring":
+            problems.append("--pinned is for rings (a geometric graph pins one robot of each part)")
+        ids = [x.strip() for x in args.pinned.split(",") if x.strip()]
+        pinned = [int(x[1:]) - 1 for x in ids if x[:1] == "r" and x[1:].isdigit()]
+        wrong = [x for x in ids if not (x[:1] == "r" and x[1:].isdigit() and 1 <= int(x[1:]) <= n)]
+        if wrong or not ids:
+            problems.append(
+                f"--pinned {args.pinned}: robots are r1 ... r{n}"
+                + (f" (not {', '.join(wrong)})" if wrong else "")
+            )
+    if args.graph != "ring" and args.no_chords:
+        problems.append("--no-chords is for rings")
+    if args.graph == "ring" and (args.mean_degree != 6.0 or args.seed != 0):
+        problems.append("--mean-degree and --seed are for geometric graphs")
+    if args.mean_degree <= 0:
+        problems.append(f"--mean-degree must be > 0 (got {args.mean_degree:g})")
+    if args.out is not None and args.out.suffix != ".json":
+        problems.append(f"--out {args.out}: write a .json file (the loader reads it as it is)")
+    if problems:
+        raise ScenarioError(problems, "the command line")
+    if args.graph == "ring":
+        data = ring_scenario(n, duration_s=args.duration, chords=not args.no_chords, pinned=pinned)
+    else:
+        data = geometric_scenario(
+            n, mean_degree=args.mean_degree, seed=args.seed, duration_s=args.duration
+        )
+    scenario = scenario_from_dict(data)  # (what is written loads: checked here)
+    text = json.dumps(data, indent=1) + "\n"
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    args.out.write_text(text)
+    say(
+        f"wrote {args.out}: {scenario.name}, {n} robots, {len(scenario.graph.edges)} links, "
+        f"{len(scenario.graph.pinned)} pinned; `formation check {args.out}`, `formation run "
+        f"{args.out} --layout inprocess`",
+        err=True,
+    )
+    return 0

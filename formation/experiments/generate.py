@@ -52,7 +52,7 @@ def ring_scenario(
                 edges.append(e)
     return {
         "name": f"ring_{n}",
-        "description": f"{n} robots on a ring with chords (generated)",
+        "description": f"{n} robots on a ring{' with chords' if chords else ''} (generated)",
         "seed": 0,
         "time": {"dt_s": dt_s, "duration_s": duration_s, "substeps": 1},
         "robot": {"model": "kinematic", "d_m": 0.2},

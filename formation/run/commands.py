@@ -153,11 +153,12 @@ def cmd_plant(args: argparse.Namespace, after: Callable[[Path], None] | None = N
 
 def cmd_agent(args: argparse.Namespace) -> int:
     from formation.run.process import agent_main
+    from scenarios.checker import robot_names
 
     scenario, run_id, bus = _role_setup(args)
     if args.robot not in scenario.ids:
         raise ScenarioError(
-            [f"--robot {args.robot!r}: no such robot (robots: {', '.join(scenario.ids)})"],
+            [f"--robot {args.robot!r}: no such robot (robots: {robot_names(scenario.ids)})"],
             str(args.scenario),
         )
     if args.restart_planned:

@@ -1,0 +1,66 @@
+"""``formation generate``: a scenario of many robots written as JSON that loads as it is, its
+flags' problems all said at once; and messages about a large formation's robots stay short."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from formation.cli import run as main
+from formation.experiments.generate import ring_scenario
+from primitives.errors import ScenarioError
+from scenarios import load_scenario, scenario_from_dict
+from scenarios.checker import robot_names
+
+
+def test_a_ring_of_a_thousand_is_written_as_the_generator_makes_it(tmp_path: Path) -> None:
+    out = tmp_path / "ring.json"
+    args = ["generate", "ring", "1000", "--no-chords", "--pinned", "r1,r501", "--out", str(out)]
+    assert main(args) == 0
+    data = json.loads(out.read_text())
+    assert data == ring_scenario(1000, chords=False, pinned=[0, 500])
+    s = load_scenario(out)
+    assert len(s.robots) == 1000 and len(s.graph.edges) == 1000
+    assert list(s.graph.pinned) == ["r1", "r501"]
+
+
+def test_a_geometric_graph_has_its_mean_degree(tmp_path: Path) -> None:
+    out = tmp_path / "geo.json"
+    assert main(["generate", "geometric", "400", "--seed", "2", "--out", str(out)]) == 0
+    s = load_scenario(out)
+    assert len(s.robots) == 400
+    assert 5.0 < 2 * len(s.graph.edges) / 400 < 7.0
+
+
+def test_bad_flags_are_all_named_and_nothing_is_written(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "ring.toml"
+    args = ["generate", "ring", "2", "--pinned", "r0,x", "--seed", "3", "--out", str(out)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "4 problems" in err
+    for said in (
+        "a ring needs at least 3 robots (got 2)",
+        "--pinned r0,x: robots are r1 ... r2 (not r0, x)",
+        "--mean-degree and --seed are for geometric graphs",
+        "write a .json file",
+    ):
+        assert said in err
+    assert not out.exists()
+
+
+def test_a_large_formation_s_robots_are_named_in_a_line() -> None:
+    ids = [f"r{i + 1}" for i in range(1000)]
+    assert robot_names(ids) == "r1, r2, r3, r4, r5, r6, r7, r8, ..., r1000 (1000 robots)"
+    assert robot_names(ids[:9]) == ", ".join(ids[:9])
+    data = ring_scenario(1000, duration_s=0.1)
+    data["graph"]["pinned"] = ["r1", "r2000"]
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict(data)
+    assert "unknown robot 'r2000' (robots: r1, r2, r3, r4, r5, r6, r7, r8, ..., r1000" in str(
+        err.value
+    )
+    assert len(str(err.value)) < 300

@@ -10,31 +10,33 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
+from typing import Any
 
 from plant.trace import Trace
 from primitives.errors import MissingExtra
 
+ROWS_A_CHUNK = 65536  # rows made text at a time (a long trace's are not all held as text)
+
 
 def export_csv(trace: Trace, path: Path) -> int:
-    rows = 0
+    """The long table as CSV: floats as Python writes them (exact), NaN as an empty cell."""
+    cols = trace.to_columns()
+    names = list(cols)
+    rows = len(cols["tick"]) if cols else 0
     with open(path, "w", newline="") as f:
-        writer: csv.DictWriter[str] | None = None
-        for row in trace.rows():
-            if writer is None:
-                writer = csv.DictWriter(f, fieldnames=list(row))
-                writer.writeheader()
-            writer.writerow(
-                {
-                    k: (
-                        ""
-                        if isinstance(v, float) and math.isnan(v)
-                        else (repr(float(v)) if isinstance(v, float) else v)
-                    )
-                    for k, v in row.items()
-                }
-            )
-            rows += 1
+        writer = csv.writer(f)
+        writer.writerow(names)
+        for start in range(0, rows, ROWS_A_CHUNK):
+            cells = [_cells(cols[k][start : start + ROWS_A_CHUNK]) for k in names]
+            writer.writerows(zip(*cells))
     return rows
+
+
+def _cells(values: Any) -> list[Any]:
+    """A column's values as CSV cells: a float as its repr, NaN as nothing, others as they are."""
+    if values.dtype.kind == "f":
+        return ["" if math.isnan(v) else repr(v) for v in values.tolist()]
+    return list(values.tolist())
 
 
 def export_parquet(trace: Trace, path: Path) -> int:

@@ -145,11 +145,32 @@ class Trace:
                     **{name: math.nan for name in self.telemetry},
                 }
 
-    def to_columns(self) -> dict[str, list[Any]]:
-        cols: dict[str, list[Any]] = {}
-        for row in self.rows():
-            for key, val in row.items():
-                cols.setdefault(key, []).append(val)
+    def to_columns(self) -> dict[str, Any]:
+        """The long table of ``rows`` (one row per tick and robot, then the reference's) as one
+        numpy array per column, made at once (a formation of a thousand has millions of rows)."""
+        import numpy as np
+
+        count = len(self.state)
+        names = list(self.robots)
+        state, command, telemetry = self.state, self.command, dict(self.telemetry)
+        if self.reference is not None:  # (its row: its pose and velocities; no command, no law)
+            names.append("reference")
+            state = np.concatenate([state, self.reference[:, None, :5]], axis=1)
+            command = np.concatenate([command, np.full((count, 1, 2), math.nan)], axis=1)
+            nan = np.full((count, 1), math.nan)
+            telemetry = {k: np.concatenate([a, nan], axis=1) for k, a in telemetry.items()}
+        per = len(names)
+        cols: dict[str, Any] = {
+            "tick": np.repeat(self.tick, per),
+            "t": np.repeat(self.t, per),
+            "robot": np.array(names * count, dtype=object),
+        }
+        flat, u = state.reshape(-1, 5), command.reshape(-1, 2)
+        for j, name in enumerate(("x", "y", "theta", "v", "w")):
+            cols[name] = np.ascontiguousarray(flat[:, j])
+        cols["u1"], cols["u2"] = np.ascontiguousarray(u[:, 0]), np.ascontiguousarray(u[:, 1])
+        for name, arr in telemetry.items():
+            cols[name] = arr.reshape(-1)
         return cols
 
     def to_pandas(self) -> Any:

@@ -5,6 +5,7 @@ live WebSocket server received by a protocol client."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import queue
 import shutil
@@ -86,6 +87,18 @@ class Started:
         return code
 
 
+@contextlib.contextmanager
+def page_of(browser: Any, run_dir: Path) -> Iterator[Any]:
+    """A finished run's page in the browser; its viewer stops cleanly after."""
+    viewer = Started(["view", str(run_dir), "--view-port", "0", "--no-browser"])
+    try:
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        page.goto(viewer.address("view:"))
+        yield page
+    finally:
+        assert viewer.stop() == 0
+
+
 DRAWN = """() => {
   const v = window.formationView, ctx = document.getElementById("world").getContext("2d");
   return { ...v, pixels: v.robots.map((r) =>
@@ -149,10 +162,7 @@ def test_a_finished_run_replays_and_seeks_with_the_slider(browser: Any, tmp_path
     )
     r = run_inprocess(s, tmp_path / "done")
     trace = Trace.load(r.run_dir)
-    viewer = Started(["view", str(r.run_dir), "--view-port", "0", "--no-browser"])
-    try:
-        page = browser.new_page(viewport={"width": 1280, "height": 900})
-        page.goto(viewer.address("view:"))
+    with page_of(browser, r.run_dir) as page:
         page.wait_for_function("window.formationView.ready && window.formationView.count === 301")
         assert page.text_content("#play") == "play" and page.text_content("#tick") == "0"
         page.select_option("#speed", "1")  # (3 s of replay: long enough to pause it)
@@ -174,8 +184,6 @@ def test_a_finished_run_replays_and_seeks_with_the_slider(browser: Any, tmp_path
         )
         page.wait_for_function("window.formationView.tick === 20")
         check_drawn(page.evaluate(DRAWN), trace)
-    finally:
-        assert viewer.stop() == 0
 
 
 def test_a_large_formation_is_drawn_small_and_names_its_pinned_robots_only(
@@ -190,16 +198,11 @@ def test_a_large_formation_is_drawn_small_and_names_its_pinned_robots_only(
         s = scenario_from_dict(ring_scenario(n, duration_s=0.3, pinned=[0, n // 2]))
         r = run_inprocess(s, tmp_path / f"ring{n}")
         trace = Trace.load(r.run_dir)
-        viewer = Started(["view", str(r.run_dir), "--view-port", "0", "--no-browser"])
-        try:
-            page = browser.new_page(viewport={"width": 1280, "height": 900})
-            page.goto(viewer.address("view:"))
+        with page_of(browser, r.run_dir) as page:
             page.wait_for_function("window.formationView.ready && window.formationView.done")
             view = page.evaluate(DRAWN)
             check_drawn(view, trace)
             assert [x["id"] for x in view["robots"] if x["named"]] == (named or trace.robots)
-        finally:
-            assert viewer.stop() == 0
 
 
 def test_a_directory_without_a_trace_is_said_on_the_page(browser: Any, tmp_path: Path) -> None:

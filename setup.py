@@ -64,10 +64,15 @@ COMPILED = [
 
 
 # C written by hand: the lockstep messages' canonical msgpack (bus/codec.py checks anything else
-# in Python, and everything wherever this is not built); an FMU robot's tick in one call and
+# in Python, and everything wherever this is not built); the link model's 64-bit hashing
+# (bus/links.py has it in Python too); an FMU robot's tick in one call and
 # the channel between the plant and its FMU host (plant/fmu: fmpy's calls and a pipe where it is
 # not built)
-C_EXTENSIONS = {"bus._wire": "bus/_wire.c", "plant.fmu._fmi_step": "plant/fmu/_fmi_step.c"}
+C_EXTENSIONS = {
+    "bus._wire": "bus/_wire.c",
+    "bus._mix": "bus/_mix.c",
+    "plant.fmu._fmi_step": "plant/fmu/_fmi_step.c",
+}
 
 
 def _module(path: str) -> str:

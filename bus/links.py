@@ -17,18 +17,43 @@ The scenario's ``[network]`` table is read into these by ``scenarios.network``.
 from __future__ import annotations
 
 import bisect
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Final, Protocol
+from typing import Any, Final, Protocol
 
 MASK: Final = (1 << 64) - 1
 
 
-def splitmix64(x: int) -> int:
+def splitmix64_py(x: int) -> int:
+    """SplitMix64 of ``x`` modulo 2**64 (Python's; ``bus._mix`` has the same in C)."""
     x = (x + 0x9E3779B97F4A7C15) & MASK
     x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & MASK
     x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & MASK
     return x ^ (x >> 31)
+
+
+def uniform01_py(key: int, tick: int, stream: int) -> float:
+    """A uniform number in [0, 1) drawn for (link, tick, stream) (Python's)."""
+    return (splitmix64_py(key ^ splitmix64_py((tick << 4) | stream)) >> 11) * (1.0 / (1 << 53))
+
+
+def _load_mix() -> Any:
+    """``bus._mix`` (C), or None where it is not built or not in use (``message_path``)."""
+    try:
+        import bus._mix as mix  # type: ignore[import-not-found]  # (a C extension, no stub)
+    except ImportError:
+        return None
+    return mix
+
+
+_MIX: Any = _load_mix()
+# the same functions, in C where it is built (64-bit arithmetic in Python is big integers)
+_splitmix64: Callable[[int], int] = _MIX.splitmix64 if _MIX is not None else splitmix64_py
+_uniform01: Callable[[int, int, int], float] = _MIX.uniform01 if _MIX is not None else uniform01_py
+
+
+def splitmix64(x: int) -> int:
+    return _splitmix64(x)
 
 
 def link_key(seed: int, sender: str, receiver: str, kind: str) -> int:
@@ -41,7 +66,7 @@ def link_key(seed: int, sender: str, receiver: str, kind: str) -> int:
 
 def uniform01(key: int, tick: int, stream: int) -> float:
     """A uniform number in [0, 1) drawn for (link, tick, stream)."""
-    return (splitmix64(key ^ splitmix64((tick << 4) | stream)) >> 11) * (1.0 / (1 << 53))
+    return _uniform01(key, tick, stream)
 
 
 class Link(Protocol):
@@ -108,14 +133,21 @@ class LossModel:
     loss_bad: float = 1.0
 
 
+ARRIVALS_KEPT: Final = 1024  # sending ticks whose arrival a link remembers (then it starts over)
+
+
 @dataclass
 class ImpairedLink:
-    """A link with a delay model and a loss model, decided per (seed, link, sending tick)."""
+    """A link with a delay model and a loss model, decided per (seed, link, sending tick), each
+    sending tick's decision made once and remembered (a receiver asks again at every tick until
+    the message is used or dropped, and 64-bit hashing in Python is dear)."""
 
     key: int
     delay: DelayModel
     loss: LossModel
     _ge_state: list[bool] = field(default_factory=list)  # Gilbert-Elliott: bad at tick s?
+    # sending tick -> arrival tick, -1 where lost (the most recent ``ARRIVALS_KEPT``)
+    _arrivals: dict[int, int] = field(default_factory=dict, compare=False, repr=False)
 
     def _bad(self, s: int) -> bool:
         st = self._ge_state
@@ -136,9 +168,14 @@ class ImpairedLink:
         return u < (m.loss_bad if self._bad(s) else m.loss_good)
 
     def arrival(self, s: int) -> int | None:
-        if self.lost(s):
-            return None
-        return s + self.delay.draw(uniform01(self.key, s, 0))
+        known = self._arrivals
+        a = known.get(s, -2)
+        if a == -2:
+            if len(known) >= ARRIVALS_KEPT:
+                known.clear()
+            a = -1 if self.lost(s) else s + self.delay.draw(uniform01(self.key, s, 0))
+            known[s] = a
+        return None if a == -1 else a
 
 
 @dataclass(frozen=True, slots=True)

@@ -133,7 +133,7 @@ class LossModel:
     loss_bad: float = 1.0
 
 
-ARRIVALS_KEPT: Final = 1024  # sending ticks whose arrival a link remembers (then it starts over)
+ARRIVALS_KEPT: Final = 16  # sending ticks a link remembers the arrival of: a slot each, s mod 16
 
 
 @dataclass
@@ -146,8 +146,14 @@ class ImpairedLink:
     delay: DelayModel
     loss: LossModel
     _ge_state: list[bool] = field(default_factory=list)  # Gilbert-Elliott: bad at tick s?
-    # sending tick -> arrival tick, -1 where lost (the most recent ``ARRIVALS_KEPT``)
-    _arrivals: dict[int, int] = field(default_factory=dict, compare=False, repr=False)
+    # slot s mod ARRIVALS_KEPT: the sending tick s remembered there (-1: none), and its arrival
+    # (-1: lost); a few slots, not a dictionary: a formation of thousands has as many links
+    _sent: list[int] = field(
+        default_factory=lambda: [-1] * ARRIVALS_KEPT, compare=False, repr=False
+    )
+    _arrived: list[int] = field(
+        default_factory=lambda: [-1] * ARRIVALS_KEPT, compare=False, repr=False
+    )
 
     def _bad(self, s: int) -> bool:
         st = self._ge_state
@@ -168,13 +174,12 @@ class ImpairedLink:
         return u < (m.loss_bad if self._bad(s) else m.loss_good)
 
     def arrival(self, s: int) -> int | None:
-        known = self._arrivals
-        a = known.get(s, -2)
-        if a == -2:
-            if len(known) >= ARRIVALS_KEPT:
-                known.clear()
+        i = s % ARRIVALS_KEPT
+        if s >= 0 and self._sent[i] == s:
+            a = self._arrived[i]
+        else:
             a = -1 if self.lost(s) else s + self.delay.draw(uniform01(self.key, s, 0))
-            known[s] = a
+            self._sent[i], self._arrived[i] = s, a
         return None if a == -1 else a
 
 

@@ -162,14 +162,15 @@ def test_the_inbox_applies_each_source_s_link() -> None:
 
 def test_a_link_remembers_its_decisions_and_forgets_none_wrongly() -> None:
     """Each sending tick's arrival is decided once and remembered (a receiver asks at every
-    tick until it uses the message); past ARRIVALS_KEPT ticks the memory starts over, and the
-    answers stay those of a link asked each tick once."""
+    tick until it uses the message), a slot each of the last ARRIVALS_KEPT: the answers stay
+    those of a link asked each tick once, whatever the order."""
     from bus.links import ARRIVALS_KEPT
 
     spec = LinkSpec(DelayModel("uniform", min_ticks=0, max_ticks=4), LossModel("bernoulli", p=0.2))
     asked = make_link(3, "a", "b", "shared", spec)
     ticks = [s for s in range(3 * ARRIVALS_KEPT) for _ in range(3)] + list(range(50))
+    ticks += [s - d for s in range(3 * ARRIVALS_KEPT) for d in (0, 5, 20) if s >= d]
     got = [asked.arrival(s) for s in ticks]
-    once = {s: make_link(3, "a", "b", "shared", spec).arrival(s) for s in range(3 * ARRIVALS_KEPT)}
+    once = {s: make_link(3, "a", "b", "shared", spec).arrival(s) for s in set(ticks)}
     assert got == [once[s] for s in ticks]
     assert None in got and any(a is not None and a > s for s, a in once.items())

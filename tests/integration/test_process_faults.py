@@ -62,9 +62,9 @@ def test_a_late_agent_is_waited_for(tmp_path: Path) -> None:
         s, tmp_path / "late", quiet=True, instrument=Instrument({"agent-r5": 3.0}, wrap)
     )
     assert r.ok, r.error
-    assert (
-        r.manifest["timings"]["start_wait_s"] >= 2.0
-    )  # its delay, less the others' start-up (an unheld start: 0.1-0.5 s)
+    # its delay, less the others' start-up (up to a second and more on a loaded machine; an
+    # unheld start waits 0.1-0.5 s)
+    assert r.manifest["timings"]["start_wait_s"] >= 1.5
     assert same_trace(
         Trace.load(tmp_path / "late"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir)
     )

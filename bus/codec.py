@@ -29,6 +29,7 @@ from typing import Any, Final
 import msgpack
 import msgspec
 
+from bus.c_modules import c_module
 from bus.messages import (
     COMMAND_LEN,
     REFERENCE_LEN,
@@ -52,16 +53,7 @@ MAX_TELEMETRY: Final = 256
 _pack = msgspec.msgpack.Encoder().encode
 
 
-def _load_wire() -> Any:
-    """``bus._wire``, or None where it is not built or not in use (``formation.message_path``)."""
-    try:
-        import bus._wire as wire  # type: ignore[import-not-found]  # (a C extension, no stub)
-    except ImportError:
-        return None
-    return wire
-
-
-_WIRE: Any = _load_wire()
+_WIRE: Any = c_module("bus._wire")
 # bus._wire's body layouts (its MEAS, PAIR, VEC, CLOCK: a test holds them to it):
 # [robot, floats], [floats, named], floats, nil
 _MEAS: Final = 0

@@ -21,6 +21,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final, Protocol
 
+from bus.c_modules import c_module
+
 MASK: Final = (1 << 64) - 1
 
 
@@ -37,16 +39,7 @@ def uniform01_py(key: int, tick: int, stream: int) -> float:
     return (splitmix64_py(key ^ splitmix64_py((tick << 4) | stream)) >> 11) * (1.0 / (1 << 53))
 
 
-def _load_mix() -> Any:
-    """``bus._mix`` (C), or None where it is not built or not in use (``message_path``)."""
-    try:
-        import bus._mix as mix  # type: ignore[import-not-found]  # (a C extension, no stub)
-    except ImportError:
-        return None
-    return mix
-
-
-_MIX: Any = _load_mix()
+_MIX: Any = c_module("bus._mix")
 # the same functions, in C where it is built (64-bit arithmetic in Python is big integers)
 _splitmix64: Callable[[int], int] = _MIX.splitmix64 if _MIX is not None else splitmix64_py
 _uniform01: Callable[[int, int, int], float] = _MIX.uniform01 if _MIX is not None else uniform01_py

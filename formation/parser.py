@@ -317,9 +317,7 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("robots", type=int, help="how many robots")
     p.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default: 5)")
     p.add_argument(
-        "--no-chords",
-        action="store_true",
-        help="ring: link each robot to the next one only (default: to the next two)",
+        "--no-chords", action="store_true", help="ring: link only the next robot, not two"
     )
     p.add_argument(
         "--pinned",
@@ -327,12 +325,7 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         metavar="ID,ID,...",
         help="ring: the robots the reference pins, e.g. r1,r501 (default: every third)",
     )
-    p.add_argument(
-        "--mean-degree",
-        type=float,
-        default=6.0,
-        help="geometric: the graph's mean degree (default: 6)",
-    )
+    p.add_argument("--mean-degree", type=float, default=6.0, help="geometric: mean degree (6)")
     p.add_argument(
         "--seed", type=int, default=0, help="geometric: where the robots are drawn (default: 0)"
     )

@@ -14,28 +14,22 @@ Chapter-2-style runs (leader-follower telemetry) get:
 Every run gets velocities.png (v and w of every robot). With several runs, ``compare_*.png``
 put them side by side (one column per run).
 
-Up to ``MANY_ROBOTS`` robots each has a line and a name in the legend; a larger formation's
-robots are drawn as one faint bundle with their median and extremes (a legend of a thousand
-names would cover the plot), their lines at most ``BUNDLE_POINTS`` points each and, past
-``BUNDLE_LINES`` robots, that many of them, evenly chosen (median and extremes are of all).
+Each robot's lines are drawn by ``formation.observe.lines``: a named line each for a few robots,
+one bundle with the median and extremes for many.
 """
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Final
+from typing import Any
 
 import numpy as np
 
 from formation.observe.layout import layout_of
+from formation.observe.lines import legend, marker_size, paths, robot_lines, snapshot_edges
 from formation.observe.metrics import consensus_errors, offsets
 from plant import Trace
-
-MANY_ROBOTS: Final = 20  # past this many, a figure draws a bundle and the median, not each robot
-BUNDLE_POINTS: Final = 2000  # a bundle's lines, drawn at most this many points each
-BUNDLE_LINES: Final = 1000  # and at most this many of them (evenly chosen: it looks the same)
 
 
 def _plt() -> Any:
@@ -59,87 +53,6 @@ def _plane(ax: Any) -> None:
     ax.set_ylabel("y [m]")
 
 
-def _robots(
-    ax: Any, t: Any, ys: Any, names: Sequence[str], lw: float = 0.8, log_floor: float | None = None
-) -> None:
-    """Each robot's ``ys[:, j]`` against ``t`` (on a log scale above ``log_floor`` if given): a
-    line each, named, for up to ``MANY_ROBOTS``; for more, a faint bundle of them all, their
-    median and, dotted, the lowest and highest at each tick."""
-    ys = np.asarray(ys, dtype=float)
-    if log_floor is not None:
-        ys = np.maximum(ys, log_floor)
-        ax.set_yscale("log")
-    n = ys.shape[1]
-    if n <= MANY_ROBOTS:
-        for j, name in enumerate(names):
-            ax.plot(t, ys[:, j], lw=lw, label=name)
-        return
-    step = max(1, len(t) // BUNDLE_POINTS)
-    tt, yy = np.asarray(t, dtype=float)[::step], ys[::step]
-    lines = np.stack([np.broadcast_to(tt[:, None], yy.shape), yy], axis=-1).transpose(1, 0, 2)
-    _bundle(ax, lines, f"each of {n} robots")
-    with warnings.catch_warnings():  # ("All-NaN slice": a tick where no robot has the value)
-        warnings.simplefilter("ignore", RuntimeWarning)
-        median, low, high = (f(ys, axis=1) for f in (np.nanmedian, np.nanmin, np.nanmax))
-    ax.plot(t, median, color="C1", lw=1.4, label="median")
-    ax.plot(t, low, color="C0", lw=0.7, ls=":", label="lowest and highest")
-    ax.plot(t, high, color="C0", lw=0.7, ls=":")
-
-
-def _bundle(ax: Any, lines: Any, label: str) -> None:
-    """Many lines (an array of shape lines x points x 2) as one faint collection, of at most
-    ``BUNDLE_LINES`` of them."""
-    from matplotlib.collections import LineCollection
-
-    if len(lines) > BUNDLE_LINES:
-        lines = lines[np.linspace(0, len(lines) - 1, BUNDLE_LINES).round().astype(int)]
-        label = f"{label} ({BUNDLE_LINES} of them drawn)"
-    n = len(lines)
-    alpha = min(0.35, max(0.03, 12.0 / n))
-    ax.add_collection(LineCollection(lines, colors="C0", linewidths=0.5, alpha=alpha, label=label))
-    ax.autoscale_view()
-
-
-def _paths(
-    ax: Any, xy: Any, names: Sequence[str], wide: int | None = None, lw: float = 0.8
-) -> None:
-    """Each robot's path (``xy``: ticks x robots x 2), robot ``wide``'s thicker: a line each,
-    named, for up to ``MANY_ROBOTS``; for more, a faint bundle (and ``wide``'s named)."""
-    n = xy.shape[1]
-    if n <= MANY_ROBOTS:
-        for j, name in enumerate(names):
-            ax.plot(xy[:, j, 0], xy[:, j, 1], lw=2.0 if j == wide else lw, label=name)
-        return
-    step = max(1, xy.shape[0] // BUNDLE_POINTS)
-    lines = np.asarray(xy[::step, :, :2], dtype=float).transpose(1, 0, 2)
-    _bundle(ax, lines, f"paths of {n} robots")
-    if wide is not None:
-        ax.plot(xy[:, wide, 0], xy[:, wide, 1], lw=2.0, color="C2", label=names[wide])
-
-
-def _legend(ax: Any, n: int, ncol: int = 3, fontsize: int = 7) -> None:
-    """The legend of a figure of ``n`` robots' lines (one column where they are a bundle, whose
-    entry is drawn opaque: a faint line would not show in it)."""
-    legend = ax.legend(fontsize=fontsize, ncol=ncol if n <= MANY_ROBOTS else 1)
-    if n > MANY_ROBOTS:
-        for handle in legend.legend_handles:
-            if handle is not None:
-                handle.set_alpha(1.0)
-
-
-def _edges(ax: Any, segments: list[Any], color: str = "0.6", lw: float = 0.6) -> None:
-    """A snapshot's edges (pairs of points), as one collection (thousands of them stay quick)."""
-    from matplotlib.collections import LineCollection
-
-    if segments:
-        ax.add_collection(LineCollection(segments, colors=color, linewidths=lw))
-
-
-def _marker(n: int, size: float) -> float:
-    """A snapshot's marker size: ``size`` for a few robots, small dots for many."""
-    return size if n <= MANY_ROBOTS else 1.5
-
-
 def _snapshot_ticks(n: int, count: int = 5) -> list[int]:
     if n <= 1:
         return [0]
@@ -159,18 +72,18 @@ def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
 
     n = len(trace.robots)
     fig, ax = plt.subplots(figsize=(9, 6))
-    _paths(ax, h, trace.robots)
+    paths(ax, h, trace.robots)
     ax.plot(ref[:, 0], ref[:, 1], "k-", lw=1.6, label="reference r0")
     c = h.mean(axis=1)
     ax.plot(c[:, 0], c[:, 1], "b--", lw=1.2, label="centroid")
     for i in _snapshot_ticks(len(t)):
-        _edges(ax, [(h[i, idx[u]], h[i, idx[v]]) for u, v in edges])
-        ax.plot(h[i, :, 0], h[i, :, 1], "o", ms=_marker(n, 4), color="C3")
+        snapshot_edges(ax, [(h[i, idx[u]], h[i, idx[v]]) for u, v in edges])
+        ax.plot(h[i, :, 0], h[i, :, 1], "o", ms=marker_size(n, 4), color="C3")
         ax.plot(ref[i, 0], ref[i, 1], "k*", ms=8)
         _mark_time(ax, t[i], (ref[i, 0], ref[i, 1]))
     _plane(ax)
     ax.set_title(f"{label}trajectories, formation snapshots, reference and centroid (Fig. 3.4)")
-    _legend(ax, n, ncol=2)
+    legend(ax, n, ncol=2)
     written.append(_save(fig, out / "fig3_4_trajectories.png"))
 
     for axis, name, fig_no in ((0, "x", "3.5"), (1, "y", "3.6")):
@@ -187,14 +100,14 @@ def figures_consensus(trace: Trace, out: Path, label: str = "") -> list[Path]:
         written.append(_save(fig, out / f"fig{fig_no.replace('.', '_')}_{name}.png"))
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    _robots(a1, t, errs["turn_rate_each_radps"], trace.robots)
-    _robots(a2, t, errs["heading_each_rad"], trace.robots)
+    robot_lines(a1, t, errs["turn_rate_each_radps"], trace.robots)
+    robot_lines(a2, t, errs["heading_each_rad"], trace.robots)
     a1.set_ylabel("w_i - w0 [rad/s]")
     lim = np.nanpercentile(np.abs(errs["turn_rate_each_radps"]), 99) * 1.2 or 1.0
     a1.set_ylim(-lim, lim)
     a2.set_ylabel("theta_i - theta0 [rad]")
     a2.set_xlabel("t [s]")
-    _legend(a1, n)
+    legend(a1, n)
     a1.set_title(f"{label}turn-rate and heading errors (Fig. 3.7)")
     written.append(_save(fig, out / "fig3_7_headings.png"))
 
@@ -245,24 +158,24 @@ def _draw_tracking_errors(axes: Any, trace: Trace, label: str) -> None:
     fol = followers(trace)
     names = [trace.robots[j] for j in fol]
     for ax, name in zip(axes[:3], ("e_x", "e_y", "e_theta")):
-        _robots(ax, t, tel[name][:, fol], names)
-    _robots(axes[3], t, tel["e_norm"][:, fol], names, log_floor=1e-9)
+        robot_lines(ax, t, tel[name][:, fol], names)
+    robot_lines(axes[3], t, tel["e_norm"][:, fol], names, log_floor=1e-9)
     for ax, name in zip(axes, ("x_je [m]", "y_je [m]", "theta_je [rad]", "||p^d - p|| [m]")):
         ax.set_ylabel(name)
         ax.grid(True, lw=0.3)
     axes[0].set_title(f"{label}tracking errors")
-    _legend(axes[0], len(fol), ncol=4)
+    legend(axes[0], len(fol), ncol=4)
     axes[-1].set_xlabel("t [s]")
 
 
 def _draw_velocities(axes: Any, trace: Trace, label: str) -> None:
-    _robots(axes[0], trace.t, trace.command[:, :, 0], trace.robots)
-    _robots(axes[1], trace.t, trace.command[:, :, 1], trace.robots)
+    robot_lines(axes[0], trace.t, trace.command[:, :, 0], trace.robots)
+    robot_lines(axes[1], trace.t, trace.command[:, :, 1], trace.robots)
     axes[0].set_ylabel("v [m/s]")
     axes[1].set_ylabel("w [rad/s]")
     axes[1].set_xlabel("t [s]")
     axes[0].set_title(f"{label}commanded velocities")
-    _legend(axes[0], len(trace.robots))
+    legend(axes[0], len(trace.robots))
 
 
 def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Path]:
@@ -275,14 +188,14 @@ def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Pa
 
     n = len(trace.robots)
     fig, ax = plt.subplots(figsize=(9, 6))
-    _paths(ax, trace.state[:, :, :2], trace.robots, wide=lead, lw=0.9)
+    paths(ax, trace.state[:, :, :2], trace.robots, wide=lead, lw=0.9)
     for i in _snapshot_ticks(len(t), 6):
         pairs = [(trace.state[i, i_lead, :2], trace.state[i, j, :2]) for j, i_lead in links.items()]
-        _edges(ax, pairs, color="0.55", lw=0.7)
-        ax.plot(trace.state[i, :, 0], trace.state[i, :, 1], "o", ms=_marker(n, 3.5), color="C3")
+        snapshot_edges(ax, pairs, color="0.55", lw=0.7)
+        ax.plot(trace.state[i, :, 0], trace.state[i, :, 1], "o", ms=marker_size(n, 3.5), color="C3")
         _mark_time(ax, t[i], trace.state[i, lead, :2])
     _plane(ax)
-    _legend(ax, n, ncol=1, fontsize=8)
+    legend(ax, n, ncol=1, fontsize=8)
     ax.set_title(f"{label}trajectories and formation snapshots (Figs. 2.3, 2.7)")
     written.append(_save(fig, out / "fig2_3_7_trajectories.png"))
 
@@ -299,12 +212,12 @@ def figures_leader_follower(trace: Trace, out: Path, label: str = "") -> list[Pa
         wl = trace.state[:, lead, 4]
         a1.plot(t, wl, "k-", lw=1.6, label=f"w of leader {trace.robots[lead]}")
         w_d = trace.telemetry["w_d"][:, fol]
-        _robots(a1, t, w_d, [f"w^d {trace.robots[j]}" for j in fol])
-        _robots(a2, t, w_d - wl[:, None], [trace.robots[j] for j in fol])
+        robot_lines(a1, t, w_d, [f"w^d {trace.robots[j]}" for j in fol])
+        robot_lines(a2, t, w_d - wl[:, None], [trace.robots[j] for j in fol])
         a1.set_ylabel("rad/s")
         a2.set_ylabel("w^d_j - w_L [rad/s]")
         a2.set_xlabel("t [s]")
-        _legend(a1, len(fol))
+        legend(a1, len(fol))
         a1.set_title(f"{label}reference turn rates of the followers (Figs. 2.6, 2.9)")
         written.append(_save(fig, out / "fig2_6_9_reference_turn_rate.png"))
     return written
@@ -344,21 +257,21 @@ def figures_torque(trace: Trace, out: Path, label: str = "") -> list[Path]:
     written = []
     n = len(trace.robots)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    _robots(a1, t, tel["ut_w"], trace.robots)
-    _robots(a2, t, tel["ut_v"], trace.robots)
+    robot_lines(a1, t, tel["ut_w"], trace.robots)
+    robot_lines(a2, t, tel["ut_v"], trace.robots)
     a1.set_ylabel("u~_w [rad/s]")
     a2.set_ylabel("u~_v [m/s]")
     a2.set_xlabel("t [s]")
-    _legend(a1, n)
+    legend(a1, n)
     a1.set_title(f"{label}velocity tracking errors (Figs. 4.4-4.5, 5.5-5.6, 5.11-5.12)")
     written.append(_save(fig, out / "fig4_4_5_velocity_errors.png"))
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    _robots(axes[0], t, trace.command[:, :, 0], trace.robots)
-    _robots(axes[1], t, trace.command[:, :, 1], trace.robots)
+    robot_lines(axes[0], t, trace.command[:, :, 0], trace.robots)
+    robot_lines(axes[1], t, trace.command[:, :, 1], trace.robots)
     axes[0].set_ylabel("tau_R [N m]")
     axes[1].set_ylabel("tau_L [N m]")
     axes[1].set_xlabel("t [s]")
-    _legend(axes[0], n)
+    legend(axes[0], n)
     axes[0].set_title(f"{label}wheel torques")
     written.append(_save(fig, out / "torques.png"))
     names = [
@@ -380,7 +293,7 @@ def figures_torque(trace: Trace, out: Path, label: str = "") -> list[Path]:
             len(names), 1, figsize=(8, 1.8 * len(names) + 1), sharex=True, squeeze=False
         )
         for ax, name in zip(axes[:, 0], names):
-            _robots(ax, t, tel[name], trace.robots)
+            robot_lines(ax, t, tel[name], trace.robots)
             ax.set_ylabel(name)
         axes[-1, 0].set_xlabel("t [s]")
         axes[0, 0].set_title(f"{label}parameter estimates / NN weight norm")
@@ -391,12 +304,12 @@ def figures_torque(trace: Trace, out: Path, label: str = "") -> list[Path]:
 def figure_velocities(trace: Trace, out: Path, label: str = "") -> Path:
     plt = _plt()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    _robots(a1, trace.t, trace.state[:, :, 3], trace.robots)
-    _robots(a2, trace.t, trace.state[:, :, 4], trace.robots)
+    robot_lines(a1, trace.t, trace.state[:, :, 3], trace.robots)
+    robot_lines(a2, trace.t, trace.state[:, :, 4], trace.robots)
     a1.set_ylabel("v [m/s]")
     a2.set_ylabel("w [rad/s]")
     a2.set_xlabel("t [s]")
-    _legend(a1, len(trace.robots))
+    legend(a1, len(trace.robots))
     a1.set_title(f"{label}linear and angular velocities")
     return _save(fig, out / "velocities.png")
 

@@ -285,14 +285,14 @@ def test_a_large_formation_s_figures_draw_a_bundle_not_a_legend_of_each(tmp_path
     import numpy as np
 
     from formation.experiments.generate import ring_scenario
-    from formation.observe.figures import MANY_ROBOTS, _legend, _robots
+    from formation.observe.lines import MANY_ROBOTS, legend, robot_lines
 
     t = np.linspace(0.0, 1.0, 11)
     for n in (5, MANY_ROBOTS + 1):
         ys = np.outer(t, np.arange(n, dtype=float))
         fig, ax = plt.subplots()
-        _robots(ax, t, ys, [f"r{j + 1}" for j in range(n)])
-        _legend(ax, n)
+        robot_lines(ax, t, ys, [f"r{j + 1}" for j in range(n)])
+        legend(ax, n)
         names = [x.get_text() for x in ax.get_legend().get_texts()]
         if n == 5:
             assert names == ["r1", "r2", "r3", "r4", "r5"]

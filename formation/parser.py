@@ -325,10 +325,8 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         metavar="ID,ID,...",
         help="ring: the robots the reference pins, e.g. r1,r501 (default: every third)",
     )
-    p.add_argument("--mean-degree", type=float, default=6.0, help="geometric: mean degree (6)")
-    p.add_argument(
-        "--seed", type=int, default=0, help="geometric: where the robots are drawn (default: 0)"
-    )
+    p.add_argument("--mean-degree", type=float, default=None, help="geometric: mean degree (6)")
+    p.add_argument("--seed", type=int, default=None, help="geometric: where robots are drawn (0)")
     p.add_argument("--out", type=Path, default=None, help="a .json file to write (default: print)")
 
     p = sub.add_parser("report", help="write figures and summary of one or more runs")

@@ -81,10 +81,11 @@ def cmd_generate(args: argparse.Namespace) -> int:
             )
     if args.graph != "ring" and args.no_chords:
         problems.append("--no-chords is for rings")
-    if args.graph == "ring" and (args.mean_degree != 6.0 or args.seed != 0):
+    if args.graph == "ring" and (args.mean_degree is not None or args.seed is not None):
         problems.append("--mean-degree and --seed are for geometric graphs")
-    if args.mean_degree <= 0:
-        problems.append(f"--mean-degree must be > 0 (got {args.mean_degree:g})")
+    degree = 6.0 if args.mean_degree is None else args.mean_degree
+    if degree <= 0:
+        problems.append(f"--mean-degree must be > 0 (got {degree:g})")
     if args.out is not None and args.out.suffix != ".json":
         problems.append(f"--out {args.out}: write a .json file (the loader reads it as it is)")
     if problems:
@@ -93,7 +94,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         data = ring_scenario(n, duration_s=args.duration, chords=not args.no_chords, pinned=pinned)
     else:
         data = geometric_scenario(
-            n, mean_degree=args.mean_degree, seed=args.seed, duration_s=args.duration
+            n, mean_degree=degree, seed=args.seed or 0, duration_s=args.duration
         )
     scenario = scenario_from_dict(data)  # (what is written loads: checked here)
     text = json.dumps(data, indent=1) + "\n"

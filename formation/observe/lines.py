@@ -32,10 +32,8 @@ def robot_lines(
         for j, name in enumerate(names):
             ax.plot(t, ys[:, j], lw=lw, label=name)
         return
-    step = max(1, len(t) // BUNDLE_POINTS)
-    tt, yy = np.asarray(t, dtype=float)[::step], ys[::step]
-    lines = np.stack([np.broadcast_to(tt[:, None], yy.shape), yy], axis=-1).transpose(1, 0, 2)
-    bundle(ax, lines, f"each of {n} robots")
+    tt = np.broadcast_to(np.asarray(t, dtype=float)[:, None], ys.shape)
+    bundle(ax, np.stack([tt, ys], axis=-1).transpose(1, 0, 2), f"each of {n} robots")
     with warnings.catch_warnings():  # ("All-NaN slice": a tick where no robot has the value)
         warnings.simplefilter("ignore", RuntimeWarning)
         median, low, high = (f(ys, axis=1) for f in (np.nanmedian, np.nanmin, np.nanmax))
@@ -46,9 +44,10 @@ def robot_lines(
 
 def bundle(ax: Any, lines: Any, label: str) -> None:
     """Many lines (an array of shape lines x points x 2) as one faint collection, of at most
-    ``BUNDLE_LINES`` of them."""
+    ``BUNDLE_LINES`` of them and ``BUNDLE_POINTS`` points each."""
     from matplotlib.collections import LineCollection
 
+    lines = lines[:, :: max(1, lines.shape[1] // BUNDLE_POINTS)]
     if len(lines) > BUNDLE_LINES:
         lines = lines[np.linspace(0, len(lines) - 1, BUNDLE_LINES).round().astype(int)]
         label = f"{label} ({BUNDLE_LINES} of them drawn)"
@@ -66,17 +65,16 @@ def paths(ax: Any, xy: Any, names: Sequence[str], wide: int | None = None, lw: f
         for j, name in enumerate(names):
             ax.plot(xy[:, j, 0], xy[:, j, 1], lw=2.0 if j == wide else lw, label=name)
         return
-    step = max(1, xy.shape[0] // BUNDLE_POINTS)
-    lines = np.asarray(xy[::step, :, :2], dtype=float).transpose(1, 0, 2)
-    bundle(ax, lines, f"paths of {n} robots")
+    bundle(ax, np.asarray(xy[:, :, :2], dtype=float).transpose(1, 0, 2), f"paths of {n} robots")
     if wide is not None:
         ax.plot(xy[:, wide, 0], xy[:, wide, 1], lw=2.0, color="C2", label=names[wide])
 
 
 def legend(ax: Any, n: int, ncol: int = 3, fontsize: int = 7) -> None:
     """The legend of a figure of ``n`` robots' lines (one column where they are a bundle, whose
-    entry is drawn opaque: a faint line would not show in it)."""
-    legend = ax.legend(fontsize=fontsize, ncol=ncol if n <= MANY_ROBOTS else 1)
+    entry is drawn opaque: a faint line would not show in it, in the upper right corner)."""
+    few = n <= MANY_ROBOTS  # (many: a fixed corner; "best" would search all their points)
+    legend = ax.legend(fontsize=fontsize, ncol=ncol if few else 1, loc="best" if few else 1)
     if n > MANY_ROBOTS:
         for handle in legend.legend_handles:
             if handle is not None:

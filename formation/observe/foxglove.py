@@ -43,6 +43,7 @@ TELEMETRY_SCHEMA = {
         },
     },
 }
+STATE_KEYS = ("x", "y", "theta", "v", "w")  # a robot's state in /telemetry
 Message = tuple[str, Any, int]  # topic, message (foxglove.messages or a dict for JSON), ns
 
 
@@ -100,7 +101,15 @@ class Translator:
 
     def _begin(self, header: dict[str, Any]) -> None:
         self.header = header
-        self.layout = RunLayout.of(header)
+        self.layout = lay = RunLayout.of(header)
+        at = {rid: j for j, rid in enumerate(lay.robots)}
+        self._named = [(at[rid], rid) for rid in lay.named]
+        self._edges = [(a, b, at[a], at[b]) for a, b in lay.edges]
+        self._command_keys = [[f"command_{f}" for f in lay.command_fields[r]] for r in lay.robots]
+        m = self.m
+        self._colours = {
+            s: m.Color(r=c[0], g=c[1], b=c[2], a=c[3]) for s, c in LINK_COLOURS.items()
+        }
 
     def _ns(self, k: int) -> int:
         return int(round(k * self.layout.dt * 1e9))
@@ -143,14 +152,18 @@ class Translator:
             )
         out.append(("/scene", self._scene(k, float(rec["t"]), states, stamp), ns))
         robots: dict[str, dict[str, float]] = {}
-        lay = self.layout
-        for rid, s, u, tel in zip(lay.robots, states, rec.get("u") or [], rec.get("tel") or []):
-            row = {"x": s[0], "y": s[1], "theta": s[2], "v": s[3], "w": s[4]}
-            row.update({f"command_{f}": val for f, val in zip(lay.command_fields[rid], u)})
-            row.update({(f"tel_{key}" if key in row else key): val for key, val in tel.items()})
-            robots[rid] = {key: val for key, val in row.items() if math.isfinite(val)}
+        lay, finite = self.layout, math.isfinite
+        tels = rec.get("tel") or []
+        for rid, keys, s, u, tel in zip(
+            lay.robots, self._command_keys, states, rec.get("u") or [], tels
+        ):
+            row = dict(zip(STATE_KEYS, s))
+            row.update(zip(keys, u))
+            for key, val in tel.items():
+                row[f"tel_{key}" if key in row else key] = val
+            robots[rid] = {key: val for key, val in row.items() if finite(val)}
         poses = [[s[0], s[1], s[2]] for s in states]
-        error = formation_error(poses, ref, lay.offsets, rec.get("tel") or [])
+        error = formation_error(poses, ref, lay.offsets, tels)
         out.append(
             (
                 "/telemetry",
@@ -161,30 +174,33 @@ class Translator:
         return out
 
     def _scene(self, k: int, t: float, states: list[Any], stamp: Any) -> Any:
-        m = self.m
-        where = {rid: (s[0], s[1]) for rid, s in zip(self.layout.robots, states)}
-        points, colours = [], []
-        for a, b in self.layout.edges:
-            c = LINK_COLOURS[self.layout.links.status(a, b, k, t)]
-            for rid in (a, b):
-                points.append(m.Point3(x=where[rid][0], y=where[rid][1], z=0.0))
-                colours.append(m.Color(r=c[0], g=c[1], b=c[2], a=c[3]))
+        """The links, coloured by what the network did to them at tick k, and the names of
+        ``RunLayout.named`` (a thousand names would hide the formation)."""
+        m, status, colours = self.m, self.layout.links.status, self._colours
+        where = [m.Point3(x=s[0], y=s[1], z=0.0) for s in states]
+        points: list[Any] = []
+        colors: list[Any] = []
+        for a, b, i, j in self._edges:
+            c = colours[status(a, b, k, t)]
+            points += (where[i], where[j])
+            colors += (c, c)
         lines = m.LinePrimitive(
             type=m.LinePrimitiveLineType.LineList,
             thickness=0.04,
             points=points,
-            colors=colours,
+            colors=colors,
         )
+        black = m.Color(r=0.1, g=0.1, b=0.1, a=1.0)
         texts = [
             m.TextPrimitive(
-                pose=self._pose(x, y + 0.3, 0.0),
+                pose=self._pose(states[j][0], states[j][1] + 0.3, 0.0),
                 billboard=True,
                 font_size=14.0,
                 scale_invariant=True,
-                color=m.Color(r=0.1, g=0.1, b=0.1, a=1.0),
+                color=black,
                 text=rid,
             )
-            for rid, (x, y) in where.items()
+            for j, rid in self._named
         ]
         entity = m.SceneEntity(
             timestamp=stamp, frame_id="world", id="formation", lines=[lines], texts=texts

@@ -25,6 +25,9 @@ LINK_COLOURS: Final = {
     LINK_CUT: (0.45, 0.0, 0.0, 1.0),
 }
 DEFAULT_COMMAND_FIELDS: Final = ("u1", "u2")
+# past this many robots every view draws a formation small: the figures one bundle and its
+# median, the page and Foxglove small glyphs with only the pinned robots named
+MANY_ROBOTS: Final = 20
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,7 @@ class RunLayout:
     dt: float
     command_fields: dict[str, list[str]]
     links: Links
+    named: list[str]  # the robots a view names (every one, or past MANY_ROBOTS the pinned)
 
     @classmethod
     def of(cls, header: Mapping[str, Any]) -> RunLayout:
@@ -46,6 +50,8 @@ class RunLayout:
         scenario = scenario_from_dict(header.get("scenario", {}), "the trace's header")
         robots = [str(r) for r in header.get("robots", scenario.ids)]
         fields = header.get("command_fields", {})
+        pinned = set(scenario.graph.pinned)
+        many = len(robots) > MANY_ROBOTS
         return cls(
             scenario=scenario,
             robots=robots,
@@ -55,6 +61,7 @@ class RunLayout:
             dt=scenario.time.dt_s,
             command_fields={r: list(fields.get(r, DEFAULT_COMMAND_FIELDS)) for r in robots},
             links=Links(scenario, robots),
+            named=[r for r in robots if not many or r in pinned],
         )
 
 

@@ -293,6 +293,41 @@ def test_the_mcap_export_holds_the_trace_in_foxglove_messages(tmp_path: Path) ->
     assert texts[-1] == "run ok at tick 200"
 
 
+def test_a_large_formation_in_foxglove_names_its_pinned_robots_only(tmp_path: Path) -> None:
+    """As on the page: past 20 robots the scene names only the pinned ones (a ring of 60's
+    names would cover it); every link is still drawn between its robots' poses, and every robot
+    is in /telemetry. A ring of 6 names every robot."""
+    pytest.importorskip("mcap_protobuf", reason="mcap-protobuf-support (the test extra)")
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from formation.experiments.generate import ring_scenario
+    from formation.observe.foxglove import export_mcap
+    from scenarios import scenario_from_dict
+
+    for n, named in ((6, None), (60, ["r1", "r31"])):
+        s = scenario_from_dict(ring_scenario(n, duration_s=0.05, pinned=[0, n // 2]))
+        r = run_inprocess(s, tmp_path / f"ring{n}")
+        trace = Trace.load(r.run_dir)
+        out = tmp_path / f"ring{n}.mcap"
+        export_mcap(r.run_dir, out)
+        scenes = []
+        with open(out, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _, _, _, scene in reader.iter_decoded_messages(topics=["/scene"]):
+                scenes.append(scene.entities[0])
+        assert len(scenes) == len(trace.t)
+        at = {rid: j for j, rid in enumerate(trace.robots)}
+        for i, scene in enumerate(scenes):
+            assert [t.text for t in scene.texts] == (named or trace.robots)
+            for t in scene.texts:
+                x, y = trace.state[i, at[t.text], :2]
+                assert (t.pose.position.x, t.pose.position.y) == (x, y + 0.3)
+            points = [(p.x, p.y) for p in scene.lines[0].points]
+            ends = [e for edge in s.graph.edges for e in edge]
+            assert points == [tuple(trace.state[i, at[e], :2]) for e in ends]
+
+
 def test_foxglove_clients_receive_a_running_simulation(tmp_path: Path) -> None:
     pytest.importorskip("foxglove", reason="foxglove-sdk (the test extra)")
     websockets = pytest.importorskip("websockets.sync.client", reason="websockets (the test extra)")

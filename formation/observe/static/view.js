@@ -10,7 +10,6 @@ const LINK_STYLE = [  // ok, delayed, losing messages, cut (formation/view.py's 
   { color: "#d62728", dash: [1, 9], width: 1 },
 ];
 const TRAIL_TICKS = 400;
-const MANY_ROBOTS = 20;  // past this many, robots are drawn small and unnamed (as in the figures)
 
 const $ = (id) => document.getElementById(id);
 const world = $("world"), errorCanvas = $("error");
@@ -88,7 +87,7 @@ function drawWorld(i) {
   ctx.clearRect(0, 0, world.width, world.height);
   const cam = camera(row, meta), idx = new Map(meta.robots.map((r, j) => [r, j]));
   // a large formation: small glyphs and points, thin trails, names of the pinned robots only
-  const many = meta.robots.length > MANY_ROBOTS;
+  const many = meta.many, named = new Set(meta.named);  // (layout.py's MANY_ROBOTS)
   // trails
   const from = Math.max(0, i - TRAIL_TICKS);
   meta.robots.forEach((_, j) => {
@@ -131,11 +130,11 @@ function drawWorld(i) {
     ctx.lineTo(-0.7 * size, -0.6 * size); ctx.closePath();
     ctx.fillStyle = colorOf(j); ctx.fill(); ctx.restore();
     const pinned = meta.pinned.includes(id);
-    if (!many || pinned) {
+    if (named.has(id)) {
       ctx.fillStyle = "#222"; ctx.font = "13px system-ui, sans-serif";
       ctx.fillText(id + (pinned ? " (pinned)" : ""), X + size + 3, Y - size);
     }
-    drawn.push({ id, x, y, theta: th, px: X, py: Y, color: colorOf(j), named: !many || pinned });
+    drawn.push({ id, x, y, theta: th, px: X, py: Y, color: colorOf(j), named: named.has(id) });
   });
   drawn.forEach((r) => {  // each robot's exact point, on top of every triangle and label
     ctx.beginPath(); ctx.arc(r.px, r.py, many ? 2 : 3, 0, 2 * Math.PI);

@@ -148,7 +148,7 @@ class Topics:
                 slots.color = self._colour(0.2, 0.4, 0.8, 0.5)
                 slots.points = [self._point(0.0, 0.0) for _ in lay.offsets]
                 markers.append(slots)
-        for i, rid in enumerate(lay.robots):
+        for i, rid in enumerate(lay.named):  # (past MANY_ROBOTS, the pinned ones)
             text = self._marker("names", i, M.TEXT_VIEW_FACING)
             text.scale.z = 0.25
             text.color = self._colour(0.1, 0.1, 0.1, 1.0)
@@ -168,7 +168,8 @@ class Topics:
         nsec: int,
     ) -> Any:
         """The links (coloured as the network treated them at tick k, as the viewer does), the
-        pattern's slots about the reference, the reference, and each robot's name."""
+        pattern's slots about the reference, the reference, and the robots' names (every one,
+        or past MANY_ROBOTS the pinned ones': a thousand names would hide the formation)."""
         array = self._messages.get("markers")
         if array is None:
             array = self._messages["markers"] = self._marker_array()
@@ -195,7 +196,7 @@ class Topics:
                 if ref is not None:
                     for p, o in zip(slots.points, lay.offsets):
                         p.x, p.y = float(ref[0] + o[0]), float(ref[1] + o[1])
-        for text, rid in zip(rest, lay.robots):
+        for text, rid in zip(rest, lay.named):
             x, y = where[rid]
             text.pose.position.x, text.pose.position.y = float(x), float(y + 0.3)
             text.pose.position.z = 0.1

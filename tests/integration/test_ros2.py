@@ -127,3 +127,29 @@ def test_without_rclpy_the_error_says_how_to_get_it(tmp_path: Path) -> None:
     assert r.returncode != 0
     assert "pip install 'formation-cosim[ros2]'" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_a_large_formations_markers_name_its_pinned_robots_only(tmp_path: Path) -> None:
+    """As on the page and in Foxglove: past 20 robots the markers name only the pinned ones, at
+    their robots' poses; every link is there. A ring of 6 names every robot."""
+    from formation import run_inprocess
+    from formation.experiments.generate import ring_scenario
+    from formation.observe.layout import layout_of
+    from formation.ros2.topics import Topics
+    from scenarios import scenario_from_dict
+
+    for n, named in ((6, None), (60, ["r1", "r31"])):
+        s = scenario_from_dict(ring_scenario(n, duration_s=0.05, pinned=[0, n // 2]))
+        trace = Trace.load(run_inprocess(s, tmp_path / f"ring{n}").run_dir)
+        topics = Topics(layout_of(trace))
+        k = len(trace.t) - 1
+        states = trace.state[k].tolist()
+        array = topics.markers(k, float(trace.t[k]), states, trace.reference[k].tolist(), 0, 0)
+        names = [mk for mk in array.markers if mk.ns == "names"]
+        assert [mk.text for mk in names] == (named or trace.robots)
+        at = {rid: j for j, rid in enumerate(trace.robots)}
+        for mk in names:
+            x, y = states[at[mk.text]][:2]
+            assert (mk.pose.position.x, mk.pose.position.y) == (x, y + 0.3)
+        links = [mk for mk in array.markers if mk.ns == "links"]
+        assert len(links[0].points) == 2 * len(s.graph.edges)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -84,8 +85,10 @@ def cmd_generate(args: argparse.Namespace) -> int:
     if args.graph == "ring" and (args.mean_degree is not None or args.seed is not None):
         problems.append("--mean-degree and --seed are for geometric graphs")
     degree = 6.0 if args.mean_degree is None else args.mean_degree
-    if degree <= 0:
-        problems.append(f"--mean-degree must be > 0 (got {degree:g})")
+    if not 0 < degree < math.inf:
+        problems.append(f"--mean-degree must be a number > 0 (got {degree:g})")
+    if args.seed is not None and args.seed < 0:
+        problems.append(f"--seed must be >= 0 (got {args.seed})")
     if args.out is not None and args.out.suffix != ".json":
         problems.append(f"--out {args.out}: write a .json file (the loader reads it as it is)")
     if problems:

@@ -50,6 +50,12 @@ def test_bad_flags_are_all_named_and_nothing_is_written(
     ):
         assert said in err
     assert not out.exists()
+    args = ["generate", "geometric", "50", "--mean-degree", "nan", "--seed", "-1"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "2 problems" in err
+    assert "--mean-degree must be a number > 0 (got nan)" in err
+    assert "--seed must be >= 0 (got -1)" in err
 
 
 def test_a_large_formation_s_robots_are_named_in_a_line() -> None:

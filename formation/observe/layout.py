@@ -51,7 +51,6 @@ class RunLayout:
         robots = [str(r) for r in header.get("robots", scenario.ids)]
         fields = header.get("command_fields", {})
         pinned = set(scenario.graph.pinned)
-        many = len(robots) > MANY_ROBOTS
         return cls(
             scenario=scenario,
             robots=robots,
@@ -61,8 +60,13 @@ class RunLayout:
             dt=scenario.time.dt_s,
             command_fields={r: list(fields.get(r, DEFAULT_COMMAND_FIELDS)) for r in robots},
             links=Links(scenario, robots),
-            named=[r for r in robots if not many or r in pinned],
+            named=[r for r in robots if len(robots) <= MANY_ROBOTS or r in pinned],
         )
+
+    @property
+    def many(self) -> bool:
+        """Whether views draw it as a large formation (past ``MANY_ROBOTS``)."""
+        return len(self.robots) > MANY_ROBOTS
 
 
 def layout_of(trace: Any) -> RunLayout:

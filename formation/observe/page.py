@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, urlparse
 
-from formation.observe.layout import MANY_ROBOTS, RunLayout, formation_error
+from formation.observe.layout import RunLayout, formation_error
 from plant.trace import TRACE_FILE, TraceTail
 from primitives.errors import ScenarioError, TraceError
 
@@ -118,7 +118,7 @@ class RunView:
                 "edges": self.layout.edges,
                 "pinned": self.layout.pinned,
                 "named": self.layout.named,
-                "many": len(self.layout.robots) > MANY_ROBOTS,
+                "many": self.layout.many,
                 "offsets": self.layout.offsets,
                 "dt": self.layout.dt,
                 "ticks": self.header.get("ticks"),

@@ -284,6 +284,12 @@ def _add_analysis(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "check", help="validate a scenario; print it resolved with the graph spectra"
     )
     _add_scenario(p)
+    p.add_argument(
+        "--resolved",
+        action="store_true",
+        help="print the resolved scenario and every eigenvalue past 20 robots too (by default a "
+        "large formation's check prints its spectra's ends and the verdict)",
+    )
 
     p = sub.add_parser("fmu", help="look into an FMU: `formation fmu inspect FILE.fmu`")
     fmu = p.add_subparsers(dest="fmu_command", required=True, metavar="inspect")

@@ -18,8 +18,11 @@ if TYPE_CHECKING:
     from bus.config import BusConfig
     from scenarios.schema import Scenario
 
+BRIEF_EIGENVALUES = 6  # a large formation's check prints the smallest this many and the largest
+
 
 def cmd_check(args: argparse.Namespace) -> int:
+    from formation.observe.layout import MANY_ROBOTS
     from scenarios import graph as graphs
     from scenarios import load_scenario
 
@@ -38,7 +41,15 @@ def cmd_check(args: argparse.Namespace) -> int:
     problems = check_scenario_laws(scenario)  # deterministic, explicit state, finite outputs
     if problems:
         raise ScenarioError(problems, scenario.source)
-    print(json.dumps(scenario.to_dict(), indent=2))
+    # a large formation's resolved scenario and spectra run to tens of thousands of lines
+    brief = len(scenario.robots) > MANY_ROBOTS and not args.resolved
+    if brief:
+        print(
+            f"{scenario.source}: {len(scenario.robots)} robots, {len(scenario.graph.edges)} "
+            f"links, {len(scenario.graph.pinned)} pinned (`--resolved` prints it resolved)"
+        )
+    else:
+        print(json.dumps(scenario.to_dict(), indent=2))
     for n in scenario.notes:
         print(f"note: {n}")
     if fmus is not None:
@@ -47,9 +58,18 @@ def cmd_check(args: argparse.Namespace) -> int:
     some = len(scenario.ids) > graphs.DENSE_MAX  # (then the two smallest and the largest)
     label = "extreme eigenvalues" if some else "eigenvalues"
     top = max((*sp.laplacian, *sp.h), default=1.0)
-    print(f"{label} of L:     " + " ".join(graphs.shown(x, top) for x in sp.laplacian))
+
+    def listed(values: tuple[float, ...]) -> str:
+        shown = [graphs.shown(x, top) for x in values]
+        if brief and len(shown) > BRIEF_EIGENVALUES + 1:
+            return (
+                " ".join([*shown[:BRIEF_EIGENVALUES], "...", shown[-1]]) + f" ({len(shown)} in all)"
+            )
+        return " ".join(shown)
+
+    print(f"{label} of L:     " + listed(sp.laplacian))
     if scenario.graph.pinned:
-        print(f"{label} of L + B: " + " ".join(graphs.shown(x, top) for x in sp.h))
+        print(f"{label} of L + B: " + listed(sp.h))
         print(f"lambda_min(L + B) = {graphs.shown(sp.lambda_min_h, top)}")
     print(
         f"{scenario.source}: OK ({len(scenario.robots)} robots, {scenario.time.ticks} ticks of "

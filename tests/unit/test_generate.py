@@ -13,6 +13,7 @@ from formation.experiments.generate import ring_scenario
 from primitives.errors import ScenarioError
 from scenarios import load_scenario, scenario_from_dict
 from scenarios.checker import robot_names
+from scenarios.graph import shown, spectra
 
 
 def test_a_ring_of_a_thousand_is_written_as_the_generator_makes_it(tmp_path: Path) -> None:
@@ -70,3 +71,29 @@ def test_a_large_formation_s_robots_are_named_in_a_line() -> None:
         err.value
     )
     assert len(str(err.value)) < 300
+
+
+def test_a_large_formation_is_checked_in_a_few_lines(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Past 20 robots `check` prints the formation's size, the ends of its spectra and the
+    verdict (a ring of 1,000 printed 31,000 lines); --resolved prints all of it."""
+    out = tmp_path / "ring.json"
+    assert main(["generate", "ring", "60", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["check", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"{out}: 60 robots, 120 links, 20 pinned (`--resolved` prints it resolved)"
+    s = load_scenario(out)
+    sp = spectra(s.ids, s.graph.edges, s.graph.pinned)
+    top = max(sp.h)
+    for line, label, values in ((lines[1], "L:    ", sp.laplacian), (lines[2], "L + B:", sp.h)):
+        ends = [shown(x, top) for x in (*values[:6], values[-1])]
+        assert (
+            line == f"eigenvalues of {label} " + " ".join(ends[:6]) + f" ... {ends[6]} (60 in all)"
+        )
+    assert lines[-1] == f"{out}: OK (60 robots, 500 ticks of 0.01 s)"
+    assert len(lines) == 5
+    assert main(["check", str(out), "--resolved"]) == 0
+    full = capsys.readouterr().out
+    assert '"id": "r60"' in full and len(full.splitlines()[-4].split()) == 3 + 60

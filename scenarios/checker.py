@@ -12,6 +12,9 @@ from collections.abc import Sequence
 from typing import Any
 
 NAMED = 8  # robots a message names of a longer list; the rest are counted
+# past this many robots, what shows a formation shows a large one: the figures a bundle of lines,
+# the page, Foxglove and ROS 2 the pinned robots' names only, `formation check` its spectra's ends
+MANY_ROBOTS = 20
 
 
 def robot_names(ids: Sequence[str]) -> str:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Final
 
 from scenarios import Scenario, scenario_from_dict
+from scenarios.checker import MANY_ROBOTS
 
 LINK_OK: Final = 0  # what a link's line shows
 LINK_DELAYED: Final = 1
@@ -25,9 +26,6 @@ LINK_COLOURS: Final = {
     LINK_CUT: (0.45, 0.0, 0.0, 1.0),
 }
 DEFAULT_COMMAND_FIELDS: Final = ("u1", "u2")
-# past this many robots every view draws a formation small: the figures one bundle and its
-# median, the page and Foxglove small glyphs with only the pinned robots named
-MANY_ROBOTS: Final = 20
 
 
 @dataclass(frozen=True)

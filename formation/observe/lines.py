@@ -12,7 +12,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from formation.observe.layout import MANY_ROBOTS
+from scenarios.checker import MANY_ROBOTS
 
 BUNDLE_POINTS: Final = 2000  # a bundle's lines, drawn at most this many points each
 BUNDLE_LINES: Final = 1000  # and at most this many of them (evenly chosen: it looks the same)

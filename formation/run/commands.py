@@ -22,9 +22,9 @@ BRIEF_EIGENVALUES = 6  # a large formation's check prints the smallest this many
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from formation.observe.layout import MANY_ROBOTS
     from scenarios import graph as graphs
     from scenarios import load_scenario
+    from scenarios.checker import MANY_ROBOTS
 
     scenario = load_scenario(args.scenario, args.overrides)
     fmus: Any = None

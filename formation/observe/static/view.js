@@ -87,7 +87,7 @@ function drawWorld(i) {
   ctx.clearRect(0, 0, world.width, world.height);
   const cam = camera(row, meta), idx = new Map(meta.robots.map((r, j) => [r, j]));
   // a large formation: small glyphs and points, thin trails, names of the pinned robots only
-  const many = meta.many, named = new Set(meta.named);  // (layout.py's MANY_ROBOTS)
+  const many = meta.many, named = new Set(meta.named);  // (scenarios/checker.py's MANY_ROBOTS)
   // trails
   const from = Math.max(0, i - TRAIL_TICKS);
   meta.robots.forEach((_, j) => {

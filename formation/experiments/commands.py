@@ -44,10 +44,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             args.cluster if args.cluster is not None else args.workers,
         )
     except SweepInterrupted as exc:
-        say(
-            f"\nformation sweep: {exc} (kept in {exc.out}: the same command runs the rest)",
-            err=True,
-        )
+        rest = "runs the rest" if exc.done < exc.total else "writes its tables and figures"
+        say(f"\nformation sweep: {exc} (kept in {exc.out}: the same command {rest})", err=True)
         return 130
     print((out / "summary.md").read_text())
     failed = sum(r["status"] != "ok" for r in res["rows"])

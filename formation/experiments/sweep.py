@@ -150,14 +150,14 @@ def run_sweep(
 
     try:
         _execute(jobs, todo, out, finished, where)
-    except KeyboardInterrupt:
+        if progress:
+            sys.stderr.write("\n")
+        rows = _rows(pts, jobs, results, out)
+        summary = summarize_points(rows, [k for k, _ in grid])
+        write_tables(out, rows, summary, [k for k, _ in grid])
+        plot_sweep(out, summary, grid)
+    except KeyboardInterrupt:  # (its runs, or its tables and figures once they are all done)
         raise SweepInterrupted(done, len(jobs), out) from None
-    if progress:
-        sys.stderr.write("\n")
-    rows = _rows(pts, jobs, results, out)
-    summary = summarize_points(rows, [k for k, _ in grid])
-    write_tables(out, rows, summary, [k for k, _ in grid])
-    plot_sweep(out, summary, grid)
     return {"rows": rows, "summary": summary}
 
 

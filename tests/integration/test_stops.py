@@ -245,7 +245,7 @@ def test_ctrl_c_stops_a_sweep_and_keeps_its_runs(tmp_path: Path, layout: str) ->
     out = tmp_path / "sweep"
     proc = subprocess.Popen(
         [sys.executable, "-m", "formation", "sweep", "ch3_consensus", "--layout", layout]
-        + ["--grid", "network.delay=0,1,2", "--seeds", "2", "--set", "time.duration_s=30"]
+        + ["--grid", "network.delay=0,1,2", "--seeds", "2", "--set", "time.duration_s=300"]
         + ["--out", str(out)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -259,5 +259,26 @@ def test_ctrl_c_stops_a_sweep_and_keeps_its_runs(tmp_path: Path, layout: str) ->
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert time.monotonic() - t0 < 15
-    assert re.search(r"formation sweep: interrupted after \d+ of 6 runs \(kept in ", err), err
+    said = re.search(r"formation sweep: interrupted after (\d+) of 6 runs \(kept in ", err)
+    assert said and int(said[1]) < 6, err  # (runs of 300 s take longer than a second here)
     _ends_quietly(err)
+
+
+def test_ctrl_c_after_a_sweeps_runs_says_they_are_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A Ctrl-C once every run was done, while the sweep drew its figures, said only
+    "interrupted": it says that the runs are kept and that the same command draws the rest."""
+    from formation.cli import run as main
+    from formation.experiments import sweep
+
+    def ctrl_c(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "plot_sweep", ctrl_c)
+    out = tmp_path / "sweep"
+    args = ["sweep", "ch3_consensus", "--grid", "network.delay=0,1", "--workers", "1"]
+    assert main([*args, "--set", "time.duration_s=0.5", "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert f"interrupted after 2 of 2 runs (kept in {out}: the same command writes its " in err
+    assert len(list(out.glob("runs/*/trace.msgpack"))) == 2

@@ -60,12 +60,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     top = max((*sp.laplacian, *sp.h), default=1.0)
 
     def listed(values: tuple[float, ...]) -> str:
-        shown = [graphs.shown(x, top) for x in values]
-        if brief and len(shown) > BRIEF_EIGENVALUES + 1:
+        texts = [graphs.shown(x, top) for x in values]
+        if brief and len(texts) > BRIEF_EIGENVALUES + 1:
             return (
-                " ".join([*shown[:BRIEF_EIGENVALUES], "...", shown[-1]]) + f" ({len(shown)} in all)"
+                " ".join([*texts[:BRIEF_EIGENVALUES], "...", texts[-1]]) + f" ({len(texts)} in all)"
             )
-        return " ".join(shown)
+        return " ".join(texts)
 
     print(f"{label} of L:     " + listed(sp.laplacian))
     if scenario.graph.pinned:

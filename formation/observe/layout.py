@@ -40,7 +40,6 @@ class RunLayout:
     dt: float
     command_fields: dict[str, list[str]]
     links: Links
-    named: list[str]  # the robots a view names (every one, or past MANY_ROBOTS the pinned)
 
     @classmethod
     def of(cls, header: Mapping[str, Any]) -> RunLayout:
@@ -48,7 +47,6 @@ class RunLayout:
         scenario = scenario_from_dict(header.get("scenario", {}), "the trace's header")
         robots = [str(r) for r in header.get("robots", scenario.ids)]
         fields = header.get("command_fields", {})
-        pinned = set(scenario.graph.pinned)
         return cls(
             scenario=scenario,
             robots=robots,
@@ -58,13 +56,18 @@ class RunLayout:
             dt=scenario.time.dt_s,
             command_fields={r: list(fields.get(r, DEFAULT_COMMAND_FIELDS)) for r in robots},
             links=Links(scenario, robots),
-            named=[r for r in robots if len(robots) <= MANY_ROBOTS or r in pinned],
         )
 
     @property
     def many(self) -> bool:
         """Whether views draw it as a large formation (past ``MANY_ROBOTS``)."""
         return len(self.robots) > MANY_ROBOTS
+
+    @property
+    def named(self) -> list[str]:
+        """The robots a view names: every one, or of a large formation the pinned ones."""
+        pinned = set(self.pinned)
+        return [r for r in self.robots if not self.many or r in pinned]
 
 
 def layout_of(trace: Any) -> RunLayout:

@@ -132,7 +132,7 @@ class AgentNode(NodeBase):
         if lost is not None:
             return lost
         if not self._started:
-            return self._start_deadline
+            return self.start_deadline(self._start_deadline)
         if self._waiting_since is not None:
             return self._waiting_since + self._report_after_s
         return None
@@ -149,11 +149,10 @@ class AgentNode(NodeBase):
                 self._waiting_since = None  # (once a tick)
                 self.send_report({"waiting": {"tick": self.k, "for": self.inputs.missing(self.k)}})
             return
-        if now_s < self._start_deadline:
-            return
-        if self._ready_sent and ("plant", "plant") in self.alive:
-            return  # the plant's barrier decides (a restarted controller may wait long)
-        what = "the plant did not start" if ("plant", "plant") in self.alive else "no plant seen"
+        due = self.start_deadline(self._start_deadline)
+        if due is None or now_s < due:
+            return  # (a restarted controller, too, waits as long as the plant does)
+        what = "no plant seen"
         missing = [j for j in self.neighbours if ("agent", j) not in self.alive]
         if missing:
             what += f"; neighbours not seen: {', '.join(missing)}"

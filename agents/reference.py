@@ -138,7 +138,7 @@ class ReferenceNode(NodeBase):
         lost = self.plant_loss_due()
         if lost is not None:
             return lost
-        return None if self._started else self._start_deadline
+        return None if self._started else self.start_deadline(self._start_deadline)
 
     def on_deadline(self, now_s: float) -> None:
         lost = self.plant_loss_due()
@@ -146,14 +146,9 @@ class ReferenceNode(NodeBase):
             if now_s >= lost:
                 self.name_plant_loss("")
             return
-        if not self._started and now_s >= self._start_deadline:
-            missing = _missing_text(self)
+        due = None if self._started else self.start_deadline(self._start_deadline)
+        if due is not None and now_s >= due:
             self.fail(
-                f"the run did not start within {self.scenario.run.start_timeout_s:g} s ({missing})"
+                f"the run did not start within {self.scenario.run.start_timeout_s:g} s "
+                "(no plant seen)"
             )
-
-
-def _missing_text(node: NodeBase) -> str:
-    if ("plant", "plant") not in node.alive:
-        return "no plant seen"
-    return "the plant is waiting for other participants"

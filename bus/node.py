@@ -326,6 +326,14 @@ class NodeBase:
         self.error = reason
         self.finished = True
 
+    # --- the start ---------------------------------------------------------------------
+    def start_deadline(self, deadline: float) -> float | None:
+        """When this process gives up waiting for the run to start: at ``deadline`` while it
+        sees no plant; once it sees the plant, not at all: the plant's start barrier decides
+        (it names everyone missing, and its abort ends this process). A machine that starts
+        hundreds of processes takes longer than one start timeout to start the last."""
+        return None if ("plant", "plant") in self.alive else deadline
+
     # --- the plant gone ----------------------------------------------------------------
     def lose_plant(self) -> None:
         """The plant's token went: say so after ``GONE_GRACE_S``, when what went with it shows

@@ -181,7 +181,8 @@ def _add_roles(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                 "--start-timeout",
                 type=float,
                 default=None,
-                help="seconds to wait for every participant",
+                help="seconds to wait for the next participant at the start (the plant), or "
+                "for the plant (the others)",
             )
             p.add_argument(
                 "--echo-fd",

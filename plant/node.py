@@ -115,6 +115,11 @@ class PlantNode(PlantSession):
             self.phase = "running"
             self.times.start_s = self._clock()
             self._begin_tick(0)
+        elif self.phase == "waiting" and present:
+            # the start goes on while participants keep coming: the timeout counts from the
+            # last one that appeared or became ready (a machine starting hundreds of
+            # interpreters takes longer than one timeout to start them all)
+            self._set_deadline(self._clock() + self.scenario.run.start_timeout_s)
         elif present and self.phase == "rejoining":
             self._try_rejoin()
         elif not present and kind == "alive" and self.phase in ("running", "rejoining"):
@@ -286,9 +291,11 @@ class PlantNode(PlantSession):
         if self._deadline is None or now_s < self._deadline:
             return
         if self.phase == "waiting":
+            waited = now_s - self.times.created_s
             self.abort(
-                f"start timeout after {self.scenario.run.start_timeout_s:g} s: "
-                + absent(self.expected, self.alive, self.ready)
+                f"start timeout after {self.scenario.run.start_timeout_s:g} s in which no one "
+                f"appeared or became ready ({waited:.0f} s since the plant started): "
+                + absent(self.ids, self.alive, self.ready, self.has_reference)
             )
         elif self.phase == "rejoining" and self.rejoin is not None:
             missing = "; ".join(self.rejoin.missing(self.faults, self.ready, self.sees))

@@ -4,8 +4,10 @@ came or went away."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any, NamedTuple
+
+from scenarios.checker import NAMED, robot_names
 
 
 class Waiting(NamedTuple):
@@ -64,21 +66,32 @@ def all_final(
 
 
 def absent(
-    expected: Collection[tuple[str, str]],
+    ids: Sequence[str],
     alive: Collection[tuple[str, str]],
     ready: Collection[tuple[str, str]],
+    has_reference: bool,
 ) -> str:
-    """Who the start barrier waits for."""
+    """Who the start barrier waits for: the robots in the scenario's order (of many, the first
+    and how many), then the reference."""
 
-    never = sorted(x for x in expected if x not in alive)
-    waiting = sorted(x for x in expected if x in alive and x not in ready)
+    def named(pick: Callable[[tuple[str, str]], bool]) -> str:
+        robots = [r for r in ids if pick(("agent", r))]
+        text = []
+        if robots:
+            text.append(
+                ", ".join(f"robot {r}" for r in robots)
+                if len(robots) <= NAMED + 1
+                else f"robots {robot_names(robots)}"
+            )
+        if has_reference and pick(("reference", "reference")):
+            text.append("reference")
+        return ", ".join(text)
+
     parts = []
-    if never:
-        parts.append("never appeared: " + ", ".join(who(r, i) for r, i in never))
-    if waiting:
-        parts.append(
-            "present but waiting for their peers: " + ", ".join(who(r, i) for r, i in waiting)
-        )
+    if never := named(lambda x: x not in alive):
+        parts.append("never appeared: " + never)
+    if waiting := named(lambda x: x in alive and x not in ready):
+        parts.append("present but waiting for their peers: " + waiting)
     return "; ".join(parts)
 
 

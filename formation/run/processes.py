@@ -30,6 +30,7 @@ from formation.run.manifest import RunResult, new_run_id, try_write_manifest
 from formation.run.process import EXIT_OUTPUT, PYTHON
 from formation.run.signals import LAUNCHER_ENV, StopFlag
 from formation.run.wiring import bus_plan, router_plan
+from scenarios.checker import NAMED, robot_names
 from scenarios.controllers import law_directory
 from scenarios.schema import Scenario
 
@@ -324,6 +325,22 @@ def _stderr_fd() -> int | None:
         return None
 
 
+def exit_codes(failed: dict[str, int]) -> str:
+    """``plant 1; agent-r3 -9``: each process and its exit code, in launch order; of many agents
+    with one code, one entry that names the first and counts them (the manifest keeps each)."""
+    entries = [f"{n} {c}" for n, c in failed.items() if not n.startswith("agent-")]
+    agents: dict[int, list[str]] = {}
+    for n, c in failed.items():
+        if n.startswith("agent-"):
+            agents.setdefault(c, []).append(n.removeprefix("agent-"))
+    for c, ids in agents.items():
+        if len(ids) <= NAMED + 1:
+            entries += [f"agent-{r} {c}" for r in ids]
+        else:
+            entries.append(f"agents {robot_names(ids)}: {c}")
+    return "; ".join(entries)
+
+
 def supervise(
     scenario: Scenario, specs: Sequence[ProcessSpec], run_dir: Path, quiet: bool = False
 ) -> RunResult:
@@ -383,16 +400,10 @@ def supervise(
         return RunResult(run_dir, "interrupted", manifest["error"], manifest)
     if status == "ok" and failed:
         status = "aborted"
-        error = "processes exited with errors: " + ", ".join(
-            f"{n} ({c})" for n, c in failed.items()
-        )
+        error = "processes exited with errors: " + exit_codes(failed)
     elif failed:
-        error = (
-            (error or "run failed")
-            + " [exit codes: "
-            + ", ".join(f"{n} {c}" for n, c in failed.items())
-            + "]"
-        )
+        error = (error or "run failed") + " [exit codes: " + exit_codes(failed) + "]"
+
     manifest["status"] = status
     manifest["error"] = error
     if unwritten := try_write_manifest(run_dir, manifest):

@@ -72,12 +72,29 @@ def test_a_late_agent_is_waited_for(tmp_path: Path) -> None:
     assert int(marker.read_text()) == pids["agent-r2"]
 
 
+def test_a_start_longer_than_the_timeout_goes_on_while_participants_keep_coming(
+    tmp_path: Path,
+) -> None:
+    """As on a machine that starts hundreds of interpreters: the controllers come 2 s apart,
+    10 s in all, with a start timeout of 5 s. The plant waits from each arrival, and the
+    reference and the first controllers, which see the plant, leave the start to it."""
+    s = load_scenario("ch3_consensus", ["time.duration_s=0.5", "run.start_timeout_s=5"])
+    delays = {f"agent-r{i}": 2.0 * (i - 1) for i in range(2, 7)}
+    r = run_processes(s, tmp_path / "slow", quiet=True, instrument=Instrument(delays))
+    assert r.ok, r.error
+    assert r.manifest["timings"]["start_wait_s"] >= 9.0
+    assert same_trace(
+        Trace.load(tmp_path / "slow"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir)
+    )
+
+
 def test_a_missing_agent_is_named_after_the_start_timeout(start_layout) -> None:  # type: ignore[no-untyped-def]
     s = load_scenario("ch3_consensus", ["time.duration_s=1", "run.start_timeout_s=12"])
     lay = start_layout(s, skip=("agent-r2",))
     assert lay.wait("plant", timeout_s=60) == 1
     err = lay.manifest()["error"]
-    assert err.startswith("start timeout after 12 s: never appeared: "), err
+    assert err.startswith("start timeout after 12 s in which no one appeared or became ready"), err
+    assert "s since the plant started): never appeared: " in err, err
     never = err.split("never appeared: ")[1].split(";")[0].split(", ")
     assert "robot r2" in never, err
     # Its neighbours r1, r3, r5 are up but cannot be ready without it. The plant usually lists
@@ -88,7 +105,7 @@ def test_a_missing_agent_is_named_after_the_start_timeout(start_layout) -> None:
     for name in ("agent-r1", "agent-r3", "agent-r4", "agent-r5", "agent-r6", "reference"):
         assert (
             lay.wait(name, timeout_s=30) == 1
-        )  # by the plant's abort, its going away, or their own timeout
+        )  # by the plant's abort or its going away (their own timeout if they never saw it)
         assert any(
             w in lay.log(name)
             for w in ("aborted the run", "went away", "did not start within 12 s")

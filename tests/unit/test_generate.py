@@ -10,6 +10,8 @@ import pytest
 
 from formation.cli import run as main
 from formation.experiments.generate import ring_scenario
+from formation.run.processes import exit_codes
+from plant.participants import absent
 from primitives.errors import ScenarioError
 from scenarios import load_scenario, scenario_from_dict
 from scenarios.checker import robot_names
@@ -71,6 +73,28 @@ def test_a_large_formation_s_robots_are_named_in_a_line() -> None:
         err.value
     )
     assert len(str(err.value)) < 300
+
+
+def test_who_a_large_start_waits_for_and_their_exit_codes_are_said_in_a_line() -> None:
+    ids = [f"r{i + 1}" for i in range(200)]
+    alive = {("agent", r) for r in ids[:60]} | {("reference", "reference")}
+    ready = {("agent", r) for r in ids[:52]}
+    text = absent(ids, alive, ready, has_reference=True)
+    assert text == (
+        "never appeared: robots r61, r62, r63, r64, r65, r66, r67, r68, ..., r200 (140 robots); "
+        "present but waiting for their peers: robot r53, robot r54, robot r55, robot r56, "
+        "robot r57, robot r58, robot r59, robot r60, reference"
+    )
+    # the scenario's order, not the strings' (r9 before r10), and the reference when it is absent
+    assert absent(["r9", "r10"], set(), set(), True) == (
+        "never appeared: robot r9, robot r10, reference"
+    )
+    codes = {"plant": 1, "reference": 1} | {f"agent-{r}": 1 for r in ids} | {"agent-r7": -9}
+    assert exit_codes(codes) == (
+        "plant 1; reference 1; agents r1, r2, r3, r4, r5, r6, r8, r9, ..., r200 (199 robots): 1; "
+        "agent-r7 -9"
+    )
+    assert exit_codes({"plant": 1, "agent-r2": 1}) == "plant 1; agent-r2 1"
 
 
 def test_a_large_formation_is_checked_in_a_few_lines(

@@ -221,14 +221,27 @@ def _signal_of(error: str) -> signal.Signals:
 
 def cmd_realnet(args: argparse.Namespace) -> int:
     from formation.deploy.netemu import link_problems
-    from formation.deploy.realnet import realnet_problems, run_realnet
+    from formation.deploy.realnet import realnet_problems, run_realnet, size_problems
     from formation.run.manifest import claim_run_dir, default_run_dir, new_run_id
     from scenarios import load_scenario
 
-    if problems := link_problems(args.delay_ms, args.loss) + realnet_problems():
-        raise ScenarioError(problems, "formation realnet")
+    flags, machine = link_problems(args.delay_ms, args.loss), realnet_problems()
+    if flags or machine:
+        where = [w for w, p in (("the command line", flags), ("this machine", machine)) if p]
+        raise ScenarioError(flags + machine, " and ".join(where))
     overrides = list(args.overrides) + ([] if args.lockstep else ["run.clock=wall"])
     scenario = load_scenario(args.scenario, overrides)
+    from formation.run.sizing import refusal
+
+    too_big = [] if args.force else refusal(scenario, peer_links=False)  # (all via the router)
+    if problems := size_problems(scenario) + too_big:
+        raise ScenarioError(
+            problems,
+            f"{scenario.name} over an emulated network on this machine",
+            "Run it in one process with the link model of the same delay and loss "
+            "(formation run --layout inprocess, docs/semantics.md), or emulate fewer robots"
+            + (", or start them here anyway with --force." if too_big else "."),
+        )
     run_dir = args.out or default_run_dir(scenario, new_run_id())
     claim_run_dir(run_dir, args.force)
     clock = "lockstep" if not scenario.run.free_running else "free-running"

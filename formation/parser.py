@@ -42,8 +42,8 @@ def _add_run_dir(p: argparse.ArgumentParser) -> None:
         "--force",
         action="store_true",
         help="do it anyway: --out may hold a run (its files are removed first: never two runs' "
-        "files mixed); and formation run starts a processes layout larger than this machine "
-        "holds, which it refuses otherwise",
+        "files mixed); and formation run (processes) and realnet start more processes than "
+        "this machine holds, which they refuse otherwise",
     )
 
 

@@ -39,6 +39,7 @@ TUNSETIFF = 0x400454CA
 IFF_TUN = 0x0001
 IFF_NO_PI = 0x1000
 NET = "10.215"
+MAX_LINKS = 255  # robot link i is NET.i.0/24 (i from 1)
 
 
 def ip(*args: str) -> None:

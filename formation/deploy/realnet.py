@@ -21,7 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Self
 
-from formation.deploy.netemu import hub_address, ip
+from formation.deploy.netemu import MAX_LINKS, NET, hub_address, ip
 from formation.run.manifest import RunResult, new_run_id, write_manifest
 from formation.run.process import PYTHON
 from formation.run.processes import process_specs, supervise, write_scenario_files
@@ -30,6 +30,16 @@ from primitives.errors import CosimError
 from scenarios.schema import Scenario
 
 ROUTER_PORT = 7447
+
+
+def size_problems(scenario: Scenario) -> list[str]:
+    """Why the emulated network cannot hold ``scenario``'s robots (one link a robot, each a
+    subnet of its own: at most ``MAX_LINKS``)."""
+    n = len(scenario.robots)
+    if n <= MAX_LINKS:
+        return []
+    why = f"{n} robots: an emulated network holds at most {MAX_LINKS}, one link a robot"
+    return [f"{why} (robot i's is {NET}.i.0/24)"]
 
 
 def realnet_problems() -> list[str]:
@@ -77,8 +87,8 @@ def run_realnet(
 ) -> RunResult:
     """Run ``scenario`` with every robot behind its own emulated link of ``delay_ms`` one-way
     delay and ``loss`` packet loss (each direction)."""
-    if problems := realnet_problems():
-        raise CosimError("an emulated network " + "; ".join(problems))
+    if problems := realnet_problems() + size_problems(scenario):
+        raise CosimError("an emulated network: " + "; ".join(problems))
     run_id = new_run_id()
     run_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = write_scenario_files(scenario, run_dir)

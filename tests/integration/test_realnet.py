@@ -9,6 +9,7 @@ into stalls (no message is lost, some arrive very late) rather than into indepen
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,8 @@ import pytest
 
 from formation import run_inprocess
 from formation.deploy.realnet import realnet_problems, run_realnet
+from formation.experiments.generate import ring_scenario
+from formation.run.sizing import refusal
 from plant import Trace
 from scenarios import load_scenario
 
@@ -74,3 +77,29 @@ def test_the_command_names_bad_flags() -> None:
     )
     assert p.returncode == 2
     assert "--delay-ms must be >= 0" in p.stderr and "--loss must be in [0, 1)" in p.stderr
+
+
+def test_more_robots_than_it_can_emulate_are_refused_before_anything_starts(
+    tmp_path: Path,
+) -> None:
+    """One link a robot, each a subnet of its own: 300 are refused at once, and 5,000 also for
+    what this machine holds (its memory), the way out said, no namespace made, no run directory."""
+    for n in (300, 5000):
+        path = tmp_path / f"ring{n}.json"
+        path.write_text(json.dumps(ring_scenario(n, duration_s=0.1)))
+        machine = refusal(load_scenario(path), peer_links=False)
+        assert bool(machine) == (n == 5000)  # (on this machine; the count below holds anywhere)
+        before = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        p = subprocess.run(
+            [sys.executable, "-m", "formation", "realnet", str(path), "--out", str(tmp_path / "r")],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert p.returncode == 2, p.stderr
+        assert f": {1 + len(machine)} problem" in p.stderr, p.stderr
+        assert f"{n} robots: an emulated network holds at most 255" in p.stderr, p.stderr
+        assert "--layout inprocess" in p.stderr, p.stderr
+        assert all(m in p.stderr for m in machine), p.stderr
+        after = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        assert after == before and not (tmp_path / "r").exists()

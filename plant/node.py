@@ -30,9 +30,12 @@ from primitives.errors import OutputError, PlantError
 from scenarios.schema import Scenario
 
 ProgressFn = Callable[[int, int, float], None]
+# (the start) participants present, ready, expected, and the seconds since the plant started
+StartFn = Callable[[int, int, int, float], None]
 """Called with (tick, last tick, ticks per second) about twice a second."""
 
 PROGRESS_EVERY_S: Final = 0.5
+START_PROGRESS_EVERY_S: Final = 2.0  # (a start that takes longer is shown: hundreds of processes)
 
 
 class PlantNode(PlantSession):
@@ -47,6 +50,7 @@ class PlantNode(PlantSession):
         writer: TraceWriter,
         progress: ProgressFn | None = None,
         clock: Callable[[], float] = time.monotonic,
+        starting: StartFn | None = None,
     ) -> None:
         super().__init__(scenario, run_id, prefix, writer, clock)
         self.backends = backends
@@ -56,6 +60,7 @@ class PlantNode(PlantSession):
         # that keeps graph neighbours close (scenarios.graph.sweep_order): the same results
         self.sweep: list[int] = list(range(len(self.ids)))
         self.progress = progress
+        self.starting = starting
         self.K = scenario.time.ticks
         self.dt = scenario.time.dt_s
         self.rejoin: Rejoin | None = None  # restarted controllers the current tick waits for
@@ -119,7 +124,17 @@ class PlantNode(PlantSession):
             # the start goes on while participants keep coming: the timeout counts from the
             # last one that appeared or became ready (a machine starting hundreds of
             # interpreters takes longer than one timeout to start them all)
-            self._set_deadline(self._clock() + self.scenario.run.start_timeout_s)
+            now = self._clock()
+            self._set_deadline(now + self.scenario.run.start_timeout_s)
+            times = self.times
+            if self.starting is not None and (
+                now - max(times.last_progress_s, times.created_s) >= START_PROGRESS_EVERY_S
+            ):
+                times.last_progress_s = now
+                expected = self.expected
+                present_n = sum(1 for x in expected if x in self.alive)
+                ready_n = len(expected) - len(self._unready)
+                self.starting(present_n, ready_n, len(expected), now - times.created_s)
         elif present and self.phase == "rejoining":
             self._try_rejoin()
         elif not present and kind == "alive" and self.phase in ("running", "rejoining"):

@@ -69,7 +69,11 @@ def make_plant(
         for b in backends.values():
             b.close()
         raise
-    return PlantNode(scenario, run_id, prefix, backends, writer, progress=progress)
+    # (a Progress line also shows a start that takes a while)
+    starting = getattr(progress, "starting", None)
+    return PlantNode(
+        scenario, run_id, prefix, backends, writer, progress=progress, starting=starting
+    )
 
 
 def run_inprocess(

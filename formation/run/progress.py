@@ -27,12 +27,24 @@ class Progress:
         pct = 100.0 * k / max(last, 1)
         t = k * self.dt_s
         text = f"{self.label}tick {k}/{last} ({pct:5.1f} %)  t = {t:8.2f} s  {rate:8.0f} ticks/s"
-        if self.tty:
-            self.stream.write("\r" + text + ("\n" if k >= last else ""))
+        self._show(text, k >= last)
+
+    def starting(self, present: int, ready: int, total: int, waited_s: float) -> None:
+        """A start that takes a while (hundreds of processes): who is there so far."""
+        if self.enabled:
+            self._show(
+                f"{self.label}start: {present}/{total} present, {ready}/{total} ready "
+                f"({waited_s:.0f} s)",
+                False,
+            )
+
+    def _show(self, text: str, final: bool) -> None:
+        if self.tty:  # (the line redrawn, what a longer one left cleared)
+            self.stream.write("\r" + text + "\x1b[K" + ("\n" if final else ""))
             self.stream.flush()
         else:
             now = time.monotonic()
-            if now - self._last_line >= 5.0 or k >= last:
+            if now - self._last_line >= 5.0 or final:
                 self._last_line = now
                 self.stream.write(text + "\n")
                 self.stream.flush()

@@ -19,6 +19,7 @@ from harness import same_trace, wait_until
 from bus import BusConfig, Command, Keys, ZenohTransport, encode, run_prefix
 from formation import run_inprocess, run_processes
 from formation.run.processes import Instrument
+from formation.run.progress import Progress
 from plant import Trace
 from scenarios import load_scenario
 
@@ -73,16 +74,21 @@ def test_a_late_agent_is_waited_for(tmp_path: Path) -> None:
 
 
 def test_a_start_longer_than_the_timeout_goes_on_while_participants_keep_coming(
-    tmp_path: Path,
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
 ) -> None:
     """As on a machine that starts hundreds of interpreters: the controllers come 2 s apart,
     10 s in all, with a start timeout of 5 s. The plant waits from each arrival, and the
-    reference and the first controllers, which see the plant, leave the start to it."""
+    reference and the first controllers, which see the plant, leave the start to it; the
+    progress line says who is there so far."""
     s = load_scenario("ch3_consensus", ["time.duration_s=0.5", "run.start_timeout_s=5"])
     delays = {f"agent-r{i}": 2.0 * (i - 1) for i in range(2, 7)}
-    r = run_processes(s, tmp_path / "slow", quiet=True, instrument=Instrument(delays))
+    progress = Progress(s.time.dt_s)  # (the plant's lines reach the launcher's stderr)
+    r = run_processes(s, tmp_path / "slow", progress=progress, instrument=Instrument(delays))
     assert r.ok, r.error
     assert r.manifest["timings"]["start_wait_s"] >= 9.0
+    starts = re.findall(r"start: (\d)/7 present, (\d)/7 ready \((\d+) s\)", capfd.readouterr().err)
+    assert starts, "no start line"
+    assert all(int(p) < 7 and int(k) <= int(p) and int(w) >= 2 for p, k, w in starts), starts
     assert same_trace(
         Trace.load(tmp_path / "slow"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir)
     )

@@ -30,9 +30,10 @@ from primitives.errors import OutputError, PlantError
 from scenarios.schema import Scenario
 
 ProgressFn = Callable[[int, int, float], None]
-# (the start) participants present, ready, expected, and the seconds since the plant started
-StartFn = Callable[[int, int, int, float], None]
 """Called with (tick, last tick, ticks per second) about twice a second."""
+StartFn = Callable[[int, int, int, float], None]
+"""Called, while a start takes a while, with the participants present, ready and expected, and
+the seconds since the plant started."""
 
 PROGRESS_EVERY_S: Final = 0.5
 START_PROGRESS_EVERY_S: Final = 2.0  # (a start that takes longer is shown: hundreds of processes)

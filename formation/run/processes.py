@@ -403,7 +403,6 @@ def supervise(
         error = "processes exited with errors: " + exit_codes(failed)
     elif failed:
         error = (error or "run failed") + " [exit codes: " + exit_codes(failed) + "]"
-
     manifest["status"] = status
     manifest["error"] = error
     if unwritten := try_write_manifest(run_dir, manifest):

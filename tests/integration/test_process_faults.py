@@ -88,7 +88,8 @@ def test_a_start_longer_than_the_timeout_goes_on_while_participants_keep_coming(
     assert r.manifest["timings"]["start_wait_s"] >= 9.0
     starts = re.findall(r"start: (\d)/7 present, (\d)/7 ready \((\d+) s\)", capfd.readouterr().err)
     assert starts, "no start line"
-    assert all(int(p) < 7 and int(k) <= int(p) and int(w) >= 2 for p, k, w in starts), starts
+    # (before tick 0: not every one ready yet)
+    assert all(int(k) < 7 and int(k) <= int(p) <= 7 and int(w) >= 2 for p, k, w in starts), starts
     assert same_trace(
         Trace.load(tmp_path / "slow"), Trace.load(run_inprocess(s, tmp_path / "i").run_dir)
     )

@@ -100,6 +100,7 @@ def test_more_robots_than_it_can_emulate_are_refused_before_anything_starts(
         assert f": {1 + len(machine)} problem" in p.stderr, p.stderr
         assert f"{n} robots: an emulated network holds at most 255" in p.stderr, p.stderr
         assert "--layout inprocess" in p.stderr, p.stderr
-        assert all(m in p.stderr for m in machine), p.stderr
+        # (each limit named; its figures are of the moment: what memory is available moves)
+        assert all(f"  - {m.split(':')[0]}: " in p.stderr for m in machine), p.stderr
         after = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
         assert after == before and not (tmp_path / "r").exists()

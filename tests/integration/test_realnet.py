@@ -87,8 +87,7 @@ def test_more_robots_than_it_can_emulate_are_refused_before_anything_starts(
     for n in (300, 5000):
         path = tmp_path / f"ring{n}.json"
         path.write_text(json.dumps(ring_scenario(n, duration_s=0.1)))
-        machine = refusal(load_scenario(path), peer_links=False)
-        assert bool(machine) == (n == 5000)  # (on this machine; the count below holds anywhere)
+        machine = refusal(load_scenario(path), peer_links=False)  # (5,000 on this machine: memory)
         before = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
         p = subprocess.run(
             [sys.executable, "-m", "formation", "realnet", str(path), "--out", str(tmp_path / "r")],

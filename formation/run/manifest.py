@@ -19,6 +19,7 @@ from plant.node import PlantNode
 from plant.session import RunStatus
 from plant.trace import STATE_FIELDS, TRACE_FILE
 from primitives.errors import OutputError, ScenarioError
+from scenarios.checker import NAMED, robot_names
 from scenarios.schema import Scenario
 
 
@@ -222,3 +223,19 @@ def try_write_manifest(run_dir: Path, manifest: dict[str, Any]) -> str | None:
     except OutputError as exc:
         return str(exc)
     return None
+
+
+def exit_codes(failed: dict[str, int]) -> str:
+    """``plant 1; agent-r3 -9``: each process and its exit code, in launch order; of many agents
+    with one code, one entry that names the first and counts them (the manifest keeps each)."""
+    entries = [f"{n} {c}" for n, c in failed.items() if not n.startswith("agent-")]
+    agents: dict[int, list[str]] = {}
+    for n, c in failed.items():
+        if n.startswith("agent-"):
+            agents.setdefault(c, []).append(n.removeprefix("agent-"))
+    for c, ids in agents.items():
+        if len(ids) <= NAMED + 1:
+            entries += [f"agent-{r} {c}" for r in ids]
+        else:
+            entries.append(f"agents {robot_names(ids)}: {c}")
+    return "; ".join(entries)

@@ -26,11 +26,10 @@ from agents.ros2_env import ros_defaults, uses_ros2
 from bus.config import BusConfig
 from formation.files import read_manifest, write_atomic
 from formation.run.inprocess import check_fmus
-from formation.run.manifest import RunResult, new_run_id, try_write_manifest
+from formation.run.manifest import RunResult, exit_codes, new_run_id, try_write_manifest
 from formation.run.process import EXIT_OUTPUT, PYTHON
 from formation.run.signals import LAUNCHER_ENV, StopFlag
 from formation.run.wiring import bus_plan, router_plan
-from scenarios.checker import NAMED, robot_names
 from scenarios.controllers import law_directory
 from scenarios.schema import Scenario
 
@@ -323,22 +322,6 @@ def _stderr_fd() -> int | None:
         return sys.stderr.fileno()
     except (AttributeError, OSError, ValueError):
         return None
-
-
-def exit_codes(failed: dict[str, int]) -> str:
-    """``plant 1; agent-r3 -9``: each process and its exit code, in launch order; of many agents
-    with one code, one entry that names the first and counts them (the manifest keeps each)."""
-    entries = [f"{n} {c}" for n, c in failed.items() if not n.startswith("agent-")]
-    agents: dict[int, list[str]] = {}
-    for n, c in failed.items():
-        if n.startswith("agent-"):
-            agents.setdefault(c, []).append(n.removeprefix("agent-"))
-    for c, ids in agents.items():
-        if len(ids) <= NAMED + 1:
-            entries += [f"agent-{r} {c}" for r in ids]
-        else:
-            entries.append(f"agents {robot_names(ids)}: {c}")
-    return "; ".join(entries)
 
 
 def supervise(

@@ -10,7 +10,7 @@ import pytest
 
 from formation.cli import run as main
 from formation.experiments.generate import ring_scenario
-from formation.run.processes import exit_codes
+from formation.run.manifest import exit_codes
 from plant.participants import absent
 from primitives.errors import ScenarioError
 from scenarios import load_scenario, scenario_from_dict

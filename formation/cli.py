@@ -223,6 +223,7 @@ def cmd_realnet(args: argparse.Namespace) -> int:
     from formation.deploy.netemu import link_problems
     from formation.deploy.realnet import realnet_problems, run_realnet, size_problems
     from formation.run.manifest import claim_run_dir, default_run_dir, new_run_id
+    from formation.run.sizing import refusal
     from scenarios import load_scenario
 
     flags, machine = link_problems(args.delay_ms, args.loss), realnet_problems()
@@ -231,8 +232,6 @@ def cmd_realnet(args: argparse.Namespace) -> int:
         raise ScenarioError(flags + machine, " and ".join(where))
     overrides = list(args.overrides) + ([] if args.lockstep else ["run.clock=wall"])
     scenario = load_scenario(args.scenario, overrides)
-    from formation.run.sizing import refusal
-
     too_big = [] if args.force else refusal(scenario, peer_links=False)  # (all via the router)
     if problems := size_problems(scenario) + too_big:
         raise ScenarioError(

@@ -104,8 +104,8 @@ def spectra(
     ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]
 ) -> GraphSpectra:
     """Eigenvalues of L and of L + B (symmetric, so real): all of them up to ``DENSE_MAX``
-    robots; above, only the two smallest and the largest of each (sparse: memory in the number
-    of edges, not robots squared)."""
+    robots; above, only L's two smallest and largest and L + B's smallest and largest (sparse:
+    memory in the number of edges, not robots squared)."""
     import numpy as np
 
     edges = list(edges)
@@ -171,14 +171,6 @@ def sweep_order(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> list[in
     return [int(i) for i in order]
 
 
-def _above_top(m: Any) -> float:
-    """A shift just above every eigenvalue of the symmetric ``m``: Gershgorin's bound (the
-    largest absolute row sum), a hair above it."""
-    import numpy as np
-
-    return float(np.asarray(abs(m).sum(axis=1)).max()) * (1 + 1e-9) + 1e-12
-
-
 def lambda_min_h(
     ids: Sequence[str], edges: Iterable[tuple[str, str]], pinned: Iterable[str]
 ) -> float:
@@ -191,13 +183,7 @@ def lambda_min_h(
         h = laplacian(adjacency(ids, edges)) + pinning(ids, pinned)
         return float(np.linalg.eigvalsh(h)[0])
     _, h = _sparse_matrices(ids, edges, pinned)
-    return float(_eigsh()(h, k=1, sigma=-1e-6, which="LM", return_eigenvectors=False)[0])
-
-
-def _eigsh() -> Any:
-    from scipy.sparse.linalg import eigsh  # type: ignore[import-untyped]
-
-    return eigsh
+    return _lowest(h)
 
 
 def _sparse_matrices(
@@ -218,18 +204,119 @@ def _sparse_matrices(
 def _sparse_spectra(
     ids: Sequence[str], edges: Sequence[tuple[str, str]], pinned: Sequence[str]
 ) -> GraphSpectra:
-    eigsh = _eigsh()
+    """L's two smallest eigenvalues (0 and the algebraic connectivity) and its largest; L + B's
+    smallest and largest."""
+    from scipy.sparse.linalg import eigsh  # type: ignore[import-untyped]
+
     lap, h = _sparse_matrices(ids, edges, pinned)
+    # a Laplacian's smallest eigenvalues lie apart relative to their size: shift-invert just
+    # below zero finds them in a few steps
+    low = eigsh(lap, k=2, sigma=-1e-6, which="LM", return_eigenvectors=False)
+    return GraphSpectra(
+        laplacian=(*sorted(float(x) for x in low), -_lowest(-lap)),
+        h=(_lowest(h), -_lowest(-h)) if pinned else (),
+    )
 
-    def extremes(m: Any) -> tuple[float, ...]:
-        # the smallest by shift-invert just below zero (m + 1e-6 I is positive definite), the
-        # largest by shift-invert just above Gershgorin's bound on it (a ring's top eigenvalues
-        # crowd together: Lanczos from the top took seconds at 10,000 robots, this milliseconds)
-        low = eigsh(m, k=2, sigma=-1e-6, which="LM", return_eigenvectors=False)
-        high = eigsh(m, k=1, sigma=_above_top(m), which="LM", return_eigenvectors=False)
-        return tuple(sorted(float(x) for x in (*low, *high)))
 
-    return GraphSpectra(laplacian=extremes(lap), h=extremes(h) if pinned else ())
+def _lowest(m: Any) -> float:
+    """The smallest eigenvalue of the sparse symmetric ``m``: by shift-invert Lanczos (eigsh)
+    just below Gershgorin's bound where that converges within 20 restarts (a geometric graph of
+    10,000: 0.05-0.1 s), otherwise by ``_bisected_lowest``. Lanczos takes as many steps as the
+    spectrum is crowded at the end sought: on a ring of 10,000 pinned at every third robot, it
+    took 17 s to converge for L + B's smallest eigenvalue and 21 s for L's largest."""
+    from scipy.sparse.linalg import ArpackNoConvergence, eigsh
+
+    lo, scale = _gershgorin(m)
+    try:
+        found = eigsh(
+            m,
+            k=1,
+            sigma=lo - 1e-9 * scale - 1e-12,
+            which="LM",
+            maxiter=20,
+            return_eigenvectors=False,
+        )
+    except ArpackNoConvergence:
+        return _bisected_lowest(m)
+    return float(found[0])
+
+
+def _gershgorin(m: Any) -> tuple[float, float]:
+    """Gershgorin's lower bound on the eigenvalues of ``m``, and the largest absolute row sum."""
+    import numpy as np
+
+    d = m.diagonal()
+    off = np.asarray(abs(m).sum(axis=1)).ravel() - np.abs(d)
+    return float((d - off).min()), float((np.abs(d) + off).max())
+
+
+def _bisected_lowest(m: Any) -> float:
+    """The smallest eigenvalue of the sparse symmetric ``m`` by bisection on whether m - s I is
+    positive definite (exactly when s is below it), to 1e-10 of its size (or 1e-15 of m's):
+    some 35 sparse factorisations whatever the spectrum (0.2-0.3 s at 10,000 robots). It starts
+    between Gershgorin's bound and the smallest Ritz value of a few Lanczos steps (never below
+    the eigenvalue), so that m - s I is never far from definite, where a factorisation that
+    never pivots off the diagonal stays as sparse as m."""
+    import scipy.sparse as sp
+
+    lo, scale = _gershgorin(m)
+    atol = 1e-15 * scale
+    hi = min(float(m.diagonal().min()), _ritz_lowest(m)) + atol
+    eye = sp.identity(m.shape[0], format="csc")
+    while hi - lo > max(1e-10 * max(abs(lo), abs(hi)), atol):
+        mid = 0.5 * (lo + hi)
+        if _definite((m - mid * eye).tocsc()):
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _ritz_lowest(m: Any, steps: int = 40) -> float:
+    """The smallest Ritz value of ``steps`` Lanczos steps on ``m`` from a fixed random start: at
+    or above m's smallest eigenvalue (to rounding), and near it."""
+    import numpy as np
+    from scipy.linalg import eigvalsh_tridiagonal  # type: ignore[import-untyped]
+
+    q = np.random.default_rng(0).standard_normal(m.shape[0])
+    q /= np.linalg.norm(q)
+    q_prev = np.zeros_like(q)
+    alphas: list[float] = []
+    betas: list[float] = []
+    beta = 0.0
+    for _ in range(min(steps, m.shape[0])):
+        w = m @ q - beta * q_prev
+        alpha = float(q @ w)
+        w -= alpha * q
+        alphas.append(alpha)
+        beta = float(np.linalg.norm(w))
+        if beta <= 1e-12 * max(abs(alpha), 1.0):
+            break
+        betas.append(beta)
+        q_prev, q = q, w / beta
+    return float(eigvalsh_tridiagonal(np.array(alphas), np.array(betas[: len(alphas) - 1]))[0])
+
+
+def _definite(m: Any) -> bool:
+    """Whether the sparse symmetric ``m`` is positive definite: its symmetric factorisation with
+    every pivot on the diagonal (SuperLU told never to pivot off it) has only positive pivots.
+    A positive definite matrix never needs another pivot; one it had to take, or a factor found
+    singular, says it is not."""
+    import numpy as np
+    from scipy.sparse.linalg import splu
+
+    try:
+        lu = splu(
+            m,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+    except RuntimeError:  # (exactly singular)
+        return False
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return False
+    return bool((lu.U.diagonal() > 0).all())
 
 
 def neighbours(ids: Sequence[str], edges: Iterable[tuple[str, str]]) -> dict[str, tuple[str, ...]]:

@@ -71,17 +71,44 @@ def test_pinning_coverage_agrees_with_the_spectrum_of_h() -> None:
 
 def test_large_graphs_are_computed_sparse_and_agree_with_dense(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Above DENSE_MAX robots the spectra are the extremes from sparse methods (memory in the
-    edges, not robots squared): on a ring of 300 pinned at one robot they match the dense ones."""
-    n = 300
-    ids = [f"r{i}" for i in range(n)]
-    edges = [(ids[i], ids[(i + 1) % n]) for i in range(n)]
-    dense = graphs.spectra(ids, edges, ["r0"])
-    monkeypatch.setattr(graphs, "DENSE_MAX", 100)
-    sparse = graphs.spectra(ids, edges, ["r0"])
-    assert len(sparse.h) == 3 and len(dense.h) == n
-    for got, want in zip(sparse.h, (dense.h[0], dense.h[1], dense.h[-1])):
-        assert abs(got - want) < 1e-6 * max(1.0, want)
-    assert abs(sparse.laplacian[1] - dense.laplacian[1]) < 1e-9
+    edges, not robots squared): L's two smallest and its largest, L + B's smallest and largest.
+    They match the dense ones, on a ring pinned at one robot and on the generator's ring with
+    chords pinned at every third robot, whose spectrum is crowded at its ends."""
+    for data in (
+        ring_scenario(300, duration_s=0.1, chords=False, pinned=[0]),
+        ring_scenario(600, duration_s=0.1),
+    ):
+        s = scenario_from_dict(data)
+        ids, edges, pinned = list(s.ids), list(s.graph.edges), list(s.graph.pinned)
+        dense = graphs.spectra(ids, edges, pinned)
+        with monkeypatch.context() as m:
+            m.setattr(graphs, "DENSE_MAX", 100)
+            sparse = graphs.spectra(ids, edges, pinned)
+            alone = graphs.lambda_min_h(ids, edges, pinned)  # (the report's)
+            assert abs(alone - sparse.lambda_min_h) < 1e-12 * max(alone, 1.0)
+        assert len(sparse.laplacian) == 3 and len(sparse.h) == 2 and len(dense.h) == len(ids)
+        wanted = (*dense.laplacian[:2], dense.laplacian[-1], dense.h[0], dense.h[-1])
+        for got, want in zip((*sparse.laplacian, *sparse.h), wanted):
+            assert abs(got - want) < 1e-9 * max(1.0, want), (data["name"], got, want)
+
+
+def test_the_bisection_finds_the_extreme_eigenvalues_of_a_crowded_spectrum() -> None:
+    """Where Lanczos does not converge in its budget (thousands of eigenvalues crowd the ends),
+    bisection on definiteness gives the smallest and the largest eigenvalue all the same: to
+    1e-10 of the dense ones, on L + B and L of a ring of 1,500 pinned at every third robot and
+    of a ring pinned at one robot, and on a matrix with negative eigenvalues."""
+    import scipy.sparse as sp
+
+    for data in (
+        ring_scenario(1500, duration_s=0.1),
+        ring_scenario(400, duration_s=0.1, chords=False, pinned=[0]),
+    ):
+        s = scenario_from_dict(data)
+        lap, h = graphs._sparse_matrices(list(s.ids), list(s.graph.edges), list(s.graph.pinned))
+        for m in (h, -h, lap - 2.5 * sp.identity(lap.shape[0], format="csc")):
+            want = np.linalg.eigvalsh(m.toarray())[0]
+            got = graphs._bisected_lowest(m.tocsc())
+            assert abs(got - want) <= 1e-10 * max(abs(want), 1.0), (data["name"], got, want)
 
 
 def test_generated_geometric_graphs_have_mean_degree_six_at_every_size(tmp_path) -> None:  # type: ignore[no-untyped-def]

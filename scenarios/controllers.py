@@ -4,8 +4,10 @@ parameters read against what each law declares, then each law's own check of the
 
 from __future__ import annotations
 
+import functools
 import importlib
 import importlib.util
+import os
 import re
 import sys
 from collections.abc import Callable, Mapping
@@ -68,8 +70,14 @@ def _load_beside(name: str, path: Path) -> Any:
 
 def law_directory(scenario: Scenario) -> Path | None:
     """Where a scenario's own law modules may stand: its file's directory."""
-    source = Path(scenario.source)
-    return source.resolve().parent if source.is_file() else None
+    return _directory_of(scenario.source, os.getcwd())
+
+
+@functools.lru_cache(maxsize=64)
+def _directory_of(source: str, cwd: str) -> Path | None:
+    """(once a file: every robot's law asks, in a formation of thousands)"""
+    path = Path(cwd, source)
+    return path.resolve().parent if path.is_file() else None
 
 
 def read_profile(c: Checker, raw: Any, path: str) -> Profile:

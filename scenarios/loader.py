@@ -218,10 +218,12 @@ def _pinned(c: Checker, raw: Any, ids: Sequence[str]) -> list[str]:
         c.add("graph.pinned", f"must be a list of robot ids (got {raw!r})")
         return []
     pinned: list[str] = []
+    known, seen = set(ids), set()  # (sets: thousands of robots pinned among thousands)
     for x in raw:
-        if x not in ids:
+        if x not in known:
             c.add("graph.pinned", f"unknown robot {x!r} (robots: {robot_names(ids)})")
-        elif x not in pinned:
+        elif x not in seen:
+            seen.add(x)
             pinned.append(x)
     return pinned
 

@@ -251,8 +251,12 @@ class Scenario:
     def neighbours(self) -> Mapping[str, tuple[str, ...]]:
         return graph_neighbours(self.ids, self.graph.edges)
 
+    @functools.cached_property
+    def _pinned(self) -> frozenset[str]:
+        return frozenset(self.graph.pinned)
+
     def is_pinned(self, robot_id: str) -> bool:
-        return robot_id in self.graph.pinned
+        return robot_id in self._pinned  # (a set: every robot asks, in a formation of thousands)
 
     def link_cuts(self) -> list[tuple[str, str, int, int | None]]:
         """Scheduled cuts: (sender, receiver, from tick, until tick or None)."""

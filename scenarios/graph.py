@@ -253,7 +253,7 @@ def _gershgorin(m: Any) -> tuple[float, float]:
 def _bisected_lowest(m: Any) -> float:
     """The smallest eigenvalue of the sparse symmetric ``m`` by bisection on whether m - s I is
     positive definite (exactly when s is below it), to 1e-10 of its size (or 1e-15 of m's):
-    some 35 sparse factorisations whatever the spectrum (0.2-0.3 s at 10,000 robots). It starts
+    some 35 sparse factorisations whatever the spectrum (0.2-0.4 s at 10,000 robots). It starts
     between Gershgorin's bound and the smallest Ritz value of a few Lanczos steps (never below
     the eigenvalue), so that m - s I is never far from definite, where a factorisation that
     never pivots off the diagonal stays as sparse as m."""

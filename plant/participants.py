@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any, NamedTuple
 
-from scenarios.checker import NAMED, robot_names
+from scenarios.checker import names_each, robot_names
 
 
 class Waiting(NamedTuple):
@@ -80,7 +80,7 @@ def absent(
         if robots:
             text.append(
                 ", ".join(f"robot {r}" for r in robots)
-                if len(robots) <= NAMED + 1
+                if names_each(robots)
                 else f"robots {robot_names(robots)}"
             )
         if has_reference and pick(("reference", "reference")):

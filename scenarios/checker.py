@@ -17,10 +17,16 @@ NAMED = 8  # robots a message names of a longer list; the rest are counted
 MANY_ROBOTS = 20
 
 
+def names_each(ids: Sequence[str]) -> bool:
+    """Whether a message names each of these robots (a few), rather than ``robot_names``'s
+    first ``NAMED``, last and count."""
+    return len(ids) <= NAMED + 1
+
+
 def robot_names(ids: Sequence[str]) -> str:
     """Robots as a message names them: all of a few; of many the first ``NAMED``, the last and
     how many (a formation of a thousand's message stays a line)."""
-    if len(ids) <= NAMED + 1:
+    if names_each(ids):
         return ", ".join(ids)
     return f"{', '.join(ids[:NAMED])}, ..., {ids[-1]} ({len(ids)} robots)"
 

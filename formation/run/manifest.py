@@ -19,7 +19,7 @@ from plant.node import PlantNode
 from plant.session import RunStatus
 from plant.trace import STATE_FIELDS, TRACE_FILE
 from primitives.errors import OutputError, ScenarioError
-from scenarios.checker import NAMED, robot_names
+from scenarios.checker import names_each, robot_names
 from scenarios.schema import Scenario
 
 
@@ -234,7 +234,7 @@ def exit_codes(failed: dict[str, int]) -> str:
         if n.startswith("agent-"):
             agents.setdefault(c, []).append(n.removeprefix("agent-"))
     for c, ids in agents.items():
-        if len(ids) <= NAMED + 1:
+        if names_each(ids):
             entries += [f"agent-{r} {c}" for r in ids]
         else:
             entries.append(f"agents {robot_names(ids)}: {c}")

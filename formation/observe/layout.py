@@ -26,6 +26,7 @@ LINK_COLOURS: Final = {
     LINK_CUT: (0.45, 0.0, 0.0, 1.0),
 }
 DEFAULT_COMMAND_FIELDS: Final = ("u1", "u2")
+NAMED_AT_MOST: Final = 8  # the names a view shows of a large formation
 
 
 @dataclass(frozen=True)
@@ -65,9 +66,16 @@ class RunLayout:
 
     @property
     def named(self) -> list[str]:
-        """The robots a view names: every one, or of a large formation the pinned ones."""
+        """The robots a view names: every one; of a large formation its pinned ones (or, where
+        none is, all), at most ``NAMED_AT_MOST`` of them, evenly chosen in the robots' order
+        (the generator's ring pins every third robot: 334 names would hide a formation of
+        1,000)."""
+        if not self.many:
+            return list(self.robots)
         pinned = set(self.pinned)
-        return [r for r in self.robots if not self.many or r in pinned]
+        chosen = [r for r in self.robots if r in pinned] or list(self.robots)
+        step = max(len(chosen) / NAMED_AT_MOST, 1.0)
+        return [chosen[int(i * step)] for i in range(min(len(chosen), NAMED_AT_MOST))]
 
 
 def layout_of(trace: Any) -> RunLayout:

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, urlparse
 
+from formation.files import MANIFEST_FILE
 from formation.observe.layout import RunLayout, formation_error
 from plant.trace import TRACE_FILE, TraceTail
 from primitives.errors import ScenarioError, TraceError
@@ -52,12 +53,16 @@ class RunView:
         self.tail = TraceTail(self.run_dir / TRACE_FILE)
 
     # --- reading -------------------------------------------------------------------
+    READ_S = 0.5  # what one request spends reading at most (a long trace takes several)
+
     def update(self) -> None:
         with self._lock:
-            end = time.monotonic() + 0.5  # (a long trace is read over several requests)
+            end = time.monotonic() + self.READ_S
             read = False
-            while time.monotonic() < end and self._read():
+            while self._read():  # (at least one part: the header comes first)
                 read = True
+                if time.monotonic() >= end:
+                    break
             if read:
                 _give_back_memory()
             now = time.monotonic()
@@ -123,7 +128,8 @@ class RunView:
                 "dt": self.layout.dt,
                 "ticks": self.header.get("ticks"),
                 "has_reference": self.layout.scenario.reference is not None,
-                "done": self.end is not None,
+                # (a finished run's manifest says so before a long trace is read to its end)
+                "done": self.end is not None or (self.run_dir / MANIFEST_FILE).exists(),
                 "note": note,
             }
 

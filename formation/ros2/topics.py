@@ -148,7 +148,7 @@ class Topics:
                 slots.color = self._colour(0.2, 0.4, 0.8, 0.5)
                 slots.points = [self._point(0.0, 0.0) for _ in lay.offsets]
                 markers.append(slots)
-        for i, rid in enumerate(lay.named):  # (past MANY_ROBOTS, the pinned ones)
+        for i, rid in enumerate(lay.named):  # (past MANY_ROBOTS, a few pinned ones)
             text = self._marker("names", i, M.TEXT_VIEW_FACING)
             text.scale.z = 0.25
             text.color = self._colour(0.1, 0.1, 0.1, 1.0)
@@ -169,7 +169,7 @@ class Topics:
     ) -> Any:
         """The links (coloured as the network treated them at tick k, as the viewer does), the
         pattern's slots about the reference, the reference, and the robots' names (every one,
-        or past MANY_ROBOTS the pinned ones': a thousand names would hide the formation)."""
+        or past MANY_ROBOTS a few pinned ones': a thousand names would hide the formation)."""
         array = self._messages.get("markers")
         if array is None:
             array = self._messages["markers"] = self._marker_array()

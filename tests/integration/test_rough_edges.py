@@ -235,3 +235,33 @@ def test_a_report_that_cannot_be_written_names_its_path_and_fails(
     assert "No space left on device" in run.stderr
     assert "run directory:" in run.stdout  # (the run itself is complete)
     assert Trace.load(full_disk / "run").complete
+
+
+def test_a_finished_run_with_a_long_trace_opens_in_the_viewer_as_finished(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The page opens a finished run at its start, paused; it took a run for finished only once
+    its first answer had read the trace's end, so a run of 1,000 robots (a trace read over
+    several answers) opened as if still running, at its last tick. The manifest, written as a
+    run ends, says so at once; a trace alone is finished once read to its end."""
+    import shutil
+
+    from formation import run_inprocess
+    from formation.experiments.generate import ring_scenario
+    from formation.observe.page import RunView
+    from scenarios import scenario_from_dict
+
+    monkeypatch.setattr(RunView, "READ_S", 0.0)  # (each answer reads one part of the trace)
+    r = run_inprocess(scenario_from_dict(ring_scenario(60, duration_s=3.0)), tmp_path / "r")
+    assert (r.run_dir / "trace.msgpack").stat().st_size > 1.5 * (1 << 20)  # (parts of 1 MB)
+    view = RunView(r.run_dir)
+    meta = view.meta()
+    assert meta["ready"] and view.end is None and meta["done"]
+    alone = tmp_path / "trace-only"
+    alone.mkdir()
+    shutil.copy(r.run_dir / "trace.msgpack", alone)
+    view = RunView(alone)
+    assert view.meta()["done"] is False
+    while not view.ticks_from(0)["done"]:
+        pass
+    assert view.meta()["done"] and len(view.ticks) == 301

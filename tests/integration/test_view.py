@@ -106,6 +106,12 @@ DRAWN = """() => {
 }"""
 
 
+CANVAS_BOX = """(c) => {
+  const b = c.getBoundingClientRect();
+  return [b.left, b.top, b.width / c.width];
+}"""  # (the page's canvas: where it is, and its pixels' size on the page)
+
+
 def check_drawn(view: dict[str, Any], trace: Trace) -> None:
     """The robots drawn at the shown tick are the trace's, where the page says, in their colour."""
     i = int(np.nonzero(trace.tick == view["tick"])[0][0])
@@ -203,6 +209,48 @@ def test_a_large_formation_is_drawn_small_and_names_its_pinned_robots_only(
             view = page.evaluate(DRAWN)
             check_drawn(view, trace)
             assert [x["id"] for x in view["robots"] if x["named"]] == (named or trace.robots)
+            assert [x["id"] for x in view["robots"] if x["labelled"]] == (named or trace.robots)
+            assert page.is_visible("#pinned-key") == (named is not None)  # (the rings' key)
+
+
+def test_a_large_formation_pinned_all_over_is_named_in_a_few_places_and_found_by_pointing(
+    browser: Any, tmp_path: Path
+) -> None:
+    """The generator's ring pins every third robot: of 300, the page names 8 of the 100 pinned,
+    spread round the ring, none written over another; every pinned robot is ringed, and the
+    pointer on any robot names it with its pose at the shown tick. A finished run opens at its
+    start, paused, however long its trace takes to read."""
+    from formation.experiments.generate import ring_scenario
+    from scenarios import scenario_from_dict
+
+    s = scenario_from_dict(ring_scenario(300, duration_s=0.2))
+    pinned = set(s.graph.pinned)
+    assert len(pinned) == 100
+    r = run_inprocess(s, tmp_path / "ring300")
+    trace = Trace.load(r.run_dir)
+    with page_of(browser, r.run_dir) as page:
+        page.wait_for_function("window.formationView.ready && window.formationView.done")
+        view = page.evaluate(DRAWN)
+        assert view["tick"] == 0 and page.input_value("#slider") == "0"
+        check_drawn(view, trace)
+        named = [x for x in view["robots"] if x["named"]]
+        assert len(named) == 8 and {x["id"] for x in named} <= pinned
+        assert {x["id"] for x in view["robots"] if x["pinned"]} == pinned
+        assert page.is_visible("#pinned-key")  # (the legend says what the rings are)
+        angles = sorted(np.arctan2(x["y"], x["x"]) for x in named)  # (the ring is about 0, 0)
+        assert max(np.diff(angles + [angles[0] + 2 * np.pi])) < 2 * np.pi / 8 + 0.2
+        assert [x for x in view["robots"] if x["labelled"]] == named  # (far apart: all written)
+        box = page.eval_on_selector("#world", CANVAS_BOX)
+        for j in (7, 150, 299):
+            robot = view["robots"][j]
+            page.mouse.move(box[0] + robot["px"] * box[2], box[1] + robot["py"] * box[2])
+            page.wait_for_function(f"window.formationView.pointed === {robot['id']!r}")
+            x, y = trace.state[0, j, :2]
+            assert page.inner_text("#tip").startswith(f"{robot['id']}"), page.inner_text("#tip")
+            assert f"x = {x:.2f} m, y = {y:.2f} m" in page.inner_text("#tip")
+        page.mouse.move(box[0] + 2, box[1] + 2)  # (a corner: nobody there)
+        page.wait_for_function("window.formationView.pointed === null")
+        assert page.is_hidden("#tip")
 
 
 def test_a_directory_without_a_trace_is_said_on_the_page(browser: Any, tmp_path: Path) -> None:

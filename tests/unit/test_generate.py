@@ -3,6 +3,8 @@ flags' problems all said at once; and messages about a large formation's robots 
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import json
 from pathlib import Path
 
@@ -121,3 +123,24 @@ def test_a_large_formation_is_checked_in_a_few_lines(
     assert main(["check", str(out), "--resolved"]) == 0
     full = capsys.readouterr().out
     assert '"id": "r60"' in full and len(full.splitlines()[-4].split()) == 3 + 60
+
+
+def test_the_views_name_a_few_robots_of_a_large_formation_spread_round_it() -> None:
+    """Views named every pinned robot past 20, and the generator's ring pins every third: 334
+    names over a ring of 1,000. Now at most 8, the pinned ones evenly chosen (every robot where
+    none is pinned); a small formation names all."""
+    from formation.observe.layout import NAMED_AT_MOST, RunLayout
+
+    def named(data: dict) -> list[str]:  # type: ignore[type-arg]
+        return RunLayout.of({"scenario": scenario_from_dict(data).to_dict()}).named
+
+    assert named(ring_scenario(6)) == [f"r{i}" for i in range(1, 7)]
+    assert named(ring_scenario(60, pinned=[0, 30])) == ["r1", "r31"]
+    big = named(ring_scenario(1000))
+    assert len(big) == NAMED_AT_MOST == 8
+    index = [int(r[1:]) - 1 for r in big]
+    assert all(i % 3 == 0 for i in index) and index[0] == 0  # (pinned: every third, from r1)
+    assert all(abs(b - a - 1000 / 8) <= 3 for a, b in itertools.pairwise(index))
+    ring = RunLayout.of({"scenario": scenario_from_dict(ring_scenario(100)).to_dict()})
+    free = dataclasses.replace(ring, pinned=[])  # (a large leader-follower formation's graph)
+    assert free.named == [f"r{1 + int(i * 12.5)}" for i in range(8)]

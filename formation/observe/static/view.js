@@ -120,24 +120,38 @@ function drawWorld(i) {
     ctx.moveTo(cam.px(pa[0]), cam.py(pa[1])); ctx.lineTo(cam.px(pb[0]), cam.py(pb[1])); ctx.stroke();
   });
   ctx.setLineDash([]);
-  // robots
-  const drawn = [];
+  // robots; of a large formation, a name that would cover one already written is left out
+  // (the pointer names any robot)
+  const drawn = [], labels = [], texts = [], pinnedIds = new Set(meta.pinned);
   const size = many ? Math.max(2, Math.min(9, 0.18 * cam.scale)) : Math.max(9, 0.18 * cam.scale);
+  ctx.font = "13px system-ui, sans-serif";
   meta.robots.forEach((id, j) => {
     const [x, y, th] = row.p[j], X = cam.px(x), Y = cam.py(y);
     ctx.save(); ctx.translate(X, Y); ctx.rotate(-th);
     ctx.beginPath(); ctx.moveTo(size, 0); ctx.lineTo(-0.7 * size, 0.6 * size);
     ctx.lineTo(-0.7 * size, -0.6 * size); ctx.closePath();
     ctx.fillStyle = colorOf(j); ctx.fill(); ctx.restore();
-    const pinned = meta.pinned.includes(id);
+    const pinned = pinnedIds.has(id);
+    let labelled = false;
     if (named.has(id)) {
-      ctx.fillStyle = "#222"; ctx.font = "13px system-ui, sans-serif";
-      ctx.fillText(id + (pinned ? " (pinned)" : ""), X + size + 3, Y - size);
+      const text = id + (pinned ? " (pinned)" : ""), bx = X + size + 3, by = Y - size;
+      const box = [bx, by - 13, bx + ctx.measureText(text).width, by + 3];
+      if (!many || !labels.some((b) => b[0] < box[2] && box[0] < b[2] && b[1] < box[3] && box[1] < b[3])) {
+        labels.push(box); texts.push([text, bx, by]); labelled = true;
+      }
     }
-    drawn.push({ id, x, y, theta: th, px: X, py: Y, color: colorOf(j), named: named.has(id) });
+    drawn.push({ id, x, y, theta: th, px: X, py: Y, color: colorOf(j), pinned,
+                 named: named.has(id), labelled });
   });
-  drawn.forEach((r) => {  // each robot's exact point, on top of every triangle and label
-    ctx.beginPath(); ctx.arc(r.px, r.py, many ? 2 : 3, 0, 2 * Math.PI);
+  const dot = many ? 2 : 3;
+  ctx.strokeStyle = "#222"; ctx.lineWidth = 1;
+  drawn.forEach((r) => {  // a pinned robot of a large formation ringed (of a few: named so)
+    if (many && r.pinned) { ctx.beginPath(); ctx.arc(r.px, r.py, dot + 2.5, 0, 2 * Math.PI); ctx.stroke(); }
+  });
+  ctx.fillStyle = "#222"; ctx.strokeStyle = "#fffc"; ctx.lineWidth = 3; ctx.lineJoin = "round";
+  for (const [text, x, y] of texts) { ctx.strokeText(text, x, y); ctx.fillText(text, x, y); }
+  drawn.forEach((r) => {  // each robot's exact point, on top of every triangle, ring and name
+    ctx.beginPath(); ctx.arc(r.px, r.py, dot, 0, 2 * Math.PI);
     ctx.fillStyle = r.color; ctx.fill();
   });
   // the scale: a bar of a round length (1 m, or the power of ten that draws 40 to 400 pixels)
@@ -149,6 +163,37 @@ function drawWorld(i) {
   ctx.fillRect(14, world.height - 14, bar * cam.scale, 3);
   window.formationView = { ready: true, index: i, tick: row.k, t: row.t, robots: drawn,
                            count: state.ticks.length, done: state.done };
+  showTip();
+}
+
+// the robot under the pointer (the nearest within 8 pixels), named with its pose at the shown
+// tick: how one robot of a thousand is found
+const tip = $("tip");
+world.addEventListener("mousemove", (ev) => {
+  const rect = world.getBoundingClientRect(), k = world.width / rect.width;
+  state.pointer = [(ev.clientX - rect.left) * k, (ev.clientY - rect.top) * k, k];
+  showTip();
+});
+world.addEventListener("mouseleave", () => { state.pointer = null; showTip(); });
+
+function showTip() {
+  const v = window.formationView;
+  let best = null;
+  if (state.pointer && v.ready) {
+    const [X, Y, k] = state.pointer;
+    let near = (8 * k) ** 2;
+    for (const r of v.robots) {
+      const d = (r.px - X) ** 2 + (r.py - Y) ** 2;
+      if (d <= near) { best = r; near = d; }
+    }
+  }
+  v.pointed = best ? best.id : null;
+  if (!best) { tip.hidden = true; return; }
+  const k = state.pointer[2];
+  tip.textContent = `${best.id}${best.pinned ? " (pinned)" : ""}: x = ${best.x.toFixed(2)} m, ` +
+                    `y = ${best.y.toFixed(2)} m, heading ${best.theta.toFixed(2)} rad`;
+  tip.style.left = (best.px / k + 12) + "px"; tip.style.top = (best.py / k + 12) + "px";
+  tip.hidden = false;
 }
 
 function star(ctx, x, y, r) {
@@ -233,6 +278,7 @@ $("follow").addEventListener("change", (ev) => { state.follow = ev.target.checke
 (async () => {
   state.meta = await loadMeta();
   $("name").textContent = state.meta.name + " (" + state.meta.robots.length + " robots)";
+  $("pinned-key").hidden = !state.meta.many;
   frame();
   poll();
 })();

@@ -73,6 +73,11 @@ class PlantNode(PlantSession):
     # --- lifecycle -----------------------------------------------------------------
     def start(self, transport: Transport) -> None:
         self.transport = transport
+        # the start is timed from here, where the plant joins the bus (in one process, the
+        # controllers are made before it joins: 5 s at 10,000 robots, no one's lateness)
+        now = self._clock()
+        self.times.created_s = now
+        self._deadline = now + self.scenario.run.start_timeout_s
         keys = self.keys
         for r in self.ids:
             self.subscribe(keys.command(r), Command.KIND, r, self._on_command)

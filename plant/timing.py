@@ -15,7 +15,7 @@ class RunTimes:
     """Timings of one run, on the monotonic clock (seconds)."""
 
     def __init__(self, created_s: float, pace: float | None = None) -> None:
-        self.created_s = created_s
+        self.created_s = created_s  # the plant was made, then joined the bus (its start)
         self.start_s: float | None = None  # tick 0 began
         self.end_s: float | None = None
         self.tick_started_s = 0.0

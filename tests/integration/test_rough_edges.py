@@ -244,8 +244,6 @@ def test_a_finished_run_with_a_long_trace_opens_in_the_viewer_as_finished(
     its first answer had read the trace's end, so a run of 1,000 robots (a trace read over
     several answers) opened as if still running, at its last tick. The manifest, written as a
     run ends, says so at once; a trace alone is finished once read to its end."""
-    import shutil
-
     from formation import run_inprocess
     from formation.experiments.generate import ring_scenario
     from formation.observe.page import RunView
@@ -265,3 +263,23 @@ def test_a_finished_run_with_a_long_trace_opens_in_the_viewer_as_finished(
     while not view.ticks_from(0)["done"]:
         pass
     assert view.meta()["done"] and len(view.ticks) == 301
+
+
+def test_a_start_in_one_process_is_timed_from_when_the_plant_joins(tmp_path: Path) -> None:
+    """In one process the controllers are made before the plant joins the bus: a law that takes
+    2.5 s to make (one that loads a model, say; 10,000 controllers take 5 s) was timed as a
+    start barrier of 2.5 s, and the start line said "1/7 present, 0/7 ready (3 s)" as the plant
+    joined, when everyone was there. The start is timed from when the plant joins."""
+    root = Path(__file__).resolve().parents[2]
+    shutil.copy(root / "tests" / "fixtures" / "laws" / "faulty_laws.py", tmp_path)
+    path = tmp_path / "ch3.toml"
+    shutil.copy(root / "scenarios" / "ch3_consensus.toml", path)
+    out = tmp_path / "run"
+    law = 'robots.r3.controller.law="faulty_laws:SlowToBuild"'
+    cmd = [sys.executable, "-m", "formation", "run", str(path), "--layout", "inprocess"]
+    cmd += ["--out", str(out), "--no-report", "--set", "time.duration_s=0.5", "--set", law]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "start:" not in done.stderr, done.stderr
+    timings = json.loads((out / "manifest.json").read_text())["timings"]
+    assert timings["start_wait_s"] < 1.0, timings

@@ -131,7 +131,7 @@ def flatness(rounds: int, ticks: int) -> None:
     """Alternating rings of 100 and 1,000 robots: per robot and tick, round by round."""
     import statistics
 
-    sizes = {100: ticks, 1000: max(ticks // 5, 50)}  # (500 ticks of 100 robots, 100 of 1,000)
+    sizes = {100: ticks, 1000: ticks}  # (the same ticks: the first ones cost the most)
     per: dict[int, list[float]] = {n: [] for n in sizes}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(rounds):

@@ -1,14 +1,14 @@
 """``formation view``: a run in the browser, as it happens or afterwards.
 
 A small HTTP server (the standard library's) serves one page (``formation/observe/static``:
-nothing is
-fetched from elsewhere) and what it draws, as JSON read from the run's trace as the plant
-writes it (``plant.TraceTail``). The viewer never joins the run: it reads a file the plant
+nothing is fetched from elsewhere) and what it draws, as JSON read from the run's trace as the
+plant writes it (``plant.TraceTail``). The viewer never joins the run: it reads a file the plant
 writes anyway, in its own process, so a run's trace is the same whether a viewer is open.
 
     /               the page (robots, trails, the graph's links, the reference, the error)
     /api/meta       the run: robots, links, pattern, time step, ticks, network effects
-    /api/ticks      ticks from ``?from=K`` (at most ``MAX_TICKS_PER_REPLY``), the run's state
+    /api/ticks      ticks from ``?from=K`` (at most ``MAX_TICKS_PER_REPLY``, and
+                    ``MAX_POSES_PER_REPLY`` robots' poses), the run's state
 """
 
 from __future__ import annotations
@@ -32,6 +32,9 @@ from plant.trace import TRACE_FILE, TraceTail
 from primitives.errors import ScenarioError, TraceError
 
 MAX_TICKS_PER_REPLY = 1000
+# and at most this many robots' poses (at least a tick): 1,000 ticks of 10,000 robots would
+# be one reply of 700 MB of JSON
+MAX_POSES_PER_REPLY = 200_000
 STATIC = {"/": ("view.html", "text/html"), "/view.js": ("view.js", "text/javascript")}
 
 
@@ -136,7 +139,8 @@ class RunView:
     def ticks_from(self, first: int) -> dict[str, Any]:
         self.update()
         with self._lock:
-            part = self.ticks.rows(first, first + MAX_TICKS_PER_REPLY)
+            many = max(1, min(MAX_TICKS_PER_REPLY, MAX_POSES_PER_REPLY // max(self.ticks.n, 1)))
+            part = self.ticks.rows(first, first + many)
             for row in part:
                 lay = self.layout
                 row["l"] = [lay.links.status(a, b, row["k"], row["t"]) for a, b in lay.edges]

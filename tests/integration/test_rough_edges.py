@@ -283,3 +283,34 @@ def test_a_start_in_one_process_is_timed_from_when_the_plant_joins(tmp_path: Pat
     assert "start:" not in done.stderr, done.stderr
     timings = json.loads((out / "manifest.json").read_text())["timings"]
     assert timings["start_wait_s"] < 1.0, timings
+
+
+def test_the_viewer_answers_a_large_formation_in_parts_of_bounded_size(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An answer held up to 1,000 ticks whatever the number of robots: 500 ticks of 10,000
+    robots were one answer of 350 MB of JSON, for the viewer to build and the browser to parse.
+    It holds at most ``MAX_POSES_PER_REPLY`` robots' poses (at least a tick); the page asks on
+    until it has every tick."""
+    from formation import run_inprocess
+    from formation.experiments.generate import ring_scenario
+    from formation.observe import page
+    from scenarios import scenario_from_dict
+
+    r = run_inprocess(scenario_from_dict(ring_scenario(60, duration_s=0.5)), tmp_path / "r")
+    trace = Trace.load(r.run_dir)
+    monkeypatch.setattr(page, "MAX_POSES_PER_REPLY", 600)  # (10 ticks of 60 robots)
+    view = page.RunView(r.run_dir)
+    got: list[dict[str, object]] = []
+    sizes = []
+    while True:
+        answer = view.ticks_from(len(got))
+        sizes.append(len(answer["ticks"]))
+        got += answer["ticks"]
+        if answer["done"] and len(got) == answer["count"]:
+            break
+    assert sizes == [10, 10, 10, 10, 10, 1]
+    assert [row["k"] for row in got] == list(trace.tick)
+    assert all(row["p"][7] == list(trace.state[i, 7, :3]) for i, row in enumerate(got))
+    monkeypatch.setattr(page, "MAX_POSES_PER_REPLY", 10)  # (fewer than a tick's: one a time)
+    assert len(page.RunView(r.run_dir).ticks_from(0)["ticks"]) == 1

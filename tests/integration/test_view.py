@@ -6,6 +6,7 @@ live WebSocket server received by a protocol client."""
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import queue
 import shutil
@@ -219,7 +220,8 @@ def test_a_large_formation_pinned_all_over_is_named_in_a_few_places_and_found_by
     """The generator's ring pins every third robot: of 300, the page names 8 of the 100 pinned,
     spread round the ring, none written over another; every pinned robot is ringed, and the
     pointer on any robot names it with its pose at the shown tick. A finished run opens at its
-    start, paused, however long its trace takes to read."""
+    start, paused. Pinned robots side by side: of their names, those that would cover another
+    are left out."""
     from formation.experiments.generate import ring_scenario
     from scenarios import scenario_from_dict
 
@@ -251,6 +253,20 @@ def test_a_large_formation_pinned_all_over_is_named_in_a_few_places_and_found_by
         page.mouse.move(box[0] + 2, box[1] + 2)  # (a corner: nobody there)
         page.wait_for_function("window.formationView.pointed === null")
         assert page.is_hidden("#tip")
+    # (robots 11 to 20 of 60: round the top of the ring, side by side, their names level)
+    s = scenario_from_dict(ring_scenario(60, duration_s=0.1, pinned=list(range(10, 20))))
+    r = run_inprocess(s, tmp_path / "side-by-side")
+    with page_of(browser, r.run_dir) as page:
+        page.wait_for_function("window.formationView.ready && window.formationView.done")
+        view = page.evaluate("window.formationView")
+        named = [x["id"] for x in view["robots"] if x["named"]]
+        labelled = [x["id"] for x in view["robots"] if x["labelled"]]
+        assert named == ["r11", "r12", "r13", "r14", "r16", "r17", "r18", "r19"]
+        assert labelled[0] == "r11" and set(labelled) < set(named)
+        boxes = view["labels"]
+        assert len(boxes) == len(labelled)
+        for a, b in itertools.combinations(boxes, 2):  # (none covers another)
+            assert a[2] <= b[0] or b[2] <= a[0] or a[3] <= b[1] or b[3] <= a[1], (a, b)
 
 
 def test_a_directory_without_a_trace_is_said_on_the_page(browser: Any, tmp_path: Path) -> None:

@@ -162,7 +162,7 @@ function drawWorld(i) {
   ctx.fillText(bar >= 1 ? `${bar} m` : `${Math.round(bar * 100)} cm`, 14, world.height - 22);
   ctx.fillRect(14, world.height - 14, bar * cam.scale, 3);
   window.formationView = { ready: true, index: i, tick: row.k, t: row.t, robots: drawn,
-                           count: state.ticks.length, done: state.done };
+                           labels, count: state.ticks.length, done: state.done };
   showTip();
 }
 

@@ -237,7 +237,7 @@ def _lowest(m: Any) -> float:
             return_eigenvectors=False,
         )
     except ArpackNoConvergence:
-        return _bisected_lowest(m)
+        return _bisected_lowest(m, lo, scale)
     return float(found[0])
 
 
@@ -250,16 +250,16 @@ def _gershgorin(m: Any) -> tuple[float, float]:
     return float((d - off).min()), float((np.abs(d) + off).max())
 
 
-def _bisected_lowest(m: Any) -> float:
+def _bisected_lowest(m: Any, lo: float, scale: float) -> float:
     """The smallest eigenvalue of the sparse symmetric ``m`` by bisection on whether m - s I is
     positive definite (exactly when s is below it), to 1e-10 of its size (or 1e-15 of m's):
     some 35 sparse factorisations whatever the spectrum (0.2-0.4 s at 10,000 robots). It starts
     between Gershgorin's bound and the smallest Ritz value of a few Lanczos steps (never below
     the eigenvalue), so that m - s I is never far from definite, where a factorisation that
-    never pivots off the diagonal stays as sparse as m."""
+    never pivots off the diagonal stays as sparse as m. ``lo`` and ``scale``: ``_gershgorin``'s
+    bound and row sum."""
     import scipy.sparse as sp
 
-    lo, scale = _gershgorin(m)
     atol = 1e-15 * scale
     hi = min(float(m.diagonal().min()), _ritz_lowest(m)) + atol
     eye = sp.identity(m.shape[0], format="csc")

@@ -107,7 +107,7 @@ def test_the_bisection_finds_the_extreme_eigenvalues_of_a_crowded_spectrum() -> 
         lap, h = graphs._sparse_matrices(list(s.ids), list(s.graph.edges), list(s.graph.pinned))
         for m in (h, -h, lap - 2.5 * sp.identity(lap.shape[0], format="csc")):
             want = np.linalg.eigvalsh(m.toarray())[0]
-            got = graphs._bisected_lowest(m.tocsc())
+            got = graphs._bisected_lowest(m.tocsc(), *graphs._gershgorin(m))
             assert abs(got - want) <= 1e-10 * max(abs(want), 1.0), (data["name"], got, want)
 
 

@@ -5,6 +5,8 @@ it grows (``TraceTail``)."""
 from __future__ import annotations
 
 import io
+import mmap
+import os
 import zlib
 from collections.abc import Iterator
 from itertools import chain
@@ -70,10 +72,10 @@ _FIRST_KEY = b"\xa4type"  # every record is a map whose first key is "type"
 class _Frames:
     """Records read one at a time from any byte offset of a trace file's bytes."""
 
-    def __init__(self, data: bytes, checked: bool) -> None:
+    def __init__(self, data: bytes | mmap.mmap, checked: bool) -> None:
         self.data = data
         self.checked = checked
-        self._file = io.BytesIO(data)
+        self._file = io.BytesIO(data) if isinstance(data, bytes) else data  # (a map reads itself)
         self._base = 0
         self._u = self._at(0)
 
@@ -144,7 +146,7 @@ class Records:
 
     def __init__(self, path: Path) -> None:
         try:
-            self.data = path.read_bytes()
+            self.data = _mapped(path)
         except OSError as exc:
             raise TraceError(f"{path}: cannot read the trace: {exc.strerror or exc}") from None
         self.path = path
@@ -200,6 +202,15 @@ class Records:
         self.note = note
 
 
+def _mapped(path: Path) -> bytes | mmap.mmap:
+    """A trace file's bytes, mapped rather than read (a long run's trace need not fit in memory
+    beside the arrays made of it)."""
+    with open(path, "rb") as f:
+        if os.fstat(f.fileno()).st_size == 0:
+            return b""
+        return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+
+
 def read_records(path: Path) -> tuple[list[dict[str, Any]], str | None]:
     """Every sound record of a trace file, and a note saying what was lost and where
     (``Records``)."""
@@ -211,7 +222,7 @@ def _is_header(rec: dict[str, Any] | None) -> bool:
     return rec is not None and rec.get("type") == "header" and rec.get("format") == FORMAT
 
 
-def _header(path: Path, data: bytes) -> tuple[dict[str, Any], str | None]:
+def _header(path: Path, data: bytes | mmap.mmap) -> tuple[dict[str, Any], str | None]:
     """A trace's header record, and None; or, where it is damaged, the copy of it beside the
     trace (``HEADER_COPY``) and a note that says so."""
     first, _ = _Frames(data, checked=True).next()

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import gc
 import math
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
@@ -77,27 +79,28 @@ class Trace:
         records = Records(path)
         header = records.header
         robots = list(header.get("robots", []))
-        ticks = _Ticks(len(robots))
+        ticks = _Ticks(len(robots), _announced(header, len(records.data), len(robots)))
         damaged: list[int] = []  # their positions among the records
         events: list[dict[str, Any]] = []
         links: list[list[Any]] = []
         end: dict[str, Any] | None = None
-        for i, r in enumerate(records):
-            kind = r.get("type")
-            if kind == "tick":
-                if not sound_tick(r, ticks.n):
-                    damaged.append(i)
-                    continue
-                try:
-                    ticks.add(r)
-                except (KeyError, TypeError, ValueError, OverflowError) as exc:
-                    raise TraceError(f"{path}: malformed tick record: {exc}") from None
-            elif kind == "event":
-                events.append(r)
-            elif kind == "link":
-                links.extend(r.get("rows", []))
-            elif kind == "end" and end is None:
-                end = r
+        with _collector_paused():
+            for i, r in enumerate(records):
+                kind = r.get("type")
+                if kind == "tick":
+                    if not sound_tick(r, ticks.n):
+                        damaged.append(i)
+                        continue
+                    try:
+                        ticks.add(r)
+                    except (KeyError, TypeError, ValueError, OverflowError) as exc:
+                        raise TraceError(f"{path}: malformed tick record: {exc}") from None
+                elif kind == "event":
+                    events.append(r)
+                elif kind == "link":
+                    links.extend(r.get("rows", []))
+                elif kind == "end" and end is None:
+                    end = r
         note = records.note
         if damaged:
             shown = ", ".join(map(str, damaged[:10])) + (" ..." if len(damaged) > 10 else "")
@@ -187,35 +190,33 @@ class Trace:
 
 
 class _Ticks:
-    """A trace's tick records gathered into rows as they are read (the records themselves are
-    not kept: a long run's would take gigabytes as Python objects), then made arrays."""
+    """A trace's tick records gathered into arrays as they are read (the records themselves are
+    not kept: a long run's would take gigabytes as Python objects)."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, expected: int) -> None:
         self.n = n
+        self.expected = expected  # ticks the header announces (arrays are made that long)
         self.k: list[int] = []
         self.t: list[float] = []
-        self.x: list[Any] = []
-        self.u: list[Any] = []
+        self.x = _Rows((n, 5), expected)
+        self.u = _Rows((n, 2), expected)
         self.ref: list[Any] = []  # (None where a tick has none: free-running, maybe tick 0)
-        self.tel: dict[str, list[Any]] = {}  # name -> a row of n values a tick
+        self.tel: dict[str, _Rows] = {}  # name -> n values a tick
 
     def add(self, r: dict[str, Any]) -> None:
-        import numpy as np
-
         n = self.n
         self.k.append(r["k"])
         self.t.append(r["t"])
-        self.x.append(np.array(r["x"], dtype=np.float64).reshape(n, 5))
-        self.u.append(np.array(r["u"], dtype=np.float64).reshape(n, 2))
+        self.x.append(r["x"])
+        self.u.append(r["u"])
         self.ref.append(r.get("ref"))
         tel: list[dict[str, Any]] = r["tel"]
         known = self.tel
         if not set(chain.from_iterable(tel)) <= known.keys():
-            before = [[math.nan] * n] * (len(self.k) - 1)  # (a name first seen now: NaN so far)
             for m in tel:
                 for key in m:
-                    if key not in known:
-                        known[key] = list(before)
+                    if key not in known:  # (a name first seen now: NaN so far)
+                        known[key] = _Rows((n,), self.expected, before=len(self.k) - 1)
         nan = math.nan
         for key, rows in known.items():
             rows.append([m.get(key, nan) for m in tel])
@@ -223,18 +224,62 @@ class _Ticks:
     def arrays(self) -> tuple[Any, Any, Any, Any, Any, dict[str, Any]]:
         import numpy as np
 
-        count, n = len(self.k), self.n
+        count = len(self.k)
         k = np.array(self.k, dtype=np.int64)
         t = np.array(self.t, dtype=np.float64)
-        state = np.stack(self.x) if count else np.zeros((0, n, 5))
-        command = np.stack(self.u) if count else np.zeros((0, n, 2))
         reference = None
         if any(ref is not None for ref in self.ref):
             nans = [math.nan] * 7
             rows = [ref if ref is not None else nans for ref in self.ref]
             reference = np.array(rows, dtype=np.float64).reshape(count, 7)
-        telemetry = {
-            key: np.array(rows, dtype=np.float64).reshape(count, n)
-            for key, rows in self.tel.items()
-        }
-        return k, t, state, command, reference, telemetry
+        telemetry = {key: rows.array() for key, rows in self.tel.items()}
+        return k, t, self.x.array(), self.u.array(), reference, telemetry
+
+
+class _Rows:
+    """Rows of one shape written into one array as they come: as long as the trace announces
+    (then doubled if it runs on), so that a long run's rows are not held twice, once as rows
+    and once stacked. ``before``: rows of NaN already there."""
+
+    def __init__(self, shape: tuple[int, ...], expected: int, before: int = 0) -> None:
+        import numpy as np
+
+        self.count = before
+        self.buf = np.full((max(expected, before + 1, 1), *shape), math.nan)
+
+    def append(self, row: Any) -> None:
+        import numpy as np
+
+        if self.count == len(self.buf):
+            grown = np.full((2 * len(self.buf), *self.buf.shape[1:]), math.nan)
+            grown[: self.count] = self.buf
+            self.buf = grown
+        self.buf[self.count] = row
+        self.count += 1
+
+    def array(self) -> Any:
+        return self.buf if self.count == len(self.buf) else self.buf[: self.count].copy()
+
+
+def _announced(header: dict[str, Any], size: int, n: int) -> int:
+    """The tick records a trace's header announces (its ticks and tick 0), no more than its
+    ``size`` bytes can hold (a tick record has at least a byte for each of its robots' seven
+    numbers: a damaged header claims no more memory than the file could fill)."""
+    ticks = header.get("ticks")
+    if type(ticks) is not int or ticks < 0:
+        return 0
+    return min(ticks + 1, size // (7 * max(n, 1)) + 1)
+
+
+@contextmanager
+def _collector_paused() -> Iterator[None]:
+    """The cycle collector held off while a trace is read: its records are trees (freed as
+    each is counted in), and a long run's millions of them would otherwise set it off every
+    few hundred, each time going through what is young (a third of the time of reading)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()

@@ -314,3 +314,46 @@ def test_a_summary_reads_back_from_its_json_as_it_was(tmp_path: Path) -> None:
         back = Summary.from_dict(json.loads(json.dumps(s.to_dict())))
         assert json.dumps(back.to_dict()) == json.dumps(s.to_dict())
         assert json.dumps(back.sweep_metrics()) == json.dumps(s.sweep_metrics())
+
+
+@pytest.mark.parametrize("announced", [None, 3, 12, 30, 10**12])
+def test_the_arrays_hold_every_tick_read_however_many_the_header_announces(
+    tmp_path: Path, announced: int | None
+) -> None:
+    """The arrays are made as long as the header announces and grown past it; a trace with
+    fewer ticks (cut, or a header claiming far more than the file holds) gives arrays of the
+    ticks read. A telemetry name first reported late is NaN before, one dropped NaN after."""
+    header: dict = {"type": "header", "format": "formation-trace", "version": 2}
+    header.update({"robots": ["a", "b"], "scenario": {}})
+    if announced is not None:
+        header["ticks"] = announced
+    ticks = []
+    for k in range(12):
+        tel = [{"e": k + 0.5}, {"e": -k - 0.5}]
+        if k >= 4:  # (a name first seen at tick 4, reported by one robot only)
+            tel[1]["late"] = 10.0 * k
+        if k >= 9:
+            del tel[0]["e"]
+        ticks.append(
+            {
+                "type": "tick",
+                "k": k,
+                "t": 0.1 * k,
+                "x": [[k, 1, 2, 3, 4], [-k, 5, 6, 7, 8.5]],
+                "u": [[k, 0.5], [1, -k]],
+                "tel": tel,
+                "ref": None,
+            }
+        )
+    path = tmp_path / TRACE_FILE
+    path.write_bytes(_framed([header, *ticks]))
+    tr = Trace.load(path)
+    assert tr.tick.tolist() == list(range(12))
+    assert tr.state.shape == (12, 2, 5) and tr.command.shape == (12, 2, 2)
+    assert tr.state.tolist() == [[[float(v) for v in row] for row in r["x"]] for r in ticks]
+    assert tr.command.tolist() == [[[float(v) for v in row] for row in r["u"]] for r in ticks]
+    e, late = tr.telemetry["e"], tr.telemetry["late"]
+    assert e[:9].tolist() == [[k + 0.5, -k - 0.5] for k in range(9)]
+    assert np.isnan(e[9:, 0]).all() and e[9:, 1].tolist() == [-k - 0.5 for k in range(9, 12)]
+    assert np.isnan(late[:4]).all() and np.isnan(late[:, 0]).all()
+    assert late[4:, 1].tolist() == [10.0 * k for k in range(4, 12)]

@@ -71,6 +71,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.parquet is not None:
         n = export_parquet(trace, args.parquet)
         print(f"wrote {n} rows to {args.parquet}")
+    del trace  # (the MCAP export reads the file again a record at a time: the arrays can go)
     if args.mcap is not None:
         from formation.observe.foxglove import export_mcap
 

@@ -26,6 +26,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from formation.observe.layout import LINK_COLOURS, RunLayout, formation_error
 from plant.trace import TRACE_FILE, Records, TraceTail
 from primitives.errors import MissingExtra
@@ -45,6 +47,7 @@ TELEMETRY_SCHEMA = {
 }
 STATE_KEYS = ("x", "y", "theta", "v", "w")  # a robot's state in /telemetry
 Message = tuple[str, Any, int]  # topic, message (foxglove.messages or a dict for JSON), ns
+_json = msgspec.json.Encoder().encode  # (/telemetry's floats: a twentieth of json's time)
 
 
 def _need(module: str) -> Any:
@@ -260,7 +263,7 @@ def export_mcap(run_dir: Path, out: Path) -> int:
         def write(messages: Iterable[Message]) -> None:
             nonlocal count
             for topic, msg, ns in messages:
-                data = json.dumps(msg).encode() if isinstance(msg, dict) else msg.encode()
+                data = _json(msg) if isinstance(msg, dict) else msg.encode()
                 w.add_message(channel(topic, msg), log_time=ns, data=data, publish_time=ns)
                 count += 1
 

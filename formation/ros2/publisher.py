@@ -7,7 +7,12 @@ without it.
   ticks evenly spread, the newest always among them), so that it takes little of the
   machine the run runs on;
 - replay (``formation ros2 RUN_DIR``): a finished run's ticks at its own pace, tick k at
-  k*dt/FACTOR after the first (``--realtime FACTOR``, default 1).
+  k*dt/FACTOR after the first (``--realtime FACTOR``, default 1), the first once a subscriber
+  has found the topics (``LISTENERS_S`` at most: a subscriber already running takes about a
+  second to find them, and a replay sped up may be over by then).
+
+Both stay ``LINGER_S`` after the run's end: a subscriber that joins then gets the last
+``QOS_DEPTH`` messages of each topic.
 
 Topics, frames and stamps: ``formation.ros2.topics``; the environment: ``agents.ros2_env``.
 """
@@ -33,7 +38,8 @@ from primitives.errors import TraceError
 # late (transient local: a subscriber that asks for it gets them on joining)
 QOS_DEPTH = 100
 IDLE_S = 0.02  # how often a live publisher looks at the trace
-LINGER_S = 2.0  # a live publisher stays this long after the run's end (for late subscribers)
+LINGER_S = 2.0  # a publisher stays this long after the run's end (for late subscribers)
+LISTENERS_S = 5.0  # a replay waits this long at most for a subscriber before its first tick
 MAX_RATE_HZ = (
     100.0  # ticks a live publisher publishes a second at most (every tick at dt 10 ms, 1x)
 )
@@ -100,6 +106,10 @@ class RunPublisher:
             self.pubs[topic].publish(msg)
         self.count += 1
 
+    def heard(self) -> bool:
+        """Some subscriber has found one of the topics (discovery takes about a second)."""
+        return any(p.get_subscription_count() > 0 for p in self.pubs.values())
+
     def close(self) -> None:
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.context)
@@ -136,18 +146,28 @@ def publish_run(
                 raise TraceError(f"{run_dir / TRACE_FILE}: no header: not a run's trace")
             for rec in budget.pick(ticks) if live else ticks:
                 if not live:  # at the run's own pace
+                    if first is None:  # (once a subscriber has found it: or it sees no start)
+                        wait_for_listeners(pub, stop)
                     first = time.monotonic() if first is None else first
                     due = first + int(rec["k"]) * pub.topics.layout.dt / factor
                     if stop.wait(max(due - time.monotonic(), 0.0)):
                         break
                 pub.tick(rec)
             if any(r.get("type") == "end" for r in records):
-                if live:
-                    stop.wait(LINGER_S)
+                stop.wait(LINGER_S)
                 break
     finally:
         pub.close()
     return pub.count
+
+
+def wait_for_listeners(pub: RunPublisher, stop: threading.Event) -> None:
+    """Until a subscriber has found the replay's topics, ``LISTENERS_S`` at most (a replay
+    sped up ends within a second: before a subscriber already running has found it)."""
+    deadline = time.monotonic() + LISTENERS_S
+    while not pub.heard() and time.monotonic() < deadline:
+        if stop.wait(IDLE_S):
+            return
 
 
 def main(args: Any) -> int:

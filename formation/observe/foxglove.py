@@ -29,7 +29,7 @@ from typing import Any
 import msgspec
 
 from formation.observe.layout import LINK_COLOURS, RunLayout, formation_error
-from plant.trace import TRACE_FILE, Records, TraceTail
+from plant.trace import TRACE_FILE, Records, TraceTail, collector_paused
 from primitives.errors import MissingExtra
 
 TELEMETRY_SCHEMA = {
@@ -165,8 +165,7 @@ class Translator:
             for key, val in tel.items():
                 row[f"tel_{key}" if key in row else key] = val
             robots[rid] = {key: val for key, val in row.items() if finite(val)}
-        poses = [[s[0], s[1], s[2]] for s in states]
-        error = formation_error(poses, ref, lay.offsets, tels)
+        error = formation_error(states, ref, lay.offsets, tels)
         out.append(
             (
                 "/telemetry",
@@ -179,12 +178,12 @@ class Translator:
     def _scene(self, k: int, t: float, states: list[Any], stamp: Any) -> Any:
         """The links, coloured by what the network did to them at tick k, and the names of
         ``RunLayout.named`` (a thousand names would hide the formation)."""
-        m, status, colours = self.m, self.layout.links.status, self._colours
+        m, lay, colours = self.m, self.layout, self._colours
         where = [m.Point3(x=s[0], y=s[1], z=0.0) for s in states]
         points: list[Any] = []
         colors: list[Any] = []
-        for a, b, i, j in self._edges:
-            c = colours[status(a, b, k, t)]
+        for (_, _, i, j), status in zip(self._edges, lay.links.statuses(lay.edges, k, t)):
+            c = colours[status]
             points += (where[i], where[j])
             colors += (c, c)
         lines = m.LinePrimitive(
@@ -267,9 +266,10 @@ def export_mcap(run_dir: Path, out: Path) -> int:
                 w.add_message(channel(topic, msg), log_time=ns, data=data, publish_time=ns)
                 count += 1
 
-        for rec in records:
-            write(tr.feed(rec))
-        write(tr.flush())
+        with collector_paused():  # (each tick's records and messages are trees, freed as sent)
+            for rec in records:
+                write(tr.feed(rec))
+            write(tr.flush())
         w.finish()
     return count
 

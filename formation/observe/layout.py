@@ -105,21 +105,20 @@ def pattern_offsets(scenario: Scenario, robots: Sequence[str]) -> list[list[floa
 
 
 def formation_error(
-    poses: Sequence[Sequence[float | None]],
+    poses: Sequence[Sequence[float]],
     ref: Sequence[float] | None,
     offsets: Sequence[Sequence[float]] | None,
     tel: Sequence[Any],
 ) -> float | None:
     """The formation error at one tick, as the summary reports it over a run: with a reference
     and a pattern, the pattern error max_i ||h_i - p_i - r0|| (front points h_i, offsets p_i,
-    reference r0); else the followers' largest ``e_norm`` (leader-follower runs). None where
-    it is not defined (a robot with no pose, nothing reported)."""
-    if ref is not None and offsets is not None and all(None not in p for p in poses):
-        e = max(
-            math.hypot(p[0] - o[0] - ref[0], p[1] - o[1] - ref[1])  # type: ignore[operator]
-            for p, o in zip(poses, offsets)
-        )
-        return e if math.isfinite(e) else None
+    reference r0); else (or where a robot's position is not finite) the followers' largest
+    ``e_norm`` (leader-follower runs). None where it is not defined (nothing reported)."""
+    if ref is not None and offsets is not None:
+        rx, ry, hypot = ref[0], ref[1], math.hypot
+        each = [hypot(p[0] - o[0] - rx, p[1] - o[1] - ry) for p, o in zip(poses, offsets)]
+        if each and all(map(math.isfinite, each)):
+            return max(each)
     errors = [float(m["e_norm"]) for m in tel if isinstance(m, dict) and "e_norm" in m]
     errors = [e for e in errors if math.isfinite(e)]
     return max(errors) if errors else None
@@ -159,6 +158,14 @@ class Links:
         if not at_k:
             return LINK_OK
         return max(at_k.get((a, b), 0), at_k.get((b, a), 0))
+
+
+    def statuses(self, edges: Sequence[Sequence[str]], k: int, t: float) -> list[int]:
+        """``status`` of each of ``edges`` at tick k: all LINK_OK at once where nothing
+        happened to any link then (most ticks of most runs)."""
+        if k not in self._at and not any(at <= t < until for _, _, at, until in self.cuts):
+            return [LINK_OK] * len(edges)
+        return [self.status(a, b, k, t) for a, b in edges]
 
 
 def _until(until_s: float) -> float:

@@ -13,7 +13,6 @@ writes anyway, in its own process, so a run's trace is the same whether a viewer
 
 from __future__ import annotations
 
-import json
 import math
 import threading
 import time
@@ -22,9 +21,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
+from itertools import chain
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, urlparse
+
+import msgspec
 
 from formation.files import MANIFEST_FILE
 from formation.observe.layout import RunLayout, formation_error
@@ -35,6 +38,8 @@ MAX_TICKS_PER_REPLY = 1000
 # and at most this many robots' poses (at least a tick): 1,000 ticks of 10,000 robots would
 # be one reply of 700 MB of JSON
 MAX_POSES_PER_REPLY = 200_000
+_json = msgspec.json.Encoder().encode  # (a large formation's answers are millions of floats)
+_POSE = itemgetter(0, 1, 2)  # (a robot's x, y, theta of its state)
 STATIC = {"/": ("view.html", "text/html"), "/view.js": ("view.js", "text/javascript")}
 
 
@@ -106,9 +111,8 @@ class RunView:
 
     def _tick(self, rec: dict[str, Any]) -> None:
         x = rec.get("x") or []
-        poses = [[_num(s[0]), _num(s[1]), _num(s[2])] for s in x]
         ref = rec.get("ref")
-        error = formation_error(poses, ref, self.layout.offsets, rec.get("tel") or [])
+        error = formation_error(x, ref, self.layout.offsets, rec.get("tel") or [])
         self.ticks.append(int(rec["k"]), float(rec["t"]), x, ref, error)
 
     # --- answering ---------------------------------------------------------------
@@ -143,7 +147,7 @@ class RunView:
             part = self.ticks.rows(first, first + many)
             for row in part:
                 lay = self.layout
-                row["l"] = [lay.links.status(a, b, row["k"], row["t"]) for a, b in lay.edges]
+                row["l"] = lay.links.statuses(lay.edges, row["k"], row["t"])
             (t0, n0), (t1, n1) = self._rate[0], self._rate[-1]
             rate = (n1 - n0) / (t1 - t0) if t1 > t0 and n1 > n0 else 0.0
             return {
@@ -191,14 +195,15 @@ class TickStore:
     def append(self, k: int, t: float, x: Sequence[Any], ref: Any, error: float | None) -> None:
         self.k.append(k)
         self.t.append(t)
-        for j in range(self.n):
-            s = x[j] if j < len(x) else (math.nan,) * 3
-            self.poses.extend((float(s[0]), float(s[1]), float(s[2])))
+        self.poses.extend(chain.from_iterable(map(_POSE, x[: self.n])))
+        if len(x) < self.n:  # (a robot with no state: NaN)
+            self.poses.extend((math.nan,) * 3 * (self.n - len(x)))
         self.ref.extend((math.nan,) * 3 if ref is None else (ref[0], ref[1], ref[2]))
         self.error.append(math.nan if error is None else error)
 
     def rows(self, first: int, stop: int) -> list[dict[str, Any]]:
-        """Ticks ``first`` to ``stop`` (excluded) as the page takes them."""
+        """Ticks ``first`` to ``stop`` (excluded) as the page takes them (what is not finite
+        is NaN here, and the answer's encoder writes it as null: JSON has no NaN)."""
         out = []
         for i in range(first, min(stop, len(self.k))):
             p = self.poses[3 * self.n * i : 3 * self.n * (i + 1)]
@@ -207,20 +212,12 @@ class TickStore:
                 {
                     "k": self.k[i],
                     "t": self.t[i],
-                    "p": [
-                        [_num(p[3 * j]), _num(p[3 * j + 1]), _num(p[3 * j + 2])]
-                        for j in range(self.n)
-                    ],
-                    "r": None if math.isnan(r[0]) else [_num(r[0]), _num(r[1]), _num(r[2])],
-                    "e": _num(self.error[i]),
+                    "p": list(zip(p[0::3], p[1::3], p[2::3])),
+                    "r": None if math.isnan(r[0]) else list(r),
+                    "e": self.error[i],
                 }
             )
         return out
-
-
-def _num(x: Any) -> float | None:
-    v = float(x)
-    return v if math.isfinite(v) else None  # (JSON has no NaN)
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -250,7 +247,7 @@ class _Handler(BaseHTTPRequestHandler):
         self._send(404, "text/plain", b"not found")
 
     def _json(self, data: Any) -> None:
-        self._send(200, "application/json", json.dumps(data).encode())
+        self._send(200, "application/json", _json(data))
 
     def _send(self, code: int, kind: str, body: bytes) -> None:
         self.send_response(code)

@@ -178,8 +178,9 @@ class Topics:
         for m in array.markers:
             m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
         links = array.markers[0]
+        statuses = lay.links.statuses(lay.edges, k, t)
         for e, (a, b) in enumerate(lay.edges):
-            rgba = LINK_COLOURS[lay.links.status(a, b, k, t)]
+            rgba = LINK_COLOURS[statuses[e]]
             for end, rid in ((2 * e, a), (2 * e + 1, b)):
                 p, c = links.points[end], links.colors[end]
                 p.x, p.y = float(where[rid][0]), float(where[rid][1])

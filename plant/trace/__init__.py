@@ -27,7 +27,7 @@ from plant.trace.format import (
     TRACE_FILE,
     VERSION,
 )
-from plant.trace.reader import Records, TraceTail, read_records
+from plant.trace.reader import Records, TraceTail, collector_paused, read_records
 from plant.trace.table import Trace
 from plant.trace.writer import TraceWriter
 
@@ -43,5 +43,6 @@ __all__ = [
     "Trace",
     "TraceTail",
     "TraceWriter",
+    "collector_paused",
     "read_records",
 ]

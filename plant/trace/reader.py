@@ -4,11 +4,13 @@ it grows (``TraceTail``)."""
 
 from __future__ import annotations
 
+import gc
 import io
 import mmap
 import os
 import zlib
 from collections.abc import Iterator
+from contextlib import contextmanager
 from itertools import chain
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -304,7 +306,8 @@ class TraceTail:
                     data = f.read(limit)
             except OSError:
                 return []  # (not there yet)
-            out = self._records(data)
+            with collector_paused():
+                out = self._records(data)
             if out or len(data) < limit:
                 return out
             limit *= 2  # (a record longer than a chunk)
@@ -343,3 +346,18 @@ class TraceTail:
             done = frames.pos
         self.pos += done
         return out
+
+
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """The cycle collector held off while a trace is read: its records are trees (each freed
+    when it is dropped), and a long run's millions of them would otherwise set the collector
+    off every few hundred, each time going through all that is young (a third to two thirds
+    of the time of reading)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()

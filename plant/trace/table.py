@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import gc
 import math
 from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
@@ -20,7 +18,7 @@ if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processe
     FloatArray = NDArray[np.float64]
 
 from plant.trace.format import TRACE_FILE
-from plant.trace.reader import Records, sound_tick
+from plant.trace.reader import Records, collector_paused, sound_tick
 
 
 @dataclass
@@ -84,7 +82,7 @@ class Trace:
         events: list[dict[str, Any]] = []
         links: list[list[Any]] = []
         end: dict[str, Any] | None = None
-        with _collector_paused():
+        with collector_paused():
             for i, r in enumerate(records):
                 kind = r.get("type")
                 if kind == "tick":
@@ -270,16 +268,3 @@ def _announced(header: dict[str, Any], size: int, n: int) -> int:
         return 0
     return min(ticks + 1, size // (7 * max(n, 1)) + 1)
 
-
-@contextmanager
-def _collector_paused() -> Iterator[None]:
-    """The cycle collector held off while a trace is read: its records are trees (freed as
-    each is counted in), and a long run's millions of them would otherwise set it off every
-    few hundred, each time going through what is young (a third of the time of reading)."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from harness import wait_until
 
@@ -311,6 +312,88 @@ def test_the_viewer_answers_a_large_formation_in_parts_of_bounded_size(
             break
     assert sizes == [10, 10, 10, 10, 10, 1]
     assert [row["k"] for row in got] == list(trace.tick)
-    assert all(row["p"][7] == list(trace.state[i, 7, :3]) for i, row in enumerate(got))
+    assert all(list(row["p"][7]) == list(trace.state[i, 7, :3]) for i, row in enumerate(got))
     monkeypatch.setattr(page, "MAX_POSES_PER_REPLY", 10)  # (fewer than a tick's: one a time)
     assert len(page.RunView(r.run_dir).ticks_from(0)["ticks"]) == 1
+
+
+def test_the_viewer_answers_what_is_not_finite_as_null_in_strict_json(tmp_path: Path) -> None:
+    """A robot whose state is not finite (a law or model gone wrong) reaches the page as null,
+    in JSON a browser parses (JSON has no NaN), and its tick has no pattern error; every other
+    pose and error is the trace's."""
+    import threading
+    import urllib.request
+    import zlib
+
+    import msgpack
+
+    from formation import run_inprocess
+    from formation.observe.metrics import offsets
+    from formation.observe.page import ViewServer
+    from scenarios import load_scenario
+
+    r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=0.1"]), tmp_path / "r")
+    path = r.run_dir / "trace.msgpack"
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(path.read_bytes())
+    records = [rec for rec in unpacker if isinstance(rec, dict)]  # (the checksums are ints)
+    ticks = [rec for rec in records if rec.get("type") == "tick"]
+    ticks[5]["x"][1][0] = float("nan")
+    ticks[5]["x"][2][2] = float("inf")
+    ticks[6]["x"][0][1] = float("-inf")
+    framed = b""
+    for rec in records:
+        data = msgpack.packb(rec)
+        framed += data + b"\xce" + zlib.crc32(data).to_bytes(4, "big")
+    path.write_bytes(framed)
+    trace = Trace.load(r.run_dir)
+    server = ViewServer(r.run_dir)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        with urllib.request.urlopen(f"{server.url}api/ticks?from=0", timeout=30) as answer:
+            body = answer.read().decode()
+    finally:
+        server.close()
+
+    def strict(name: str) -> None:
+        raise AssertionError(f"{name} in the answer: not JSON")
+
+    got = json.loads(body, parse_constant=strict)["ticks"]
+    assert [row["k"] for row in got] == list(trace.tick)
+    assert got[5]["p"][1] == [None, trace.state[5, 1, 1], trace.state[5, 1, 2]]
+    assert got[5]["p"][2] == [*trace.state[5, 2, :2], None]
+    assert got[6]["p"][0] == [trace.state[6, 0, 0], None, trace.state[6, 0, 2]]
+    assert got[5]["e"] is None and got[6]["e"] is None
+    off = offsets(trace)
+    assert off is not None and trace.reference is not None
+    for i, row in enumerate(got):
+        if i in (5, 6):
+            continue
+        assert row["p"] == trace.state[i, :, :3].tolist()
+        assert row["r"] == trace.reference[i, :3].tolist()
+        pattern = np.hypot(*(trace.state[i, :, :2] - off - trace.reference[i, :2]).T).max()
+        assert row["e"] == pytest.approx(pattern, abs=1e-12)
+
+
+def test_the_links_of_a_tick_are_each_links_status(tmp_path: Path) -> None:
+    """``Links.statuses`` answers a tick where nothing happened at once: it is still, link by
+    link and tick by tick, what ``status`` says (lost, delayed, cut and untouched links)."""
+    from formation import run_inprocess
+    from formation.observe.layout import LINK_CUT, LINK_DELAYED, LINK_LOSING, LINK_OK, RunLayout
+    from scenarios import load_scenario
+
+    cut = "events=[{kind='cut_link', at_s=0.2, until_s=0.3, robot='r2', from='r1'}]"
+    jitter = "{from='r1', to='r2', delay={model='uniform', min_ticks=0, max_ticks=1}}"
+    over = ["time.duration_s=0.5", "network.loss=0.02", f"network.links=[{jitter}]", cut]
+    r = run_inprocess(load_scenario("ch3_consensus", over), tmp_path / "r")
+    trace = Trace.load(r.run_dir)
+    lay = RunLayout.of(trace.header)
+    lay.links.add(trace.links)
+    seen = set()
+    for k, t in zip(trace.tick.tolist(), trace.t.tolist()):
+        each = [lay.links.status(a, b, k, t) for a, b in lay.edges]
+        assert lay.links.statuses(lay.edges, k, t) == each, k
+        seen.update(each)
+        if set(each) == {LINK_OK}:
+            seen.add("a tick with nothing")
+    assert seen == {LINK_OK, LINK_DELAYED, LINK_LOSING, LINK_CUT, "a tick with nothing"}

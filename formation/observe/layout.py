@@ -159,7 +159,6 @@ class Links:
             return LINK_OK
         return max(at_k.get((a, b), 0), at_k.get((b, a), 0))
 
-
     def statuses(self, edges: Sequence[Sequence[str]], k: int, t: float) -> list[int]:
         """``status`` of each of ``edges`` at tick k: all LINK_OK at once where nothing
         happened to any link then (most ticks of most runs)."""

@@ -267,4 +267,3 @@ def _announced(header: dict[str, Any], size: int, n: int) -> int:
     if type(ticks) is not int or ticks < 0:
         return 0
     return min(ticks + 1, size // (7 * max(n, 1)) + 1)
-

@@ -56,6 +56,30 @@ class Layout:
         return json.loads((self.run_dir / "manifest.json").read_text())
 
 
+def with_poses_not_finite(run_dir: Path, where: dict[int, list[tuple[int, int]]]) -> None:
+    """Rewrite a run's trace (checksums and all) with NaN, then +inf, -inf, ... in its tick
+    records at ``where``: {tick index: [(robot column, state field), ...]} (what a model gone
+    wrong writes; the plant itself aborts such a run)."""
+    import zlib
+
+    import msgpack
+
+    path = run_dir / TRACE_FILE
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(path.read_bytes())
+    records = [rec for rec in unpacker if isinstance(rec, dict)]  # (the checksums are ints)
+    ticks = [rec for rec in records if rec.get("type") == "tick"]
+    values = [float("nan"), float("inf"), float("-inf")]
+    for i, cells in where.items():
+        for n, (j, field) in enumerate(cells):
+            ticks[i]["x"][j][field] = values[n % 3]
+    framed = b""
+    for rec in records:
+        data = msgpack.packb(rec)
+        framed += data + b"\xce" + zlib.crc32(data).to_bytes(4, "big")
+    path.write_bytes(framed)
+
+
 def free_port() -> int:
     """A TCP port free on 127.0.0.1 now."""
     import socket

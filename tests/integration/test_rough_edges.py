@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from harness import wait_until
+from harness import wait_until, with_poses_not_finite
 
 from plant import Trace
 
@@ -323,9 +323,6 @@ def test_the_viewer_answers_what_is_not_finite_as_null_in_strict_json(tmp_path: 
     pose and error is the trace's."""
     import threading
     import urllib.request
-    import zlib
-
-    import msgpack
 
     from formation import run_inprocess
     from formation.observe.metrics import offsets
@@ -333,19 +330,7 @@ def test_the_viewer_answers_what_is_not_finite_as_null_in_strict_json(tmp_path: 
     from scenarios import load_scenario
 
     r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=0.1"]), tmp_path / "r")
-    path = r.run_dir / "trace.msgpack"
-    unpacker = msgpack.Unpacker(raw=False)
-    unpacker.feed(path.read_bytes())
-    records = [rec for rec in unpacker if isinstance(rec, dict)]  # (the checksums are ints)
-    ticks = [rec for rec in records if rec.get("type") == "tick"]
-    ticks[5]["x"][1][0] = float("nan")
-    ticks[5]["x"][2][2] = float("inf")
-    ticks[6]["x"][0][1] = float("-inf")
-    framed = b""
-    for rec in records:
-        data = msgpack.packb(rec)
-        framed += data + b"\xce" + zlib.crc32(data).to_bytes(4, "big")
-    path.write_bytes(framed)
+    with_poses_not_finite(r.run_dir, {5: [(1, 0), (2, 2)], 6: [(0, 1)]})  # NaN, inf; NaN
     trace = Trace.load(r.run_dir)
     server = ViewServer(r.run_dir)
     threading.Thread(target=server.serve_forever, daemon=True).start()

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from harness import with_poses_not_finite
 
 from formation import run_inprocess
 from plant import Trace
@@ -191,6 +192,27 @@ def test_a_finished_run_replays_and_seeks_with_the_slider(browser: Any, tmp_path
         )
         page.wait_for_function("window.formationView.tick === 20")
         check_drawn(page.evaluate(DRAWN), trace)
+
+
+def test_a_robot_with_no_finite_pose_is_left_out_of_its_tick(browser: Any, tmp_path: Path) -> None:
+    """A robot whose pose is not finite at a tick (a model gone wrong) is not drawn then, nor
+    its links and trail there, and the page goes on without an error; at the next tick it is."""
+    r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=0.3"]), tmp_path / "r")
+    with_poses_not_finite(r.run_dir, {5: [(1, 0)], 6: [(2, 2)]})  # r2's x NaN, then r3's theta
+    trace = Trace.load(r.run_dir)
+    with page_of(browser, r.run_dir) as page:
+        errors: list[str] = []
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.wait_for_function("window.formationView.ready && window.formationView.count === 31")
+        for k, left_out in ((5, "r2"), (6, "r3"), (7, None)):
+            page.eval_on_selector(
+                "#slider", f"(el) => {{ el.value = {k}; el.dispatchEvent(new Event('input')); }}"
+            )
+            page.wait_for_function(f"window.formationView.tick === {k}")
+            drawn = [rb["id"] for rb in page.evaluate("window.formationView.robots")]
+            assert drawn == [rid for rid in trace.robots if rid != left_out], k
+        check_drawn(page.evaluate(DRAWN), trace)
+    assert errors == []
 
 
 def test_a_large_formation_is_drawn_small_and_names_its_pinned_robots_only(

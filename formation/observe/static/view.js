@@ -93,9 +93,12 @@ function drawWorld(i) {
   meta.robots.forEach((_, j) => {
     ctx.beginPath(); ctx.strokeStyle = colorOf(j) + "66"; ctx.lineWidth = many ? 0.7 : 1.5;
     ctx.setLineDash([]);
+    let gap = true;  // (a tick with no finite pose breaks the trail)
     for (let k = from; k <= i; k += 4) {
       const p = state.ticks[k].p[j];
-      if (k === from) ctx.moveTo(cam.px(p[0]), cam.py(p[1])); else ctx.lineTo(cam.px(p[0]), cam.py(p[1]));
+      if (p[0] === null || p[1] === null) { gap = true; continue; }
+      if (gap) ctx.moveTo(cam.px(p[0]), cam.py(p[1])); else ctx.lineTo(cam.px(p[0]), cam.py(p[1]));
+      gap = false;
     }
     ctx.stroke();
   });
@@ -116,6 +119,7 @@ function drawWorld(i) {
   // links, drawn as the network treated them at this tick
   meta.edges.forEach(([a, b], e) => {
     const pa = row.p[idx.get(a)], pb = row.p[idx.get(b)], st = LINK_STYLE[row.l ? row.l[e] : 0];
+    if (pa[0] === null || pa[1] === null || pb[0] === null || pb[1] === null) return;
     ctx.beginPath(); ctx.strokeStyle = st.color; ctx.lineWidth = st.width; ctx.setLineDash(st.dash);
     ctx.moveTo(cam.px(pa[0]), cam.py(pa[1])); ctx.lineTo(cam.px(pb[0]), cam.py(pb[1])); ctx.stroke();
   });
@@ -126,7 +130,9 @@ function drawWorld(i) {
   const size = many ? Math.max(2, Math.min(9, 0.18 * cam.scale)) : Math.max(9, 0.18 * cam.scale);
   ctx.font = "13px system-ui, sans-serif";
   meta.robots.forEach((id, j) => {
-    const [x, y, th] = row.p[j], X = cam.px(x), Y = cam.py(y);
+    const [x, y, th] = row.p[j];
+    if (x === null || y === null || th === null) return;  // (no finite pose at this tick)
+    const X = cam.px(x), Y = cam.py(y);
     ctx.save(); ctx.translate(X, Y); ctx.rotate(-th);
     ctx.beginPath(); ctx.moveTo(size, 0); ctx.lineTo(-0.7 * size, 0.6 * size);
     ctx.lineTo(-0.7 * size, -0.6 * size); ctx.closePath();

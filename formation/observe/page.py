@@ -7,13 +7,24 @@ writes anyway, in its own process, so a run's trace is the same whether a viewer
 
     /               the page (robots, trails, the graph's links, the reference, the error)
     /api/meta       the run: robots, links, pattern, time step, ticks, network effects
-    /api/ticks      ticks from ``?from=K`` (at most ``MAX_TICKS_PER_REPLY``, and
-                    ``MAX_POSES_PER_REPLY`` robots' poses), the run's state
+    /api/ticks      ticks from ``?from=K`` as JSON (at most ``MAX_TICKS_PER_REPLY``, and
+                    ``MAX_POSES_PER_REPLY`` robots' poses), the run's state; with ``&poses=0``
+                    without the robots' poses and links (at most ``MAX_SUMMARY_TICKS``)
+    /api/poses      the ticks of ``?ticks=I,J,...`` (their indices from 0) written so far, in
+                    binary: each tick's poses, x, y, theta a robot as little-endian float64s
+                    (NaN: none), then its links' statuses, a byte a link in /api/meta's order,
+                    padded with zeros to a multiple of 8 bytes; the ``X-Ticks`` header lists
+                    the ticks the answer holds (at most ``MAX_POSE_BYTES``, at least one)
+
+The page keeps every tick's time, reference and error (a few numbers a tick), and the robots'
+poses of the ticks it draws (the shown tick and its trail) and of the last ones it drew, up to
+a budget: its memory for the poses does not grow with the run's length.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from array import array
@@ -38,6 +49,8 @@ MAX_TICKS_PER_REPLY = 1000
 # and at most this many robots' poses (at least a tick): 1,000 ticks of 10,000 robots would
 # be one reply of 700 MB of JSON
 MAX_POSES_PER_REPLY = 200_000
+MAX_SUMMARY_TICKS = 10_000  # (ticks without their poses: a few numbers each)
+MAX_POSE_BYTES = 32 << 20  # (about 130 ticks of 10,000 robots)
 _json = msgspec.json.Encoder().encode  # (a large formation's answers are millions of floats)
 _POSE = itemgetter(0, 1, 2)  # (a robot's x, y, theta of its state)
 STATIC = {"/": ("view.html", "text/html"), "/view.js": ("view.js", "text/javascript")}
@@ -140,12 +153,16 @@ class RunView:
                 "note": note,
             }
 
-    def ticks_from(self, first: int) -> dict[str, Any]:
+    def ticks_from(self, first: int, poses: bool = True) -> dict[str, Any]:
         self.update()
         with self._lock:
-            many = max(1, min(MAX_TICKS_PER_REPLY, MAX_POSES_PER_REPLY // max(self.ticks.n, 1)))
-            part = self.ticks.rows(first, first + many)
-            for row in part:
+            if poses:
+                n = max(self.ticks.n, 1)
+                many = max(1, min(MAX_TICKS_PER_REPLY, MAX_POSES_PER_REPLY // n))
+            else:
+                many = MAX_SUMMARY_TICKS
+            part = self.ticks.rows(first, first + many, poses)
+            for row in part if poses else ():
                 lay = self.layout
                 row["l"] = lay.links.statuses(lay.edges, row["k"], row["t"])
             (t0, n0), (t1, n1) = self._rate[0], self._rate[-1]
@@ -163,6 +180,25 @@ class RunView:
                     for e in self.events
                 ],
             }
+
+    def poses(self, wanted: Sequence[int]) -> tuple[list[int], bytes]:
+        """The ticks of ``wanted`` written so far (in its order, at most ``MAX_POSE_BYTES``)
+        and their poses and links' statuses, as /api/poses answers them."""
+        if any(i >= len(self.ticks) for i in wanted):  # (the page asks for ticks it has seen)
+            self.update()
+        with self._lock:
+            if self.header is None:
+                return [], b""
+            store, lay = self.ticks, self.layout
+            pad = bytes(-len(lay.edges) % 8)
+            most = max(1, MAX_POSE_BYTES // (24 * store.n + len(lay.edges) + len(pad)))
+            got = [i for i in wanted if 0 <= i < len(store)][:most]
+            parts = []
+            for i in got:
+                parts.append(store.pose_bytes(i))
+                parts.append(bytes(lay.links.statuses(lay.edges, store.k[i], store.t[i])))
+                parts.append(pad)
+            return got, b"".join(parts)
 
 
 def _give_back_memory() -> None:
@@ -201,23 +237,31 @@ class TickStore:
         self.ref.extend((math.nan,) * 3 if ref is None else (ref[0], ref[1], ref[2]))
         self.error.append(math.nan if error is None else error)
 
-    def rows(self, first: int, stop: int) -> list[dict[str, Any]]:
-        """Ticks ``first`` to ``stop`` (excluded) as the page takes them (what is not finite
-        is NaN here, and the answer's encoder writes it as null: JSON has no NaN)."""
+    def rows(self, first: int, stop: int, poses: bool = True) -> list[dict[str, Any]]:
+        """Ticks ``first`` to ``stop`` (excluded) as /api/ticks answers them, with their poses
+        or not (what is not finite is NaN here, and the answer's encoder writes it as null:
+        JSON has no NaN)."""
         out = []
         for i in range(first, min(stop, len(self.k))):
-            p = self.poses[3 * self.n * i : 3 * self.n * (i + 1)]
             r = self.ref[3 * i : 3 * i + 3]
-            out.append(
-                {
-                    "k": self.k[i],
-                    "t": self.t[i],
-                    "p": list(zip(p[0::3], p[1::3], p[2::3])),
-                    "r": None if math.isnan(r[0]) else list(r),
-                    "e": self.error[i],
-                }
-            )
+            row: dict[str, Any] = {
+                "k": self.k[i],
+                "t": self.t[i],
+                "r": None if math.isnan(r[0]) else list(r),
+                "e": self.error[i],
+            }
+            if poses:
+                p = self.poses[3 * self.n * i : 3 * self.n * (i + 1)]
+                row["p"] = list(zip(p[0::3], p[1::3], p[2::3]))
+            out.append(row)
         return out
+
+    def pose_bytes(self, i: int) -> bytes:
+        """Tick ``i``'s poses as little-endian float64s."""
+        p = self.poses[3 * self.n * i : 3 * self.n * (i + 1)]
+        if sys.byteorder == "big":
+            p.byteswap()
+        return p.tobytes()
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -243,15 +287,27 @@ class _Handler(BaseHTTPRequestHandler):
                 first = max(0, int(parse_qs(url.query).get("from", ["0"])[0]))
             except ValueError:
                 return self._send(400, "text/plain", b"from must be an integer")
-            return self._json(self.view.ticks_from(first))
+            poses = parse_qs(url.query).get("poses", ["1"])[0] != "0"
+            return self._json(self.view.ticks_from(first, poses))
+        if url.path == "/api/poses":
+            asked = parse_qs(url.query).get("ticks", [""])[0]
+            try:
+                wanted = [int(i) for i in asked.split(",")] if asked else []
+            except ValueError:
+                return self._send(400, "text/plain", b"ticks must be integers, comma-separated")
+            got, body = self.view.poses(wanted)
+            extra = {"X-Ticks": ",".join(map(str, got))}
+            return self._send(200, "application/octet-stream", body, extra)
         self._send(404, "text/plain", b"not found")
 
     def _json(self, data: Any) -> None:
         self._send(200, "application/json", _json(data))
 
-    def _send(self, code: int, kind: str, body: bytes) -> None:
+    def _send(self, code: int, kind: str, body: bytes, extra: dict[str, str] | None = None) -> None:
         self.send_response(code)
         self.send_header("Content-Type", kind)
+        for name, value in (extra or {}).items():
+            self.send_header(name, value)
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "no-store")
         self.end_headers()
@@ -295,8 +351,6 @@ def serve(
 ) -> int:
     """``formation view``: serve the page (and/or Foxglove) for ``run_dir`` until Ctrl-C or
     SIGTERM. A busy port is replaced by a free one, and the address printed says which."""
-    import sys
-
     from formation.lifetime import helper_stop
 
     stop = helper_stop(until_stdin_closes)  # (started by `formation run --view`: ends with it)
@@ -328,7 +382,6 @@ def serve(
 
 def _has_display() -> bool:
     import os
-    import sys
 
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in (
         "darwin",

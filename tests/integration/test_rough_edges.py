@@ -360,6 +360,56 @@ def test_the_viewer_answers_what_is_not_finite_as_null_in_strict_json(tmp_path: 
         assert row["e"] == pytest.approx(pattern, abs=1e-12)
 
 
+def test_the_viewer_answers_the_poses_of_the_ticks_asked_in_binary(tmp_path: Path) -> None:
+    """What the page fetches of a tick it draws: each robot's pose as float64s (what is not
+    finite stays so), then the links' statuses, padded to 8 bytes; only the ticks written, in
+    the order asked, listed in X-Ticks. The ticks without poses (the page's every tick) are
+    their times, references and errors; a list that is not of integers is refused."""
+    import threading
+    import urllib.error
+    import urllib.request
+
+    from formation import run_inprocess
+    from formation.observe.layout import RunLayout
+    from formation.observe.page import ViewServer
+    from scenarios import load_scenario
+
+    cut = "events=[{kind='cut_link', at_s=0.03, until_s=0.06, robot='r2', from='r1'}]"
+    s = load_scenario("ch3_consensus", ["time.duration_s=0.1", cut])
+    r = run_inprocess(s, tmp_path / "r")
+    with_poses_not_finite(r.run_dir, {5: [(1, 0), (2, 2)]})  # NaN, inf
+    trace = Trace.load(r.run_dir)
+    layout = RunLayout.of(trace.header)
+    server = ViewServer(r.run_dir)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        with urllib.request.urlopen(f"{server.url}api/poses?ticks=5,0,4,999", timeout=30) as a:
+            ticks, body = a.headers["X-Ticks"], a.read()
+        with urllib.request.urlopen(f"{server.url}api/ticks?from=0&poses=0", timeout=30) as a:
+            summary = json.loads(a.read())["ticks"]
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(f"{server.url}api/poses?ticks=1,two", timeout=30)
+        assert refused.value.code == 400
+        assert refused.value.read() == b"ticks must be integers, comma-separated"
+    finally:
+        server.close()
+    assert ticks == "5,0,4"
+    n, links = len(trace.robots), len(layout.edges)
+    size = 24 * n + links + (-links % 8)
+    assert len(body) == 3 * size
+    for part, i in enumerate((5, 0, 4)):
+        at = part * size
+        poses = np.frombuffer(body[at : at + 24 * n], "<f8").reshape(n, 3)
+        assert np.array_equal(poses, trace.state[i, :, :3], equal_nan=True), i
+        statuses = list(body[at + 24 * n : at + 24 * n + links])
+        assert statuses == layout.links.statuses(layout.edges, int(trace.tick[i]), trace.t[i])
+        assert body[at + 24 * n + links : at + size] == bytes(-links % 8)
+    assert np.isnan(trace.state[5, 1, 0]) and np.isinf(trace.state[5, 2, 2])
+    assert 3 in list(body[24 * n : 24 * n + links])  # (r1-r2 cut at tick 5)
+    assert [set(row) for row in summary] == [{"k", "t", "r", "e"}] * len(trace.tick)
+    assert [row["k"] for row in summary] == list(trace.tick)
+
+
 def test_the_links_of_a_tick_are_each_links_status(tmp_path: Path) -> None:
     """``Links.statuses`` answers a tick where nothing happened at once: it is still, link by
     link and tick by tick, what ``status`` says (lost, delayed, cut and untouched links)."""

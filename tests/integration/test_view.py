@@ -90,12 +90,12 @@ class Started:
 
 
 @contextlib.contextmanager
-def page_of(browser: Any, run_dir: Path) -> Iterator[Any]:
+def page_of(browser: Any, run_dir: Path, query: str = "") -> Iterator[Any]:
     """A finished run's page in the browser; its viewer stops cleanly after."""
     viewer = Started(["view", str(run_dir), "--view-port", "0", "--no-browser"])
     try:
         page = browser.new_page(viewport={"width": 1280, "height": 900})
-        page.goto(viewer.address("view:"))
+        page.goto(viewer.address("view:") + query)
         yield page
     finally:
         assert viewer.stop() == 0
@@ -192,6 +192,29 @@ def test_a_finished_run_replays_and_seeks_with_the_slider(browser: Any, tmp_path
         )
         page.wait_for_function("window.formationView.tick === 20")
         check_drawn(page.evaluate(DRAWN), trace)
+
+
+def test_the_page_keeps_the_poses_of_the_ticks_it_draws_within_its_budget(
+    browser: Any, tmp_path: Path
+) -> None:
+    """The page has every tick's time and error, but fetches the robots' poses only for the
+    ticks it draws (the shown one and its trail) and keeps those of the last drawn within a
+    budget (here 10 KB: the drawn ticks' alone, twice over): seeking through a long run draws
+    each tick as the trace holds it, and what the page holds does not grow."""
+    r = run_inprocess(load_scenario("ch3_consensus", ["time.duration_s=30"]), tmp_path / "r")
+    trace = Trace.load(r.run_dir)
+    with page_of(browser, r.run_dir, "?poses_mb=0.01") as page:
+        page.wait_for_function("window.formationView.ready && window.formationView.count === 3001")
+        assert page.evaluate("window.formationView.kept") == 1  # (tick 0: no trail)
+        for k in (500, 1001, 1500, 2999, 3000, 7):
+            page.eval_on_selector(
+                "#slider", f"(el) => {{ el.value = {k}; el.dispatchEvent(new Event('input')); }}"
+            )
+            page.wait_for_function(f"window.formationView.tick === {k}")
+            view = page.evaluate(DRAWN)
+            check_drawn(view, trace)
+            assert view["count"] == 3001 and view["kept"] <= 2 * 101, (k, view["kept"])
+        assert page.text_content("#time") == "0.07"
 
 
 def test_a_robot_with_no_finite_pose_is_left_out_of_its_tick(browser: Any, tmp_path: Path) -> None:

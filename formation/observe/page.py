@@ -42,7 +42,7 @@ import msgspec
 
 from formation.files import MANIFEST_FILE
 from formation.observe.layout import RunLayout, formation_error
-from plant.trace import TRACE_FILE, TraceTail
+from plant.trace import TRACE_FILE, TraceTail, collector_paused
 from primitives.errors import ScenarioError, TraceError
 
 MAX_TICKS_PER_REPLY = 1000
@@ -79,12 +79,18 @@ class RunView:
     def update(self) -> None:
         with self._lock:
             end = time.monotonic() + self.READ_S
-            read = False
-            while self._read():  # (at least one part: the header comes first)
-                read = True
-                if time.monotonic() >= end:
-                    break
-            if read:
+            read = caught_up = False
+            # (the collector held off until the records read are taken and dropped: let on
+            # while they are held, it would go through all of them)
+            with collector_paused():
+                while True:  # (at least one part: the header comes first)
+                    if not self._read():
+                        caught_up = True
+                        break
+                    read = True
+                    if time.monotonic() >= end:
+                        break
+            if read and caught_up:  # (a long trace's parts reuse the memory in between)
                 _give_back_memory()
             now = time.monotonic()
             self._rate.append((now, len(self.ticks)))

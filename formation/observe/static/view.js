@@ -53,7 +53,7 @@ async function poll() {
       state.rate = r.rate; state.done = r.done && all; state.status = state.done ? r.status : null;
       state.reason = r.reason;
       state.events = r.events;
-      if (state.k.length > 0 && !state.started) start();
+      if (state.k.length > 0 && !state.started) { start(); show(); }  // (the first at once)
       if (r.ticks.length > 0 && r.from + r.ticks.length < r.count) continue;  // more waiting
       if (state.done) return;
     } catch (e) { /* retry */ }
@@ -67,6 +67,7 @@ function start() {
     state.replay = true; state.follow = false; state.playing = false; state.shown = 0;
     $("follow").checked = false;
   }
+  if (state.follow) state.shown = state.k.length - 1;
   $("play").textContent = state.playing ? "pause" : "play";
 }
 
@@ -290,7 +291,7 @@ function drawError(i) {
 
 const FRAME_MS = 250;  // at most four drawings a second, and none when nothing changed: the
                       // page may share the machine the run is on (docs/performance.md)
-let drawnKey = "";
+let drawnKey = "", worldKey = "";  // what was drawn last: the header and error; the world
 
 function frame() {
   // a timer, not requestAnimationFrame: that would wake the page sixty times a second
@@ -328,7 +329,10 @@ function show() {  // the shown tick drawn, once its poses are here, unless draw
                               : (state.replay ? "replay" : "running");
   if (state.meta.note) st.textContent += " (" + state.meta.note + ")";  // what the trace lost
   st.className = state.status === "aborted" || state.meta.note ? "aborted" : "";
-  if (state.poses.has(i)) {
+  if (state.poses.has(i) && worldKey !== i + "/" + missing.length) {
+    // (the world is drawn again only for another tick or more of its trail: a thousand robots
+    // take a while, and more ticks read change nothing in it)
+    worldKey = i + "/" + missing.length;
     for (const k of ticks) {  // (drawn now: the last the page forgets)
       const q = state.poses.get(k);
       if (q) { state.poses.delete(k); state.poses.set(k, q); }
@@ -336,6 +340,8 @@ function show() {  // the shown tick drawn, once its poses are here, unless draw
     drawWorld(i, ticks);
   }
   drawError(i);
+  const v = window.formationView;  // (what the page has, drawn again or not)
+  if (v.ready) { v.count = state.k.length; v.kept = state.poses.size; v.done = state.done; }
 }
 
 $("slider").addEventListener("input", (ev) => {

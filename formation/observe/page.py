@@ -14,7 +14,8 @@ writes anyway, in its own process, so a run's trace is the same whether a viewer
                     binary: each tick's poses, x, y, theta a robot as little-endian float64s
                     (NaN: none), then its links' statuses, a byte a link in /api/meta's order,
                     padded with zeros to a multiple of 8 bytes; the ``X-Ticks`` header lists
-                    the ticks the answer holds (at most ``MAX_POSE_BYTES``, at least one)
+                    the ticks the answer holds (at most ``MAX_TICKS_PER_REPLY`` and
+                    ``MAX_POSE_BYTES``, at least one: ask again for the rest)
 
 The page keeps every tick's time, reference and error (a few numbers a tick), and the robots'
 poses of the ticks it draws (the shown tick and its trail) and of the last ones it drew, up to
@@ -188,8 +189,9 @@ class RunView:
             }
 
     def poses(self, wanted: Sequence[int]) -> tuple[list[int], bytes]:
-        """The ticks of ``wanted`` written so far (in its order, at most ``MAX_POSE_BYTES``)
-        and their poses and links' statuses, as /api/poses answers them."""
+        """The ticks of ``wanted`` written so far (in its order, at most
+        ``MAX_TICKS_PER_REPLY`` and ``MAX_POSE_BYTES``) and their poses and links' statuses,
+        as /api/poses answers them."""
         if any(i >= len(self.ticks) for i in wanted):  # (the page asks for ticks it has seen)
             self.update()
         with self._lock:
@@ -197,7 +199,8 @@ class RunView:
                 return [], b""
             store, lay = self.ticks, self.layout
             pad = bytes(-len(lay.edges) % 8)
-            most = max(1, MAX_POSE_BYTES // (24 * store.n + len(lay.edges) + len(pad)))
+            size = 24 * store.n + len(lay.edges) + len(pad)
+            most = max(1, min(MAX_TICKS_PER_REPLY, MAX_POSE_BYTES // size))
             got = [i for i in wanted if 0 <= i < len(store)][:most]
             parts = []
             for i in got:

@@ -363,8 +363,8 @@ def test_the_viewer_answers_what_is_not_finite_as_null_in_strict_json(tmp_path: 
 def test_the_viewer_answers_the_poses_of_the_ticks_asked_in_binary(tmp_path: Path) -> None:
     """What the page fetches of a tick it draws: each robot's pose as float64s (what is not
     finite stays so), then the links' statuses, padded to 8 bytes; only the ticks written, in
-    the order asked, listed in X-Ticks. The ticks without poses (the page's every tick) are
-    their times, references and errors; a list that is not of integers is refused."""
+    the order asked, listed in X-Ticks (at most 1,000). The ticks without poses (the page's
+    every tick) are their times, references and errors; a list not of integers is refused."""
     import threading
     import urllib.error
     import urllib.request
@@ -387,6 +387,9 @@ def test_the_viewer_answers_the_poses_of_the_ticks_asked_in_binary(tmp_path: Pat
             ticks, body = a.headers["X-Ticks"], a.read()
         with urllib.request.urlopen(f"{server.url}api/ticks?from=0&poses=0", timeout=30) as a:
             summary = json.loads(a.read())["ticks"]
+        many = ",".join(["3"] * 1500)  # (more than an answer holds: the first 1,000)
+        with urllib.request.urlopen(f"{server.url}api/poses?ticks={many}", timeout=30) as a:
+            assert a.headers["X-Ticks"] == ",".join(["3"] * 1000)
         with pytest.raises(urllib.error.HTTPError) as refused:
             urllib.request.urlopen(f"{server.url}api/poses?ticks=1,two", timeout=30)
         assert refused.value.code == 400

@@ -4,7 +4,7 @@
 
 const PALETTE = ["#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
                  "#7f7f7f", "#ff7f0e", "#393b79", "#637939", "#8c6d31"];
-const LINK_STYLE = [  // ok, delayed, losing messages, cut (formation/view.py's LINK_*)
+const LINK_STYLE = [  // ok, delayed, losing messages, cut (formation/observe/layout.py's LINK_*)
   { color: "#999", dash: [], width: 1.5 },
   { color: "#e69500", dash: [8, 5], width: 2 },
   { color: "#d62728", dash: [2, 4], width: 2.5 },

@@ -1,6 +1,9 @@
-"""The trace file's format: its name, version and the names of its fields and files."""
+"""The trace file's format: its name, version and the names of its fields and files, and how
+a record is framed in it."""
 
 from __future__ import annotations
+
+import zlib
 
 FORMAT = "formation-trace"
 VERSION = 2
@@ -10,3 +13,8 @@ TRACE_FILE = "trace.msgpack"
 HEADER_COPY = "trace.header"
 STATE_FIELDS = ("x", "y", "theta", "v", "w")
 REFERENCE_FIELDS = ("x", "y", "theta", "v", "w", "dv", "dw")
+
+
+def checksum(record: bytes) -> bytes:
+    """What follows a packed record in the file (version 2): its CRC-32 as a msgpack uint 32."""
+    return b"\xce" + zlib.crc32(record).to_bytes(4, "big")

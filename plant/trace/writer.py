@@ -4,7 +4,6 @@ the trace, a full disk named)."""
 from __future__ import annotations
 
 import os
-import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
@@ -19,7 +18,7 @@ if TYPE_CHECKING:  # numpy is imported when a trace is read, not by the processe
     from numpy.typing import NDArray
 
     FloatArray = NDArray[np.float64]
-from plant.trace.format import FORMAT, HEADER_COPY, VERSION
+from plant.trace.format import FORMAT, HEADER_COPY, VERSION, checksum
 
 # a tick record is the plant's biggest write (every robot's state, command and telemetry):
 # msgspec writes the bytes msgpack's Packer writes for it, from the tuples and dicts as they
@@ -55,7 +54,7 @@ class TraceWriter:
         tmp = copy.with_name(copy.name + ".tmp")
         try:
             with open(tmp, "wb") as f:
-                f.write(record + b"\xce" + zlib.crc32(record).to_bytes(4, "big"))
+                f.write(record + checksum(record))
             os.replace(tmp, copy)
         except OSError as exc:
             tmp.unlink(missing_ok=True)
@@ -71,7 +70,7 @@ class TraceWriter:
             raise TraceError(f"{self.path}: trace already closed")
         try:
             self._f.write(data)
-            self._f.write(b"\xce" + zlib.crc32(data).to_bytes(4, "big"))
+            self._f.write(checksum(data))
             self._since_flush += 1
             if flush or self._since_flush >= self._flush_every:
                 self._f.flush()

@@ -60,9 +60,9 @@ def with_poses_not_finite(run_dir: Path, where: dict[int, list[tuple[int, int]]]
     """Rewrite a run's trace (checksums and all) with NaN, then +inf, -inf, ... in its tick
     records at ``where``: {tick index: [(robot column, state field), ...]} (what a model gone
     wrong writes; the plant itself aborts such a run)."""
-    import zlib
-
     import msgpack
+
+    from plant.trace.format import checksum
 
     path = run_dir / TRACE_FILE
     unpacker = msgpack.Unpacker(raw=False)
@@ -76,7 +76,7 @@ def with_poses_not_finite(run_dir: Path, where: dict[int, list[tuple[int, int]]]
     framed = b""
     for rec in records:
         data = msgpack.packb(rec)
-        framed += data + b"\xce" + zlib.crc32(data).to_bytes(4, "big")
+        framed += data + checksum(data)
     path.write_bytes(framed)
 
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from plant import TRACE_FILE, Trace, TraceWriter
+from plant.trace.format import checksum
 from primitives import TraceError
 
 
@@ -204,7 +205,7 @@ def _framed(records: list[dict]) -> bytes:
     out = b""
     for rec in records:
         data = msgpack.packb(rec)
-        out += data + b"\xce" + zlib.crc32(data).to_bytes(4, "big")
+        out += data + checksum(data)
     return out
 
 
